@@ -1,0 +1,96 @@
+"""Anthropometric segment model: phalanx lengths from hand length, truncated-cone mass, COM and inertia.
+
+Segments are truncated cones of uniform density (Dempster 1955, 1.1 g/cm^3) with end radii R1 (proximal)
+and R2 (distal).  Formulas (SPEC section 3)::
+
+    m = pi rho L (R1^2 + R1 R2 + R2^2) / 3
+    z = L (R1^2 + 2 R1 R2 + 3 R2^2) / (4 (R1^2 + R1 R2 + R2^2))             # COM from the proximal end
+    I = pi rho L [L^2 (R1^4 + 4R1^3R2 + 10R1^2R2^2 + 4R1R2^3 + R2^4)
+                  + 4 (R1^6 + 2R1^5R2 + 3R1^4R2^2 + 3R1^3R2^3 + 3R1^2R2^4 + 2R1R2^5 + R2^6)]
+        / (80 (R1^2 + R1 R2 + R2^2))                                         # transverse, about the COM
+
+Thickness scaling (a SPEC gap): radii are fractions of hand length held in the model file; when a trial
+gives its hand breadth the radii are further scaled by ``breadth / (breadth_to_length_ratio * length)``.
+All functions are pure and accept JAX arrays, so they vmap over Monte-Carlo samples.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .parameters import DIGITS, ModelParameters
+
+
+class Segments(NamedTuple):
+    """Inertial properties of the 12 phalanges, each of shape (..., 4 digits, 3 segments), SI units.
+
+    length: m; mass: kg; com: m from the proximal joint; inertia: kg m^2 about the COM (flexion axis);
+    radius_proximal, radius_distal: m.
+    """
+
+    length: jnp.ndarray
+    mass: jnp.ndarray
+    com: jnp.ndarray
+    inertia: jnp.ndarray
+    radius_proximal: jnp.ndarray
+    radius_distal: jnp.ndarray
+
+
+def cone_properties(length, r1, r2, density):
+    """Mass (kg), COM from the proximal end (m) and transverse inertia about the COM (kg m^2) of a truncated
+    cone with length ``length`` (m), proximal radius ``r1`` and distal radius ``r2`` (m), density (kg/m^3)."""
+    s2 = r1**2 + r1 * r2 + r2**2
+    mass = jnp.pi * density * length * s2 / 3.0
+    com = length * (r1**2 + 2 * r1 * r2 + 3 * r2**2) / (4.0 * s2)
+    p4 = r1**4 + 4 * r1**3 * r2 + 10 * r1**2 * r2**2 + 4 * r1 * r2**3 + r2**4
+    p6 = (r1**6 + 2 * r1**5 * r2 + 3 * r1**4 * r2**2 + 3 * r1**3 * r2**3 + 3 * r1**2 * r2**4
+          + 2 * r1 * r2**5 + r2**6)
+    inertia = jnp.pi * density * length * (length**2 * p4 + 4.0 * p6) / (80.0 * s2)
+    return mass, com, inertia
+
+
+def segments_from_fractions(hand_length_m, length_fractions, radius_fractions, density, thickness_scale=1.0):
+    """Segments from hand length (m), length fractions (4, 3), radius fractions (4, 4) and density (kg/m^3).
+
+    ``thickness_scale`` multiplies all radii (breadth correction or Monte-Carlo spread).
+    """
+    hl = jnp.asarray(hand_length_m)[..., None, None]
+    lf = jnp.asarray(length_fractions)
+    rf = jnp.asarray(radius_fractions) * jnp.asarray(thickness_scale)[..., None, None]
+    length = hl * lf
+    r1 = hl * rf[..., :3]
+    r2 = hl * rf[..., 1:]
+    mass, com, inertia = cone_properties(length, r1, r2, density)
+    return Segments(length, mass, com, inertia, r1, r2)
+
+
+def hand_segments(model: ModelParameters, hand_length_m: float, hand_breadth_m: float | None = None) -> Segments:
+    """Segments of digits 2-5 for one hand of length ``hand_length_m`` (m, wrist crease to middle fingertip)
+    and optional breadth ``hand_breadth_m`` (m, across the MCP heads)."""
+    scale = 1.0
+    if hand_breadth_m is not None and np.isfinite(hand_breadth_m):
+        ratio = float(model.raw["anthropometry"]["breadth_to_length_ratio"])
+        scale = float(hand_breadth_m) / (ratio * float(hand_length_m))
+    return segments_from_fractions(float(hand_length_m), model.length_fractions(), model.radius_fractions(),
+                                   model.density, scale)
+
+
+def segments_table(seg: Segments) -> dict:
+    """JSON-ready description of every digit and segment (SI units) for ``summary.json``."""
+    names = ("proximal", "middle", "distal")
+    out: dict = {}
+    for i, d in enumerate(DIGITS):
+        out[d] = {}
+        for k, s in enumerate(names):
+            out[d][s] = {
+                "length_m": float(seg.length[i, k]),
+                "mass_kg": float(seg.mass[i, k]),
+                "com_m": float(seg.com[i, k]),
+                "inertia_kgm2": float(seg.inertia[i, k]),
+                "radius_proximal_m": float(seg.radius_proximal[i, k]),
+                "radius_distal_m": float(seg.radius_distal[i, k]),
+            }
+    return out
