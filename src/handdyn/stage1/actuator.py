@@ -1,0 +1,218 @@
+"""The two-component agonist/antagonist torque actuator of Stage I (SPEC 5.1, source eq. 2.2-2.6).
+
+For each joint j::
+
+    tau_flex = -q(t)     [Kp_f (theta - theta_end) + Kd_f (dtheta - dtheta_end)]
+    tau_ext  = -s(t / T) [Kp_e (theta - theta_end) + Kd_e (dtheta - dtheta_end)]
+    tau      = tau_flex + tau_ext
+
+``t`` is the time from the movement onset (s), ``T`` the movement time (s) and ``u = t / T`` the normalized
+time, clipped to [0, 1].  Gains are per radian: Kp in N m/rad, Kd in N m s/rad (SPEC 5.1: the source states
+no unit; per-radian gains inside the source's bounds reach free-flexion torques and keep the chain
+non-stiff).  ``alpha`` is the rate of the flexor's rising function (1/s) and ``beta`` the shape of the
+extensor's (dimensionless).
+
+Parameters of one digit are held as an array of shape (..., 6, 3): rows ``PARAM_NAMES`` (Kp_f, Kp_e, Kd_f,
+Kd_e, alpha, beta), columns the joints (MCP, PIP, DIP).  Flattened row-major that is the 18-vector of a
+digit (the source's parameter set).
+
+The rising time functions are pluggable (SPEC 5.1, source Ch. V): a :class:`TimeFamily` names a flexor
+function ``q(t, T, alpha)`` and an extensor function ``s(t, T, beta)``; families are looked up by name so
+that jit-compiled code can take the family as a static argument.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+PARAM_NAMES = ("kp_flex", "kp_ext", "kd_flex", "kd_ext", "alpha", "beta")
+PARAM_UNITS = {"kp_flex": "N m/rad", "kp_ext": "N m/rad", "kd_flex": "N m s/rad", "kd_ext": "N m s/rad",
+               "alpha": "1/s", "beta": "1"}
+N_PARAMS = 18
+
+# log(u) is needed at u = 0 (the first stage of the first step); flooring u keeps u^(beta-1) and its
+# derivatives finite (0 * log 0 would be NaN) while changing s(u) by less than 1e-300.
+_U_FLOOR = 1e-300
+
+
+class ActuatorOutput(NamedTuple):
+    """Torque (N m) of the actuator: net and its flexor and extensor components, each (..., 3)."""
+
+    tau: jnp.ndarray
+    tau_flex: jnp.ndarray
+    tau_ext: jnp.ndarray
+
+
+# ----------------------------------------------------------------------------------------- time functions
+def q_gamma(t, T, alpha):
+    """Gamma(shape 3, rate ``alpha``) cumulative distribution at time ``t`` (s): the monotone 0 -> 1 flexor
+    activation SPEC 5.1 uses by default.  ``T`` is unused (kept for the common signature)."""
+    x = alpha * jnp.maximum(t, 0.0)
+    return 1.0 - (1.0 + x + 0.5 * x * x) * jnp.exp(-x)
+
+
+def q_printed(t, T, alpha):
+    """The source's printed eq. 2.5, ``1 - (1 - alpha t + alpha/2 t^2) exp(-alpha t)`` (overshoots 1; kept
+    selectable to reproduce the source)."""
+    t = jnp.maximum(t, 0.0)
+    return 1.0 - (1.0 - alpha * t + 0.5 * alpha * t * t) * jnp.exp(-alpha * t)
+
+
+def _u(t, T):
+    return jnp.clip(t / T, 0.0, 1.0)
+
+
+def s_beta(t, T, beta):
+    """Beta(``beta``, 1) density ``beta u^(beta-1)`` on normalized time u = t/T clipped to [0, 1] (S0 = 1;
+    source eq. 2.6 with B(beta, 1) = 1/beta)."""
+    u = jnp.maximum(_u(t, T), _U_FLOOR)
+    return beta * jnp.exp((beta - 1.0) * jnp.log(u))
+
+
+# Plamondon's kinematic theory: the impulse response of a neuromuscular system is lognormal.  Spread of
+# the lognormal (in log-time) is a fixed shape constant of this family, not a fitted parameter, so that
+# the family keeps the source's six parameters per joint.
+LOGNORMAL_SIGMA = 0.5
+_GAMMA3_MEDIAN = 2.6740603137235753  # median of Gamma(3, 1): the lognormal flexor shares q_gamma's median
+
+
+def q_lognormal(t, T, alpha):
+    """Lognormal cumulative rise (Plamondon 1995 impulse response integrated) with median 2.674/alpha s
+    (that of :func:`q_gamma`) and log-spread ``LOGNORMAL_SIGMA``."""
+    tt = jnp.maximum(t, 1e-12)
+    z = (jnp.log(tt * alpha / _GAMMA3_MEDIAN)) / LOGNORMAL_SIGMA
+    return jnp.where(t > 0, 0.5 * (1.0 + jax.scipy.special.erf(z / jnp.sqrt(2.0))), 0.0)
+
+
+def s_lognormal(t, T, beta):
+    """Lognormal impulse response (Plamondon 1995) on normalized time u, mode-free parameterization: median
+    at u = beta/(beta+1) (the mean of Beta(beta, 1)), log-spread ``LOGNORMAL_SIGMA``; unit area on u > 0."""
+    u = jnp.maximum(_u(t, T), 1e-12)
+    mu = jnp.log(beta / (beta + 1.0))
+    z = (jnp.log(u) - mu) / LOGNORMAL_SIGMA
+    dens = jnp.exp(-0.5 * z * z) / (u * LOGNORMAL_SIGMA * jnp.sqrt(2.0 * jnp.pi))
+    return jnp.where(t > 0, dens, 0.0)
+
+
+class TimeFamily(NamedTuple):
+    """A pair of rising time functions: ``flexor(t, T, alpha)`` and ``extensor(t, T, beta)`` (unitless)."""
+
+    name: str
+    flexor: Callable
+    extensor: Callable
+    description: str
+
+
+FAMILIES: dict[str, TimeFamily] = {
+    "gamma": TimeFamily("gamma", q_gamma, s_beta,
+                        "q = Gamma(3, alpha) CDF, s = Beta(beta, 1) density on u (SPEC 5.1 default)"),
+    "printed": TimeFamily("printed", q_printed, s_beta,
+                          "q as printed in the source eq. 2.5 (overshoots 1), s = Beta(beta, 1) density"),
+    "lognormal": TimeFamily("lognormal", q_lognormal, s_lognormal,
+                            "Plamondon lognormal: q = lognormal CDF, s = lognormal impulse response on u"),
+}
+
+
+def register_family(family: TimeFamily) -> None:
+    """Make a new family of rising functions available by name to the simulation and identification."""
+    FAMILIES[family.name] = family
+
+
+def get_family(name: str) -> TimeFamily:
+    from ..errors import InputError
+
+    try:
+        return FAMILIES[name]
+    except KeyError:
+        raise InputError(f"unknown time-function family '{name}'",
+                         hint=f"choose one of {', '.join(sorted(FAMILIES))}") from None
+
+
+# ---------------------------------------------------------------------------------------------- actuator
+def activations(t, T, params, family: str = "gamma"):
+    """Flexor and extensor activations q(t), s(t/T) (unitless), each (..., 3), for params (..., 6, 3)."""
+    fam = get_family(family)
+    return fam.flexor(t, T, params[..., 4, :]), fam.extensor(t, T, params[..., 5, :])
+
+
+def actuator_torque(t, T, theta, dtheta, theta_end, dtheta_end, params, family: str = "gamma") -> ActuatorOutput:
+    """Actuator torque (N m) at time ``t`` (s from onset) for movement time ``T`` (s).
+
+    ``theta``/``theta_end`` rad, ``dtheta``/``dtheta_end`` rad/s, each (..., 3); ``params`` (..., 6, 3) as
+    in :data:`PARAM_NAMES` (per-radian gains).  Returns net torque and the flexor and extensor components.
+    """
+    q, s = activations(t, T, params, family)
+    d = theta - theta_end
+    dd = dtheta - dtheta_end
+    tf = -q * (params[..., 0, :] * d + params[..., 2, :] * dd)
+    te = -s * (params[..., 1, :] * d + params[..., 3, :] * dd)
+    return ActuatorOutput(tf + te, tf, te)
+
+
+def actuator_stiffness(t, T, params, family: str = "gamma"):
+    """Diagonal partial derivatives of the net torque w.r.t. angle (N m/rad) and velocity (N m s/rad),
+    each (..., 3): ``-(q Kp_f + s Kp_e)`` and ``-(q Kd_f + s Kd_e)``.  Used as the implicit part of the
+    Rosenbrock-W integrator."""
+    q, s = activations(t, T, params, family)
+    return (-(q * params[..., 0, :] + s * params[..., 1, :]),
+            -(q * params[..., 2, :] + s * params[..., 3, :]))
+
+
+def regressors(t, T, theta, dtheta, theta_end, dtheta_end, alpha, beta, family: str = "gamma"):
+    """Columns of the linear map from the 4 gains of a joint to its torque for fixed ``alpha``/``beta``:
+    ``tau = A @ [Kp_f, Kp_e, Kd_f, Kd_e]`` with A of shape (..., 3 joints, 4) (rad and rad/s times the
+    unitless activations).  The basis of the equation-error initialization (SPEC 5.3)."""
+    fam = get_family(family)
+    q = fam.flexor(t, T, alpha)
+    s = fam.extensor(t, T, beta)
+    d = theta - theta_end
+    dd = dtheta - dtheta_end
+    return jnp.stack([-q * d, -s * d, -q * dd, -s * dd], axis=-1)
+
+
+# ------------------------------------------------------------------------------------------- parameters
+class ActuatorParams(NamedTuple):
+    """The 18 control parameters of one digit (or a batch), each field (..., 3) joints MCP, PIP, DIP.
+
+    kp_flex, kp_ext: N m/rad; kd_flex, kd_ext: N m s/rad; alpha: 1/s; beta: unitless."""
+
+    kp_flex: jnp.ndarray
+    kp_ext: jnp.ndarray
+    kd_flex: jnp.ndarray
+    kd_ext: jnp.ndarray
+    alpha: jnp.ndarray
+    beta: jnp.ndarray
+
+    def as_array(self) -> jnp.ndarray:
+        """(..., 6, 3) array in :data:`PARAM_NAMES` order."""
+        return jnp.stack(list(self), axis=-2)
+
+    @classmethod
+    def from_array(cls, a) -> "ActuatorParams":
+        a = jnp.asarray(a)
+        if a.shape[-1] == N_PARAMS and (a.ndim == 1 or a.shape[-2:] != (6, 3)):
+            a = a.reshape(a.shape[:-1] + (6, 3))
+        return cls(*[a[..., i, :] for i in range(6)])
+
+
+def bounds_array(cfg: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (6, 3) from the ``[stage1]`` model table (gains N m/rad, N m s/rad)."""
+    lo = np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"], cfg["beta_min"]], float)
+    hi = np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"], cfg["beta_max"]], float)
+    return np.repeat(lo[:, None], 3, axis=1), np.repeat(hi[:, None], 3, axis=1)
+
+
+def params_table(params, digit_names=None) -> dict:
+    """Parameters (…, 4 digits, 6, 3) or (6, 3) as a nested JSON-ready dict with units."""
+    from ..core.parameters import DIGITS, JOINTS
+
+    p = np.asarray(params)
+    if p.ndim == 2:
+        return {name: {"unit": PARAM_UNITS[name], **{j: float(p[i, k]) for k, j in enumerate(JOINTS)}}
+                for i, name in enumerate(PARAM_NAMES)}
+    names = digit_names or DIGITS
+    return {d: params_table(p[i]) for i, d in enumerate(names)}

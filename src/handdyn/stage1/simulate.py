@@ -1,0 +1,207 @@
+"""Forward simulation of the actuator-driven finger chains (SPEC 5.3).
+
+The chain with the actuator is stiff: the distal inertia (~1e-7 kg m^2) against the actuator damping gives
+eigenvalues of 1e3-1e6 /s, so explicit Runge-Kutta at the 120 Hz frame rate blows up.  We integrate with the
+L-stable 4-stage Rosenbrock-W method ROS34PW2 (Rang & Angermann 2005, BIT 45:761) at fixed steps, with the
+actuator's (diagonal) angle and velocity derivatives as the implicit Jacobian::
+
+    J = [[0, I], [M^-1 D_p, M^-1 D_d]],   D_p = -diag(q Kp_f + s Kp_e),  D_d = -diag(q Kd_f + s Kd_e)
+
+evaluated once per step.  Being a W-method, its order (3) does not depend on J being exact, so the
+configuration dependence of M and V is left out of J; the explicit time dependence of q, s enters through
+the Rosenbrock f_t term (it cut the error at stiff parameter corners by a factor of 2-30).  The 6x6
+stage systems reduce to one symmetric 3x3 solve (``M - g h D_d - (g h)^2 D_p``).
+
+Each output frame (1/120 s for prepared kinematics) is split into ``n_sub`` equal steps; the first frame is
+graded into geometrically growing steps because s(u) = beta u^(beta-1) has an unbounded slope at u = 0 for
+beta < 2 (SPEC 5.3).  Everything is pure JAX (float64): jit-compiled, batched with ``jnp.vectorize``
+(any leading axes: digits x parameter sets x trials), differentiable in forward and reverse mode (each frame
+is rematerialized under reverse mode via ``jax.checkpoint``, so memory stays per-frame).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core.dynamics import ChainParams, bias, mass_matrix, solve3
+from .actuator import actuator_stiffness, actuator_torque
+
+# ROS34PW2 coefficients (Rang & Angermann 2005, Table "ROS34PW2"), Hairer-Wanner form:
+#   (I - g h J) k_i = h f(t + c_i h, y + sum_j a_ij k_j) + h J sum_j g_ij k_j + d_i h^2 f_t,
+#   y+ = y + sum_i b_i k_i,   c_i = sum_j a_ij,  d_i = g + sum_j g_ij
+_G = 4.3586652150845900e-01
+_A = ((), (8.7173304301691801e-01,), (8.4457060015369423e-01, -1.1299064236484185e-01), (0.0, 0.0, 1.0))
+_GAM = ((), (-8.7173304301691801e-01,), (-9.0338057013044082e-01, 5.4180672388095326e-02),
+        (2.4212380706095346e-01, -1.2232505839045147e+00, 5.4526025533510214e-01))
+_B = (2.4212380706095346e-01, -1.2232505839045147e+00, 1.5452602553351020e+00, 4.3586652150845900e-01)
+_C = tuple(sum(a) for a in _A)
+_D = tuple(_G + sum(g) for g in _GAM)
+
+
+class Boundary(NamedTuple):
+    """What a simulation needs from the measurement of one digit (SPEC 5.1): initial state and the end
+    posture/velocity the actuator pulls toward, each (..., 3) rad or rad/s; ``T`` movement time (s)."""
+
+    theta0: jnp.ndarray
+    dtheta0: jnp.ndarray
+    theta_end: jnp.ndarray
+    dtheta_end: jnp.ndarray
+    T: jnp.ndarray
+
+
+class SimResult(NamedTuple):
+    """Simulated angles (rad), velocities (rad/s), net / flexor / extensor torques (N m) at the frames,
+    each (..., n_frames, 3)."""
+
+    theta: jnp.ndarray
+    dtheta: jnp.ndarray
+    tau: jnp.ndarray
+    tau_flex: jnp.ndarray
+    tau_ext: jnp.ndarray
+
+
+def _accel(t, th, w, p, chain, bd, family):
+    tau = actuator_torque(t, bd.T, th, w, bd.theta_end, bd.dtheta_end, p, family).tau
+    m = mass_matrix(th, chain)
+    return solve3(m, bias(th, w, chain) + tau), m
+
+
+def _ros_step(t, y, h, p, chain, bd, family):
+    """One ROS34PW2 step of size h (s) from state y = (theta, dtheta)."""
+    th, w = y
+    m0 = mass_matrix(th, chain)
+    dp, dd = actuator_stiffness(t, bd.T, p, family)
+    gh = _G * h
+    # S = M - g h D_d - (g h)^2 D_p: the stage matrix after eliminating the angle block (symmetric).
+    s_mat = m0 - jnp.eye(3) * (gh * dd + gh * gh * dp)[..., None, :]
+    ks = []
+    # explicit time dependence of the actuator (Rosenbrock f_t term); evaluated just after t so that the
+    # unbounded slope of s at u = 0 (beta < 2) stays finite.
+    te = jnp.maximum(t, 1e-3 * h)
+    _, dtau_dt = jax.jvp(lambda tt: actuator_torque(tt, bd.T, th, w, bd.theta_end, bd.dtheta_end, p, family).tau,
+                         (te,), (jnp.ones_like(te),))
+    for i in range(4):
+        th_i, w_i = th, w
+        g1 = jnp.zeros_like(th)
+        g2 = jnp.zeros_like(w)
+        for j in range(i):
+            th_i = th_i + _A[i][j] * ks[j][0]
+            w_i = w_i + _A[i][j] * ks[j][1]
+            g1 = g1 + _GAM[i][j] * ks[j][0]
+            g2 = g2 + _GAM[i][j] * ks[j][1]
+        acc, _ = _accel(t + _C[i] * h, th_i, w_i, p, chain, bd, family) if i else _accel(t, th, w, p, chain, bd, family)
+        # rhs = h f(stage) + h J g ; J g = (g2, M0^-1 (D_p g1 + D_d g2))
+        r1 = h * (w_i + g2)
+        # M0 r2 = h M0 acc + h (D_p g1 + D_d g2) + d_i h^2 dtau/dt   (f_t = (0, M0^-1 dtau/dt))
+        m_r2 = h * (jnp.einsum("ij,j->i", m0, acc) + dp * g1 + dd * g2) + h * h * _D[i] * dtau_dt
+        k2 = solve3(s_mat, m_r2 + gh * dp * r1)
+        k1 = r1 + gh * k2
+        ks.append((k1, k2))
+    th_new = th + sum(_B[i] * ks[i][0] for i in range(4))
+    w_new = w + sum(_B[i] * ks[i][1] for i in range(4))
+    return th_new, w_new
+
+
+def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step start times and sizes in units of the frame interval, and the index of the step that ends at
+    each frame >= 1.  Frame 0 -> 1 is graded geometrically (sizes 1, 1, 2, 4, ... normalized) and the next
+    ``n_early`` frames use twice ``n_sub`` steps: the onset transient is where the stiff actuator damping
+    and the steep start of s(u) concentrate the error (measured against Radau at rtol 1e-10)."""
+    if n_frames < 2:
+        return np.zeros(0), np.zeros(0), np.zeros(0, int)
+    if n_grade > 1:
+        w = np.concatenate([[1.0], 2.0 ** np.arange(n_grade - 1)])
+        per_frame = [w / w.sum()]
+    else:
+        per_frame = [np.full(n_sub, 1.0 / n_sub)]
+    for k in range(1, n_frames - 1):
+        m = 2 * n_sub if k <= n_early else n_sub
+        per_frame.append(np.full(m, 1.0 / m))
+    t, h, ends = [], [], []
+    for k, fr in enumerate(per_frame):
+        t.extend(k + np.concatenate([[0.0], np.cumsum(fr)[:-1]]))
+        h.extend(fr)
+        ends.append(len(h) - 1)
+    return np.asarray(t), np.asarray(h), np.asarray(ends, int)
+
+
+@partial(jax.jit, static_argnames=("n_frames", "family", "n_sub", "n_grade"))
+def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_grade: int):
+    y0 = (bd.theta0, bd.dtheta0)
+    ts, hs, ends = _step_schedule(n_frames, n_sub, n_grade)
+    if n_frames > 1:
+        # One scan over all steps so that the step is compiled once; checkpointed so reverse mode keeps
+        # only the per-step state.
+        @jax.checkpoint
+        def step(carry, th_):
+            t, h = th_
+            new = _ros_step(t * dt, carry, h * dt, p, chain, bd, family)
+            return new, new
+
+        _, (ths, ws) = jax.lax.scan(step, y0, (jnp.asarray(ts, dt.dtype), jnp.asarray(hs, dt.dtype)))
+        theta = jnp.concatenate([y0[0][None], ths[ends]], axis=0)
+        dtheta = jnp.concatenate([y0[1][None], ws[ends]], axis=0)
+    else:
+        theta, dtheta = y0[0][None], y0[1][None]
+    times = jnp.arange(n_frames, dtype=dt.dtype) * dt
+    out = actuator_torque(times[:, None], bd.T, theta, dtheta, bd.theta_end, bd.dtheta_end, p, family)
+    return SimResult(theta, dtheta, out.tau, out.tau_flex, out.tau_ext)
+
+
+def simulate(params, chain: ChainParams, boundary: Boundary, dt, n_frames: int, *, family: str = "gamma",
+             n_sub: int = 2, n_grade: int = 8) -> SimResult:
+    """Forward-simulate actuator-driven chains from the onset for ``n_frames`` frames spaced ``dt`` (s).
+
+    ``params`` (..., 6, 3) (see :mod:`handdyn.stage1.actuator`), ``chain`` fields (..., 3) SI,
+    ``boundary`` fields (..., 3) rad, rad/s and ``T`` (...,) s.  Leading axes broadcast against each other
+    (e.g. params (trials, starts, 4, 6, 3) with chain (4, 3)).  Frame k is at time k*dt from the onset.
+    Returns a :class:`SimResult` with arrays (..., n_frames, 3).  ``n_sub`` steps per frame; the first
+    frame uses ``n_grade`` geometrically graded steps (1 disables grading).
+    """
+    dt = jnp.asarray(dt, dtype=jnp.float64)
+    fn = partial(_simulate_one, n_frames=int(n_frames), family=family, n_sub=int(n_sub), n_grade=int(n_grade))
+    vec = jnp.vectorize(lambda p, l, m, c, i, a, b, e, f, T, d: fn(p, ChainParams(l, m, c, i), Boundary(a, b, e, f, T), d),
+                        signature="(6,3),(3),(3),(3),(3),(3),(3),(3),(3),(),()->(n,3),(n,3),(n,3),(n,3),(n,3)")
+    out = vec(jnp.asarray(params), chain.length, chain.mass, chain.com, chain.inertia,
+              boundary.theta0, boundary.dtheta0, boundary.theta_end, boundary.dtheta_end,
+              jnp.asarray(boundary.T, dtype=jnp.float64), dt)
+    return SimResult(*out)
+
+
+def rk4_replay(tau_star, chain: ChainParams, theta0, dtheta0, dt, n_sub: int = 1):
+    """Open-loop 'inverse simulation' (SPEC 5.5, source Fig. 2.6): integrate M theta_dd = V + tau*(t) with
+    classical RK4, tau* given at the frames (…, n, 3) N m and linearly interpolated inside a frame.
+
+    Returns angles (rad) (…, n, 3).  ``n_sub`` RK4 steps per frame (the source used one per sample)."""
+    tau_star = jnp.asarray(tau_star)
+
+    def f(th, w, tau):
+        return w, solve3(mass_matrix(th, chain), bias(th, w, chain) + tau)
+
+    def frame(carry, taus):
+        th, w = carry
+        ta, tb = taus
+        h = dt / n_sub
+        for i in range(n_sub):
+            tau0 = ta + (tb - ta) * (i / n_sub)
+            tauh = ta + (tb - ta) * ((i + 0.5) / n_sub)
+            tau1 = ta + (tb - ta) * ((i + 1) / n_sub)
+            k1 = f(th, w, tau0)
+            k2 = f(th + 0.5 * h * k1[0], w + 0.5 * h * k1[1], tauh)
+            k3 = f(th + 0.5 * h * k2[0], w + 0.5 * h * k2[1], tauh)
+            k4 = f(th + h * k3[0], w + h * k3[1], tau1)
+            th = th + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            w = w + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        return (th, w), th
+
+    ta = jnp.moveaxis(tau_star[..., :-1, :], -2, 0)
+    tb = jnp.moveaxis(tau_star[..., 1:, :], -2, 0)
+    _, ths = jax.lax.scan(frame, (jnp.asarray(theta0), jnp.asarray(dtheta0)), (ta, tb))
+    return jnp.concatenate([jnp.asarray(theta0)[None], ths], axis=0).swapaxes(0, -2) if ths.ndim > 2 else \
+        jnp.concatenate([jnp.asarray(theta0)[None], ths], axis=0)
