@@ -37,6 +37,11 @@ def _register_all() -> None:
         mod.register(app)
 
 
+@app.callback()
+def _root() -> None:
+    """Biodynamic modelling of multi-fingered hand movement.  Angles in degrees at the boundary, SI inside."""
+
+
 _register_all()
 
 
@@ -57,9 +62,7 @@ def main() -> None:
         typer.echo("handdyn: interrupted", err=True)
         sys.exit(130)
     except Exception as e:  # click usage errors and the unexpected
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
+        if hasattr(e, "show") and hasattr(e, "exit_code"):  # click/typer usage errors
             e.show()
             sys.exit(e.exit_code)
         if os.environ.get("HANDDYN_DEBUG"):

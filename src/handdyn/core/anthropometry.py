@@ -21,6 +21,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from .dynamics import array_namespace
+
 from .parameters import DIGITS, ModelParameters
 
 
@@ -43,7 +45,7 @@ def cone_properties(length, r1, r2, density):
     """Mass (kg), COM from the proximal end (m) and transverse inertia about the COM (kg m^2) of a truncated
     cone with length ``length`` (m), proximal radius ``r1`` and distal radius ``r2`` (m), density (kg/m^3)."""
     s2 = r1**2 + r1 * r2 + r2**2
-    mass = jnp.pi * density * length * s2 / 3.0
+    mass = np.pi * density * length * s2 / 3.0
     com = length * (r1**2 + 2 * r1 * r2 + 3 * r2**2) / (4.0 * s2)
     p4 = r1**4 + 4 * r1**3 * r2 + 10 * r1**2 * r2**2 + 4 * r1 * r2**3 + r2**4
     p6 = (r1**6 + 2 * r1**5 * r2 + 3 * r1**4 * r2**2 + 3 * r1**3 * r2**3 + 3 * r1**2 * r2**4
@@ -57,9 +59,10 @@ def segments_from_fractions(hand_length_m, length_fractions, radius_fractions, d
 
     ``thickness_scale`` multiplies all radii (breadth correction or Monte-Carlo spread).
     """
-    hl = jnp.asarray(hand_length_m)[..., None, None]
-    lf = jnp.asarray(length_fractions)
-    rf = jnp.asarray(radius_fractions) * jnp.asarray(thickness_scale)[..., None, None]
+    xp = array_namespace(hand_length_m, length_fractions, radius_fractions, density, thickness_scale)
+    hl = xp.asarray(hand_length_m, dtype=float)[..., None, None]
+    lf = xp.asarray(length_fractions, dtype=float)
+    rf = xp.asarray(radius_fractions, dtype=float) * xp.asarray(thickness_scale, dtype=float)[..., None, None]
     length = hl * lf
     r1 = hl * rf[..., :3]
     r2 = hl * rf[..., 1:]

@@ -17,7 +17,24 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
+
+
+def array_namespace(*xs):
+    """``jax.numpy`` if any argument is a JAX array or tracer, else ``numpy``.
+
+    Plain numpy inputs stay in numpy: eager JAX recompiles every primitive for every new array shape, which
+    made inverse dynamics of 140 recordings of different lengths take minutes instead of a second.
+    """
+    for x in xs:
+        if isinstance(x, jax.Array):
+            return jnp
+        if isinstance(x, tuple):  # ChainParams
+            if any(isinstance(f, jax.Array) for f in x):
+                return jnp
+    return np
 
 
 class ChainParams(NamedTuple):
@@ -30,7 +47,11 @@ class ChainParams(NamedTuple):
 
     @classmethod
     def from_segments(cls, seg) -> "ChainParams":
-        return cls(jnp.asarray(seg.length), jnp.asarray(seg.mass), jnp.asarray(seg.com), jnp.asarray(seg.inertia))
+        return cls(seg.length, seg.mass, seg.com, seg.inertia)
+
+    def digit(self, i: int) -> "ChainParams":
+        """Parameters of digit ``i`` of a (4, 3) hand."""
+        return ChainParams(*(f[..., i, :] for f in self))
 
 
 def _coefficients(p: ChainParams):
@@ -50,20 +71,21 @@ def _coefficients(p: ChainParams):
 
 def mass_matrix(theta: jnp.ndarray, p: ChainParams) -> jnp.ndarray:
     """Mass matrix M(theta) (kg m^2), shape (..., 3, 3), from joint angles ``theta`` (rad, (..., 3))."""
+    xp = array_namespace(theta, p)
     k11, k22, k33, a, b, c = _coefficients(p)
-    c2 = jnp.cos(theta[..., 1])
-    c3 = jnp.cos(theta[..., 2])
-    c23 = jnp.cos(theta[..., 1] + theta[..., 2])
+    c2 = xp.cos(theta[..., 1])
+    c3 = xp.cos(theta[..., 2])
+    c23 = xp.cos(theta[..., 1] + theta[..., 2])
     m11 = k11 + 2 * a * c2 + 2 * b * c23 + 2 * c * c3
     m12 = k22 + a * c2 + b * c23 + 2 * c * c3
     m13 = k33 + b * c23 + c * c3
     m22 = k22 + 2 * c * c3
     m23 = k33 + c * c3
-    m33 = jnp.broadcast_to(k33, m22.shape)
-    row1 = jnp.stack([m11, m12, m13], axis=-1)
-    row2 = jnp.stack([m12, m22, m23], axis=-1)
-    row3 = jnp.stack([m13, m23, m33], axis=-1)
-    return jnp.stack([row1, row2, row3], axis=-2)
+    m33 = xp.broadcast_to(k33, m22.shape)
+    row1 = xp.stack([m11, m12, m13], axis=-1)
+    row2 = xp.stack([m12, m22, m23], axis=-1)
+    row3 = xp.stack([m13, m23, m33], axis=-1)
+    return xp.stack([row1, row2, row3], axis=-2)
 
 
 def bias(theta: jnp.ndarray, dtheta: jnp.ndarray, p: ChainParams) -> jnp.ndarray:
@@ -72,10 +94,11 @@ def bias(theta: jnp.ndarray, dtheta: jnp.ndarray, p: ChainParams) -> jnp.ndarray
     With h = M_dot dtheta - 1/2 [dtheta^T dM/dtheta_i dtheta]_i (the Lagrangian velocity terms), V = -h.
     dM/dtheta_1 = 0; dM/dtheta_2 and dM/dtheta_3 are written out from :func:`mass_matrix`.
     """
+    xp = array_namespace(theta, dtheta, p)
     _, _, _, a, b, c = _coefficients(p)
-    s2 = jnp.sin(theta[..., 1])
-    s3 = jnp.sin(theta[..., 2])
-    s23 = jnp.sin(theta[..., 1] + theta[..., 2])
+    s2 = xp.sin(theta[..., 1])
+    s3 = xp.sin(theta[..., 2])
+    s23 = xp.sin(theta[..., 1] + theta[..., 2])
     w1, w2, w3 = dtheta[..., 0], dtheta[..., 1], dtheta[..., 2]
     # Christoffel-symbol form, expanded by hand and checked against Pinocchio's RNEA in the tests.
     A = a * s2 + b * s23          # d/dtheta2 of the cos(t2), cos(t23) terms (sign included below)
@@ -83,7 +106,7 @@ def bias(theta: jnp.ndarray, dtheta: jnp.ndarray, p: ChainParams) -> jnp.ndarray
     h1 = -A * (2 * w1 * w2 + w2**2) - B * (2 * w1 * w3 + 2 * w2 * w3 + w3**2)
     h2 = A * w1**2 - c * s3 * (2 * w1 * w3 + 2 * w2 * w3 + w3**2)
     h3 = B * w1**2 + c * s3 * (2 * w1 * w2 + w2**2)
-    return -jnp.stack([h1, h2, h3], axis=-1)
+    return -xp.stack([h1, h2, h3], axis=-1)
 
 
 def solve3(m: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
@@ -92,6 +115,7 @@ def solve3(m: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
     Closed form because it is several times faster than a batched LU in XLA on CPU for 3x3 blocks, and the
     mass matrix is symmetric positive definite with condition numbers of 1e3-1e4, well inside float64.
     """
+    xp = array_namespace(m, rhs)
     a, b, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     d, e, f = m[..., 1, 1], m[..., 1, 2], m[..., 2, 2]
     A = d * f - e * e
@@ -105,26 +129,29 @@ def solve3(m: jnp.ndarray, rhs: jnp.ndarray) -> jnp.ndarray:
     x0 = (A * r0 + B * r1 + C * r2) / det
     x1 = (B * r0 + D * r1 + E * r2) / det
     x2 = (C * r0 + E * r1 + F * r2) / det
-    return jnp.stack([x0, x1, x2], axis=-1)
+    return xp.stack([x0, x1, x2], axis=-1)
 
 
 def inverse_dynamics(theta, dtheta, ddtheta, p: ChainParams) -> jnp.ndarray:
     """Joint torques tau = M(theta) ddtheta - V(theta, dtheta) (N m) from angles (rad), angular velocities
     (rad/s) and accelerations (rad/s^2), each (..., 3)."""
+    xp = array_namespace(theta, dtheta, ddtheta, p)
     m = mass_matrix(theta, p)
-    return jnp.einsum("...ij,...j->...i", m, ddtheta) - bias(theta, dtheta, p)
+    return xp.einsum("...ij,...j->...i", m, ddtheta) - bias(theta, dtheta, p)
 
 
 def forward_dynamics(theta, dtheta, tau, p: ChainParams) -> jnp.ndarray:
     """Joint accelerations ddtheta = M^-1 (V + tau) (rad/s^2) from angles (rad), velocities (rad/s) and
     torques (N m), each (..., 3)."""
+    xp = array_namespace(theta, dtheta, tau, p)
     return solve3(mass_matrix(theta, p), bias(theta, dtheta, p) + tau)
 
 
 def kinetic_energy(theta, dtheta, p: ChainParams) -> jnp.ndarray:
     """Kinetic energy 1/2 dtheta^T M dtheta (J), shape (...)."""
+    xp = array_namespace(theta, dtheta, p)
     m = mass_matrix(theta, p)
-    return 0.5 * jnp.einsum("...i,...ij,...j->...", dtheta, m, dtheta)
+    return 0.5 * xp.einsum("...i,...ij,...j->...", dtheta, m, dtheta)
 
 
 def joint_positions(theta, length) -> jnp.ndarray:
@@ -132,8 +159,9 @@ def joint_positions(theta, length) -> jnp.ndarray:
 
     The MCP is at the origin, the extended finger lies along +x and flexion turns it towards -y (palm).
     """
-    phi = jnp.cumsum(theta, axis=-1)
-    seg = jnp.stack([length * jnp.cos(phi), -length * jnp.sin(phi)], axis=-1)
-    pts = jnp.cumsum(seg, axis=-2)
-    zero = jnp.zeros_like(pts[..., :1, :])
-    return jnp.concatenate([zero, pts], axis=-2)
+    xp = array_namespace(theta, length)
+    phi = xp.cumsum(theta, axis=-1)
+    seg = xp.stack([length * xp.cos(phi), -length * xp.sin(phi)], axis=-1)
+    pts = xp.cumsum(seg, axis=-2)
+    zero = xp.zeros_like(pts[..., :1, :])
+    return xp.concatenate([zero, pts], axis=-2)

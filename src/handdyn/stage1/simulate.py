@@ -110,16 +110,18 @@ def _ros_step(t, y, h, p, chain, bd, family):
 def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step start times and sizes in units of the frame interval, and the index of the step that ends at
-    each frame >= 1.  Frame 0 -> 1 is graded geometrically (sizes 1, 1, 2, 4, ... normalized) and the next
-    ``n_early`` frames use twice ``n_sub`` steps: the onset transient is where the stiff actuator damping
+    each frame >= 1.  The first ``n_early + 1`` frames use twice ``n_sub`` steps, and the very first of
+    those is split geometrically into ``n_grade`` steps (sizes 1, 1, 2, 4, ... normalized): the onset transient is where the stiff actuator damping
     and the steep start of s(u) concentrate the error (measured against Radau at rtol 1e-10)."""
     if n_frames < 2:
         return np.zeros(0), np.zeros(0), np.zeros(0, int)
+    m0 = 2 * n_sub
+    first = np.full(m0, 1.0 / m0)
     if n_grade > 1:
+        # the first of the fine steps split geometrically (sizes 1, 1, 2, 4, ... normalized)
         w = np.concatenate([[1.0], 2.0 ** np.arange(n_grade - 1)])
-        per_frame = [w / w.sum()]
-    else:
-        per_frame = [np.full(n_sub, 1.0 / n_sub)]
+        first = np.concatenate([w / w.sum() / m0, first[1:]])
+    per_frame = [first]
     for k in range(1, n_frames - 1):
         m = 2 * n_sub if k <= n_early else n_sub
         per_frame.append(np.full(m, 1.0 / m))

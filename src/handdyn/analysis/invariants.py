@@ -1,0 +1,398 @@
+"""Invariants of multi-fingered movement (SPEC section 7, source Ch. III): PCA, PVAF, residual variance, the
+number of invariants, cross-digit correlation and the ANOVA of movement type and subject.
+
+Inputs are per-trial time series: the 12 joint angles ``(n, 4, 3)`` and the 44 tendon forces ``(n, 4, 11)``,
+flattened digit-major into ``(n, features)`` matrices by :func:`angle_features` / :func:`force_features`.
+
+Definitions (the source's eq. 3.8 and the sentence after it):
+
+* PCA of the ``(n, p)`` matrix ``X``.  ``standardize="covariance"`` (default) centres each column;
+  ``"correlation"`` also divides each column by its standard deviation.  The source does not say which it
+  used; it ran MATLAB, whose ``princomp``/``pca`` works on the covariance matrix unless told otherwise, so the
+  covariance form is the default.  It is also the right one for these data: all joint angles share a unit and
+  a physical meaning, and for forces the correlation form would inflate silent muscles (virtual muscles,
+  LUM; variance ~0) to unit variance, making the noise of near-zero forces as important as FDP.  PVAF is
+  invariant to the unit of ``X`` (deg or rad, N or mN) in the covariance form.
+* ``PVAF_i = Var(PC_i) / sum_j Var(PC_j) * 100`` (percent), ``i = 1..p``.
+* ``RV_i = 1 - sum_{j<=i} PVAF_j / 100`` (a fraction; the source writes ``1 - sum PVAF`` with PVAF in percent,
+  which only makes sense in fractions), ``RV_0 = 1``, ``RV_p = 0``.
+* Number of invariants: the knee ("slope-reduction point", Daffertshofer et al. 2004) of ``log10 RV_i`` against
+  ``i``.  Rule, written so that it can be tested (:func:`knee_of_residual_variance`)::
+
+      d_i = log10 RV_{i-1} - log10 RV_i            i = 1 .. p-1   (drop per component on the log axis;
+                                                                   RV clipped below at rv_floor)
+      n   = the smallest i in 1 .. p-2 with  d_i > 0  and  d_{i+1} <= slope_ratio * d_i
+
+  i.e. the first component after which the log-RV curve flattens to less than ``slope_ratio`` (default 0.25)
+  of the slope it just had.  ``RV_p = 0`` is left out (its logarithm is -inf).  Why this rule and not a
+  two-segment line fit: with white noise the noise part of the log-RV curve is not straight (it steepens
+  towards the last components, where RV is the sum of a few small eigenvalues), so a two-line fit is
+  pulled towards the end; the local slope ratio looks only at where the signal part ends.  Its envelope,
+  measured on orthogonal latent sources mixed into 12 or 44 features with white noise (n = 200 samples, 40-50
+  random cases per cell): always right for 1, 2, 3 and 5 sources when the source variances are within a factor
+  4 of each other and the weakest source variance is at least ~3x the per-feature noise variance; with a
+  factor 10 spread it starts to miss at SNR ~2.5 (88-98 % right), with a factor 30 at SNR ~1.5 (58-80 %),
+  always by counting a much weaker last source as noise, which is also what the eye does on the plot.
+  A single source is found in every case tried, down to SNR 0.4.  ``tests/test_invariants.py`` checks 1, 2,
+  3 and 5 latent sources at several noise levels.  When no ``i`` satisfies the rule the result says so
+  (``found=False``) and ``n`` is the ``i`` with the largest slope ratio ``d_i / d_{i+1}``.
+* Mean absolute cross-digit correlation (:func:`cross_digit_correlation`): for each of the 6 digit pairs and
+  each matching feature (the same joint, or the same tendon position F1..F11), the Pearson r of the two time
+  series; the result is the mean of ``|r|`` over all pairs and features where r is defined (both series
+  non-constant and present).  Undefined entries are counted and left out, never set to 0.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from typing import Literal, NamedTuple, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ..core.parameters import DIGITS, JOINTS
+from ..errors import InputError
+
+Standardize = Literal["covariance", "correlation"]
+
+# Tendon order within a digit (SPEC section 1, source Table 2.1, F1..F11).  For the middle and ring fingers the
+# 11th is virtual, for the little finger the 9th is ADQ and the 11th EDQ; matching across digits is by position.
+TENDONS: tuple[str, ...] = ("FDP", "FDS", "TE", "ES", "UB", "RB", "LUM", "RI", "UI", "EDC", "EIP")
+
+DEFAULT_SLOPE_RATIO = 0.25
+DEFAULT_RV_FLOOR = 1e-12
+_CONSTANT_RTOL = 1e-9  # a column whose SD is below this fraction of the largest SD counts as constant
+
+
+# --------------------------------------------------------------------------------------------------------
+# feature matrices
+
+def digit_major_features(x: np.ndarray, feature_names: Sequence[str]) -> tuple[np.ndarray, list[str]]:
+    """Flatten ``x`` of shape ``(n, 4, m)`` into ``(n, 4 m)`` with columns ``<digit>_<feature>``, digit-major."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 3 or x.shape[1] != len(DIGITS) or x.shape[2] != len(feature_names):
+        raise InputError(f"expected an array of shape (n, {len(DIGITS)}, {len(feature_names)}), got {x.shape}")
+    names = [f"{d}_{f}" for d in DIGITS for f in feature_names]
+    return x.reshape(x.shape[0], -1), names
+
+
+def angle_features(angles: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """``(n, 12)`` joint-angle matrix and its column names (``index_mcp`` ...) from ``(n, 4, 3)`` angles (any
+    angle unit; PVAF does not depend on it).  Absent joints (all-NaN columns) are kept here and dropped by
+    :func:`pca`."""
+    return digit_major_features(angles, JOINTS)
+
+
+def force_features(forces: np.ndarray, tendon_names: Sequence[str] = TENDONS) -> tuple[np.ndarray, list[str]]:
+    """``(n, 44)`` tendon-force matrix (columns ``index_FDP`` ...) from ``(n, 4, 11)`` forces (N)."""
+    return digit_major_features(forces, tendon_names)
+
+
+# --------------------------------------------------------------------------------------------------------
+# knee rule
+
+class KneeResult(NamedTuple):
+    """Outcome of :func:`knee_of_residual_variance`.
+
+    n_invariants: number of components before the knee (>= 1).  found: whether the slope-ratio rule fired
+    (False: no reduction below the threshold anywhere; ``n_invariants`` is then the strongest reduction).
+    slopes: ``d_i`` for i = 1..p-1 (decades of RV per component).  ratio: ``d_{n+1} / d_n`` at the knee
+    (NaN if undefined).  message: a human-readable account.
+    """
+
+    n_invariants: int
+    found: bool
+    slopes: np.ndarray
+    ratio: float
+    message: str
+
+
+def knee_of_residual_variance(residual_variance: np.ndarray, slope_ratio: float = DEFAULT_SLOPE_RATIO,
+                              rv_floor: float = DEFAULT_RV_FLOOR) -> KneeResult:
+    """Knee of the linear-log residual-variance curve (see the module docstring for the rule).
+
+    ``residual_variance`` is ``RV_1 .. RV_p`` (fractions, non-increasing; ``RV_p`` is ignored), ``slope_ratio``
+    in (0, 1) the flattening that counts as a knee, ``rv_floor`` the smallest RV taken at face value (below it
+    RV is numerical zero: the data have lower rank).
+    """
+    if not 0.0 < slope_ratio < 1.0:
+        raise ValueError(f"slope_ratio must lie in (0, 1), got {slope_ratio}")
+    rv = np.asarray(residual_variance, dtype=float)
+    if rv.ndim != 1 or rv.size < 1 or not np.all(np.isfinite(rv)):
+        raise ValueError("residual_variance must be a finite 1-D array")
+    p = rv.size
+    logs = np.log10(np.maximum(np.concatenate([[1.0], rv[:-1]]), rv_floor))   # RV_0 .. RV_{p-1}
+    d = logs[:-1] - logs[1:]                                                    # d_1 .. d_{p-1}
+    if d.size < 2:
+        return KneeResult(1, False, d, float("nan"),
+                          f"{p} feature(s): too few components to see a slope reduction; 1 reported")
+    for i in range(1, d.size):            # candidate knee i (1-based): compare d_{i+1} = d[i] with d_i = d[i-1]
+        if d[i - 1] > 0 and d[i] <= slope_ratio * d[i - 1]:
+            return KneeResult(i, True, d, float(d[i] / d[i - 1]),
+                              f"knee after component {i}: slope of log10 RV falls from {d[i - 1]:.3g} to "
+                              f"{d[i]:.3g} decades per component (ratio {d[i] / d[i - 1]:.3g} <= {slope_ratio})")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(d[:-1] > 0, d[1:] / d[:-1], np.inf)
+    i = int(np.argmin(ratios)) + 1
+    return KneeResult(i, False, d, float(ratios[i - 1]),
+                      f"no slope reduction to <= {slope_ratio} of the previous slope; the strongest "
+                      f"(ratio {ratios[i - 1]:.3g}) is after component {i}")
+
+
+# --------------------------------------------------------------------------------------------------------
+# PCA
+
+class PCAResult(NamedTuple):
+    """PCA of one ``(n, p)`` data matrix, scikit-learn-like names (learned values end in ``_``).
+
+    components_: (k, p_used) unit principal directions (rows), sign fixed so that each row's largest-magnitude
+    loading is positive; k = min(n - 1, p_used).  explained_variance_: (k,) variance of each PC's scores (unit
+    of X squared; dimensionless in the correlation form).  explained_variance_ratio_: (k,) fractions.
+    pvaf_: (k,) percent (eq. 3.8).  residual_variance_: (k,) RV_1..RV_k, fractions.  n_invariants_: knee of
+    RV.  knee_: the full :class:`KneeResult`.  mean_, scale_: (p_used,) centring and scaling applied (scale 1
+    in the covariance form).  feature_names_: the columns used; dropped_features_: {name: reason}.
+    standardize: the form used.  n_samples_: rows used.
+    """
+
+    components_: np.ndarray
+    explained_variance_: np.ndarray
+    explained_variance_ratio_: np.ndarray
+    pvaf_: np.ndarray
+    residual_variance_: np.ndarray
+    n_invariants_: int
+    knee_: KneeResult
+    mean_: np.ndarray
+    scale_: np.ndarray
+    feature_names_: list[str]
+    dropped_features_: dict[str, str]
+    standardize: str
+    n_samples_: int
+
+    def transform(self, x: np.ndarray) -> np.ndarray:
+        """Scores ``(n, k)`` of rows of ``x`` (all original columns, in the order given to :func:`pca`, or only
+        the used ones)."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1] != len(self.feature_names_):
+            raise ValueError("transform needs the used feature columns; select them with feature_names_")
+        return ((x - self.mean_) / self.scale_) @ self.components_.T
+
+    def pvaf_leading(self, k: int = 3) -> float:
+        """Total PVAF (percent) of the ``k`` leading components."""
+        return float(np.sum(self.pvaf_[:k]))
+
+
+def pca(x: np.ndarray, *, standardize: Standardize = "covariance", feature_names: Sequence[str] | None = None,
+        slope_ratio: float = DEFAULT_SLOPE_RATIO, rv_floor: float = DEFAULT_RV_FLOOR) -> PCAResult:
+    """PCA of the ``(n, p)`` time-by-feature matrix ``x`` with PVAF, residual variance and the number of
+    invariants (module docstring for the definitions).
+
+    Columns that are entirely NaN (absent joints) are dropped; in the correlation form constant columns
+    (silent muscles) are dropped too, since they have no correlation.  Both are reported in
+    ``dropped_features_``.  A NaN inside a used column is an :class:`InputError` (fill or cut gaps first).
+    """
+    if standardize not in ("covariance", "correlation"):
+        raise ValueError(f"standardize must be 'covariance' or 'correlation', got {standardize!r}")
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2:
+        raise InputError(f"PCA needs a (time, features) matrix, got shape {x.shape}")
+    names = list(feature_names) if feature_names is not None else [f"f{j}" for j in range(x.shape[1])]
+    if len(names) != x.shape[1]:
+        raise ValueError("feature_names must name every column")
+    dropped: dict[str, str] = {}
+    keep = []
+    for j, name in enumerate(names):
+        col = x[:, j]
+        if np.all(np.isnan(col)):
+            dropped[name] = "absent (all NaN)"
+        elif np.any(~np.isfinite(col)):
+            row = int(np.flatnonzero(~np.isfinite(col))[0])
+            raise InputError("NaN or infinite value in a PCA feature", column=name, row=row,
+                             hint="fill or cut gaps before the analysis")
+        else:
+            keep.append(j)
+    n = x.shape[0]
+    if n < 3:
+        raise InputError(f"PCA needs at least 3 samples, got {n}")
+    x = x[:, keep]
+    used = [names[j] for j in keep]
+    mean = x.mean(axis=0)
+    xc = x - mean
+    sd = xc.std(axis=0, ddof=1) if x.shape[1] else np.zeros(0)
+    if x.shape[1] == 0 or not np.any(sd > 0):
+        raise InputError("PCA input has no variance (all features absent or constant)")
+    scale = np.ones_like(sd)
+    if standardize == "correlation":
+        const = sd <= _CONSTANT_RTOL * sd.max()
+        for j in np.flatnonzero(const):
+            dropped[used[j]] = "constant (no correlation defined)"
+        sel = ~const
+        xc, mean, sd, used = xc[:, sel], mean[sel], sd[sel], [u for u, s in zip(used, sel) if s]
+        scale = sd
+        xc = xc / scale
+    # SVD of the centred (scaled) matrix: eigen-decomposition of the covariance without forming it.
+    _, s, vt = np.linalg.svd(xc, full_matrices=False)
+    k = min(n - 1, xc.shape[1])
+    s, vt = s[:k], vt[:k]
+    # deterministic signs: largest |loading| of each component positive
+    flip = np.sign(vt[np.arange(k), np.argmax(np.abs(vt), axis=1)])
+    vt = vt * flip[:, None]
+    var = s**2 / (n - 1)
+    total = float(np.sum(xc**2) / (n - 1))   # = trace of the covariance, includes components beyond k (none)
+    ratio = var / total
+    rv = np.clip(1.0 - np.cumsum(ratio), 0.0, 1.0)
+    knee = knee_of_residual_variance(rv, slope_ratio, rv_floor)
+    return PCAResult(vt, var, ratio, 100.0 * ratio, rv, knee.n_invariants, knee, mean, scale, used, dropped,
+                     standardize, n)
+
+
+# --------------------------------------------------------------------------------------------------------
+# cross-digit correlation
+
+class CrossDigitCorrelation(NamedTuple):
+    """Mean absolute correlation across digits.
+
+    mean_abs_r: mean of |r| over all defined (digit pair, matching feature) entries (NaN if none).
+    pair_r: (6, m) Pearson r per digit pair (rows in ``pairs`` order) and feature (NaN where undefined).
+    pairs: the 6 digit pairs (names).  features: the m matching-feature names.  n_defined, n_undefined: counts.
+    """
+
+    mean_abs_r: float
+    pair_r: np.ndarray
+    pairs: list[tuple[str, str]]
+    features: list[str]
+    n_defined: int
+    n_undefined: int
+
+    def pair_means(self) -> dict[str, float]:
+        """Mean |r| per digit pair, ``"index-middle"`` etc. (NaN where nothing is defined)."""
+        out = {}
+        for (a, b), row in zip(self.pairs, self.pair_r):
+            ok = np.isfinite(row)
+            out[f"{a}-{b}"] = float(np.mean(np.abs(row[ok]))) if ok.any() else float("nan")
+        return out
+
+
+def cross_digit_correlation(x: np.ndarray, feature_names: Sequence[str] | None = None) -> CrossDigitCorrelation:
+    """Mean |r| across the 6 digit pairs of ``x`` ``(n, 4, m)`` (angles: m = 3 joints; forces: m = 11 tendons),
+    matching the same feature in both digits.  A series that is absent (NaN) or constant has no correlation;
+    such entries are undefined and left out of the mean."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 3 or x.shape[1] != len(DIGITS):
+        raise InputError(f"expected an array of shape (n, 4, m), got {x.shape}")
+    m = x.shape[2]
+    feats = list(feature_names) if feature_names is not None else [str(j) for j in range(m)]
+    finite = np.all(np.isfinite(x), axis=0)                          # (4, m) usable series
+    sd = np.where(finite, np.nanstd(np.where(np.isfinite(x), x, np.nan), axis=0), 0.0)
+    usable = finite & (sd > _CONSTANT_RTOL * (sd.max() if sd.size and sd.max() > 0 else 1.0))
+    pairs = list(combinations(range(len(DIGITS)), 2))
+    r = np.full((len(pairs), m), np.nan)
+    for row, (a, b) in enumerate(pairs):
+        for j in range(m):
+            if usable[a, j] and usable[b, j]:
+                r[row, j] = np.corrcoef(x[:, a, j], x[:, b, j])[0, 1]
+    ok = np.isfinite(r)
+    mean = float(np.mean(np.abs(r[ok]))) if ok.any() else float("nan")
+    return CrossDigitCorrelation(mean, r, [(DIGITS[a], DIGITS[b]) for a, b in pairs], feats, int(ok.sum()),
+                                 int((~ok).sum()))
+
+
+# --------------------------------------------------------------------------------------------------------
+# one trial
+
+def trial_invariants(angles: np.ndarray, forces: np.ndarray | None = None, *,
+                     standardize: Standardize = "covariance", slope_ratio: float = DEFAULT_SLOPE_RATIO,
+                     n_leading: int = 3) -> dict:
+    """JSON-ready invariants of one trial from its angles ``(n, 4, 3)`` (any unit) and optional tendon forces
+    ``(n, 4, 11)`` (N): for each level ``"angles"``/``"forces"``: ``pvaf`` (percent, per component),
+    ``residual_variance``, ``n_invariants``, ``knee_found``, ``knee_message``, ``pvaf_leading`` (sum of the
+    ``n_leading`` first), ``mean_abs_r`` (cross-digit), ``dropped_features``, ``standardize``."""
+    out: dict = {}
+    levels = [("angles", angles, JOINTS)]
+    if forces is not None:
+        levels.append(("forces", forces, TENDONS))
+    for level, arr, feats in levels:
+        x, names = digit_major_features(arr, feats)
+        res = pca(x, standardize=standardize, feature_names=names, slope_ratio=slope_ratio)
+        corr = cross_digit_correlation(arr, feats)
+        out[level] = {
+            "pvaf": [float(v) for v in res.pvaf_],
+            "residual_variance": [float(v) for v in res.residual_variance_],
+            "n_invariants": int(res.n_invariants_),
+            "knee_found": bool(res.knee_.found),
+            "knee_message": res.knee_.message,
+            "pvaf_leading": res.pvaf_leading(n_leading),
+            "n_leading": n_leading,
+            "mean_abs_r": None if not np.isfinite(corr.mean_abs_r) else corr.mean_abs_r,
+            "mean_abs_r_pairs": {k: (None if not np.isfinite(v) else v) for k, v in corr.pair_means().items()},
+            "correlations_defined": corr.n_defined,
+            "correlations_undefined": corr.n_undefined,
+            "dropped_features": res.dropped_features_,
+            "standardize": standardize,
+            "slope_ratio": slope_ratio,
+        }
+    return out
+
+
+# --------------------------------------------------------------------------------------------------------
+# ANOVA
+
+def anova(data: pd.DataFrame, responses: Sequence[str], group: str = "movement", subject: str | None = "subject",
+          *, typ: int = 2, interaction: bool = False) -> pd.DataFrame:
+    """Two-way ANOVA (ordinary least squares, statsmodels ``anova_lm``) of each response column on the
+    grouping factor ``group`` (movement type, object, ...) and ``subject`` (None: one-way).
+
+    ``data`` is tidy: one row per trial.  Returns a tidy table with one row per (response, term): columns
+    ``response, term, df, sum_sq, mean_sq, F, p, n, note``; ``term`` is the factor name or ``Residual``.
+    Type II sums of squares by default (main effects, as the source's SAS GLM with two factors and no
+    replication structure given); ``interaction=True`` adds ``group:subject`` (needs replicates per cell).
+    A factor with a single level cannot be tested and is left out (``note`` says so); a constant response
+    gives F = p = NaN with a note, never a fake significance.
+    """
+    try:
+        import statsmodels.formula.api as smf
+        from statsmodels.stats.anova import anova_lm
+    except ImportError as exc:  # pragma: no cover - statsmodels is a declared dependency
+        raise ImportError("the ANOVA needs statsmodels (pip install statsmodels)") from exc
+
+    factors = [f for f in (group, subject) if f is not None]
+    for col in list(responses) + factors:
+        if col not in data.columns:
+            raise InputError(f"no column '{col}' in the per-trial table", column=col)
+    rows = []
+    for resp in responses:
+        df = data[[resp] + factors].dropna()
+        df = df.rename(columns={resp: "_y", **{f: f"_f{i}" for i, f in enumerate(factors)}})
+        notes = []
+        terms = []
+        for i, f in enumerate(factors):
+            if df[f"_f{i}"].nunique() > 1:
+                terms.append((f, f"C(_f{i})"))
+            else:
+                notes.append(f"'{f}' has one level: not tested")
+        n = len(df)
+        if not terms or n < 3:
+            rows.append(dict(response=resp, term="(none)", df=np.nan, sum_sq=np.nan, mean_sq=np.nan, F=np.nan,
+                             p=np.nan, n=n, note="; ".join(notes + ["nothing to test"])))
+            continue
+        rhs = " + ".join(t for _, t in terms)
+        if interaction and len(terms) == 2:
+            rhs += f" + {terms[0][1]}:{terms[1][1]}"
+        fit = smf.ols(f"_y ~ {rhs}", data=df.astype({"_y": float})).fit()
+        table = anova_lm(fit, typ=typ)
+        constant = float(np.ptp(df["_y"].to_numpy(float))) == 0.0
+        label = {t: f for f, t in terms}
+        if interaction and len(terms) == 2:
+            label[f"{terms[0][1]}:{terms[1][1]}"] = f"{terms[0][0]}:{terms[1][0]}"
+        for term, r in table.iterrows():
+            dfree = float(r["df"])
+            ss = float(r["sum_sq"])
+            F = float(r.get("F", np.nan))
+            p = float(r.get("PR(>F)", np.nan))
+            note = list(notes)
+            if constant:
+                F, p = np.nan, np.nan
+                note.append("response is constant: no variance to explain")
+            rows.append(dict(response=resp, term=label.get(term, "Residual" if term == "Residual" else term),
+                             df=dfree, sum_sq=ss, mean_sq=ss / dfree if dfree > 0 else np.nan, F=F, p=p, n=n,
+                             note="; ".join(note)))
+    return pd.DataFrame(rows, columns=["response", "term", "df", "sum_sq", "mean_sq", "F", "p", "n", "note"])

@@ -1,0 +1,30 @@
+"""Options shared by the CLI commands (one definition, the same help text and units everywhere)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+ModelOpt = typer.Option(None, "--model", help="Model-parameter TOML merged over the defaults.", exists=False)
+HandLengthOpt = typer.Option(None, "--hand-length", help="Hand length in mm (overrides the JSON sidecar).")
+HandBreadthOpt = typer.Option(None, "--hand-breadth", help="Hand breadth in mm (overrides the sidecar).")
+FillGapsOpt = typer.Option(False, "--fill-gaps", help="Interpolate NaN/empty gaps up to 0.1 s (count reported).")
+ForceOpt = typer.Option(False, "--force", help="Replace an existing results folder.")
+CutOpt = typer.Option("auto", "--cut", help="'auto': cut out the flexion phase (5-95 % rule); 'none': whole record.")
+CutoffOpt = typer.Option(None, "--lowpass", help="Low-pass cut-off in Hz (default 5 Hz from the model file).")
+QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress output.")
+OutOpt = typer.Option(..., "-o", "--out", help="Results folder to create.")
+
+
+def load(model: Optional[Path]):
+    from ..core.parameters import load_model
+
+    return load_model(model)
+
+
+def read(path: Path, hand_length, hand_breadth, fill_gaps):
+    from ..core.io import read_trial
+
+    return read_trial(path, hand_length_mm=hand_length, hand_breadth_mm=hand_breadth, fill_gaps=fill_gaps)

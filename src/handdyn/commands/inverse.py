@@ -1,0 +1,88 @@
+"""``handdyn inverse``: joint torques of a measured trial by inverse dynamics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+
+def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=None, hand_breadth=None,
+                fill_gaps=False, force=False, cut="none", lowpass=None, quiet=True) -> Path:
+    """Library entry point of the command; returns the results folder."""
+    import numpy as np
+    import pandas as pd
+
+    from ..core.anthropometry import segments_table
+    from ..core.inverse import trial_inverse_dynamics
+    from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import OutputDir, provenance
+    from ..errors import InputError
+    from ..plots import angles_and_torques
+
+    if cut not in ("auto", "none"):
+        raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    model = O.load(model_path)
+    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
+    res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)
+    if not res.digits:
+        raise InputError("no digit has all three joints (MCP, PIP, DIP); inverse dynamics needs them",
+                         file=trial_path)
+    kin = res.kin
+    cols = {"time": kin.time + kin.t_offset}
+    for i in res.digits:
+        for k, j in enumerate(JOINTS):
+            cols[f"{DIGITS[i]}_{j}"] = res.tau[:, i, k]
+    df = pd.DataFrame(cols)
+    peak = {f"{DIGITS[i]}_{j}": float(np.max(np.abs(res.tau[:, i, k]))) for i in res.digits
+            for k, j in enumerate(JOINTS)}
+    summary = {
+        "command": "inverse", **provenance(), "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"),
+                                                       **trial.metadata()},
+        "model": {"sources": list(model.sources)}, "smoothing": kin.info,
+        "digits_modelled": [DIGITS[i] for i in res.digits],
+        "segments": segments_table(res.segments), "peak_abs_torque_Nm": peak,
+        "units": {"time": "s", "torque": "N m", "length": "m", "mass": "kg", "inertia": "kg m^2"},
+    }
+    with O_dir(out, force) as od:
+        od.write_csv("torques.csv", df)
+        od.write_json("summary.json", summary)
+        fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
+                                 theta_raw=trial.angles, time_raw=trial.time,
+                                 title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
+        od.savefig("angles_torques.png", fig)
+    return out
+
+
+def O_dir(out, force):
+    from ..core.results import OutputDir
+
+    return OutputDir(out, force=force)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("inverse")
+    def inverse(
+        trial: Path = typer.Argument(..., help="Trial file: CSV (time in s, <digit>_<joint> in deg) or .mot/.sto."),
+        out: Path = O.OutOpt,
+        model: Optional[Path] = O.ModelOpt,
+        hand_length: Optional[float] = O.HandLengthOpt,
+        hand_breadth: Optional[float] = O.HandBreadthOpt,
+        fill_gaps: bool = O.FillGapsOpt,
+        cut: str = typer.Option("none", "--cut", help="'none' (default): whole record; 'auto': flexion phase only."),
+        lowpass: Optional[float] = O.CutoffOpt,
+        force: bool = O.ForceOpt,
+        quiet: bool = O.QuietOpt,
+    ):
+        """Joint torques (N m) of digits 2-5 by inverse dynamics of the smoothed measurement.
+
+        Writes OUT/torques.csv (time s, <digit>_<joint> N m), OUT/summary.json (smoothing, segment lengths m,
+        masses kg, COM m, inertias kg m^2, peak torques) and OUT/angles_torques.png.
+        """
+        run_inverse(trial, out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
+                    fill_gaps=fill_gaps, force=force, cut=cut, lowpass=lowpass, quiet=quiet)
+        if not quiet:
+            typer.echo(f"wrote {out}/torques.csv, summary.json, angles_torques.png")

@@ -1,0 +1,139 @@
+"""Results folders: written atomically, never over an existing folder without ``force``, never with NaN.
+
+``OutputDir`` writes everything into a hidden temporary sibling folder and renames it into place only when
+the whole job succeeded, so an interrupted or failed run leaves no partial results folder behind.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import OutputError
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        if not math.isfinite(v):
+            return None  # JSON has no NaN: an absent value is written as null, never as NaN
+        return v
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "_asdict"):
+        return _jsonable(obj._asdict())
+    return obj
+
+
+def provenance(**extra) -> dict:
+    """Software versions and time stamp recorded in every summary.json."""
+    import jax
+    import scipy
+
+    from .. import __version__
+
+    return {"handdyn_version": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "jax": jax.__version__,
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+
+
+class OutputDir:
+    """Atomic results folder.
+
+    >>> with OutputDir("out", force=False) as out:       # doctest: +SKIP
+    ...     out.write_csv("torques.csv", df)
+    """
+
+    def __init__(self, path: str | Path, force: bool = False):
+        self.final = Path(path)
+        self.force = force
+        self.tmp: Path | None = None
+
+    def __enter__(self) -> "OutputDir":
+        if self.final.exists() and not self.force:
+            raise OutputError(f"{self.final}: exists; use --force to replace it")
+        if self.final.exists() and not self.final.is_dir():
+            raise OutputError(f"{self.final}: exists and is not a folder")
+        parent = self.final.resolve().parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.final.name}.partial-", dir=parent))
+        except OSError as e:
+            raise OutputError(f"{self.final}: cannot create the results folder: {e.strerror}") from None
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        assert self.tmp is not None
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        try:
+            if self.final.exists():
+                old = self.final.with_name(f".{self.final.name}.old-{os.getpid()}")
+                os.replace(self.final, old)
+                os.replace(self.tmp, self.final)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(self.tmp, self.final)
+        except OSError as e:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise OutputError(f"{self.final}: cannot write results: {e.strerror}") from None
+        return False
+
+    def path(self, name: str) -> Path:
+        """Path of a file inside the (temporary) folder; ``name`` may not escape it."""
+        assert self.tmp is not None, "use OutputDir as a context manager"
+        p = (self.tmp / name).resolve()
+        if self.tmp.resolve() not in p.parents:
+            raise OutputError(f"{name}: refusing to write outside the results folder")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def _guard(self, name: str, fn):
+        try:
+            fn(self.path(name))
+        except OSError as e:
+            raise OutputError(f"{self.final / name}: cannot write: {e.strerror}") from None
+
+    def write_csv(self, name: str, df) -> None:
+        """Write a DataFrame; refuses NaN/inf in numeric columns (an output never carries a silent NaN)."""
+        num = df.select_dtypes(include=[np.number])
+        if num.size and not np.isfinite(num.to_numpy(dtype=float)).all():
+            bad = num.columns[~np.isfinite(num.to_numpy(dtype=float)).all(axis=0)][0]
+            raise OutputError(f"{name}: column '{bad}' has non-finite values; refusing to write them")
+        self._guard(name, lambda p: df.to_csv(p, index=False, float_format="%.10g"))
+
+    def write_json(self, name: str, obj: Any) -> None:
+        self._guard(name, lambda p: p.write_text(json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n",
+                                                 encoding="utf-8"))
+
+    def write_text(self, name: str, text: str) -> None:
+        self._guard(name, lambda p: p.write_text(text, encoding="utf-8"))
+
+    def savefig(self, name: str, fig, **kw) -> None:
+        import matplotlib.pyplot as plt
+
+        self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), bbox_inches="tight", **kw))
+        plt.close(fig)
+
+    def write_netcdf(self, name: str, ds) -> None:
+        self._guard(name, lambda p: ds.to_netcdf(p, engine="h5netcdf"))

@@ -1,0 +1,499 @@
+"""Stage II solver: joint torques -> forces of the 11 tendons of a digit (source eq. 2.10-2.16, 4.2-4.9).
+
+Per digit and frame the unknowns are F1..F11 >= 0 (``tendons.TENDONS``) and alpha_UI, alpha_LUM,
+alpha_LE in [0, 1], subject to 8 equations: the 3 flexion moment balances tau - tau_passive = M F, no MCP
+ab/adduction moment, and the four extensor-mechanism constraints as printed (eq. 2.12-2.15)::
+
+    F3 = chi_RB F6 + chi_UB F5
+    F4 = (1 - a_UI) F9 + (1 - a_LUM) F7 + (1 - 2 a_LE) F10 + K (eps_UB + eps_RB)
+    F5 = a_LE (F10 + F11) + a_LUM F7 - K eps_UB
+    F6 = a_LE (F10 + F11) + a_LUM F7 - K eps_RB
+
+minimising J = sum_{i in A} (F_i / PCSA_i)^2 (Pa^2), 0 <= F_i <= F_max,i = specific tension x PCSA_i.
+
+How it is solved exactly (SPEC section 6):
+
+* The products a_UI F9 and a_LUM F7 are lifted exactly: F9 = w + w', F7 = v + v' with w, w', v, v' >= 0
+  (w = a_UI F9).  What remains bilinear is a_LE, shared by EDC and EIP.
+* For a fixed a_LE the problem is a convex QP.  Over an interval a_LE in [lo, hi] the substitution
+  a_LE F10 = lo F10 + (hi - lo) p, 0 <= p <= F10 (same for F11 with q) gives a convex QP whose value is a
+  LOWER bound of the printed problem on that interval (exact when lo = hi, and exact for the
+  ``(1 - 2 a_LE)(F10 + F11)`` variant on [0, 1]).
+* ``form="printed"``: the [0, 1] relaxation gives a lower bound and a candidate a_LE; where the candidate
+  does not close the gap, a grid scan over a_LE of convex QPs plus a safeguarded secant search on
+  dJ/da_LE (envelope theorem, from the QP multipliers) finds the minimum, and interval relaxations on the
+  grid cells certify it (``certified_gap``).  ``form="variant"``: one convex QP, a certified optimum.
+* Every frame is scaled first (the problem is positively homogeneous in (tau, K eps)); every returned
+  frame is checked in physical units: equation residual, bounds, KKT signs.  A frame that is infeasible
+  or did not converge gets NaN forces and its status, never a solution.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .qp import QPBatch, QPStructure, solve_batch, structure
+from .tendons import N_TENDONS, TENDONS, TendonParams, moment_arms, passive_torque
+
+# status codes of a frame
+OPTIMAL, INFEASIBLE, MAX_ITER, INACCURATE = 0, 1, 2, 3
+STATUS_NAMES = {OPTIMAL: "optimal", INFEASIBLE: "infeasible", MAX_ITER: "max_iter", INACCURATE: "inaccurate"}
+
+_MREF = 0.01      # m: row scale of the moment equations (moment arms become O(1))
+_N, _M = 19, 12   # lifted variables and equality rows
+
+# variables: 0-10 F1..F11, 11 w=a_UI F9, 12 w'=(1-a_UI) F9, 13 v=a_LUM F7, 14 v', 15 p, 16 p', 17 q, 18 q'
+_PAIRS: list[tuple[int, int]] = []
+_PAIRS += [(0, 0), (0, 2)]                                       # DIP
+_PAIRS += [(1, k) for k in (0, 1, 3, 4, 5)]                      # PIP
+_PAIRS += [(2, k) for k in (0, 1, 6, 7, 8, 9, 10)]               # MCP
+_PAIRS += [(3, k) for k in (0, 1, 6, 7, 8, 9, 10)]               # ab/ad
+_PAIRS += [(4, 2), (4, 5), (4, 4)]                               # eq. 2.12
+_PAIRS += [(5, 3), (5, 12), (5, 14), (5, 9), (5, 10), (5, 15), (5, 17)]   # eq. 2.13
+_PAIRS += [(6, 4), (6, 9), (6, 10), (6, 15), (6, 17), (6, 13)]   # eq. 2.14
+_PAIRS += [(7, 5), (7, 9), (7, 10), (7, 15), (7, 17), (7, 13)]   # eq. 2.15
+_PAIRS += [(8, 8), (8, 11), (8, 12), (9, 6), (9, 13), (9, 14)]   # lifts of a_UI F9, a_LUM F7
+_PAIRS += [(10, 9), (10, 15), (10, 16), (11, 10), (11, 17), (11, 18)]    # p + p' = F10, q + q' = F11
+STRUCT: QPStructure = structure(_PAIRS, _N, _M)
+_MCP_COLS = (0, 1, 6, 7, 8, 9, 10)
+
+
+class Frames(NamedTuple):
+    """Flattened, per-frame inputs (batch on axis 0): M (B, 4, 11) moment arms (m), tau_net (B, 3) N m
+    (mcp, pip, dip, passive torque removed), fmax (B, 11) N, weight (B, 11) 1/PCSA^2 on the objective set
+    (m^-4, 0 elsewhere), chi_rb, chi_ub, keps_ub, keps_rb (B,)."""
+
+    M: np.ndarray
+    tau_net: np.ndarray
+    fmax: np.ndarray
+    weight: np.ndarray
+    chi_rb: np.ndarray
+    chi_ub: np.ndarray
+    keps_ub: np.ndarray
+    keps_rb: np.ndarray
+
+
+def _build(fr, lo, hi, kappa):
+    """Scaled QP batch (batch last) for a_LE in [lo, hi]; kappa = 1 puts F11 into eq. 2.13 (the variant)."""
+    M, tau, fmax, wgt, chi_rb, chi_ub, keu, ker = fr
+    s = jnp.maximum(jnp.max(jnp.abs(tau), axis=-1) / _MREF,
+                    jnp.maximum(jnp.abs(keu), jnp.abs(ker)))
+    s = jnp.where(s > 0, s, 1.0)
+    one = jnp.ones_like(s)
+    w = hi - lo
+    Mr = M / _MREF
+    vals = [Mr[:, 2, 0], Mr[:, 2, 2]]
+    vals += [Mr[:, 1, k] for k in (0, 1, 3, 4, 5)]
+    vals += [Mr[:, 0, k] for k in _MCP_COLS]
+    vals += [Mr[:, 3, k] for k in _MCP_COLS]
+    vals += [one, -chi_rb, -chi_ub]
+    vals += [one, -one, -one, -(1 - 2 * lo), -kappa * (1 - 2 * lo), 2 * w, 2 * kappa * w]
+    vals += [one, -lo, -lo, -w, -w, -one]
+    vals += [one, -lo, -lo, -w, -w, -one]
+    vals += [one, -one, -one, one, -one, -one]
+    vals += [one, -one, -one, one, -one, -one]
+    a = jnp.stack(vals)
+    z = jnp.zeros_like(s)
+    b = jnp.stack([tau[:, 2] / _MREF, tau[:, 1] / _MREF, tau[:, 0] / _MREF, z, z,
+                   keu + ker, -keu, -ker, z, z, z, z]) / s
+    # objective in units of (N/cm^2)^2 * s^-2: keeps the Hessian O(1) for real muscles
+    h = jnp.concatenate([wgt.T * 1e-8, jnp.zeros((_N - N_TENDONS,) + s.shape)], axis=0)
+    u = jnp.concatenate([fmax.T / s, jnp.full((_N - N_TENDONS,) + s.shape, jnp.inf)], axis=0)
+    return QPBatch(h, a, b, u), s
+
+
+class _Eval(NamedTuple):
+    x: jnp.ndarray        # (n, B) scaled solution
+    obj: jnp.ndarray      # (B,) scaled objective sum h x^2 (inf where not solved)
+    dobj: jnp.ndarray     # (B,) d obj / d a_LE at lo = hi (envelope theorem)
+    ok: jnp.ndarray       # (B,) solved to KKT tolerance
+    feas_res: jnp.ndarray  # (B,) scaled primal residual
+    scale: jnp.ndarray    # (B,) force scale s (N)
+    polished: jnp.ndarray
+    iterations: jnp.ndarray
+
+
+def _evaluate(fr, lo, hi, kappa, max_iter):
+    qp, s = _build(fr, lo, hi, kappa)
+    sol = solve_batch(STRUCT, qp, max_iter=max_iter)
+    x = sol.x
+    obj = jnp.sum(qp.h * x * x, axis=0)
+    lam = sol.lam
+    # dJ/da (J = sum h x^2 = 2 * QP objective): -2 lam^T (dA/da) x at lo = hi
+    dA_x5 = 2 * x[9] + 2 * kappa * x[10]
+    dA_x67 = -(x[9] + x[10])
+    dobj = -2.0 * (lam[5] * dA_x5 + (lam[6] + lam[7]) * dA_x67)
+    ok = sol.kkt_ok & (sol.primal_res <= 1e-9)
+    obj = jnp.where(ok, obj, jnp.inf)
+    return _Eval(x, obj, dobj, ok, sol.primal_res, s, sol.polished, sol.iterations)
+
+
+_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "max_iter"))
+
+
+def _bucket(n: int, chunk: int) -> int:
+    b = 256
+    while b < n and b < chunk:
+        b *= 2
+    return b
+
+
+def _take(fr: Frames, idx) -> Frames:
+    return Frames(*[f[idx] for f in fr])
+
+
+def _run(fr: Frames, lo, hi, kappa: int, *, chunk: int = 16384, max_iter: int = 60, threads: int = 2):
+    """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
+    a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL)."""
+    B = fr.M.shape[0]
+    lo = np.broadcast_to(np.asarray(lo, float), (B,))
+    hi = np.broadcast_to(np.asarray(hi, float), (B,))
+    out = {k: [None] * 0 for k in _Eval._fields}
+    starts = list(range(0, B, chunk)) or [0]
+    results: list = [None] * len(starts)
+
+    def work(ci):
+        st = starts[ci]
+        en = min(B, st + chunk)
+        nb = en - st
+        size = _bucket(nb, chunk)
+        pad = np.concatenate([np.arange(st, en), np.full(size - nb, st)]) if nb else np.zeros(size, int)
+        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, max_iter=max_iter)
+        results[ci] = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :nb], ev)
+
+    if B == 0:
+        return None
+    if threads > 1 and len(starts) > 1:
+        pool = []
+        lock_idx = iter(range(len(starts)))
+        lock = threading.Lock()
+
+        def runner():
+            while True:
+                with lock:
+                    ci = next(lock_idx, None)
+                if ci is None:
+                    return
+                work(ci)
+
+        pool = [threading.Thread(target=runner) for _ in range(min(threads, len(starts)))]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
+    else:
+        for ci in range(len(starts)):
+            work(ci)
+    for k in _Eval._fields:
+        out[k] = np.concatenate([getattr(r, k) for r in results], axis=-1)
+    return _Eval(**out)
+
+
+def _alpha_from(x, lo, hi):
+    """a_LE implied by an interval-relaxation solution: from EDC's share if EDC is active, else EIP's."""
+    f10, f11 = x[9], x[10]
+    big = np.maximum(np.max(np.abs(x[:11]), axis=0), 1e-300)
+    r10 = np.where(f10 > 1e-9 * big, x[15] / np.where(f10 > 0, f10, 1.0), np.nan)
+    r11 = np.where(f11 > 1e-9 * big, x[17] / np.where(f11 > 0, f11, 1.0), np.nan)
+    r = np.where(np.isfinite(r10), r10, np.where(np.isfinite(r11), r11, 0.5))
+    return np.clip(lo + (hi - lo) * np.clip(r, 0.0, 1.0), 0.0, 1.0)
+
+
+class ForceResult(NamedTuple):
+    """Result of :func:`solve_tendon_forces`; arrays have the frames' leading shape (...).
+
+    forces (..., 11) N, NaN where status != optimal; alpha (..., 3) a_UI, a_LUM, a_LE, NaN where the muscle
+    it multiplies is silent (UI, LUM, EDC+EIP) or the frame failed; objective (...) Pa^2; status (...) int
+    (``STATUS_NAMES``); residual (...) largest equation residual (moments N m, network N) of the returned
+    point (of the best point found for failed frames); lower_bound (...) Pa^2, a certified lower bound on
+    the objective (``form="printed"``: from interval relaxations; ``variant``: the optimum itself);
+    certified_gap (...) (objective - lower_bound) / objective; kkt_ok (...) bound multipliers of the
+    final convex QP have the right sign; moment_arms (..., 4, 11) m; tau_passive (..., 3) N m;
+    form; n_qp total convex QPs solved; success True when every frame is optimal; message.
+    """
+
+    forces: np.ndarray
+    alpha: np.ndarray
+    objective: np.ndarray
+    status: np.ndarray
+    residual: np.ndarray
+    lower_bound: np.ndarray
+    certified_gap: np.ndarray
+    kkt_ok: np.ndarray
+    moment_arms: np.ndarray
+    tau_passive: np.ndarray
+    form: str
+    n_qp: int
+    success: bool
+    message: str
+
+    def status_counts(self) -> dict[str, int]:
+        return {name: int(np.sum(self.status == code)) for code, name in STATUS_NAMES.items()}
+
+
+def _residuals(fr: Frames, F, lifts, alpha_le, kappa):
+    """Largest residual of the 8 equations (moment rows in N m, network rows in N) plus the lift identities."""
+    M = fr.M
+    mom = np.einsum("bij,bj->bi", M, F)
+    r = [np.abs(mom[:, :3] - fr.tau_net).max(-1), np.abs(mom[:, 3])]
+    f = [F[:, i] for i in range(11)]
+    w, w2, v, v2 = lifts
+    r.append(np.abs(f[2] - fr.chi_rb * f[5] - fr.chi_ub * f[4]))
+    r.append(np.abs(f[3] - w2 - v2 - (1 - 2 * alpha_le) * (f[9] + kappa * f[10]) - fr.keps_ub - fr.keps_rb))
+    share = alpha_le * (f[9] + f[10])
+    r.append(np.abs(f[4] - share - v + fr.keps_ub))
+    r.append(np.abs(f[5] - share - v + fr.keps_rb))
+    r.append(np.abs(f[8] - w - w2))
+    r.append(np.abs(f[6] - v - v2))
+    return np.max(np.stack(r), axis=0)
+
+
+def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
+    th = jnp.asarray(theta, dtype=float)
+    tq = jnp.asarray(tau, dtype=float)
+    M = moment_arms(th, params)
+    tp = passive_torque(th, params) if passive else jnp.zeros_like(th)
+    lead = jnp.broadcast_shapes(M.shape[:-2], tq.shape[:-1], tp.shape[:-1], jnp.shape(params.fmax)[:-1],
+                                jnp.shape(params.chi_rb))
+    M = np.asarray(jnp.broadcast_to(M, lead + (4, N_TENDONS)))
+    tp = np.asarray(jnp.broadcast_to(tp, lead + (3,)))
+    tq = np.asarray(jnp.broadcast_to(tq, lead + (3,)))
+    pcsa = np.broadcast_to(np.asarray(params.pcsa, float), lead + (N_TENDONS,))
+    mask = np.asarray(cost_mask, bool)
+    weight = np.where(mask, 1.0 / np.where(np.isfinite(pcsa) & (pcsa > 0), pcsa, 1.0) ** 2, 0.0)
+    weight = np.where(mask & ~(np.isfinite(pcsa) & (pcsa > 0)), np.nan, weight)
+    if np.isnan(weight).any():
+        raise ValueError("objective set contains a unit without a positive PCSA")
+
+    def b(x, extra=()):
+        return np.broadcast_to(np.asarray(x, float), lead + extra).reshape((-1,) + extra)
+
+    fr = Frames(M.reshape(-1, 4, N_TENDONS), (tq - tp).reshape(-1, 3), b(params.fmax, (N_TENDONS,)),
+                weight.reshape(-1, N_TENDONS), b(params.chi_rb), b(params.chi_ub), b(params.keps_ub),
+                b(params.keps_rb))
+    return fr, lead, M, tp
+
+
+def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
+                        form: str = "printed", grid: int = 11, refine_iter: int = 24,
+                        certify: bool = True, chunk: int = 16384, threads: int = 2) -> ForceResult:
+    """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
+
+    theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
+    +, the torque the muscles and passive tissue must supply, i.e. inverse-dynamics torque); params: a
+    :class:`TendonParams` broadcasting against the leading axes (e.g. (4,) digits against (n, 4) frames,
+    or (S, 1) samples against (1, T) frames); cost_mask: (11,) bool objective set (default eq. 2.16);
+    passive: subtract the MCP passive torque of eq. 4.3; form: ``"printed"`` (eq. 2.13 as printed, exact
+    1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP).
+    """
+    if form not in ("printed", "variant"):
+        raise ValueError("form must be 'printed' or 'variant'")
+    if cost_mask is None:
+        cost_mask = np.zeros(N_TENDONS, bool)
+        cost_mask[[0, 1, 6, 7, 8, 10]] = True
+    fr, lead, Mfull, tp = _flatten(theta, tau, params, passive, cost_mask)
+    B = fr.M.shape[0]
+    finite_in = np.all(np.isfinite(fr.tau_net), axis=1) & np.all(np.isfinite(fr.M.reshape(B, -1)), axis=1)
+    # non-finite inputs: solve a dummy (zero) frame and mark it afterwards
+    fr = fr._replace(tau_net=np.where(finite_in[:, None], fr.tau_net, 0.0),
+                     M=np.where(finite_in[:, None, None], fr.M, 0.0 if B == 0 else fr.M[0:1] * 0 + 1e-3))
+    kw = dict(chunk=chunk, threads=threads)
+    n_qp = 0
+    zeros, ones = np.zeros(B), np.ones(B)
+    if form == "variant":
+        ev = _run(fr, zeros, ones, 1, **kw)
+        n_qp += B
+        best_x, best_obj, best_ok = ev.x, ev.obj, ev.ok
+        alpha_le = _alpha_from(ev.x, zeros, ones)
+        # in the variant the EDC+EIP share is (p + q) / (F10 + F11)
+        tot = ev.x[9] + ev.x[10]
+        big = np.maximum(np.max(np.abs(ev.x[:11]), axis=0), 1e-300)
+        alpha_le = np.where(tot > 1e-9 * big, (ev.x[15] + ev.x[17]) / np.where(tot > 0, tot, 1.0), np.nan)
+        lb = np.where(ev.ok, ev.obj, np.nan)
+        scale = ev.scale
+        relax_res = ev.feas_res
+        kappa = 1
+        relax_ok = ev.ok
+    else:
+        kappa = 0
+        rel = _run(fr, zeros, ones, 0, **kw)
+        n_qp += B
+        scale = rel.scale
+        relax_ok = rel.ok
+        relax_res = rel.feas_res
+        a_c = _alpha_from(rel.x, zeros, ones)
+        cand = _run(fr, a_c, a_c, 0, **kw)
+        n_qp += B
+        best_x, best_obj, best_ok, best_a = cand.x, cand.obj.copy(), cand.ok.copy(), a_c.copy()
+        lb = np.where(rel.ok, rel.obj, np.nan)
+        tol_gap = 1e-9
+        todo = np.where(rel.ok & ~(cand.ok & (cand.obj <= rel.obj * (1 + tol_gap) + 1e-300)))[0]
+        if todo.size:
+            sub = _take(fr, todo)
+            grid_a = np.linspace(0.0, 1.0, grid)
+            ng = todo.size
+            rep = np.repeat(np.arange(ng), grid)
+            ag = np.tile(grid_a, ng)
+            gv = _run(_take(sub, rep), ag, ag, 0, **kw)
+            n_qp += rep.size
+            J = gv.obj.reshape(ng, grid)
+            dJ = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, grid)
+            k = np.argmin(J, axis=1)
+            Jk = J[np.arange(ng), k]
+            # bracket around the best grid point using the sign of dJ/da there
+            dk = dJ[np.arange(ng), k]
+            left = np.where(dk > 0, np.maximum(k - 1, 0), k)
+            right = np.where(dk > 0, k, np.minimum(k + 1, grid - 1))
+            a_l, a_r = grid_a[left], grid_a[right]
+            d_l, d_r = dJ[np.arange(ng), left], dJ[np.arange(ng), right]
+            sub_best_obj = Jk.copy()
+            sub_best_a = grid_a[k].copy()
+            sub_best_x = gv.x.reshape(_N, ng, grid)[:, np.arange(ng), k]
+            active = (a_r > a_l) & np.isfinite(d_l) & np.isfinite(d_r) & (d_l < 0) & (d_r > 0)
+            side = np.zeros(ng)      # Illinois bookkeeping
+            for _ in range(refine_iter):
+                if not active.any():
+                    break
+                w = a_r - a_l
+                sec = a_l - d_l * w / np.where(d_r - d_l != 0, d_r - d_l, 1.0)
+                okm = np.isfinite(sec) & (sec > a_l + 0.02 * w) & (sec < a_r - 0.02 * w)
+                a_new = np.where(okm, sec, 0.5 * (a_l + a_r))
+                ids = np.where(active)[0]
+                ev = _run(_take(sub, ids), a_new[ids], a_new[ids], 0, **kw)
+                n_qp += ids.size
+                jn = np.full(ng, np.inf)
+                dn = np.full(ng, np.nan)
+                jn[ids] = ev.obj
+                dn[ids] = np.where(ev.ok, ev.dobj, np.nan)
+                better = jn < sub_best_obj
+                sub_best_obj = np.where(better, jn, sub_best_obj)
+                sub_best_a = np.where(better, a_new, sub_best_a)
+                xb = np.full((_N, ng), np.nan)
+                xb[:, ids] = ev.x
+                sub_best_x = np.where(better[None], xb, sub_best_x)
+                go_left = dn > 0
+                a_r = np.where(active & go_left, a_new, a_r)
+                d_r = np.where(active & go_left, dn, d_r)
+                a_l = np.where(active & ~go_left, a_new, a_l)
+                d_l = np.where(active & ~go_left, dn, d_l)
+                # Illinois: halve the stale end's derivative when the same side moves twice
+                d_l = np.where(active & go_left & (side == 1), 0.5 * d_l, d_l)
+                d_r = np.where(active & ~go_left & (side == -1), 0.5 * d_r, d_r)
+                side = np.where(active, np.where(go_left, 1, -1), side)
+                active = active & np.isfinite(dn) & ((a_r - a_l) > 1e-12) & (np.abs(dn) > 0)
+            imp = sub_best_obj < best_obj[todo]
+            best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
+            best_a[todo] = np.where(imp, sub_best_a, best_a[todo])
+            best_ok[todo] = best_ok[todo] | np.isfinite(sub_best_obj)
+            bx = best_x.copy()
+            bx[:, todo] = np.where(imp[None], sub_best_x, best_x[:, todo])
+            best_x = bx
+            if certify:
+                # lower bounds on every grid cell: min over cells certifies the global optimum
+                cells = grid - 1
+                repc = np.repeat(np.arange(ng), cells)
+                lo_c = np.tile(grid_a[:-1], ng)
+                hi_c = np.tile(grid_a[1:], ng)
+                cv = _run(_take(sub, repc), lo_c, hi_c, 0, **kw)
+                n_qp += repc.size
+                # an infeasible cell contributes +inf (no point of the printed problem there)
+                cell_lb = np.where(cv.ok, cv.obj, np.where(cv.feas_res > 1e-6, np.inf, -np.inf)).reshape(ng, cells)
+                lb_sub = np.min(cell_lb, axis=1)
+                lb[todo] = np.maximum(np.where(np.isfinite(lb_sub) | (lb_sub == np.inf), lb_sub, np.nan),
+                                      lb[todo])
+        alpha_le = best_a
+
+    # ---------------- unscale, verify in physical units, assign status -------------------------------
+    x = best_x
+    F = (x[:11] * scale).T
+    lifts = tuple(x[i] * scale for i in (11, 12, 13, 14))
+    a_le_eff = np.where(np.isfinite(alpha_le), alpha_le, 0.0)
+    if form == "variant":
+        # with F11 inside eq. 2.13 the residual is evaluated with the implied share
+        res = _residuals(fr, F, lifts, a_le_eff, 1)
+    else:
+        res = _residuals(fr, F, lifts, a_le_eff, 0)
+    obj = np.sum(fr.weight * F * F, axis=1)
+    in_bounds = np.all((F >= 0) & (F <= fr.fmax * (1 + 1e-12)), axis=1)
+    status = np.full(B, OPTIMAL)
+    conv = best_ok & np.isfinite(best_obj)
+    infeasible = ~conv & (relax_res > 1e-6)
+    status[infeasible] = INFEASIBLE
+    status[~infeasible & ~conv] = MAX_ITER
+    good = conv & (res < 1e-9) & in_bounds
+    status[conv & ~good] = INACCURATE
+    status[~finite_in] = INFEASIBLE
+    good &= finite_in
+    Fout = np.where(good[:, None], F, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fmag = np.maximum(np.abs(F).max(axis=1), 1e-300)
+        a_ui = np.where(F[:, 8] > 1e-9 * fmag, lifts[0] / np.where(F[:, 8] > 0, F[:, 8], 1.0), np.nan)
+        a_lum = np.where(F[:, 6] > 1e-9 * fmag, lifts[2] / np.where(F[:, 6] > 0, F[:, 6], 1.0), np.nan)
+        ext = F[:, 9] + F[:, 10]
+        a_le = np.where(ext > 1e-9 * fmag, alpha_le, np.nan)
+    alpha = np.where(good[:, None], np.stack([a_ui, a_lum, a_le], axis=1), np.nan)
+    # objective bound in Pa^2 (scaled objective * s^2 * 1e8)
+    lb_pa = np.where(np.isfinite(lb), lb * scale ** 2 * 1e8, np.nan)
+    obj_out = np.where(good, obj, np.nan)
+    gap = np.where(good, (obj_out - np.minimum(lb_pa, obj_out)) / np.where(obj_out > 0, obj_out, 1.0), np.nan)
+    gap = np.where(good & (obj_out == 0), 0.0, gap)
+    counts = {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items()}
+    success = counts["optimal"] == B
+    msg = ("all %d frames optimal" % B) if success else \
+        "; ".join(f"{v} {k}" for k, v in counts.items() if v) + f" of {B} frames"
+    shp = lambda a, extra=(): np.asarray(a).reshape(lead + extra)  # noqa: E731
+    return ForceResult(forces=shp(Fout, (N_TENDONS,)), alpha=shp(alpha, (3,)), objective=shp(obj_out),
+                       status=shp(status), residual=shp(res), lower_bound=shp(lb_pa),
+                       certified_gap=shp(gap), kkt_ok=shp(good), moment_arms=np.asarray(Mfull),
+                       tau_passive=np.asarray(tp), form=form, n_qp=int(n_qp), success=bool(success), message=msg)
+
+
+class TendonForceSolver:
+    """scikit-learn-style wrapper of :func:`solve_tendon_forces`.
+
+    ``TendonForceSolver(params, form="printed", passive=True).fit(theta, tau)`` stores ``forces_`` (N),
+    ``alpha_``, ``objective_`` (Pa^2), ``status_``, ``residual_``, ``certified_gap_``, ``result_`` (the
+    full :class:`ForceResult`) and ``success_`` / ``message_``; ``score()`` is the fraction of optimal
+    frames.  With ``compare_variant=True`` it also solves the convex variant and stores
+    ``variant_objective_`` and ``form_gap_`` = (J_printed - J_variant) / J_printed per frame.
+    """
+
+    def __init__(self, params: TendonParams, *, form: str = "printed", passive: bool = True, cost_mask=None,
+                 compare_variant: bool = False, grid: int = 11, certify: bool = True, threads: int = 2):
+        self.params = params
+        self.form = form
+        self.passive = passive
+        self.cost_mask = cost_mask
+        self.compare_variant = compare_variant
+        self.grid = grid
+        self.certify = certify
+        self.threads = threads
+
+    def fit(self, theta, tau) -> "TendonForceSolver":
+        kw = dict(cost_mask=self.cost_mask, passive=self.passive, threads=self.threads)
+        res = solve_tendon_forces(theta, tau, self.params, form=self.form, grid=self.grid,
+                                  certify=self.certify, **kw)
+        self.result_ = res
+        self.forces_, self.alpha_, self.objective_ = res.forces, res.alpha, res.objective
+        self.status_, self.residual_, self.certified_gap_ = res.status, res.residual, res.certified_gap
+        self.success_, self.message_ = res.success, res.message
+        if self.compare_variant and self.form == "printed":
+            var = solve_tendon_forces(theta, tau, self.params, form="variant", **kw)
+            self.variant_result_ = var
+            self.variant_objective_ = var.objective
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self.form_gap_ = np.where(res.objective > 0, (res.objective - var.objective) / res.objective, 0.0)
+        return self
+
+    def score(self) -> float:
+        return float(np.mean(self.status_ == OPTIMAL))
+
+
+__all__ = ["solve_tendon_forces", "TendonForceSolver", "ForceResult", "STATUS_NAMES", "OPTIMAL", "INFEASIBLE",
+           "MAX_ITER", "INACCURATE", "TENDONS"]
