@@ -12,9 +12,9 @@ configuration dependence of M and V is left out of J; the explicit time dependen
 the Rosenbrock f_t term (it cut the error at stiff parameter corners by a factor of 2-30).  The 6x6
 stage systems reduce to one symmetric 3x3 solve (``M - g h D_d - (g h)^2 D_p``).
 
-Each output frame (1/120 s for prepared kinematics) is split into ``n_sub`` equal steps; the first frame is
-graded into geometrically growing steps because s(u) = beta u^(beta-1) has an unbounded slope at u = 0 for
-beta < 2 (SPEC 5.3).  Everything is pure JAX (float64): jit-compiled, batched with ``jnp.vectorize``
+Each output frame (1/120 s for prepared kinematics) is split into ``n_sub`` equal steps; the first frames
+use twice as many and the first step is graded into geometrically growing steps because s(u) = beta
+u^(beta-1) has an unbounded slope at u = 0 for beta < 2 (SPEC 5.3) and q rises fast for large alpha.  Everything is pure JAX (float64): jit-compiled, batched with ``jnp.vectorize``
 (any leading axes: digits x parameter sets x trials), differentiable in forward and reverse mode (each frame
 is rematerialized under reverse mode via ``jax.checkpoint``, so memory stays per-frame).
 """
@@ -111,8 +111,9 @@ def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step start times and sizes in units of the frame interval, and the index of the step that ends at
     each frame >= 1.  The first ``n_early + 1`` frames use twice ``n_sub`` steps, and the very first of
-    those is split geometrically into ``n_grade`` steps (sizes 1, 1, 2, 4, ... normalized): the onset transient is where the stiff actuator damping
-    and the steep start of s(u) concentrate the error (measured against Radau at rtol 1e-10)."""
+    those is split geometrically into ``n_grade`` steps (sizes 1, 1, 2, 4, ... normalized): the onset
+    transient is where the stiff actuator damping, the fast rise of q (alpha up to 50 /s) and the steep
+    start of s(u) (beta < 2) concentrate the error (measured against Radau at rtol 1e-10)."""
     if n_frames < 2:
         return np.zeros(0), np.zeros(0), np.zeros(0, int)
     m0 = 2 * n_sub
