@@ -30,9 +30,10 @@ Definitions (the source's eq. 3.8 and the sentence after it):
   pulled towards the end; the local slope ratio looks only at where the signal part ends.  Its envelope,
   measured on orthogonal latent sources mixed into 12 or 44 features with white noise (n = 200 samples, 40-50
   random cases per cell): always right for 1, 2, 3 and 5 sources when the source variances are within a factor
-  4 of each other and the weakest source variance is at least ~3x the per-feature noise variance; with a
+  4 of each other and the weakest source variance is at least ~6x the per-feature noise variance (at ~3x,
+  with 44 features, a source near the noise edge of the spectrum is occasionally missed); with a
   factor 10 spread it starts to miss at SNR ~2.5 (88-98 % right), with a factor 30 at SNR ~1.5 (58-80 %),
-  always by counting a much weaker last source as noise, which is also what the eye does on the plot.
+  the misses are always undercounts (a weak source taken for noise, as the eye would on the plot).
   A single source is found in every case tried, down to SNR 0.4.  ``tests/test_invariants.py`` checks 1, 2,
   3 and 5 latent sources at several noise levels.  When no ``i`` satisfies the rule the result says so
   (``found=False``) and ``n`` is the ``i`` with the largest slope ratio ``d_i / d_{i+1}``.
@@ -282,7 +283,8 @@ def cross_digit_correlation(x: np.ndarray, feature_names: Sequence[str] | None =
     m = x.shape[2]
     feats = list(feature_names) if feature_names is not None else [str(j) for j in range(m)]
     finite = np.all(np.isfinite(x), axis=0)                          # (4, m) usable series
-    sd = np.where(finite, np.nanstd(np.where(np.isfinite(x), x, np.nan), axis=0), 0.0)
+    sd = np.zeros(finite.shape)
+    sd[finite] = x[:, finite].std(axis=0)
     usable = finite & (sd > _CONSTANT_RTOL * (sd.max() if sd.size and sd.max() > 0 else 1.0))
     pairs = list(combinations(range(len(DIGITS)), 2))
     r = np.full((len(pairs), m), np.nan)

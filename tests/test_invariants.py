@@ -1,0 +1,264 @@
+"""Invariants analysis (SPEC section 7): PCA/PVAF/RV, the knee rule, cross-digit correlation and the ANOVA,
+on constructed data whose answers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from handdyn.analysis.invariants import (TENDONS, angle_features, anova, cross_digit_correlation, force_features,
+                                         knee_of_residual_variance, pca, trial_invariants)
+from handdyn.errors import InputError
+
+
+def latent_data(rng, n, p, k, noise_sd, variance_ratio=4.0):
+    """(n, p) data from k latent sources with known variances (max 1, min >= 1/variance_ratio): sources are
+    smooth random signals made exactly orthonormal, mixed by orthonormal loadings, plus white noise."""
+    t = np.linspace(0.0, 1.0, n)
+    s = np.stack([np.sin(2 * np.pi * rng.uniform(0.3, 3.0) * t + rng.uniform(0, 2 * np.pi))
+                  + rng.normal(0, 0.3) * t**2 for _ in range(k)], axis=1)
+    s -= s.mean(axis=0)
+    q, _ = np.linalg.qr(s)
+    var = np.exp(rng.uniform(0.0, np.log(variance_ratio), k))
+    var /= var.max()
+    w, _ = np.linalg.qr(rng.normal(size=(p, k)))
+    x = (q * np.sqrt((n - 1) * var)) @ w.T + noise_sd * rng.normal(size=(n, p))
+    return x, np.sort(var)[::-1], w
+
+
+# ---------------------------------------------------------------------------------------------- PCA / PVAF
+
+def test_pvaf_and_rv_of_noise_free_sources_are_exact():
+    rng = np.random.default_rng(0)
+    x, var, w = latent_data(rng, 150, 12, 3, 0.0)
+    x = x + 5.0  # an offset must not matter (centring)
+    res = pca(x)
+    np.testing.assert_allclose(res.pvaf_[:3], 100 * var / var.sum(), rtol=1e-10)
+    np.testing.assert_allclose(res.pvaf_[3:], 0.0, atol=1e-10)
+    np.testing.assert_allclose(res.pvaf_.sum(), 100.0, rtol=1e-12)
+    np.testing.assert_allclose(res.residual_variance_, 1 - np.cumsum(res.pvaf_) / 100, atol=1e-12)
+    np.testing.assert_allclose(res.explained_variance_[:3], var, rtol=1e-10)
+    # the components span the loadings, and are unit vectors
+    np.testing.assert_allclose(np.linalg.norm(res.components_, axis=1), 1.0, rtol=1e-12)
+    proj = res.components_[:3] @ w
+    np.testing.assert_allclose(np.linalg.svd(proj, compute_uv=False), 1.0, rtol=1e-9)
+    assert res.n_invariants_ == 3 and res.knee_.found
+    assert res.pvaf_leading(3) == pytest.approx(100.0)
+    # transform: scores have the component variances
+    scores = res.transform(x)
+    np.testing.assert_allclose(scores.var(axis=0, ddof=1)[:3], var, rtol=1e-10)
+
+
+def test_pvaf_matches_eigenvalues_of_covariance_and_correlation():
+    rng = np.random.default_rng(1)
+    x, _, _ = latent_data(rng, 200, 12, 4, 0.05)
+    x[:, 0] *= 30.0  # one feature in other units: changes covariance PCA, not correlation PCA
+    for form, mat in (("covariance", np.cov(x, rowvar=False)), ("correlation", np.corrcoef(x, rowvar=False))):
+        ev = np.sort(np.linalg.eigvalsh(mat))[::-1]
+        res = pca(x, standardize=form)
+        np.testing.assert_allclose(res.pvaf_, 100 * ev / ev.sum(), rtol=1e-9, atol=1e-12)
+    # a uniform change of unit (deg -> rad) leaves the covariance PVAF unchanged
+    np.testing.assert_allclose(pca(np.deg2rad(x)).pvaf_, pca(x).pvaf_, rtol=1e-10, atol=1e-13)
+
+
+def test_absent_and_constant_features_are_dropped_and_reported():
+    rng = np.random.default_rng(2)
+    angles = rng.normal(size=(80, 4, 3)).cumsum(axis=0)
+    angles[:, 3, 2] = np.nan      # little DIP absent
+    angles[:, 2, 2] = 7.0         # ring DIP constant
+    x, names = angle_features(angles)
+    assert names[:4] == ["index_mcp", "index_pip", "index_dip", "middle_mcp"] and len(names) == 12
+    cov = pca(x, feature_names=names)
+    assert cov.dropped_features_ == {"little_dip": "absent (all NaN)"} and len(cov.feature_names_) == 11
+    cor = pca(x, feature_names=names, standardize="correlation")
+    assert set(cor.dropped_features_) == {"little_dip", "ring_dip"} and len(cor.feature_names_) == 10
+    x[5, 0] = np.nan
+    with pytest.raises(InputError, match="index_mcp.*row 5"):
+        pca(x, feature_names=names)
+    with pytest.raises(InputError, match="no variance"):
+        pca(np.ones((10, 3)))
+    with pytest.raises(ValueError):
+        pca(np.ones((10, 3)), standardize="zscore")
+
+
+def test_force_features_names():
+    x, names = force_features(np.zeros((5, 4, 11)))
+    assert x.shape == (5, 44) and names[0] == "index_FDP" and names[11] == "middle_FDP"
+    assert names[-1] == f"little_{TENDONS[-1]}"
+    with pytest.raises(InputError):
+        force_features(np.zeros((5, 4, 10)))
+
+
+# ---------------------------------------------------------------------------------------------- knee rule
+
+def test_knee_rule_on_hand_made_curves():
+    # slopes (decades per component): 1.0, then 0.05 -> knee after 1
+    rv = 10.0 ** -np.array([1.0, 1.05, 1.10, 1.15, 1.2, 2.0])
+    k = knee_of_residual_variance(rv)
+    assert (k.n_invariants, k.found) == (1, True) and k.ratio == pytest.approx(0.05)
+    np.testing.assert_allclose(k.slopes, [1.0, 0.05, 0.05, 0.05, 0.05])  # RV_6 (last) is left out
+    # three steep steps then flat
+    rv = 10.0 ** -np.array([0.3, 0.7, 1.5, 1.6, 1.7, 1.8, 0])
+    rv[-1] = 0.0
+    assert knee_of_residual_variance(rv).n_invariants == 3
+    # threshold is a parameter: a drop from 0.4 to 0.15 (ratio 0.375) is a knee at 0.4, not at 0.25
+    rv = 10.0 ** -np.cumsum([0.4, 0.15, 0.14, 0.13, 0.0])
+    assert knee_of_residual_variance(rv, slope_ratio=0.25).found is False
+    assert knee_of_residual_variance(rv, slope_ratio=0.4).n_invariants == 1
+    # a straight line (geometric RV) has no knee: reported, not hidden
+    rv = 10.0 ** -(0.2 * np.arange(1, 12))
+    k = knee_of_residual_variance(rv)
+    assert not k.found and "no slope reduction" in k.message
+    # exact low rank: RV reaches numerical zero; the floor keeps the logs finite and the knee is the rank
+    rv = np.array([0.2, 1e-17, 0.0, 0.0, 0.0])
+    assert knee_of_residual_variance(rv).n_invariants == 2
+    with pytest.raises(ValueError):
+        knee_of_residual_variance(rv, slope_ratio=1.5)
+
+
+@pytest.mark.parametrize("p", [12, 44])
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+@pytest.mark.parametrize("noise_sd", [0.0, 1e-3, 0.03, 0.1, 0.2])
+def test_knee_finds_known_number_of_sources(p, k, noise_sd):
+    """Inside the documented envelope (variance spread <= 4, weakest source variance >= 6x the noise variance
+    per feature: at noise SD 0.2 the weakest source variance is >= 0.25 = 6.25 sigma^2), every case is right."""
+    rng = np.random.default_rng(1000 * p + 10 * k + int(1000 * noise_sd))
+    for _ in range(6):
+        x, _, _ = latent_data(rng, 200, p, k, noise_sd)
+        res = pca(x)
+        assert res.n_invariants_ == k, (res.knee_.message, res.pvaf_[:k + 2])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), p=st.sampled_from([12, 44]), k=st.sampled_from([1, 2, 3, 5]),
+       n=st.integers(100, 400), noise_sd=st.floats(0.0, 0.2), offset=st.floats(-50, 50))
+def test_knee_hypothesis(seed, p, k, n, noise_sd, offset):
+    rng = np.random.default_rng(seed)
+    x, _, _ = latent_data(rng, n, p, k, noise_sd)
+    res = pca(x + offset)
+    assert res.n_invariants_ == k, res.knee_.message
+    assert np.all(np.diff(res.residual_variance_) <= 1e-12)
+
+
+def test_knee_fails_visibly_outside_envelope():
+    """Pure isotropic noise has no low-dimensional structure; the rule must not invent a confident knee
+    deep in the spectrum (it either reports no knee or stops at the first, noise-level, component)."""
+    rng = np.random.default_rng(3)
+    res = pca(rng.normal(size=(300, 12)))
+    assert not res.knee_.found or res.n_invariants_ <= 2
+    assert res.pvaf_leading(3) < 40  # and the PVAF shows it: three PCs explain little
+
+
+# ---------------------------------------------------------------------------------------------- correlation
+
+def _correlated_pair(rng, n, rho):
+    a = rng.normal(size=n)
+    a -= a.mean()
+    e = rng.normal(size=n)
+    e -= e.mean()
+    e -= a * (e @ a) / (a @ a)                     # exactly orthogonal to a
+    e *= np.linalg.norm(a) / np.linalg.norm(e)
+    return a, rho * a + np.sqrt(1 - rho**2) * e    # Pearson r exactly rho
+
+
+def test_cross_digit_correlation_known_values():
+    rng = np.random.default_rng(4)
+    n = 120
+    base = rng.normal(size=(n, 3)).cumsum(axis=0)
+    same = np.stack([base, 2 * base + 1, base - 3, 0.5 * base], axis=1)       # (n, 4, 3), every r = 1
+    assert cross_digit_correlation(same).mean_abs_r == pytest.approx(1.0, abs=1e-12)
+    flipped = same.copy()
+    flipped[:, 1] *= -1                                                       # |r| counts anti-correlation
+    assert cross_digit_correlation(flipped).mean_abs_r == pytest.approx(1.0, abs=1e-12)
+    # exact r per pair: index and middle r = 0.6 on every joint, the others copies of index or middle
+    x = np.zeros((n, 4, 3))
+    for j in range(3):
+        a, b = _correlated_pair(rng, n, 0.6)
+        x[:, 0, j], x[:, 1, j], x[:, 2, j], x[:, 3, j] = a, b, a, b
+    res = cross_digit_correlation(x, ["mcp", "pip", "dip"])
+    pm = res.pair_means()
+    # pairs: i-m 0.6, i-r 1, i-l 0.6, m-r 0.6, m-l 1, r-l 0.6
+    assert pm["index-middle"] == pytest.approx(0.6) and pm["index-ring"] == pytest.approx(1.0)
+    assert res.mean_abs_r == pytest.approx((4 * 0.6 + 2 * 1.0) / 6)
+    assert res.n_defined == 18 and res.n_undefined == 0
+
+
+def test_cross_digit_correlation_skips_undefined():
+    rng = np.random.default_rng(5)
+    f = np.abs(rng.normal(size=(100, 4, 11))).cumsum(axis=0)
+    f[:, 1:3, 10] = 0.0          # virtual 11th muscle of middle and ring: silent
+    f[:, 3, 2] = np.nan          # a missing series
+    res = cross_digit_correlation(f, TENDONS)
+    # undefined: tendon 11 for every pair touching middle or ring (5 pairs), tendon 3 for the 3 little pairs
+    assert res.n_undefined == 5 + 3 and res.n_defined == 66 - 8
+    assert np.isnan(res.pair_r[0, 10]) and np.isfinite(res.pair_r[2, 10])  # index-middle vs index-little
+    ok = np.isfinite(res.pair_r)
+    assert res.mean_abs_r == pytest.approx(np.mean(np.abs(res.pair_r[ok])))
+
+
+def test_trial_invariants_record():
+    rng = np.random.default_rng(6)
+    x, _, _ = latent_data(rng, 150, 12, 1, 0.01)
+    angles = x.reshape(150, 4, 3)
+    f, _, _ = latent_data(rng, 150, 44, 3, 0.01)
+    rec = trial_invariants(angles, f.reshape(150, 4, 11))
+    assert rec["angles"]["n_invariants"] == 1 and rec["forces"]["n_invariants"] == 3
+    assert rec["forces"]["pvaf_leading"] > 99 and len(rec["forces"]["pvaf"]) == 44
+    assert set(rec["angles"]["mean_abs_r_pairs"]) == {"index-middle", "index-ring", "index-little",
+                                                      "middle-ring", "middle-little", "ring-little"}
+    import json
+    json.dumps(rec)  # JSON-ready
+    assert "forces" not in trial_invariants(angles)
+
+
+# ---------------------------------------------------------------------------------------------- ANOVA
+
+def _design(rng, effect, n_rep=3):
+    rows = []
+    for g, ge in zip(("grasp", "enslaving"), (0.0, effect)):
+        for s in range(4):
+            for _ in range(n_rep):
+                rows.append(dict(movement=g, subject=f"s{s}", y=ge + 0.3 * s + rng.normal(0, 0.5), const=1.0))
+    return pd.DataFrame(rows)
+
+
+def test_anova_one_way_matches_scipy():
+    from scipy.stats import f_oneway
+
+    rng = np.random.default_rng(7)
+    df = _design(rng, 0.8)
+    tab = anova(df, ["y"], group="movement", subject=None)
+    ref = f_oneway(*[g["y"].to_numpy() for _, g in df.groupby("movement")])
+    row = tab[(tab.term == "movement")].iloc[0]
+    assert row.F == pytest.approx(ref.statistic, rel=1e-10) and row.p == pytest.approx(ref.pvalue, rel=1e-8)
+    assert list(tab.columns) == ["response", "term", "df", "sum_sq", "mean_sq", "F", "p", "n", "note"]
+
+
+def test_anova_two_way_balanced_by_hand():
+    rng = np.random.default_rng(8)
+    df = _design(rng, 3.0)
+    tab = anova(df, ["y", "const"], group="movement", subject="subject").set_index(["response", "term"])
+    # balanced main-effects model: SS of each factor from the marginal means
+    y, gm = df["y"], df["y"].mean()
+    ss_g = sum(len(g) * (g["y"].mean() - gm) ** 2 for _, g in df.groupby("movement"))
+    ss_s = sum(len(g) * (g["y"].mean() - gm) ** 2 for _, g in df.groupby("subject"))
+    ss_e = ((y - gm) ** 2).sum() - ss_g - ss_s
+    df_e = len(df) - 1 - 1 - 3
+    assert tab.loc[("y", "movement"), "sum_sq"] == pytest.approx(ss_g, rel=1e-9)
+    assert tab.loc[("y", "subject"), "df"] == 3 and tab.loc[("y", "Residual"), "df"] == df_e
+    assert tab.loc[("y", "movement"), "F"] == pytest.approx(ss_g / (ss_e / df_e), rel=1e-9)
+    assert tab.loc[("y", "movement"), "p"] < 1e-6          # a 3 SD effect is found
+    assert np.isnan(tab.loc[("const", "movement"), "F"])   # a constant response: no test, and it says so
+    assert "constant" in tab.loc[("const", "movement"), "note"]
+
+
+def test_anova_single_level_and_missing_column():
+    df = _design(np.random.default_rng(9), 0.0)
+    one = df[df.movement == "grasp"]
+    tab = anova(one, ["y"], group="movement", subject="subject")
+    assert "movement" not in set(tab.term) and "one level" in tab.iloc[0].note
+    with pytest.raises(InputError, match="object"):
+        anova(df, ["y"], group="object")
