@@ -262,3 +262,110 @@ def test_anova_single_level_and_missing_column():
     assert "movement" not in set(tab.term) and "one level" in tab.iloc[0].note
     with pytest.raises(InputError, match="object"):
         anova(df, ["y"], group="object")
+
+
+# ---------------------------------------------------------------------------------------------- study tables
+
+from handdyn.analysis import study  # noqa: E402
+from handdyn.core.parameters import JOINT_COLUMNS  # noqa: E402
+from handdyn.errors import OutputError  # noqa: E402
+
+
+def _records(rng, n_per=4):
+    """Generated per-trial records: two movement types x 2 subjects, 1-source angles, 3-source forces."""
+    recs = []
+    for mv in ("grasp", "enslaving"):
+        for s in ("s1", "s2"):
+            for r in range(n_per):
+                x, _, _ = latent_data(rng, 120, 12, 1, 0.01)
+                f, _, _ = latent_data(rng, 120, 44, 3, 0.01)
+                inv = trial_invariants(x.reshape(120, 4, 3), f.reshape(120, 4, 11))
+                rmse = {c: float(rng.uniform(0.5, 3.0)) for c in JOINT_COLUMNS}
+                recs.append(dict(name=f"{s}_{mv}_r{r}", status="ok", message="", rmse_deg=rmse,
+                                 labels={"subject": s, "movement": mv, "object": f"o{r % 2}"}, invariants=inv))
+    recs.append(dict(name="s3_bad", status="failed", message="Stage I did not converge",
+                     labels={"subject": "s3", "movement": "grasp"}))
+    return recs
+
+
+def test_atomic_json_and_store(tmp_path):
+    p = study.atomic_write_json(tmp_path / "a" / "x.json", {"v": np.float64("nan"), "a": np.arange(3)})
+    assert p.read_text().count("null") == 1 and list(p.parent.iterdir()) == [p]
+    with pytest.raises(TypeError):
+        study.atomic_write_json(p, {"bad": object()})
+    assert '"a"' in p.read_text()                        # the old file survives a failed write
+
+    store = study.TrialStore(tmp_path / "out", config_hash=study.config_fingerprint({"tol": 0.1}))
+    names = ["s1/o1 r1", "s1_o1_r2", "s2_o1_r1"]
+    assert store.pending(names) == names
+    store.save({"name": names[0], "status": "ok", "x": 1.0})
+    store.save({"name": names[1], "status": "failed", "message": "boom"})
+    assert store.path(names[0]).name == "s1_o1_r1.json"
+    assert store.pending(names) == [names[2]]                            # finished and failed are skipped
+    assert study.TrialStore(tmp_path / "out", store.config_hash, retry_failed=True).pending(names) == names[1:]
+    other = study.TrialStore(tmp_path / "out", study.config_fingerprint({"tol": 0.2}))
+    assert other.pending(names) == names                                 # other settings: stale
+    assert store.load(names[0])["x"] == 1.0 and len(store.records()) == 2
+    (store.folder / "s2_o1_r1.json").write_text("{trunc")              # a torn file counts as not done
+    assert store.pending(names) == [names[2]]
+    with pytest.raises(OutputError):
+        store.pending(["a b", "a_b"])                                    # names that collide on disk
+    with pytest.raises(ValueError):
+        store.save({"name": "x", "status": "running"})
+
+
+def test_study_tables_from_generated_records():
+    rng = np.random.default_rng(10)
+    recs = _records(rng)
+    per = study.per_trial_table(recs)
+    assert len(per) == 17 and per.loc[per.status == "ok", "n_invariants_angles"].eq(1).all()
+    assert per.loc[per.status == "ok", "n_invariants_forces"].eq(3).all()
+
+    t31 = study.rmse_table(recs)
+    assert len(t31) == 2 * 3 * 4 and list(t31.joint[:4]) == ["DIP"] * 4      # the source's row order
+    ok = [r for r in recs if r["status"] == "ok" and r["labels"]["movement"] == "grasp"]
+    v = np.array([r["rmse_deg"]["ring_pip"] for r in ok])
+    row = t31[(t31.movement == "grasp") & (t31.joint == "PIP") & (t31.digit == "ring")].iloc[0]
+    assert row.mean_deg == pytest.approx(v.mean()) and row.sd_deg == pytest.approx(v.std(ddof=1)) and row.n == 8
+    wide = study.format_rmse_table(t31)
+    assert wide.shape == (6, 6) and wide.iloc[0, 2].count("(") == 1
+
+    t32 = study.invariants_table(recs)
+    g = t32.set_index("movement")
+    assert g.loc["grasp", "n"] == 8 and g.loc["grasp", "n_invariants_angles_mean"] == 1.0
+    assert g.loc["enslaving", "n_invariants_forces_mean"] == 3.0
+    assert g.loc["grasp", "pvaf_leading_forces_mean"] > 99
+    assert study.format_invariants_table(t32).iloc[0]["joint angle"] == "1.00(0.00)"
+
+    # any grouping column works, here the object
+    assert set(study.invariants_table(recs, group="object").object) == {"o0", "o1"}
+
+    summ = study.study_summary(recs)
+    import json
+    json.dumps(summ, allow_nan=False)
+    assert summ["n_ok"] == 16 and summ["failed"][0]["name"] == "s3_bad"
+    an = pd.DataFrame(summ["anova"])
+    assert {"pvaf_leading_angles", "n_invariants_forces"} <= set(an.response)
+    # the number of invariants is constant here: no F, and the note says why
+    const = an[(an.response == "n_invariants_angles") & (an.term == "movement")].iloc[0]
+    assert pd.isna(const.F) and "constant" in const.note
+
+
+def test_figures(tmp_path):
+    from handdyn.analysis.figures import correlation_figure, pvaf_figure, residual_variance_figure
+
+    rng = np.random.default_rng(11)
+    recs = [r for r in _records(rng, n_per=2) if r["status"] == "ok"]
+    pv = {lvl: {mv: np.array([r["invariants"][lvl]["pvaf"] for r in recs if r["labels"]["movement"] == mv])
+                for mv in ("grasp", "enslaving")} for lvl in ("angles", "forces")}
+    fig = pvaf_figure(pv)
+    assert len(fig.axes) == 2 and len(fig.axes[0].patches) == 2 * 12
+    x, _, _ = latent_data(rng, 150, 12, 2, 0.01)
+    res = pca(x)
+    fig2 = residual_variance_figure({"angles": res})
+    ax = fig2.axes[0]
+    assert ax.get_yscale() == "log" and "2 invariant" in ax.get_legend().get_texts()[0].get_text()
+    fig3 = correlation_figure(x, [f"f{i}" for i in range(12)])
+    for name, f in (("pvaf.png", fig), ("rv.png", fig2), ("corr.png", fig3)):
+        f.savefig(tmp_path / name)
+        assert (tmp_path / name).stat().st_size > 5000
