@@ -95,28 +95,37 @@ def test_force_features_names():
 # ---------------------------------------------------------------------------------------------- knee rule
 
 def test_knee_rule_on_hand_made_curves():
-    # slopes (decades per component): 1.0, then 0.05 -> knee after 1
+    # slopes (decades per component): 1.0, then 0.05 -> knee after 1, reduction factor 20
     rv = 10.0 ** -np.array([1.0, 1.05, 1.10, 1.15, 1.2, 2.0])
     k = knee_of_residual_variance(rv)
-    assert (k.n_invariants, k.found) == (1, True) and k.ratio == pytest.approx(0.05)
+    assert (k.n_invariants, k.found) == (1, True) and k.ratio == pytest.approx(20.0)
     np.testing.assert_allclose(k.slopes, [1.0, 0.05, 0.05, 0.05, 0.05])  # RV_6 (last) is left out
-    # three steep steps then flat
-    rv = 10.0 ** -np.array([0.3, 0.7, 1.5, 1.6, 1.7, 1.8, 0])
+    # three steep steps then flat: the largest reduction is after 3 even though the slopes vary before it
+    rv = 10.0 ** -np.cumsum([0.3, 0.4, 0.8, 0.1, 0.1, 0.1, 0.1])
     rv[-1] = 0.0
-    assert knee_of_residual_variance(rv).n_invariants == 3
-    # threshold is a parameter: a drop from 0.4 to 0.15 (ratio 0.375) is a knee at 0.4, not at 0.25
-    rv = 10.0 ** -np.cumsum([0.4, 0.15, 0.14, 0.13, 0.0])
-    assert knee_of_residual_variance(rv, slope_ratio=0.25).found is False
-    assert knee_of_residual_variance(rv, slope_ratio=0.4).n_invariants == 1
-    # a straight line (geometric RV) has no knee: reported, not hidden
-    rv = 10.0 ** -(0.2 * np.arange(1, 12))
     k = knee_of_residual_variance(rv)
-    assert not k.found and "no slope reduction" in k.message
-    # exact low rank: RV reaches numerical zero; the floor keeps the logs finite and the knee is the rank
-    rv = np.array([0.2, 1e-17, 0.0, 0.0, 0.0])
+    assert k.n_invariants == 3 and k.ratio == pytest.approx(8.0)
+    # the largest reduction wins over an earlier, smaller one (0.6 -> 0.3 is a factor 2, 0.3 -> 0.02 is 15)
+    rv = 10.0 ** -np.cumsum([0.6, 0.3, 0.02, 0.02, 0.02, 0.0])
     assert knee_of_residual_variance(rv).n_invariants == 2
+    # min_ratio decides only whether it is called a knee: a factor 1.5 reduction is reported, not found
+    rv = 10.0 ** -np.cumsum([0.3, 0.2, 0.2, 0.2, 0.0])
+    k = knee_of_residual_variance(rv)
+    assert (k.n_invariants, k.found) == (1, False) and "no clear knee" in k.message
+    assert knee_of_residual_variance(rv, min_ratio=1.4).found
+    # a straight line (geometric RV) has no knee
+    assert not knee_of_residual_variance(10.0 ** -(0.2 * np.arange(1, 12))).found
+    # exact low rank: RV reaches numerical zero; the floor keeps the logs finite and the knee is the rank
+    k = knee_of_residual_variance(np.array([0.2, 0.05, 1e-17, 0.0, 0.0, 0.0]))
+    assert k.n_invariants == 3 and np.isinf(k.ratio) and k.found
+    # below rv_min the curve is not searched: a later numerical-zero drop does not make the knee
+    rv = np.concatenate([10.0 ** -np.cumsum([1.5, 0.4, 0.45, 1.0, 1.0, 1.0]), [1e-20, 0.0, 0.0]])
+    k = knee_of_residual_variance(rv)
+    assert k.n_invariants == 1 and len(k.ratios) == 5        # candidates i with RV_{i-1} >= 1e-4
+    assert knee_of_residual_variance(rv, rv_min=1e-12, rv_floor=1e-14).n_invariants == 7
     with pytest.raises(ValueError):
-        knee_of_residual_variance(rv, slope_ratio=1.5)
+        knee_of_residual_variance(rv, min_ratio=0.5)
+    assert knee_of_residual_variance(np.array([0.3, 0.0])).found is False   # p = 2: nothing to compare
 
 
 @pytest.mark.parametrize("p", [12, 44])
@@ -144,12 +153,13 @@ def test_knee_hypothesis(seed, p, k, n, noise_sd, offset):
 
 
 def test_knee_fails_visibly_outside_envelope():
-    """Pure isotropic noise has no low-dimensional structure; the rule must not invent a confident knee
-    deep in the spectrum (it either reports no knee or stops at the first, noise-level, component)."""
+    """Pure isotropic noise has no low-dimensional structure: no knee may be claimed."""
     rng = np.random.default_rng(3)
-    res = pca(rng.normal(size=(300, 12)))
-    assert not res.knee_.found or res.n_invariants_ <= 2
-    assert res.pvaf_leading(3) < 40  # and the PVAF shows it: three PCs explain little
+    for p in (12, 44):
+        for _ in range(5):
+            res = pca(rng.normal(size=(300, p)))
+            assert not res.knee_.found, res.knee_.message
+            assert res.pvaf_leading(3) < 40  # and the PVAF shows it: three PCs explain little
 
 
 # ---------------------------------------------------------------------------------------------- correlation

@@ -19,24 +19,30 @@ Definitions (the source's eq. 3.8 and the sentence after it):
 * Number of invariants: the knee ("slope-reduction point", Daffertshofer et al. 2004) of ``log10 RV_i`` against
   ``i``.  Rule, written so that it can be tested (:func:`knee_of_residual_variance`)::
 
-      d_i = log10 RV_{i-1} - log10 RV_i            i = 1 .. p-1   (drop per component on the log axis;
-                                                                   RV clipped below at rv_floor)
-      n   = the smallest i in 1 .. p-2 with  d_i > 0  and  d_{i+1} <= slope_ratio * d_i
+      d_i     = log10 RV_{i-1} - log10 RV_i      i = 1 .. p-1  (decades of RV per component; RV_0 = 1,
+                                                               RV clipped below at rv_floor = 1e-12)
+      ratio_i = d_i / d_{i+1}                    the slope reduction after component i
+      n       = argmax ratio_i over i = 1 .. p-2 with RV_{i-1} >= rv_min   (smallest i on ties)
+      found   = ratio_n >= min_ratio
 
-  i.e. the first component after which the log-RV curve flattens to less than ``slope_ratio`` (default 0.25)
-  of the slope it just had.  ``RV_p = 0`` is left out (its logarithm is -inf).  Why this rule and not a
-  two-segment line fit: with white noise the noise part of the log-RV curve is not straight (it steepens
-  towards the last components, where RV is the sum of a few small eigenvalues), so a two-line fit is
-  pulled towards the end; the local slope ratio looks only at where the signal part ends.  Its envelope,
-  measured on orthogonal latent sources mixed into 12 or 44 features with white noise (n = 200 samples, 40-50
-  random cases per cell): always right for 1, 2, 3 and 5 sources when the source variances are within a factor
-  4 of each other and the weakest source variance is at least ~6x the per-feature noise variance (at ~3x,
-  with 44 features, a source near the noise edge of the spectrum is occasionally missed); with a
-  factor 10 spread it starts to miss at SNR ~2.5 (88-98 % right), with a factor 30 at SNR ~1.5 (58-80 %),
-  the misses are always undercounts (a weak source taken for noise, as the eye would on the plot).
-  A single source is found in every case tried, down to SNR 0.4.  ``tests/test_invariants.py`` checks 1, 2,
-  3 and 5 latent sources at several noise levels.  When no ``i`` satisfies the rule the result says so
-  (``found=False``) and ``n`` is the ``i`` with the largest slope ratio ``d_i / d_{i+1}``.
+  i.e. the component after which the log-RV curve flattens the most.  ``rv_min`` (default 1e-4, a residual
+  RMS of 1 % of the signal's) stops the search where the curve is below any measurement resolution: there
+  its wiggles mean nothing, and tendon forces have an exactly rank-deficient covariance (the
+  extensor-mechanism equations are linear relations among them), whose drop to numerical zero would
+  otherwise always win.  ``min_ratio`` (default 2: the slope at least halves) does not change ``n``; it
+  says whether the reduction is strong enough to call it a knee (``found``), so a curve without a knee is
+  reported, not hidden.  Why the largest reduction and not the first one below a fixed threshold: real,
+  low-pass-filtered kinematics have no white-noise floor and their spectrum decays steadily, and a "first
+  flattening to <= 1/4 of the previous slope" rule (this module's first version) never fired on the
+  reach-to-grasp trials tried (slope ratios 0.27-0.35 after the first component) and then ran on to the
+  numerical rank of the forces.  A two-segment line fit (the other common reading) was not adopted because
+  its answer depends on how much of the curved noise tail it is given.  Envelope, measured on orthogonal
+  latent sources mixed into 12 or 44 features with white noise (n = 200, 40 random cases per cell): right in
+  every case for 1, 2, 3 and 5 sources when the source variances are within a factor 4 of each other and the
+  weakest is at least ~3x the per-feature noise variance; with a factor 10 spread it starts to miss at a
+  weakest-source SNR of ~2.5 (88-100 % right), with a factor 30 at ~1.5 (53-90 % for 2-5 sources); the misses are always undercounts (a weak source taken for noise, as the
+  eye would on the plot).  A single source is found in every case tried.  ``tests/test_invariants.py``
+  checks 1, 2, 3 and 5 latent sources at several noise levels and on hypothesis-drawn cases.
 * Mean absolute cross-digit correlation (:func:`cross_digit_correlation`): for each of the 6 digit pairs and
   each matching feature (the same joint, or the same tendon position F1..F11), the Pearson r of the two time
   series; the result is the mean of ``|r|`` over all pairs and features where r is defined (both series
@@ -60,7 +66,8 @@ Standardize = Literal["covariance", "correlation"]
 # 11th is virtual, for the little finger the 9th is ADQ and the 11th EDQ; matching across digits is by position.
 TENDONS: tuple[str, ...] = ("FDP", "FDS", "TE", "ES", "UB", "RB", "LUM", "RI", "UI", "EDC", "EIP")
 
-DEFAULT_SLOPE_RATIO = 0.25
+DEFAULT_MIN_RATIO = 2.0
+DEFAULT_RV_MIN = 1e-4
 DEFAULT_RV_FLOOR = 1e-12
 _CONSTANT_RTOL = 1e-9  # a column whose SD is below this fraction of the largest SD counts as constant
 
@@ -95,49 +102,59 @@ def force_features(forces: np.ndarray, tendon_names: Sequence[str] = TENDONS) ->
 class KneeResult(NamedTuple):
     """Outcome of :func:`knee_of_residual_variance`.
 
-    n_invariants: number of components before the knee (>= 1).  found: whether the slope-ratio rule fired
-    (False: no reduction below the threshold anywhere; ``n_invariants`` is then the strongest reduction).
-    slopes: ``d_i`` for i = 1..p-1 (decades of RV per component).  ratio: ``d_{n+1} / d_n`` at the knee
-    (NaN if undefined).  message: a human-readable account.
+    n_invariants: number of components before the knee (>= 1).  found: whether the slope reduction there is
+    at least ``min_ratio``.  slopes: ``d_i`` for i = 1..p-1 (decades of RV per component).  ratios:
+    ``d_i / d_{i+1}`` for the candidates i = 1..len(ratios) (inf where the curve drops to numerical zero).
+    ratio: the ratio at the knee (NaN if there was no candidate).  message: a human-readable account.
     """
 
     n_invariants: int
     found: bool
     slopes: np.ndarray
+    ratios: np.ndarray
     ratio: float
     message: str
 
 
-def knee_of_residual_variance(residual_variance: np.ndarray, slope_ratio: float = DEFAULT_SLOPE_RATIO,
-                              rv_floor: float = DEFAULT_RV_FLOOR) -> KneeResult:
-    """Knee of the linear-log residual-variance curve (see the module docstring for the rule).
+def knee_of_residual_variance(residual_variance: np.ndarray, min_ratio: float = DEFAULT_MIN_RATIO,
+                              rv_min: float = DEFAULT_RV_MIN, rv_floor: float = DEFAULT_RV_FLOOR) -> KneeResult:
+    """Knee of the linear-log residual-variance curve: the component after which the slope of log10 RV drops
+    by the largest factor (module docstring for the rule and its envelope).
 
-    ``residual_variance`` is ``RV_1 .. RV_p`` (fractions, non-increasing; ``RV_p`` is ignored), ``slope_ratio``
-    in (0, 1) the flattening that counts as a knee, ``rv_floor`` the smallest RV taken at face value (below it
-    RV is numerical zero: the data have lower rank).
+    ``residual_variance``: ``RV_1 .. RV_p`` (fractions, non-increasing; ``RV_p`` is not used).
+    ``min_ratio`` (> 1): the slope reduction that counts as a knee (``found``).  ``rv_min``: the search stops
+    at the first component that starts below this residual variance.  ``rv_floor``: RV below it is numerical
+    zero (clipped, so that the logarithm stays finite).
     """
-    if not 0.0 < slope_ratio < 1.0:
-        raise ValueError(f"slope_ratio must lie in (0, 1), got {slope_ratio}")
+    if not min_ratio > 1.0:
+        raise ValueError(f"min_ratio must exceed 1, got {min_ratio}")
+    if not 0.0 < rv_floor < rv_min < 1.0:
+        raise ValueError("need 0 < rv_floor < rv_min < 1")
     rv = np.asarray(residual_variance, dtype=float)
     if rv.ndim != 1 or rv.size < 1 or not np.all(np.isfinite(rv)):
         raise ValueError("residual_variance must be a finite 1-D array")
     p = rv.size
-    logs = np.log10(np.maximum(np.concatenate([[1.0], rv[:-1]]), rv_floor))   # RV_0 .. RV_{p-1}
-    d = logs[:-1] - logs[1:]                                                    # d_1 .. d_{p-1}
-    if d.size < 2:
-        return KneeResult(1, False, d, float("nan"),
-                          f"{p} feature(s): too few components to see a slope reduction; 1 reported")
-    for i in range(1, d.size):            # candidate knee i (1-based): compare d_{i+1} = d[i] with d_i = d[i-1]
-        if d[i - 1] > 0 and d[i] <= slope_ratio * d[i - 1]:
-            return KneeResult(i, True, d, float(d[i] / d[i - 1]),
-                              f"knee after component {i}: slope of log10 RV falls from {d[i - 1]:.3g} to "
-                              f"{d[i]:.3g} decades per component (ratio {d[i] / d[i - 1]:.3g} <= {slope_ratio})")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratios = np.where(d[:-1] > 0, d[1:] / d[:-1], np.inf)
-    i = int(np.argmin(ratios)) + 1
-    return KneeResult(i, False, d, float(ratios[i - 1]),
-                      f"no slope reduction to <= {slope_ratio} of the previous slope; the strongest "
-                      f"(ratio {ratios[i - 1]:.3g}) is after component {i}")
+    before = np.concatenate([[1.0], rv[:-1]])                       # RV_0 .. RV_{p-1}
+    logs = np.log10(np.maximum(before, rv_floor))
+    d = logs[:-1] - logs[1:]                                        # d_1 .. d_{p-1}
+    ratios = []
+    for i in range(1, d.size):                                      # candidate i: d_i = d[i-1], d_{i+1} = d[i]
+        if before[i - 1] < rv_min:
+            break
+        di, dn = d[i - 1], d[i]
+        ratios.append(0.0 if di <= 0 else (np.inf if dn <= 0 else di / dn))
+    ratios = np.asarray(ratios)
+    if ratios.size == 0:
+        why = (f"{p} feature(s): too few components" if p <= 2 else
+               f"RV_1 = {rv[0]:.3g} is already below rv_min = {rv_min:g}")
+        return KneeResult(1, False, d, ratios, float("nan"), f"{why}; 1 reported, no knee")
+    i = int(np.argmax(ratios)) + 1
+    r = float(ratios[i - 1])
+    found = r >= min_ratio
+    text = (f"knee after component {i}: the slope of log10 RV drops from {d[i - 1]:.3g} to {d[i]:.3g} "
+            f"decades per component (factor {r:.3g}")
+    text += f" >= {min_ratio:g})" if found else f" < {min_ratio:g}: no clear knee, the largest reduction is reported)"
+    return KneeResult(i, found, d, ratios, r, text)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -183,7 +200,7 @@ class PCAResult(NamedTuple):
 
 
 def pca(x: np.ndarray, *, standardize: Standardize = "covariance", feature_names: Sequence[str] | None = None,
-        slope_ratio: float = DEFAULT_SLOPE_RATIO, rv_floor: float = DEFAULT_RV_FLOOR) -> PCAResult:
+        min_ratio: float = DEFAULT_MIN_RATIO, rv_min: float = DEFAULT_RV_MIN) -> PCAResult:
     """PCA of the ``(n, p)`` time-by-feature matrix ``x`` with PVAF, residual variance and the number of
     invariants (module docstring for the definitions).
 
@@ -241,7 +258,7 @@ def pca(x: np.ndarray, *, standardize: Standardize = "covariance", feature_names
     total = float(np.sum(xc**2) / (n - 1))   # = trace of the covariance, includes components beyond k (none)
     ratio = var / total
     rv = np.clip(1.0 - np.cumsum(ratio), 0.0, 1.0)
-    knee = knee_of_residual_variance(rv, slope_ratio, rv_floor)
+    knee = knee_of_residual_variance(rv, min_ratio, rv_min)
     return PCAResult(vt, var, ratio, 100.0 * ratio, rv, knee.n_invariants, knee, mean, scale, used, dropped,
                      standardize, n)
 
@@ -302,7 +319,7 @@ def cross_digit_correlation(x: np.ndarray, feature_names: Sequence[str] | None =
 # one trial
 
 def trial_invariants(angles: np.ndarray, forces: np.ndarray | None = None, *,
-                     standardize: Standardize = "covariance", slope_ratio: float = DEFAULT_SLOPE_RATIO,
+                     standardize: Standardize = "covariance", min_ratio: float = DEFAULT_MIN_RATIO,
                      n_leading: int = 3) -> dict:
     """JSON-ready invariants of one trial from its angles ``(n, 4, 3)`` (any unit) and optional tendon forces
     ``(n, 4, 11)`` (N): for each level ``"angles"``/``"forces"``: ``pvaf`` (percent, per component),
@@ -314,7 +331,7 @@ def trial_invariants(angles: np.ndarray, forces: np.ndarray | None = None, *,
         levels.append(("forces", forces, TENDONS))
     for level, arr, feats in levels:
         x, names = digit_major_features(arr, feats)
-        res = pca(x, standardize=standardize, feature_names=names, slope_ratio=slope_ratio)
+        res = pca(x, standardize=standardize, feature_names=names, min_ratio=min_ratio)
         corr = cross_digit_correlation(arr, feats)
         out[level] = {
             "pvaf": [float(v) for v in res.pvaf_],
@@ -330,7 +347,8 @@ def trial_invariants(angles: np.ndarray, forces: np.ndarray | None = None, *,
             "correlations_undefined": corr.n_undefined,
             "dropped_features": res.dropped_features_,
             "standardize": standardize,
-            "slope_ratio": slope_ratio,
+            "knee_ratio": None if not np.isfinite(res.knee_.ratio) else res.knee_.ratio,
+            "min_ratio": min_ratio,
         }
     return out
 
