@@ -45,22 +45,32 @@ OPTIMAL, INFEASIBLE, MAX_ITER, INACCURATE = 0, 1, 2, 3
 STATUS_NAMES = {OPTIMAL: "optimal", INFEASIBLE: "infeasible", MAX_ITER: "max_iter", INACCURATE: "inaccurate"}
 
 _MREF = 0.01      # m: row scale of the moment equations (moment arms become O(1))
-_N, _M = 19, 12   # lifted variables and equality rows
 
-# variables: 0-10 F1..F11, 11 w=a_UI F9, 12 w'=(1-a_UI) F9, 13 v=a_LUM F7, 14 v', 15 p, 16 p', 17 q, 18 q'
-_PAIRS: list[tuple[int, int]] = []
-_PAIRS += [(0, 0), (0, 2)]                                       # DIP
-_PAIRS += [(1, k) for k in (0, 1, 3, 4, 5)]                      # PIP
-_PAIRS += [(2, k) for k in (0, 1, 6, 7, 8, 9, 10)]               # MCP
-_PAIRS += [(3, k) for k in (0, 1, 6, 7, 8, 9, 10)]               # ab/ad
-_PAIRS += [(4, 2), (4, 5), (4, 4)]                               # eq. 2.12
-_PAIRS += [(5, 3), (5, 12), (5, 14), (5, 9), (5, 10), (5, 15), (5, 17)]   # eq. 2.13
-_PAIRS += [(6, 4), (6, 9), (6, 10), (6, 15), (6, 17), (6, 13)]   # eq. 2.14
-_PAIRS += [(7, 5), (7, 9), (7, 10), (7, 15), (7, 17), (7, 13)]   # eq. 2.15
-_PAIRS += [(8, 8), (8, 11), (8, 12), (9, 6), (9, 13), (9, 14)]   # lifts of a_UI F9, a_LUM F7
-_PAIRS += [(10, 9), (10, 15), (10, 16), (11, 10), (11, 17), (11, 18)]    # p + p' = F10, q + q' = F11
-STRUCT: QPStructure = structure(_PAIRS, _N, _M)
+# Lifted variables: 0-10 F1..F11, 11 w = a_UI F9, 12 w' = (1 - a_UI) F9, 13 v = a_LUM F7, 14 v',
+# and for an a_LE interval [lo, hi] (mode "cell") 15 p, 16 p' (p + p' = F10), 17 q, 18 q' (q + q' = F11)
+# with a_LE F10 -> lo F10 + (hi - lo) p, a_LE F11 -> lo F11 + (hi - lo) q.  Mode "point" (lo = hi) drops them.
 _MCP_COLS = (0, 1, 6, 7, 8, 9, 10)
+
+
+def _pairs(cell: bool) -> list[tuple[int, int]]:
+    pr: list[tuple[int, int]] = []
+    pr += [(0, 0), (0, 2)]                                       # DIP
+    pr += [(1, k) for k in (0, 1, 3, 4, 5)]                      # PIP
+    pr += [(2, k) for k in _MCP_COLS]                            # MCP
+    pr += [(3, k) for k in _MCP_COLS]                            # ab/ad
+    pr += [(4, 2), (4, 5), (4, 4)]                               # eq. 2.12
+    pr += [(5, 3), (5, 12), (5, 14), (5, 9), (5, 10)] + ([(5, 15), (5, 17)] if cell else [])   # eq. 2.13
+    pr += [(6, 4), (6, 9), (6, 10), (6, 13)] + ([(6, 15), (6, 17)] if cell else [])            # eq. 2.14
+    pr += [(7, 5), (7, 9), (7, 10), (7, 13)] + ([(7, 15), (7, 17)] if cell else [])            # eq. 2.15
+    pr += [(8, 8), (8, 11), (8, 12), (9, 6), (9, 13), (9, 14)]   # lifts of a_UI F9, a_LUM F7
+    if cell:
+        pr += [(10, 9), (10, 15), (10, 16), (11, 10), (11, 17), (11, 18)]
+    return pr
+
+
+STRUCT_CELL: QPStructure = structure(_pairs(True), 19, 12)
+STRUCT_POINT: QPStructure = structure(_pairs(False), 15, 10)
+_N = 19
 
 
 class Frames(NamedTuple):
@@ -78,8 +88,9 @@ class Frames(NamedTuple):
     keps_rb: np.ndarray
 
 
-def _build(fr, lo, hi, kappa):
-    """Scaled QP batch (batch last) for a_LE in [lo, hi]; kappa = 1 puts F11 into eq. 2.13 (the variant)."""
+def _build(fr, lo, hi, kappa, cell):
+    """Scaled QP batch (batch last) for a_LE in [lo, hi] (``cell``) or a_LE = lo (point); kappa = 1 puts
+    F11 into eq. 2.13 (the variant).  Returns the batch and the force scale s (N) of every frame."""
     M, tau, fmax, wgt, chi_rb, chi_ub, keu, ker = fr
     s = jnp.maximum(jnp.max(jnp.abs(tau), axis=-1) / _MREF,
                     jnp.maximum(jnp.abs(keu), jnp.abs(ker)))
@@ -92,18 +103,22 @@ def _build(fr, lo, hi, kappa):
     vals += [Mr[:, 0, k] for k in _MCP_COLS]
     vals += [Mr[:, 3, k] for k in _MCP_COLS]
     vals += [one, -chi_rb, -chi_ub]
-    vals += [one, -one, -one, -(1 - 2 * lo), -kappa * (1 - 2 * lo), 2 * w, 2 * kappa * w]
-    vals += [one, -lo, -lo, -w, -w, -one]
-    vals += [one, -lo, -lo, -w, -w, -one]
+    vals += [one, -one, -one, -(1 - 2 * lo), -kappa * (1 - 2 * lo)] + ([2 * w, 2 * kappa * w] if cell else [])
+    vals += [one, -lo, -lo, -one] + ([-w, -w] if cell else [])
+    vals += [one, -lo, -lo, -one] + ([-w, -w] if cell else [])
     vals += [one, -one, -one, one, -one, -one]
-    vals += [one, -one, -one, one, -one, -one]
+    if cell:
+        vals += [one, -one, -one, one, -one, -one]
     a = jnp.stack(vals)
     z = jnp.zeros_like(s)
-    b = jnp.stack([tau[:, 2] / _MREF, tau[:, 1] / _MREF, tau[:, 0] / _MREF, z, z,
-                   keu + ker, -keu, -ker, z, z, z, z]) / s
-    # objective in units of (N/cm^2)^2 * s^-2: keeps the Hessian O(1) for real muscles
-    h = jnp.concatenate([wgt.T * 1e-8, jnp.zeros((_N - N_TENDONS,) + s.shape)], axis=0)
-    u = jnp.concatenate([fmax.T / s, jnp.full((_N - N_TENDONS,) + s.shape, jnp.inf)], axis=0)
+    rows = [tau[:, 2] / _MREF, tau[:, 1] / _MREF, tau[:, 0] / _MREF, z, z, keu + ker, -keu, -ker, z, z]
+    if cell:
+        rows += [z, z]
+    b = jnp.stack(rows) / s
+    n = 19 if cell else 15
+    # objective in units of (N/cm^2)^2 / s^2: keeps the Hessian O(1) for real muscles
+    h = jnp.concatenate([wgt.T * 1e-8, jnp.zeros((n - N_TENDONS,) + s.shape)], axis=0)
+    u = jnp.concatenate([fmax.T / s, jnp.full((n - N_TENDONS,) + s.shape, jnp.inf)], axis=0)
     return QPBatch(h, a, b, u), s
 
 
@@ -118,11 +133,13 @@ class _Eval(NamedTuple):
     iterations: jnp.ndarray
 
 
-def _evaluate(fr, lo, hi, kappa, max_iter):
-    qp, s = _build(fr, lo, hi, kappa)
-    sol = solve_batch(STRUCT, qp, max_iter=max_iter)
+def _evaluate(fr, lo, hi, kappa, cell, max_iter):
+    qp, s = _build(fr, lo, hi, kappa, cell)
+    sol = solve_batch(STRUCT_CELL if cell else STRUCT_POINT, qp, max_iter=max_iter)
     x = sol.x
-    obj = jnp.sum(qp.h * x * x, axis=0)
+    if not cell:     # pad to the cell layout (p = 0, p' = F10, q = 0, q' = F11) so callers see one layout
+        x = jnp.concatenate([x, jnp.zeros_like(x[:1]), x[9:10], jnp.zeros_like(x[:1]), x[10:11]], axis=0)
+    obj = jnp.sum(qp.h[:N_TENDONS] * x[:N_TENDONS] ** 2, axis=0)
     lam = sol.lam
     # dJ/da (J = sum h x^2 = 2 * QP objective): -2 lam^T (dA/da) x at lo = hi
     dA_x5 = 2 * x[9] + 2 * kappa * x[10]
@@ -133,7 +150,7 @@ def _evaluate(fr, lo, hi, kappa, max_iter):
     return _Eval(x, obj, dobj, ok, sol.primal_res, s, sol.polished, sol.iterations)
 
 
-_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "max_iter"))
+_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell", "max_iter"))
 
 
 def _bucket(n: int, chunk: int) -> int:
@@ -147,7 +164,8 @@ def _take(fr: Frames, idx) -> Frames:
     return Frames(*[f[idx] for f in fr])
 
 
-def _run(fr: Frames, lo, hi, kappa: int, *, chunk: int = 16384, max_iter: int = 60, threads: int = 2):
+def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096, max_iter: int = 80,
+         threads: int = 2):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL)."""
     B = fr.M.shape[0]
@@ -164,7 +182,8 @@ def _run(fr: Frames, lo, hi, kappa: int, *, chunk: int = 16384, max_iter: int = 
         size = _bucket(nb, chunk)
         pad = np.concatenate([np.arange(st, en), np.full(size - nb, st)]) if nb else np.zeros(size, int)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
-        ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, max_iter=max_iter)
+        ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+                       max_iter=max_iter)
         results[ci] = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :nb], ev)
 
     if B == 0:
@@ -281,8 +300,8 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
-                        form: str = "printed", grid: int = 11, refine_iter: int = 24,
-                        certify: bool = True, chunk: int = 16384, threads: int = 2) -> ForceResult:
+                        form: str = "printed", grid: int = 11, refine_iter: int = 36,
+                        certify: bool = True, chunk: int = 4096, threads: int = 2) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -328,11 +347,11 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         relax_ok = rel.ok
         relax_res = rel.feas_res
         a_c = _alpha_from(rel.x, zeros, ones)
-        cand = _run(fr, a_c, a_c, 0, **kw)
+        cand = _run(fr, a_c, a_c, 0, cell=False, **kw)
         n_qp += B
         best_x, best_obj, best_ok, best_a = cand.x, cand.obj.copy(), cand.ok.copy(), a_c.copy()
         lb = np.where(rel.ok, rel.obj, np.nan)
-        tol_gap = 1e-9
+        tol_gap = 1e-7
         todo = np.where(rel.ok & ~(cand.ok & (cand.obj <= rel.obj * (1 + tol_gap) + 1e-300)))[0]
         if todo.size:
             sub = _take(fr, todo)
@@ -340,32 +359,39 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             ng = todo.size
             rep = np.repeat(np.arange(ng), grid)
             ag = np.tile(grid_a, ng)
-            gv = _run(_take(sub, rep), ag, ag, 0, **kw)
+            gv = _run(_take(sub, rep), ag, ag, 0, cell=False, **kw)
             n_qp += rep.size
             J = gv.obj.reshape(ng, grid)
             dJ = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, grid)
             k = np.argmin(J, axis=1)
             Jk = J[np.arange(ng), k]
-            # bracket around the best grid point using the sign of dJ/da there
-            dk = dJ[np.arange(ng), k]
-            left = np.where(dk > 0, np.maximum(k - 1, 0), k)
-            right = np.where(dk > 0, k, np.minimum(k + 1, grid - 1))
-            a_l, a_r = grid_a[left], grid_a[right]
-            d_l, d_r = dJ[np.arange(ng), left], dJ[np.arange(ng), right]
+            # Bracket the minimum next to the best grid point: dJ/da < 0 there -> it lies to the right
+            # (orient = +1), else to the left.  The neighbour may be infeasible (J = inf): the feasible
+            # a_LE set ends inside the bracket, and the optimum often sits on that end (a kink).
+            ar = np.arange(ng)
+            dk = dJ[ar, k]
+            orient = np.where(dk < 0, 1, -1)
+            other = np.clip(k + orient, 0, grid - 1)
+            a_l = np.where(orient > 0, grid_a[k], grid_a[other])
+            a_r = np.where(orient > 0, grid_a[other], grid_a[k])
+            d_l = np.where(orient > 0, dk, dJ[ar, other])
+            d_r = np.where(orient > 0, dJ[ar, other], dk)
             sub_best_obj = Jk.copy()
             sub_best_a = grid_a[k].copy()
-            sub_best_x = gv.x.reshape(_N, ng, grid)[:, np.arange(ng), k]
-            active = (a_r > a_l) & np.isfinite(d_l) & np.isfinite(d_r) & (d_l < 0) & (d_r > 0)
+            sub_best_x = gv.x.reshape(_N, ng, grid)[:, ar, k]
+            active = (other != k) & np.isfinite(dk) & (dk != 0)
             side = np.zeros(ng)      # Illinois bookkeeping
             for _ in range(refine_iter):
                 if not active.any():
                     break
                 w = a_r - a_l
-                sec = a_l - d_l * w / np.where(d_r - d_l != 0, d_r - d_l, 1.0)
-                okm = np.isfinite(sec) & (sec > a_l + 0.02 * w) & (sec < a_r - 0.02 * w)
+                both = np.isfinite(d_l) & np.isfinite(d_r) & (d_l < 0) & (d_r > 0)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    sec = a_l - d_l * w / (d_r - d_l)
+                okm = both & np.isfinite(sec) & (sec > a_l + 0.01 * w) & (sec < a_r - 0.01 * w)
                 a_new = np.where(okm, sec, 0.5 * (a_l + a_r))
                 ids = np.where(active)[0]
-                ev = _run(_take(sub, ids), a_new[ids], a_new[ids], 0, **kw)
+                ev = _run(_take(sub, ids), a_new[ids], a_new[ids], 0, cell=False, **kw)
                 n_qp += ids.size
                 jn = np.full(ng, np.inf)
                 dn = np.full(ng, np.nan)
@@ -377,16 +403,17 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                 xb = np.full((_N, ng), np.nan)
                 xb[:, ids] = ev.x
                 sub_best_x = np.where(better[None], xb, sub_best_x)
-                go_left = dn > 0
+                feas = np.isfinite(dn)
+                go_left = np.where(feas, dn > 0, orient > 0)      # the new point becomes the right end
                 a_r = np.where(active & go_left, a_new, a_r)
-                d_r = np.where(active & go_left, dn, d_r)
+                d_r = np.where(active & go_left, np.where(feas, dn, np.nan), d_r)
                 a_l = np.where(active & ~go_left, a_new, a_l)
-                d_l = np.where(active & ~go_left, dn, d_l)
-                # Illinois: halve the stale end's derivative when the same side moves twice
+                d_l = np.where(active & ~go_left, np.where(feas, dn, np.nan), d_l)
+                # Illinois: halve the stale end's derivative when the same end moves twice in a row
                 d_l = np.where(active & go_left & (side == 1), 0.5 * d_l, d_l)
                 d_r = np.where(active & ~go_left & (side == -1), 0.5 * d_r, d_r)
                 side = np.where(active, np.where(go_left, 1, -1), side)
-                active = active & np.isfinite(dn) & ((a_r - a_l) > 1e-12) & (np.abs(dn) > 0)
+                active = active & ((a_r - a_l) > 1e-10) & ~(feas & (dn == 0))
             imp = sub_best_obj < best_obj[todo]
             best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
             best_a[todo] = np.where(imp, sub_best_a, best_a[todo])

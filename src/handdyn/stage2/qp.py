@@ -9,14 +9,14 @@ equality matrix) but its own numbers::
 This is the form the Stage II tendon problem takes once the bilinear alpha*F products are lifted (see
 ``forces.py``).  Arrays carry the batch on their LAST axis, so that every operation below is a
 vector operation over problems; the sparse products and the small dense Cholesky factorisation of the
-Schur complement ``A D^-1 A^T`` are unrolled in Python over the (static) structure.  That keeps XLA's
-CPU code free of per-problem LAPACK calls, which dominate the cost for 10x20 problems.
+Schur complement ``A D^-1 A^T`` are unrolled in Python over the (static) structure.  That keeps XLA's CPU code free of per-problem
+LAPACK calls, which dominate the cost for 10x20 problems.
 
 Method: Mehrotra predictor-corrector primal-dual interior point (equal primal and dual steps, fraction
-to the boundary 0.995), then polishing: the active bounds are guessed from the interior-point iterate
-(x_k < z_k), the equality-constrained problem on the free variables is solved exactly by two proximal
-Newton steps, and the result is accepted only if it is feasible and its bound multipliers have the right
-sign (a KKT certificate).  Nothing here decides success from an iteration count alone.
+to the boundary 0.995) run to tight absolute tolerances; a problem counts as solved only when its own
+KKT residuals (primal, stationarity, complementarity) are below them.  Nothing here decides success from
+an iteration count alone.  (An active-set polishing step was tried and dropped: with costless variables
+next to near-silent virtual muscles its Schur complement spans 15 orders of magnitude.)
 """
 
 from __future__ import annotations
@@ -51,10 +51,8 @@ class QPBatch(NamedTuple):
 
 class QPSolution(NamedTuple):
     """x (n, B); lam (m, B) equality multipliers (H x - A^T lam - z_l + z_u = 0); z_l, z_u (n, B);
-    iterations (B,); converged (B,) interior point reached its tolerances; polished (B,) the polished
-    active-set solution passed its KKT checks (then x, lam, z are the polished ones); primal_res (B,)
-    max |A x - b|; dual_res (B,) max stationarity residual; kkt_ok (B,) bound multipliers have the right
-    sign and x is within its bounds."""
+    iterations (B,); converged (B,) the KKT tolerances are met; polished (B,) reserved (always False);
+    primal_res (B,) max |A x - b|; dual_res (B,) max stationarity residual; kkt_ok (B,) = converged."""
 
     x: jnp.ndarray
     lam: jnp.ndarray
@@ -69,7 +67,7 @@ class QPSolution(NamedTuple):
 
 
 # ------------------------------------------------------------------------------------------------
-# sparse products unrolled over the static structure
+# sparse products and a small dense Cholesky, unrolled over the static structure into (B,) vector ops
 def _ax(st: QPStructure, a, x):
     out = [None] * st.m
     for e, (i, k) in enumerate(zip(st.rows, st.cols)):
@@ -88,17 +86,13 @@ def _atl(st: QPStructure, a, lam):
     return jnp.stack([zero if o is None else o for o in out])
 
 
-def _col_entries(st: QPStructure):
+def _schur(st: QPStructure, a, dinv, reg):
+    """Lower triangle of S = A diag(dinv) A^T as {(i, j): (B,)}, i >= j, with reg added on the diagonal."""
     by_col: dict[int, list[tuple[int, int]]] = {}
     for e, (i, k) in enumerate(zip(st.rows, st.cols)):
         by_col.setdefault(k, []).append((i, e))
-    return by_col
-
-
-def _schur(st: QPStructure, a, dinv, reg):
-    """Lower triangle of S = A diag(dinv) A^T as a dict {(i, j): (B,)} with i >= j, plus reg on the diagonal."""
     s: dict[tuple[int, int], jnp.ndarray] = {}
-    for k, ents in _col_entries(st).items():
+    for k, ents in by_col.items():
         for (i, ei) in ents:
             w = a[ei] * dinv[k]
             for (j, ej) in ents:
@@ -107,20 +101,20 @@ def _schur(st: QPStructure, a, dinv, reg):
                 t = w * a[ej]
                 s[(i, j)] = t if (i, j) not in s else s[(i, j)] + t
     for i in range(st.m):
-        s[(i, i)] = s.get((i, i), 0.0) + reg
+        s[(i, i)] = s[(i, i)] + reg if (i, i) in s else jnp.full_like(dinv[0], reg)
     return s
 
 
 def _cholesky(s: dict, m: int):
-    """Dense Cholesky of an m x m SPD matrix given as {(i, j): (B,)} (lower), unrolled; returns L as dict."""
+    """Cholesky factor {(i, j): (B,)} of an SPD matrix given by its lower triangle, unrolled."""
     L: dict[tuple[int, int], jnp.ndarray] = {}
     for j in range(m):
-        acc = s.get((j, j))
+        acc = s[(j, j)]
         for k in range(j):
             if (j, k) in L:
                 acc = acc - L[(j, k)] * L[(j, k)]
-        # Guard: a non-positive pivot means a rank-deficient Schur complement (e.g. a free set that does
-        # not span the rows); keep it finite so the caller's checks, not a NaN, report the failure.
+        # a non-positive pivot means a rank-deficient Schur complement; keep it finite so that the
+        # convergence checks, not a NaN, report the failure
         d = jnp.sqrt(jnp.maximum(acc, 1e-300))
         L[(j, j)] = d
         for i in range(j + 1, m):
@@ -153,6 +147,10 @@ def _chol_solve(L: dict, m: int, r):
 
 
 # ------------------------------------------------------------------------------------------------
+PRIMAL_REG = 1e-8
+DUAL_REG = 1e-12
+
+
 def _max_step(v, dv):
     """Largest s in (0, 1] with v + s dv >= 0 for all entries (per problem)."""
     ratio = jnp.where(dv < 0, -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
@@ -161,9 +159,15 @@ def _max_step(v, dv):
 
 def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float = 1e-11) -> QPSolution:
     """Solve every problem of ``qp``; pure and jit-able (``st`` static).  Scale the problems so that b and
-    the typical x are O(1) before calling: the tolerances are absolute in those units."""
+    the typical x are O(1) before calling: the tolerances are absolute in those units.
+
+    ``converged`` is an approximate-KKT certificate: primal residual <= tol (1 + |b|), stationarity
+    residual <= tol (1 + |H x|), mean complementarity <= tol / 10, with x, z strictly inside their bounds.
+    """
     h, a, b, u = qp
-    n, m = st.n, st.m
+    ax = lambda x: _ax(st, a, x)            # noqa: E731
+    atl = lambda l: _atl(st, a, l)          # noqa: E731
+    n = st.n
     fin = jnp.isfinite(u)
     uf = jnp.where(fin, u, 1.0)
     nfin = jnp.sum(fin, axis=0)
@@ -175,34 +179,37 @@ def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float 
     bnorm = 1.0 + jnp.max(jnp.abs(b), axis=0)
 
     def residuals(x, zl, zu, lam):
-        rd = h * x - _atl(st, a, lam) - zl + zu
-        rp = _ax(st, a, x) - b
+        rd = h * x - atl(lam) - zl + zu
+        rp = ax(x) - b
         t = jnp.where(fin, uf - x, 1.0)
         mu = (jnp.sum(x * zl, axis=0) + jnp.sum(jnp.where(fin, t * zu, 0.0), axis=0)) / ncomp
         return rd, rp, t, mu
 
     def is_done(rd, rp, mu, x):
         scale = 1.0 + jnp.max(jnp.abs(h * x), axis=0)
-        return (jnp.max(jnp.abs(rp), axis=0) <= tol * bnorm) & (jnp.max(jnp.abs(rd), axis=0) <= tol * scale) & (mu <= tol * 0.1)
+        return ((jnp.max(jnp.abs(rp), axis=0) <= tol * bnorm) & (jnp.max(jnp.abs(rd), axis=0) <= tol * scale)
+                & (mu <= tol * 0.1))
 
     def body(carry):
         x, zl, zu, lam, it, done = carry
         rd, rp, t, mu = residuals(x, zl, zu, lam)
-        D = h + zl / x + jnp.where(fin, zu / t, 0.0)
+        # primal regularisation: costless interior variables would otherwise give D ~ z/x -> 0 and a Schur
+        # complement too ill-conditioned to factor; the residuals stay exact, only the direction changes
+        D = h + zl / x + jnp.where(fin, zu / t, 0.0) + PRIMAL_REG
         dinv = 1.0 / D
-        L = _cholesky(_schur(st, a, dinv, 1e-14), m)
+        L = _cholesky(_schur(st, a, dinv, DUAL_REG), st.m)
 
         def direction(rcl, rcu):
             rhs = -rd + rcl / x - jnp.where(fin, rcu / t, 0.0)
-            dl = _chol_solve(L, m, -rp - _ax(st, a, rhs * dinv))
-            dx = (rhs + _atl(st, a, dl)) * dinv
+            dl = _chol_solve(L, st.m, -rp - ax(rhs * dinv))
+            dx = (rhs + atl(dl)) * dinv
             dzl = (rcl - zl * dx) / x
             dzu = jnp.where(fin, (rcu + zu * dx) / t, 0.0)
             return dx, dl, dzl, dzu
 
         def step_len(dx, dzl, dzu):
             sp = jnp.minimum(_max_step(x, dx), _max_step(t, jnp.where(fin, -dx, 0.0)))
-            sd = jnp.minimum(_max_step(zl, dzl), _max_step(zu + (~fin), jnp.where(fin, dzu, 0.0)))
+            sd = jnp.minimum(_max_step(zl, dzl), _max_step(jnp.where(fin, zu, 1.0), jnp.where(fin, dzu, 0.0)))
             return jnp.minimum(sp, sd)
 
         dx, dl, dzl, dzu = direction(-x * zl, jnp.where(fin, -t * zu, 0.0))
@@ -214,71 +221,35 @@ def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float 
         rcu = jnp.where(fin, sigma * mu - t * zu + dx * dzu, 0.0)
         dx, dl, dzl, dzu = direction(rcl, rcu)
         s = 0.995 * step_len(dx, dzl, dzu)
-        keep = done
-        xn = jnp.where(keep, x, x + s * dx)
-        zln = jnp.where(keep, zl, zl + s * dzl)
-        zun = jnp.where(keep, zu, zu + s * dzu)
-        lamn = jnp.where(keep, lam, lam + s * dl)
-        # A step that produced non-finite numbers (an infeasible or unbounded problem) freezes the problem.
-        bad = ~(jnp.all(jnp.isfinite(xn), axis=0) & jnp.all(jnp.isfinite(zln), axis=0)
-                & jnp.all(jnp.isfinite(lamn), axis=0) & jnp.all(jnp.isfinite(zun), axis=0))
-        xn = jnp.where(bad, x, xn)
-        zln = jnp.where(bad, zl, zln)
-        zun = jnp.where(bad, zu, zun)
-        lamn = jnp.where(bad, lam, lamn)
+        xn = x + s * dx
+        zln = zl + s * dzl
+        zun = zu + s * dzu
+        lamn = lam + s * dl
+        # a step that produced non-finite numbers (an infeasible or unbounded problem) freezes the problem
+        bad = ~(jnp.all(jnp.isfinite(xn) & jnp.isfinite(zln) & jnp.isfinite(zun), axis=0)
+                & jnp.all(jnp.isfinite(lamn), axis=0))
+        keep = done | bad
+        xn = jnp.where(keep, x, xn)
+        zln = jnp.where(keep, zl, zln)
+        zun = jnp.where(keep, zu, zun)
+        lamn = jnp.where(keep, lam, lamn)
         rd2, rp2, _, mu2 = residuals(xn, zln, zun, lamn)
-        donen = done | bad | is_done(rd2, rp2, mu2, xn)
+        donen = keep | is_done(rd2, rp2, mu2, xn)
         itn = it + (~done).astype(it.dtype)
         return xn, zln, zun, lamn, itn, donen
 
     def cond(carry):
-        return (carry[4].max() < max_iter) & ~jnp.all(carry[5])
+        return (jnp.max(carry[4]) < max_iter) & ~jnp.all(carry[5])
 
     it0 = jnp.zeros(h.shape[1:], dtype=jnp.int32)
     rd0, rp0, _, mu0 = residuals(x0, zl0, zu0, lam0)
     carry = (x0, zl0, zu0, lam0, it0, is_done(rd0, rp0, mu0, x0))
     x, zl, zu, lam, it, _ = jax.lax.while_loop(cond, body, carry)
     rd, rp, t, mu = residuals(x, zl, zu, lam)
-    converged = is_done(rd, rp, mu, x)
-
-    # --- polishing: exact solution of the equality-constrained problem on the guessed free set ---------
-    at_lo = x < zl
-    at_up = fin & (t < zu) & ~at_lo
-    free = ~(at_lo | at_up)
-    xfix = jnp.where(at_up, uf, 0.0)
-    rho = 1e-9
-    xp = jnp.where(free, x, xfix)
-    lamp = lam
-    bfix = b - _ax(st, a, jnp.where(free, 0.0, xfix))
-    for _ in range(2):
-        D = h + rho
-        dinv = jnp.where(free, 1.0 / D, 0.0)
-        L = _cholesky(_schur(st, a, dinv, 1e-15), m)
-        # minimize 1/2 x^T H x + rho/2 |x - xp|^2 over free x subject to A_F x_F = bfix
-        r = bfix - _ax(st, a, rho * xp * dinv)
-        lamp = _chol_solve(L, m, r)
-        xp = jnp.where(free, (rho * xp + _atl(st, a, lamp)) * dinv, xfix)
-    g = h * xp - _atl(st, a, lamp)          # = z_l - z_u at the polished point
-    zlp = jnp.where(at_lo, g, 0.0)
-    zup = jnp.where(at_up, -g, 0.0)
-    rpp = jnp.max(jnp.abs(_ax(st, a, xp) - b), axis=0)
-    rdp = jnp.max(jnp.abs(jnp.where(free, g, 0.0)), axis=0)
-    gscale = 1.0 + jnp.max(jnp.abs(h * xp), axis=0) + jnp.max(jnp.abs(_atl(st, a, lamp)), axis=0)
-    xtol = 1e-12 * (1.0 + jnp.max(jnp.abs(xp), axis=0))
-    in_bounds = jnp.all((xp >= -xtol) & (~fin | (xp <= uf + xtol)), axis=0)
-    signs_ok = jnp.all((zlp >= -1e-9 * gscale) & (zup >= -1e-9 * gscale), axis=0)
-    polished = (in_bounds & signs_ok & (rpp <= 1e-12 * bnorm) & (rdp <= 1e-9 * gscale)
-                & jnp.all(jnp.isfinite(xp), axis=0))
-    # Clip round-off below zero so that returned forces are >= 0 exactly (|change| <= xtol, checked above).
-    xp = jnp.clip(xp, 0.0, jnp.where(fin, uf, jnp.inf))
-    x_out = jnp.where(polished, xp, x)
-    lam_out = jnp.where(polished, lamp, lam)
-    zl_out = jnp.where(polished, zlp, zl)
-    zu_out = jnp.where(polished, zup, zu)
-    prim = jnp.where(polished, rpp, jnp.max(jnp.abs(rp), axis=0))
-    dual = jnp.where(polished, rdp, jnp.max(jnp.abs(rd), axis=0))
-    kkt = jnp.where(polished, True, converged & jnp.all(x >= 0, axis=0))
-    return QPSolution(x_out, lam_out, zl_out, zu_out, it, converged, polished, prim, dual, kkt)
+    converged = is_done(rd, rp, mu, x) & jnp.all(x >= 0, axis=0)
+    prim = jnp.max(jnp.abs(rp), axis=0)
+    dual = jnp.max(jnp.abs(rd), axis=0)
+    return QPSolution(x, lam, zl, zu, it, converged, jnp.zeros_like(converged), prim, dual, converged)
 
 
 def structure(pairs: Sequence[tuple[int, int]], n: int, m: int) -> QPStructure:
