@@ -5,7 +5,7 @@ handdyn's jitted, batched closed form against a Python loop over Pinocchio's RNE
 time sample of all four digits (12 joints).  Prints frames/s of each and the ratios; target: handdyn at least
 10x Pinocchio.  The engines are optional: a missing one is reported and skipped.
 
-    python benchmarks/bench_inverse_dynamics.py [--frames 10000] [--repeats 7]
+    python benchmarks/bench_inverse_dynamics.py [--frames 10000] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -28,20 +28,11 @@ from handdyn.core.dynamics import ChainParams, inverse_dynamics  # noqa: E402
 from handdyn.core.parameters import load_model  # noqa: E402
 
 
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=7, help="timed repeats of the handdyn call (median)")
-    ap.add_argument("--peer-repeats", type=int, default=3, help="timed repeats of each peer loop (median)")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="interleaved timing rounds (each: 5 handdyn calls, 1 loop of each peer); medians")
     args = ap.parse_args(argv)
 
     n = args.frames
@@ -55,10 +46,6 @@ def main(argv=None) -> int:
     f = jax.jit(inverse_dynamics)
     qj, vj, aj = (jax.device_put(x) for x in (q, v, a))
     tau = np.asarray(f(qj, vj, aj, p).block_until_ready())  # warm-up: compile
-    t_ours = _median_time(lambda: f(qj, vj, aj, p).block_until_ready(), args.repeats)
-    # including the host -> device copy of numpy inputs and the copy back, as a user calling it would see
-    t_ours_np = _median_time(lambda: np.asarray(f(q, v, a, p)), args.repeats)
-    rows = [("handdyn (jit, batched)", t_ours), ("handdyn incl. numpy in/out", t_ours_np)]
 
     def peer_loop(build, call):
         models = [build(*peers.digit_params(p, d)) for d in range(4)]
@@ -72,6 +59,10 @@ def main(argv=None) -> int:
 
         return run, out
 
+    methods = {"handdyn (jit, batched)": lambda: f(qj, vj, aj, p).block_until_ready(),
+               # including the host -> device copy of numpy inputs and the copy back, as a caller sees it
+               "handdyn incl. numpy in/out": lambda: np.asarray(f(q, v, a, p))}
+    outputs = {}
     for label, module, build, call in (("Pinocchio rnea loop", "pinocchio", peers.pinocchio_chain,
                                         peers.pin_inverse),
                                        ("MuJoCo mj_inverse loop", "mujoco", peers.mujoco_chain,
@@ -81,13 +72,24 @@ def main(argv=None) -> int:
         except ImportError:
             print(f"  {label}: skipped ({module} not installed)")
             continue
-        run, out = peer_loop(build, call)
-        t = _median_time(run, args.peer_repeats)
+        methods[label], outputs[label] = peer_loop(build, call)
+    # Interleaved rounds (every method once per round, medians over rounds): on a shared machine the load
+    # changes from second to second, and the ratio must compare like with like.
+    times: dict[str, list[float]] = {k: [] for k in methods}
+    for _ in range(args.repeats):
+        for label, fn in methods.items():
+            reps = 1 if label in outputs else 5
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                fn()
+            times[label].append((time.perf_counter() - t0) / reps)
+    for label, out in outputs.items():
         err = np.max(np.abs(out - tau)) / np.max(np.abs(out))
-        rows.append((label, t))
         print(f"  ({label}: max relative difference to handdyn {err:.1e})")
+    rows = [(label, statistics.median(ts)) for label, ts in times.items()]
+    t_ours, t_ours_np = rows[0][1], rows[1][1]
 
-    print(f"{'method':<28}{'time (ms)':>12}{'frames/s':>14}{'ratio handdyn/this':>22}")
+    print(f"{'method':<28}{'time (ms)':>12}{'frames/s':>14}{'time / handdyn time':>22}")
     for label, t in rows:
         print(f"{label:<28}{1e3 * t:>12.3f}{n / t:>14.3g}{t / t_ours:>22.1f}")
     for label, t in rows[2:]:

@@ -149,6 +149,12 @@ def test_batching_equals_per_element():
     acc = np.asarray(forward_dynamics(q, v, tau, p))
     ke = np.asarray(kinetic_energy(q, v, p))
     assert tau.shape == shape + (3,) and ke.shape == shape
+    # numpy inputs run in numpy, JAX inputs in JAX: both paths give the same numbers
+    pj = ChainParams(*[jnp.asarray(f) for f in p])
+    np.testing.assert_allclose(inverse_dynamics(jnp.asarray(q), jnp.asarray(v), jnp.asarray(a), pj), tau,
+                               rtol=1e-13)
+    np.testing.assert_allclose(forward_dynamics(jnp.asarray(q), jnp.asarray(v), jnp.asarray(tau), pj), acc,
+                               rtol=1e-12)
     for idx in np.ndindex(*shape):
         pd = _digit(p, idx[-1])
         np.testing.assert_allclose(tau[idx], inverse_dynamics(q[idx], v[idx], a[idx], pd), rtol=1e-13,
