@@ -366,8 +366,8 @@ def test_figures(tmp_path):
 
     rng = np.random.default_rng(11)
     recs = [r for r in _records(rng, n_per=2) if r["status"] == "ok"]
-    pv = {lvl: {mv: np.array([r["invariants"][lvl]["pvaf"] for r in recs if r["labels"]["movement"] == mv])
-                for mv in ("grasp", "enslaving")} for lvl in ("angles", "forces")}
+    pv = study.pvaf_by_group(recs)
+    assert set(pv) == {"angles", "forces"} and pv["forces"]["grasp"].shape == (4, 44)
     fig = pvaf_figure(pv)
     assert len(fig.axes) == 2 and len(fig.axes[0].patches) == 2 * 12
     x, _, _ = latent_data(rng, 150, 12, 2, 0.01)
@@ -379,3 +379,32 @@ def test_figures(tmp_path):
     for name, f in (("pvaf.png", fig), ("rv.png", fig2), ("corr.png", fig3)):
         f.savefig(tmp_path / name)
         assert (tmp_path / name).stat().st_size > 5000
+
+
+# ---------------------------------------------------------------------------------------------- real data
+
+@pytest.mark.shared_data
+def test_real_reach_to_grasp_angle_invariants():
+    """The analysis on measured kinematics (subject 1, first repetition of each object; smoothed, flexion
+    phase cut): it runs on every trial, and the leading three PCs hold most of the variance, as the grasp
+    synergy literature and the source (>= 94 %) lead one to expect (checked loosely here, >= 90 %)."""
+    from pathlib import Path
+
+    import handdyn
+    from handdyn.core.io import read_trial
+    from handdyn.core.signal import prepare_kinematics
+
+    folder = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reach-to-grasp"
+    if not folder.is_dir():
+        pytest.skip(f"shared real data not available ({folder} is absent)")
+    files = sorted(folder.glob("s1_o*_r1.csv"))
+    assert len(files) == 5
+    model = handdyn.load_model()
+    for f in files:
+        kin = prepare_kinematics(read_trial(f, hand_length_mm=181.4), model, cut="auto")
+        rec = trial_invariants(np.rad2deg(kin.theta))["angles"]
+        assert sum(rec["pvaf"]) == pytest.approx(100.0)
+        assert 1 <= rec["n_invariants"] <= 10 and rec["knee_message"]
+        assert np.all(np.diff(rec["residual_variance"]) <= 1e-12)
+        assert rec["pvaf_leading"] >= 90.0, (f.name, rec["pvaf"][:3])
+        assert 0.0 < rec["mean_abs_r"] <= 1.0 and rec["correlations_undefined"] == 0

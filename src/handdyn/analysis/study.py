@@ -286,6 +286,27 @@ def format_invariants_table(table: pd.DataFrame, group: str = "movement") -> pd.
     return pd.DataFrame(rows)
 
 
+def pvaf_by_group(records: Sequence[Mapping], group: str = "movement") -> dict[str, dict[str, np.ndarray]]:
+    """Input of :func:`handdyn.analysis.figures.pvaf_figure` (Fig. 3.6): ``{level: {group value: array
+    (n_trials, n_components)}}`` of PVAF (percent) over the successful records; shorter PVAF vectors (fewer
+    components, e.g. an absent joint) are padded with NaN."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    recs = _ok(records)
+    for level in ("angles", "forces"):
+        groups: dict[str, list[list[float]]] = {}
+        for r in recs:
+            inv = (r.get("invariants") or {}).get(level)
+            if inv:
+                groups.setdefault(str(_label(r, group)), []).append([_num(v) for v in inv.get("pvaf", [])])
+        if groups:
+            out[level] = {}
+            for g in sorted(groups):
+                rows = groups[g]
+                k = max(len(x) for x in rows)
+                out[level][g] = np.array([x + [float("nan")] * (k - len(x)) for x in rows])
+    return out
+
+
 def study_anova(records: Sequence[Mapping], group: str = "movement", subject: str | None = "subject",
                 n_components: int = 3) -> pd.DataFrame:
     """ANOVA (:func:`handdyn.analysis.invariants.anova`, statsmodels OLS, type II) of ``group`` and ``subject``
