@@ -187,8 +187,8 @@ class PCAResult(NamedTuple):
     n_samples_: int
 
     def transform(self, x: np.ndarray) -> np.ndarray:
-        """Scores ``(n, k)`` of rows of ``x`` (all original columns, in the order given to :func:`pca`, or only
-        the used ones)."""
+        """Scores ``(n, k)`` of the rows of ``x``, which holds the used columns (``feature_names_``, in that
+        order), in the units given to :func:`pca`."""
         x = np.asarray(x, dtype=float)
         if x.shape[-1] != len(self.feature_names_):
             raise ValueError("transform needs the used feature columns; select them with feature_names_")
