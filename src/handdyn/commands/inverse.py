@@ -47,14 +47,41 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         "segments": segments_table(res.segments), "peak_abs_torque_Nm": peak,
         "units": {"time": "s", "torque": "N m", "length": "m", "mass": "kg", "inertia": "kg m^2"},
     }
+    ang = {"time": kin.time + kin.t_offset}
+    for i in range(4):
+        for k, j in enumerate(JOINTS):
+            if kin.present[i, k]:
+                ang[f"{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
     with O_dir(out, force) as od:
         od.write_csv("torques.csv", df)
+        od.write_csv("angles.csv", pd.DataFrame(ang))
+        od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=-9999.0)
         od.write_json("summary.json", summary)
         fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
                                  theta_raw=trial.angles, time_raw=trial.time,
                                  title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
         od.savefig("angles_torques.png", fig)
     return out
+
+
+def kinematics_dataset(kin, tau, digits):
+    """xarray Dataset (time x digit x joint) of the smoothed kinematics and the torques, SI units."""
+    import numpy as np
+    import xarray as xr
+
+    from ..core.parameters import DIGITS, JOINTS
+
+    coords = {"time": kin.time + kin.t_offset, "digit": list(DIGITS), "joint": list(JOINTS)}
+    dims = ("time", "digit", "joint")
+    ds = xr.Dataset(
+        {"theta": (dims, kin.theta, {"units": "rad", "long_name": "flexion angle (smoothed)"}),
+         "dtheta": (dims, kin.dtheta, {"units": "rad/s"}),
+         "ddtheta": (dims, kin.ddtheta, {"units": "rad/s^2"}),
+         "tau": (dims, tau, {"units": "N m", "long_name": "inverse-dynamics joint torque"})},
+        coords=coords, attrs={"software": "handdyn", "modelled_digits": ",".join(DIGITS[i] for i in digits)})
+    ds["time"].attrs["units"] = "s"
+    ds.attrs["missing_values"] = "joint not recorded or digit not modelled (netCDF _FillValue -9999)"
+    return ds
 
 
 def O_dir(out, force):
@@ -79,7 +106,8 @@ def register(app: typer.Typer) -> None:
     ):
         """Joint torques (N m) of digits 2-5 by inverse dynamics of the smoothed measurement.
 
-        Writes OUT/torques.csv (time s, <digit>_<joint> N m), OUT/summary.json (smoothing, segment lengths m,
+        Writes OUT/torques.csv (time s, <digit>_<joint> N m), OUT/angles.csv (smoothed angles, deg),
+        OUT/kinematics.nc (xarray: theta rad, dtheta rad/s, ddtheta rad/s^2, tau N m), OUT/summary.json (smoothing, segment lengths m,
         masses kg, COM m, inertias kg m^2, peak torques) and OUT/angles_torques.png.
         """
         run_inverse(trial, out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,

@@ -135,5 +135,16 @@ class OutputDir:
         self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), bbox_inches="tight", **kw))
         plt.close(fig)
 
-    def write_netcdf(self, name: str, ds) -> None:
-        self._guard(name, lambda p: ds.to_netcdf(p, engine="h5netcdf"))
+    def write_netcdf(self, name: str, ds, fill_value: float | None = None) -> None:
+        """Write an xarray Dataset.  Absent values must be NaN in memory; they are stored as the netCDF
+        ``_FillValue`` (``fill_value``), so readers see them masked, not as numbers."""
+        enc = {}
+        for v in ds.data_vars:
+            if np.issubdtype(ds[v].dtype, np.floating):
+                if np.isinf(ds[v].values).any():
+                    raise OutputError(f"{name}: variable '{v}' has infinite values; refusing to write them")
+                if fill_value is None and np.isnan(ds[v].values).any():
+                    raise OutputError(f"{name}: variable '{v}' has NaN values and no fill value was set")
+                if fill_value is not None:
+                    enc[v] = {"_FillValue": fill_value}
+        self._guard(name, lambda p: ds.to_netcdf(p, engine="h5netcdf", encoding=enc))

@@ -1,0 +1,112 @@
+"""Running many independent tasks (trials of a study, chunks of a Monte-Carlo run) in-process or on Dask.
+
+``map_tasks(fn, items, ...)`` is the one place where handdyn fans work out:
+
+* default: in-process, in order (Dask's synchronous scheduler semantics, no cluster);
+* ``workers=N``: a local ``dask.distributed`` cluster of N single-threaded worker processes on loopback;
+* ``scheduler="tcp://host:port"``: an existing Dask cluster.
+
+Results come back in the order of ``items`` whatever the executor, so outputs are identical.  A task that
+raises is retried (``retries``, default 1) and then reported by its key in ``TaskFailure`` — never silently
+dropped.  Tasks must be picklable top-level functions with picklable arguments (numpy arrays, paths, dicts).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Sequence
+
+log = logging.getLogger("handdyn.parallel")
+
+
+@dataclass
+class TaskFailure:
+    """A task that failed after its retries: ``key`` names it (e.g. the trial), ``error`` says why."""
+
+    key: str
+    error: str
+
+
+def map_tasks(fn: Callable[[Any], Any], items: Sequence[Any], *, keys: Sequence[str] | None = None,
+              workers: int | None = None, scheduler: str | None = None, retries: int = 1,
+              on_done: Callable[[str, Any], None] | None = None) -> list[Any]:
+    """Apply ``fn`` to every item; return results in item order, ``TaskFailure`` where a task failed.
+
+    ``on_done(key, result)`` is called in the caller's process as each task finishes (progress, resumable
+    stores).  Errors that are the user's (``HanddynError``) are not retried.
+    """
+    from .errors import HanddynError
+
+    keys = [str(k) for k in (keys if keys is not None else range(len(items)))]
+    if workers is None and scheduler is None:
+        out = []
+        for k, it in zip(keys, items):
+            res: Any = None
+            for attempt in range(retries + 1):
+                try:
+                    res = fn(it)
+                    break
+                except HanddynError as e:
+                    res = TaskFailure(k, str(e))
+                    break
+                except Exception as e:  # noqa: BLE001 - reported per task, never swallowed
+                    log.warning("task %s failed (attempt %d): %s", k, attempt + 1, e)
+                    res = TaskFailure(k, f"{type(e).__name__}: {e}")
+            if on_done:
+                on_done(k, res)
+            out.append(res)
+        return out
+    return _map_dask(fn, items, keys, workers=workers, scheduler=scheduler, retries=retries, on_done=on_done)
+
+
+def _map_dask(fn, items, keys, *, workers, scheduler, retries, on_done):
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None, silence_logs=logging.ERROR)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futs = client.map(_guarded, [fn] * len(items), items, key=[f"handdyn-{k}" for k in keys], retries=retries,
+                          pure=False)
+        index = {f.key: i for i, f in enumerate(futs)}
+        out: list[Any] = [None] * len(items)
+        for fut in as_completed(futs):
+            i = index[fut.key]
+            try:
+                res = fut.result()
+            except Exception as e:  # noqa: BLE001 - the task failed after its retries
+                res = TaskFailure(keys[i], f"{type(e).__name__}: {e}")
+            if isinstance(res, _UserError):
+                res = TaskFailure(keys[i], res.message)
+            out[i] = res
+            if on_done:
+                on_done(keys[i], res)
+        return out
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@dataclass
+class _UserError:
+    message: str
+
+
+def _guarded(fn, item):
+    """Run on a worker: user errors come back as values (not retried); other errors raise (Dask retries)."""
+    from .errors import HanddynError
+
+    try:
+        return fn(item)
+    except HanddynError as e:
+        return _UserError(str(e))
+
+
+def failures(results: Iterable[Any]) -> list[TaskFailure]:
+    return [r for r in results if isinstance(r, TaskFailure)]

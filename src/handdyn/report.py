@@ -1,0 +1,212 @@
+"""Self-contained HTML reports of results folders (inverse, fit, forces, montecarlo, study, demo).
+
+One HTML file, no network: figures are embedded as base64 PNG, tables as HTML, the settings and versions
+from every ``summary.json``, and an animation of the four digits in their flexion planes (measured vs
+simulated where a fit exists) drawn on a canvas by a small inline script.  Only regular files *inside* the
+results folder are read (symbolic links or paths that leave it are skipped), and nothing from them is
+executed: JSON is parsed strictly and CSV cells are HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .core.parameters import DIGITS, JOINTS, load_model
+from .errors import InputError
+
+MAX_TABLE_ROWS = 60
+MAX_ANIM_FRAMES = 240
+
+
+def _inside(root: Path, p: Path) -> bool:
+    try:
+        rp = p.resolve(strict=True)
+    except OSError:
+        return False
+    return (rp == root or root in rp.parents) and rp.is_file() and not p.is_symlink()
+
+
+def _read_json(root: Path, p: Path) -> dict | None:
+    if not _inside(root, p):
+        return None
+    try:
+        obj = json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"invalid JSON: {e}", file=p) from None
+    return obj if isinstance(obj, dict) else None
+
+
+def _table_html(df: pd.DataFrame, caption: str) -> str:
+    note = ""
+    if len(df) > MAX_TABLE_ROWS:
+        note = f"<p class='note'>{len(df)} rows; first {MAX_TABLE_ROWS} shown, column statistics below.</p>"
+        stats = df.describe().T[["mean", "std", "min", "max"]]
+        return (f"<h4>{html.escape(caption)}</h4>{note}"
+                + df.head(MAX_TABLE_ROWS).to_html(index=False, float_format=lambda x: f"{x:.4g}", border=0)
+                + stats.to_html(float_format=lambda x: f"{x:.4g}", border=0))
+    return f"<h4>{html.escape(caption)}</h4>" + df.to_html(index=False, float_format=lambda x: f"{x:.4g}", border=0)
+
+
+def _segment_lengths(summary: dict) -> np.ndarray | None:
+    seg = summary.get("segments")
+    if isinstance(seg, dict):
+        try:
+            return np.array([[float(seg[d][s]["length_m"]) for s in ("proximal", "middle", "distal")]
+                             for d in DIGITS])
+        except (KeyError, TypeError, ValueError):
+            pass
+    hl = (summary.get("input") or {}).get("hand_length_mm")
+    if isinstance(hl, (int, float)) and hl > 0:
+        return np.asarray(load_model().length_fractions()) * hl * 1e-3
+    return None
+
+
+def _angles(df: pd.DataFrame, prefix: str = "") -> np.ndarray | None:
+    cols = [f"{prefix}{d}_{j}" for d in DIGITS for j in JOINTS]
+    if not all(c in df.columns for c in cols):
+        return None
+    return np.radians(df[cols].to_numpy(float).reshape(-1, 4, 3))
+
+
+def _positions(theta: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    phi = np.cumsum(theta, axis=-1)
+    seg = np.stack([lengths * np.cos(phi), -lengths * np.sin(phi)], axis=-1)
+    pts = np.cumsum(seg, axis=-2)
+    return np.concatenate([np.zeros_like(pts[..., :1, :]), pts], axis=-2)  # (n, 4, 4 points, 2)
+
+
+def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
+    lengths = _segment_lengths(summary)
+    if lengths is None:
+        return None
+    series = {}
+    time = None
+    for name, label, prefix in (("angles.csv", "measured", ""), ("simulated.csv", "simulated", ""),
+                                ("simulated.csv", "measured", "measured_")):
+        p = folder / name
+        if not _inside(root, p):
+            continue
+        df = pd.read_csv(p)
+        th = _angles(df, prefix)
+        if th is None or "time" not in df or label in series:
+            continue
+        if not np.isfinite(th).all():
+            continue
+        time = df["time"].to_numpy(float) if time is None else time
+        series[label] = (df["time"].to_numpy(float), th)
+    if not series:
+        return None
+    t_all = series[next(iter(series))][0]
+    step = max(1, int(np.ceil(len(t_all) / MAX_ANIM_FRAMES)))
+    frames_t = t_all[::step]
+    out = {"time": np.round(frames_t, 4).tolist(), "digits": list(DIGITS), "series": {}}
+    for label, (t, th) in series.items():
+        thi = np.stack([np.interp(frames_t, t, th[:, i, k]) for i in range(4) for k in range(3)], -1)
+        pos = _positions(thi.reshape(-1, 4, 3), lengths) * 1e3  # mm
+        out["series"][label] = np.round(pos, 2).tolist()
+    return out
+
+
+_JS = r"""
+(function(){
+  const data = JSON.parse(document.getElementById('anim-data').textContent);
+  const cv = document.getElementById('anim'); const ctx = cv.getContext('2d');
+  const status = document.getElementById('anim-frame');
+  const colors = {measured: '#1f77b4', simulated: '#d62728'};
+  const n = data.time.length; let k = 0; let last = 0;
+  const W = cv.width / 4, H = cv.height, scale = 1.6;
+  function draw(){
+    ctx.clearRect(0, 0, cv.width, cv.height);
+    data.digits.forEach(function(d, i){
+      const ox = i * W + 20, oy = 40;
+      ctx.fillStyle = '#333'; ctx.font = '14px sans-serif'; ctx.fillText(d, ox, 20);
+      Object.keys(data.series).forEach(function(lab){
+        const pts = data.series[lab][k][i];
+        ctx.strokeStyle = colors[lab] || '#555'; ctx.lineWidth = 5; ctx.beginPath();
+        pts.forEach(function(p, j){ const x = ox + p[0] * scale, y = oy - p[1] * scale;
+          if (j === 0) ctx.moveTo(x, y); else ctx.lineTo(x, y); });
+        ctx.stroke();
+      });
+    });
+    ctx.fillStyle = '#333'; ctx.fillText('t = ' + data.time[k].toFixed(3) + ' s', 10, H - 10);
+    status.textContent = String(k); status.setAttribute('data-frame', String(k));
+  }
+  function tick(ts){ if (ts - last > 1000 / 30) { last = ts; k = (k + 1) % n; draw(); } requestAnimationFrame(tick); }
+  draw(); requestAnimationFrame(tick);
+})();
+"""
+
+_CSS = """body{font-family:sans-serif;margin:2em;max-width:1400px;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{padding:2px 6px;border-bottom:1px solid #ddd}
+img{max-width:100%;border:1px solid #eee}pre{background:#f6f6f6;padding:1em;overflow:auto;font-size:12px}
+.note{color:#666;font-size:12px}section{border-top:2px solid #ccc;margin-top:2em}"""
+
+
+def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None]:
+    summary = _read_json(root, folder / "summary.json") or {}
+    rel = folder.relative_to(root).as_posix() or "."
+    parts = [f"<section><h2>{html.escape(rel)} — {html.escape(str(summary.get('command', 'results')))}</h2>"]
+    for key in ("status", "message"):
+        if key in summary:
+            parts.append(f"<p><b>{key}:</b> {html.escape(str(summary[key]))}</p>")
+    for png in sorted(folder.glob("*.png")):
+        if _inside(root, png):
+            b64 = base64.b64encode(png.read_bytes()).decode("ascii")
+            parts.append(f"<figure><img alt='{html.escape(png.name)}' src='data:image/png;base64,{b64}'>"
+                         f"<figcaption>{html.escape(png.name)}</figcaption></figure>")
+    for csv in sorted(folder.glob("*.csv")):
+        if _inside(root, csv):
+            try:
+                parts.append(_table_html(pd.read_csv(csv), csv.name))
+            except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as e:
+                parts.append(f"<p class='note'>{html.escape(csv.name)}: not shown ({html.escape(str(e))})</p>")
+    if summary:
+        parts.append("<details><summary>settings, versions and checksums (summary.json)</summary><pre>"
+                     + html.escape(json.dumps(summary, indent=2)) + "</pre></details>")
+    anim = _animation_data(folder, root, summary) if summary else None
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")):
+        text, sub_anim = _section(sub, root, depth + 1)
+        parts.append(text)
+        if anim is None and sub_anim is not None:
+            anim = sub_anim
+        elif anim is not None and sub_anim is not None and "simulated" in sub_anim["series"] \
+                and "simulated" not in anim["series"]:
+            anim = sub_anim
+    parts.append("</section>")
+    return "\n".join(parts), anim
+
+
+def build_report(folder: str | Path) -> str:
+    """The HTML text of the report of a results folder (recursing into result sub-folders)."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise InputError("not a results folder", file=root)
+    root = root.resolve()
+    if not any(root.rglob("summary.json")):
+        raise InputError("no summary.json found: not a handdyn results folder", file=root)
+    body, anim = _section(root, root)
+    from . import __version__
+
+    anim_html = ""
+    if anim is not None:
+        legend = " vs ".join(anim["series"])
+        anim_html = ("<section><h2>Digits in their flexion planes (" + html.escape(legend) + ")</h2>"
+                     "<canvas id='anim' width='1200' height='330'></canvas>"
+                     "<p class='note'>frame <span id='anim-frame' data-frame='-1'>-</span>; MCP at the origin, "
+                     "flexion turns the finger down; blue measured, red simulated.</p>"
+                     "<script type='application/json' id='anim-data'>" + json.dumps(anim) + "</script>"
+                     "<script>" + _JS + "</script></section>")
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>handdyn report</title>"
+            f"<style>{_CSS}</style>"
+            "<script>window.__errors=[];window.addEventListener('error',function(e){window.__errors.push(String(e.message));"
+            "var el=document.getElementById('js-errors');if(el){el.textContent=window.__errors.join('; ');}});</script>"
+            f"</head><body><h1>handdyn report: {html.escape(root.name)}</h1>"
+            f"<p class='note'>handdyn {__version__}; folder {html.escape(str(root))}</p>"
+            "<p class='note'>script errors: <span id='js-errors'></span></p>"
+            + anim_html + body + "</body></html>")

@@ -1,0 +1,84 @@
+"""Issue 8: the HTML report renders in headless Chromium with no script error and a running animation."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-extensions",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--disable-default-apps", "--disable-features=Translate,MediaRouter", "--mute-audio",
+                  "--enable-logging=stderr", "--v=0"]
+
+
+def _chromium() -> str:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium)")
+
+
+@pytest.fixture(scope="module")
+def demo_report(tmp_path_factory):
+    from handdyn.commands.demo import run_demo
+    from handdyn.commands.report import write_report
+
+    out = tmp_path_factory.mktemp("rep") / "demo"
+    run_demo(out, quiet=True)
+    path = out / "report.html"
+    if not path.exists():
+        write_report(out)
+    return path
+
+
+def test_report_is_self_contained(demo_report):
+    text = demo_report.read_text()
+    assert "data:image/png;base64," in text
+    assert not re.search(r"(src|href)=['\"]https?://", text), "the report must not load anything from a network"
+    assert "summary.json" in text and "handdyn_version" in text
+
+
+def test_report_renders_in_headless_chromium(demo_report, tmp_path):
+    exe = _chromium()
+    url = demo_report.resolve().as_uri()
+    shot = tmp_path / "report.png"
+    prof = tmp_path / "profile"
+    dom = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={prof}", "--virtual-time-budget=4000",
+                          "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    frame = re.search(r'id="anim-frame" data-frame="(-?\d+)"', dom.stdout)
+    assert frame is not None, "animation element missing"
+    assert int(frame.group(1)) > 0, "the animation did not advance"
+    errors = re.search(r'id="js-errors">([^<]*)<', dom.stdout)
+    assert errors is not None and errors.group(1).strip() == "", errors.group(1) if errors else None
+    console_errors = [ln for ln in dom.stderr.splitlines() if "CONSOLE" in ln and ("Uncaught" in ln or "Error" in ln)]
+    assert not console_errors, console_errors
+    res = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={prof}2", "--window-size=1400,2000",
+                          "--virtual-time-budget=2000", f"--screenshot={shot}", url],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and shot.stat().st_size > 20_000
+    keep = Path(__file__).resolve().parents[1] / "docs" / "report-screenshot.png"
+    if keep.parent.is_dir():
+        shutil.copyfile(shot, keep)
+
+
+def test_report_refuses_non_results_folder(cli, tmp_path):
+    res = cli("report", tmp_path)
+    assert res.code == 2 and "summary.json" in res.err
+
+
+def test_report_never_reads_outside_the_folder(tmp_path):
+    from handdyn.report import build_report
+
+    secret = tmp_path / "secret.csv"
+    secret.write_text("time,x\n0,123456789\n")
+    folder = tmp_path / "res"
+    folder.mkdir()
+    (folder / "summary.json").write_text('{"command": "inverse"}')
+    (folder / "link.csv").symlink_to(secret)
+    assert "123456789" not in build_report(folder)
