@@ -98,7 +98,7 @@ def _ros_step(t, y, h, p, chain, bd, family):
         # rhs = h f(stage) + h J g ; J g = (g2, M0^-1 (D_p g1 + D_d g2))
         r1 = h * (w_i + g2)
         # M0 r2 = h M0 acc + h (D_p g1 + D_d g2) + d_i h^2 dtau/dt   (f_t = (0, M0^-1 dtau/dt))
-        m_r2 = h * (jnp.einsum("ij,j->i", m0, acc) + dp * g1 + dd * g2) + h * h * _D[i] * dtau_dt
+        m_r2 = h * ((m0 * acc[..., None, :]).sum(-1) + dp * g1 + dd * g2) + h * h * _D[i] * dtau_dt
         k2 = solve3(s_mat, m_r2 + gh * dp * r1)
         k1 = r1 + gh * k2
         ks.append((k1, k2))

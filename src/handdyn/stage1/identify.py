@@ -1,0 +1,684 @@
+"""Identification of the 18 actuator parameters of each digit (SPEC 5.2-5.4, source App. A).
+
+Minimize the kinematic error of the forward simulation against the smoothed measurement, subject to the
+torque tolerance NMSE = mean((tau - tau*)^2) / mean(tau*^2) < tol per joint, digits independently.
+
+Two methods share the data preparation (onset detection, the fit window, padding) and the metrics:
+
+``"gps"`` -- the source's method: bounded generalized pattern search (Torczon 1997) as MATLAB's
+    ``patternsearch`` was configured in App. A.2: complete poll of the N+1 positive basis [I, -1] (and its
+    negation once, 'mesh rotate', before stopping on the mesh size), mesh expansion x2 on success and
+    contraction x0.5 on failure (x0.25 once the mesh is small: 'mesh accelerator'), a cache of evaluated
+    points, at most 150 iterations, TolMesh = TolX = TolFun = 1e-6, one fixed initial guess, and the
+    source's stop when the L2 norm of the per-joint RMSEs is below 4 deg.  The objective is that norm
+    (the source's ``objfun``).  After the search the torque NMSE is checked; while it exceeds the tolerance
+    the onset is moved by one step and the search restarted from the best point, until nothing improves.
+    Coordinates are normalized to the bounds in log space (the role of MATLAB's ScaleMesh; the source's
+    parameters span four decades), infeasible poll points are projected onto the bounds.  The poll points
+    of all digits are simulated as one batch per iteration.
+
+``"lm"`` (default) -- the structure-exploiting method of SPEC 5.3: (1) equation-error initialization: for
+    fixed alpha, beta the actuator torque along the measured trajectory is linear in the 4 gains of each
+    joint, so a bound-constrained linear least-squares fit of tau to tau* on a grid of (alpha, beta) per
+    joint gives gains and time constants without any simulation (solved exactly by enumerating the 81
+    faces of the 4-D box); (2) the best grid points start a batched Levenberg-Marquardt on
+    log-parameters through the differentiable simulation (Jacobian by forward mode), with residuals
+    (theta - theta*) / angle_scale and sqrt(w) (tau - tau*) / rms(tau*) so the torque tolerance is kept as
+    a soft constraint; the best start per digit wins.  The Jacobian is a batched forward difference (see
+    :func:`lm_batch`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
+
+Uncertainty: the Gauss-Newton covariance s^2 (J^T J)^-1 of the log-parameters at the solution gives the
+coefficient of variation of each parameter; residuals of smoothed data are serially correlated, so these
+are lower bounds.  Parameters with CV above ``weak_cv`` or at a bound are flagged weakly identified.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core.dynamics import ChainParams, inverse_dynamics
+from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
+from ..errors import InputError
+from .actuator import PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, regressors
+from .onset import detect_onset
+from .simulate import Boundary, _simulate_one
+
+# ------------------------------------------------------------------------------------------- data
+class FitData(NamedTuple):
+    """Per-digit data for fitting, stacked over D digits and padded to n frames from each digit's onset.
+
+    theta (D, n, 3) rad smoothed measurement; dtheta (D, n, 3) rad/s; tau_star (D, n, 3) N m; mask (D, n)
+    1.0 on frames inside the movement; boundary fields (D, 3) / T (D,); chain fields (D, 3)."""
+
+    theta: jnp.ndarray
+    dtheta: jnp.ndarray
+    tau_star: jnp.ndarray
+    mask: jnp.ndarray
+    boundary: Boundary
+    chain: ChainParams
+
+
+def stage1_config(model: ModelParameters | None = None) -> dict:
+    return (model or load_model()).section("stage1")
+
+
+def _pad_len(n: int, pad: int) -> int:
+    return int(np.ceil(n / pad) * pad)
+
+
+def build_fit_data(theta, dtheta, tau_star, chain: ChainParams, onset_idx, end_idx, dt, pad: int) -> FitData:
+    """Stack D digits into :class:`FitData`: ``theta``/``dtheta``/``tau_star`` are sequences of (N_d, 3)
+    arrays (rad, rad/s, N m) on uniform grids of spacing ``dt`` (s), ``chain`` has (D, 3) fields; digit d's
+    window runs from ``onset_idx[d]`` to ``end_idx[d]`` (inclusive), padded to a common multiple of
+    ``pad`` frames."""
+    D = len(theta)
+    lens = [int(end_idx[d] - onset_idx[d] + 1) for d in range(D)]
+    n = _pad_len(max(lens), pad)
+    th = np.zeros((D, n, 3)); dth = np.zeros((D, n, 3)); ts = np.zeros((D, n, 3)); mk = np.zeros((D, n))
+    the = np.zeros((D, 3)); dthe = np.zeros((D, 3))
+    for d in range(D):
+        i0, i1 = int(onset_idx[d]), int(end_idx[d])
+        L = lens[d]
+        a, b, c = (np.asarray(x[d], float) for x in (theta, dtheta, tau_star))
+        th[d, :L] = a[i0:i1 + 1]; dth[d, :L] = b[i0:i1 + 1]; ts[d, :L] = c[i0:i1 + 1]
+        th[d, L:] = a[i1]
+        mk[d, :L] = 1.0
+        the[d], dthe[d] = a[i1], b[i1]
+    T = np.array([(lens[d] - 1) * dt for d in range(D)])
+    bd = Boundary(jnp.asarray(th[:, 0]), jnp.asarray(dth[:, 0]), jnp.asarray(the), jnp.asarray(dthe), jnp.asarray(T))
+    return FitData(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ts), jnp.asarray(mk), bd, chain)
+
+
+# ---------------------------------------------------------------------------------------- metrics
+def _metrics(theta_sim, tau_sim, data_theta, data_tau, mask):
+    """Per-joint RMSE (deg) and torque NMSE over the masked frames; arrays (..., n, 3)."""
+    w = mask[..., None]
+    cnt = jnp.maximum(w.sum(axis=-2), 1.0)
+    rmse = jnp.degrees(jnp.sqrt(((theta_sim - data_theta) ** 2 * w).sum(axis=-2) / cnt))
+    nmse = ((tau_sim - data_tau) ** 2 * w).sum(axis=-2) / jnp.maximum((data_tau**2 * w).sum(axis=-2), 1e-300)
+    return rmse, nmse
+
+
+def _sim_one(p, d, dt, n, family, n_sub, n_grade):
+    """Simulate one digit (p (6,3)) on the data of one digit (FitData without leading axis)."""
+    return _simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
+    """Simulate parameter sets (D, P, 6, 3) on the D digits of ``data``; returns rmse, nmse (D, P, 3)."""
+    def one_digit(ps, d):
+        def one(p):
+            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
+            return _metrics(s.theta, s.tau, d.theta, d.tau_star, d.mask)
+        return jax.vmap(one)(ps)
+    return jax.vmap(one_digit)(params, data)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
+    """Simulate one parameter set per digit (D, 6, 3); returns the SimResult (D, n, 3) fields."""
+    return jax.vmap(lambda p, d: _sim_one(p, d, dt, n, family, n_sub, n_grade))(params, data)
+
+
+# -------------------------------------------------------------------------------- equation error
+def _faces() -> np.ndarray:
+    g = np.stack(np.meshgrid(*[np.arange(3)] * 4, indexing="ij"), axis=-1).reshape(-1, 4)
+    return g  # 0 = at lower bound, 1 = at upper bound, 2 = free
+
+
+_FACES = _faces()
+
+
+def box_lsq(G, c, e, lo, hi):
+    """Exact minimizer of ``x^T G x - 2 c^T x + e`` over the box lo <= x <= hi for 4 variables (batched over
+    leading axes of G (..., 4, 4), c (..., 4)): the optimum lies in the relative interior of one of the 81
+    faces, where it is the unconstrained minimizer on that face; the feasible candidate of least cost wins.
+    Returns (x (..., 4), cost (...))."""
+    faces = jnp.asarray(_FACES)
+    free = faces == 2                                           # (81, 4)
+    xc = jnp.where(faces == 1, hi, lo)                          # (81, 4)
+    xc = jnp.where(free, 0.0, xc)
+    Gb = G[..., None, :, :]
+    both = free[:, :, None] & free[:, None, :]
+    eye = jnp.eye(4, dtype=bool)
+    Gm = jnp.where(both, Gb, jnp.where(eye, 1.0, 0.0))
+    rhs = jnp.where(free, c[..., None, :] - jnp.einsum("...ij,fj->...fi", G, xc), xc)
+    x = jnp.linalg.solve(Gm, rhs[..., None])[..., 0]
+    tol = 1e-9 * (hi - lo)
+    feas = jnp.all((x >= lo - tol) & (x <= hi + tol), axis=-1)
+    x = jnp.clip(x, lo, hi)
+    cost = jnp.einsum("...fi,...ij,...fj->...f", x, G, x) - 2 * jnp.einsum("...fi,...i->...f", x, c) + e[..., None]
+    cost = jnp.where(feas, cost, jnp.inf)
+    k = jnp.argmin(cost, axis=-1)
+    return jnp.take_along_axis(x, k[..., None, None], axis=-2)[..., 0, :], jnp.take_along_axis(cost, k[..., None], -1)[..., 0]
+
+
+@partial(jax.jit, static_argnames=("family",))
+def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family: str):
+    """Equation-error fit of each joint's 4 gains to tau* for every (alpha, beta) of the grid.
+
+    Returns gains (D, A, B, 3, 4) in N m/rad, N m s/rad (order Kp_f, Kp_e, Kd_f, Kd_e) and the normalized
+    torque misfit (D, A, B, 3) = ||A g - tau*||^2 / ||tau*||^2."""
+    n = data.theta.shape[1]
+    t = jnp.arange(n) * dt
+    bd = data.boundary
+
+    def per(alpha, beta):
+        A = regressors(t[None, :, None], bd.T[:, None, None], data.theta, data.dtheta, bd.theta_end[:, None],
+                       bd.dtheta_end[:, None], alpha, beta, family)        # (D, n, 3, 4)
+        A = A * data.mask[..., None, None] * gmax                         # scaled gains x = g / gmax
+        y = data.tau_star * data.mask[..., None]
+        G = jnp.einsum("dnjk,dnjl->djkl", A, A)
+        G = G + 1e-12 * jnp.trace(G, axis1=-2, axis2=-1)[..., None, None] * jnp.eye(4)
+        c = jnp.einsum("dnjk,dnj->djk", A, y)
+        e = jnp.einsum("dnj,dnj->dj", y, y)
+        x, cost = box_lsq(G, c, e, gmin / gmax, 1.0)
+        return x * gmax, cost / jnp.maximum(e, 1e-300)
+
+    f = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))
+    g, c = f(alphas, betas)                                               # (A, B, D, 3, 4), (A, B, D, 3)
+    return jnp.moveaxis(g, 2, 0), jnp.moveaxis(c, 2, 0)
+
+
+def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: int) -> tuple[np.ndarray, np.ndarray]:
+    """Initial parameter sets (D, S, 6, 3) from the equation-error grid (the S best grid points per joint)
+    and their torque misfits (D, S, 3)."""
+    lm = cfg["lm"]
+    alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), int(lm["grid_alpha"])))
+    betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), int(lm["grid_beta"])))
+    gains, mis = equation_error_grid(data, dt, alphas, betas, float(cfg["gain_min"]), float(cfg["gain_max"]),
+                                     family=family)
+    gains, mis = np.asarray(gains), np.asarray(mis)
+    D = gains.shape[0]
+    A, B = len(alphas), len(betas)
+    flat = mis.reshape(D, A * B, 3)
+    order = np.argsort(flat, axis=1)[:, :n_starts, :]                      # (D, S, 3)
+    ai, bi = np.unravel_index(order, (A, B))
+    out = np.zeros((D, n_starts, 6, 3))
+    mout = np.zeros((D, n_starts, 3))
+    for d in range(D):
+        for s in range(n_starts):
+            for j in range(3):
+                a, b = ai[d, s, j], bi[d, s, j]
+                out[d, s, :4, j] = gains[d, a, b, j]
+                out[d, s, 4, j] = float(alphas[a])
+                out[d, s, 5, j] = float(betas[b])
+                mout[d, s, j] = mis[d, a, b, j]
+    return out, mout
+
+
+# ------------------------------------------------------------------------------------ LM refinement
+def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w):
+    tau_rms = jnp.sqrt((d.tau_star**2 * d.mask[:, None]).sum(0) / jnp.maximum(d.mask.sum(), 1.0))
+    tau_rms = jnp.maximum(tau_rms, 1e-12)
+
+    def res(z):
+        p = jnp.exp(z).reshape(6, 3)
+        s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
+        rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
+        rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
+        return jnp.concatenate([rk.ravel(), rt.ravel()])
+    return res
+
+
+FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
+def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n: int, family: str, n_sub: int,
+             n_grade: int, iterations: int):
+    """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, 18)
+    of log-parameters.  The Jacobian is a forward difference computed as one batch of 18 perturbed
+    simulations: on CPU that batch costs little more than one simulation (the step is overhead-bound on
+    3-vectors), whereas forward-mode AD through the scan was about 15x slower per iteration.
+    Returns (z (D, S, 18), cost (D, S), accepted steps (D, S), J^T J (D, S, 18, 18))."""
+    def one_digit(zs, d):
+        res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
+        eye = jnp.eye(18) * FD_STEP
+
+        def jac(z, r):
+            # step inwards at the upper bound so the perturbed point stays feasible
+            sgn = jnp.where(z + FD_STEP > zhi, -1.0, 1.0)
+            R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
+            return ((R - r[None, :]) / (FD_STEP * sgn[:, None])).T
+
+        def one(z):
+            r = res(z)
+            def body(carry, _):
+                z, r, cost, lam, nacc = carry
+                J = jac(z, r)
+                H = J.T @ J
+                g = J.T @ r
+                dg = jnp.diag(H)
+                step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+                zn = jnp.clip(z - step, zlo, zhi)
+                rn = res(zn)
+                cn = 0.5 * rn @ rn
+                ok = jnp.isfinite(cn) & (cn < cost)
+                z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
+                lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
+                return (z, r, cost, lam, nacc + ok), None
+            c0 = 0.5 * r @ r
+            c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
+            (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
+            J = jac(z, r)
+            return z, cost, nacc, J.T @ J
+        return jax.vmap(one)(zs)
+    return jax.vmap(one_digit)(z0, data)
+
+
+# ------------------------------------------------------------------------------------------- GPS
+def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: int, n_grade: int,
+              active=None) -> dict:
+    """Bounded GPS (see module docstring) for the D digits of ``data`` polled in lockstep.
+
+    ``x0`` (D, 6, 3) start.  Returns dict with x (D, 6, 3), f (D,), rmse (D, 3), nmse (D, 3), iterations,
+    n_simulations (cache misses), status and message per digit."""
+    g = cfg["gps"]
+    lo, hi = bounds_array(cfg)
+    llo, lhi = np.log(lo).ravel(), np.log(hi).ravel()
+    to_x = lambda z: np.exp(llo + np.clip(z, 0, 1) * (lhi - llo)).reshape(z.shape[:-1] + (6, 3))
+    D = int(data.theta.shape[0])
+    N = 18
+    basis = np.concatenate([np.eye(N), -np.ones((1, N))], axis=0)         # GPSPositiveBasisNp1
+    z = (np.log(np.clip(np.asarray(x0).reshape(D, N), lo.ravel(), hi.ravel())) - llo) / (lhi - llo)
+    active = np.ones(D, bool) if active is None else np.asarray(active, bool).copy()
+    mesh = np.full(D, float(g["initial_mesh"]))
+    rotated = np.zeros(D, bool)
+    sign = np.ones(D)
+    iters = np.zeros(D, int)
+    nsim = np.zeros(D, int)
+    status = np.array(["max-iterations"] * D, dtype=object)
+    cache = [dict() for _ in range(D)]
+    key = lambda v: tuple(np.round(v * 1e9).astype(np.int64))
+
+    def evaluate(zs):  # zs (D, P, 18)
+        rm, nm = evaluate_batch(jnp.asarray(to_x(zs)), data, dt, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+        rm, nm = np.asarray(rm), np.asarray(nm)
+        f = np.linalg.norm(rm, axis=-1)
+        return np.where(np.isfinite(f), f, np.inf), rm, nm
+
+    f0, rm0, nm0 = evaluate(z[:, None])
+    f, rm, nm = f0[:, 0], rm0[:, 0], nm0[:, 0]
+    for d in range(D):
+        cache[d][key(z[d])] = (f[d], rm[d], nm[d])
+    nsim += active
+    stop = float(cfg["rmse_stop_deg"])
+    for d in range(D):
+        if active[d] and f[d] < stop:
+            active[d] = False; status[d] = "rmse-below-stop"
+    for it in range(int(g["max_iterations"])):
+        if not active.any():
+            break
+        polls = np.clip(z[:, None, :] + (sign * mesh)[:, None, None] * basis[None], 0.0, 1.0)   # (D, 19, 18)
+        pf, prm, pnm = evaluate(polls)
+        for d in np.flatnonzero(active):
+            iters[d] += 1
+            for k in range(polls.shape[1]):
+                kk = key(polls[d, k])
+                if kk in cache[d]:
+                    pf[d, k], prm[d, k], pnm[d, k] = cache[d][kk]
+                else:
+                    cache[d][kk] = (pf[d, k], prm[d, k], pnm[d, k])
+                    nsim[d] += 1
+            k = int(np.argmin(pf[d]))
+            if pf[d, k] < f[d]:                                           # successful poll
+                dz = np.linalg.norm(polls[d, k] - z[d]); dfv = f[d] - pf[d, k]
+                z[d], f[d], rm[d], nm[d] = polls[d, k], pf[d, k], prm[d, k], pnm[d, k]
+                mesh[d] *= float(g["expansion"])
+                rotated[d] = False; sign[d] = 1.0
+                if f[d] < stop:
+                    active[d] = False; status[d] = "rmse-below-stop"
+                elif dz < float(g["tol_x"]) and dfv < float(g["tol_fun"]):
+                    active[d] = False; status[d] = "tolx-tolfun"
+            else:
+                small = mesh[d] < 1e-3 * float(g["initial_mesh"])
+                mesh[d] *= float(g["accelerated_contraction"] if small else g["contraction"])
+                if mesh[d] < float(g["tol_mesh"]):
+                    if not rotated[d]:                                      # MeshRotate: try -basis once
+                        rotated[d] = True; sign[d] = -1.0
+                        mesh[d] = float(g["tol_mesh"]) * 2
+                    else:
+                        active[d] = False; status[d] = "tolmesh"
+    msgs = {"rmse-below-stop": "L2 norm of per-joint RMSEs below the stop threshold",
+            "tolx-tolfun": "step and improvement below TolX and TolFun", "tolmesh": "mesh size below TolMesh",
+            "max-iterations": "maximum number of iterations reached"}
+    return {"x": to_x(z), "f": f, "rmse": rm, "nmse": nm, "iterations": iters, "n_simulations": nsim,
+            "status": list(status), "message": [msgs[s] for s in status]}
+
+
+# -------------------------------------------------------------------------------------- results
+class DigitFit(NamedTuple):
+    """The identification of one digit.  params (6, 3) in PARAM_NAMES order (units PARAM_UNITS);
+    rmse_deg (3,) per joint; torque_nmse (3,); param_cv (6, 3) coefficient of variation (Gauss-Newton,
+    NaN where not estimated); weak (6, 3) bool; onset_s (s from the start of the kinematics);
+    n_simulations; n_jacobians (forward-mode Jacobians, each ~19 simulations of work); n_iterations;
+    wall_time_s (this digit's share of a batched fit is the whole batch's time); success; status; message."""
+
+    digit: str
+    params: np.ndarray
+    rmse_deg: np.ndarray
+    torque_nmse: np.ndarray
+    param_cv: np.ndarray
+    weak: np.ndarray
+    onset_s: float
+    n_simulations: int
+    n_jacobians: int
+    n_iterations: int
+    wall_time_s: float
+    success: bool
+    status: str
+    message: str
+
+    def as_dict(self) -> dict:
+        from .actuator import params_table
+
+        return {"digit": self.digit, "params": params_table(self.params),
+                "param_cv": {n: {j: _nan_none(self.param_cv[i, k]) for k, j in enumerate(JOINTS)}
+                             for i, n in enumerate(PARAM_NAMES)},
+                "weakly_identified": [f"{n}_{j}" for i, n in enumerate(PARAM_NAMES) for k, j in enumerate(JOINTS)
+                                      if self.weak[i, k]],
+                "rmse_deg": {j: float(v) for j, v in zip(JOINTS, self.rmse_deg)},
+                "torque_nmse": {j: float(v) for j, v in zip(JOINTS, self.torque_nmse)},
+                "onset_s": self.onset_s, "n_simulations": int(self.n_simulations),
+                "n_jacobians": int(self.n_jacobians), "n_iterations": int(self.n_iterations),
+                "wall_time_s": self.wall_time_s, "success": bool(self.success), "status": self.status,
+                "message": self.message}
+
+
+def _nan_none(v):
+    v = float(v)
+    return None if not np.isfinite(v) else v
+
+
+class IdentificationResult(NamedTuple):
+    """Per-digit fits (dict digit -> :class:`DigitFit`), the method, total wall time (s), and success
+    (every digit within the torque tolerance with finite errors)."""
+
+    digits: dict
+    method: str
+    wall_time_s: float
+    success: bool
+    message: str
+
+    @property
+    def n_simulations(self) -> int:
+        return int(sum(f.n_simulations for f in self.digits.values()))
+
+    def rmse_table(self) -> dict:
+        return {d: f.rmse_deg for d, f in self.digits.items()}
+
+
+# ------------------------------------------------------------------------------------- estimator
+class ActuatorIdentifier:
+    """Identify Stage I actuator parameters per digit (scikit-learn-like).
+
+    Parameters
+    ----------
+    method : "lm" (equation-error start + Levenberg-Marquardt, default) or "gps" (the source's search).
+    model : model parameters (the ``[stage1]`` table); default model if None.
+    family : rising time functions (see :data:`handdyn.stage1.actuator.FAMILIES`), default from the model.
+    n_starts, iterations : LM multi-start count and iterations (defaults from the model).
+
+    ``fit(kin, chain)`` takes :class:`~handdyn.core.signal.Kinematics` (uniform grid; the fit window is the
+    whole of it, the onset searched inside) and a :class:`ChainParams` with (4, 3) fields, fits every
+    complete digit, and sets ``result_`` (:class:`IdentificationResult`), ``params_`` (4, 6, 3) (NaN for
+    digits not fitted), ``onset_index_`` (4,), and the fit data for :func:`fit_hand`.
+    """
+
+    def __init__(self, method: str = "lm", *, model: ModelParameters | None = None, family: str | None = None,
+                 n_starts: int | None = None, iterations: int | None = None, detect_onset: bool = True):
+        if method not in ("lm", "gps"):
+            raise InputError(f"unknown identification method '{method}'", hint="use 'lm' or 'gps'")
+        self.method = method
+        self.model = model
+        self.family = family
+        self.n_starts = n_starts
+        self.iterations = iterations
+        self.detect_onset = detect_onset
+
+    # -- helpers
+    def _cfg(self):
+        cfg = stage1_config(self.model)
+        fam = self.family or cfg.get("family", "gamma")
+        get_family(fam)
+        return cfg, fam
+
+    def fit(self, kin, chain: ChainParams, digits=None) -> "ActuatorIdentifier":
+        _fit_group([self], [kin], [chain], [digits])
+        return self
+
+    # -- internals shared with fit_many
+    def _prepare(self, kin, chain, digits, cfg):
+        dt = float(kin.time[1] - kin.time[0])
+        digits = list(kin.complete_digits() if digits is None else digits)
+        if not digits:
+            raise InputError("no digit has all three joints recorded; nothing to identify")
+        th = np.asarray(kin.theta)[:, digits].transpose(1, 0, 2)
+        dth = np.asarray(kin.dtheta)[:, digits].transpose(1, 0, 2)
+        ddth = np.asarray(kin.ddtheta)[:, digits].transpose(1, 0, 2)
+        if not (np.isfinite(th).all() and np.isfinite(dth).all() and np.isfinite(ddth).all()):
+            raise InputError("the kinematics of a fitted digit contain NaN")
+        ch = ChainParams(*(np.asarray(a)[digits] for a in chain))
+        tau_star = np.asarray(inverse_dynamics(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ddth),
+                                               ChainParams(*(jnp.asarray(a)[:, None] for a in ch))))
+        N = th.shape[1]
+        oc = cfg["onset"]
+        if self.detect_onset:
+            onset = np.array([detect_onset(tau_star[k], dt, torque_fraction=float(oc["torque_fraction"]),
+                                           slope_fraction=float(oc["slope_fraction"])) for k in range(len(digits))])
+        else:
+            onset = np.zeros(len(digits), int)
+        onset = np.minimum(onset, N - 10)
+        self._prep = dict(theta=list(th), dtheta=list(dth), tau_star=list(tau_star), chain=ch, dt=dt,
+                          end=np.full(len(digits), N - 1), N=N)
+        self.digits_ = digits
+        return onset
+
+    def _finish(self, cfg, out, wall):
+        params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg = out
+        digits = self.digits_
+        dt = self._prep["dt"]
+        lo, hi = bounds_array(cfg)
+        tol = float(cfg["torque_nmse_tol"])
+        fits = {}
+        for k, di in enumerate(digits):
+            at_bound = (np.abs(np.log(params[k] / lo)) < 1e-3) | (np.abs(np.log(params[k] / hi)) < 1e-3)
+            weak = at_bound | ~(cv[k] <= float(cfg["lm"]["weak_cv"]))
+            ok = bool(np.isfinite(rmse[k]).all() and (nmse[k] < tol).all())
+            st = status[k] if ok else f"{status[k]}; torque-nmse-above-tol"
+            ms = msg[k] if ok else f"{msg[k]}; torque NMSE {np.max(nmse[k]):.3f} above tolerance {tol}"
+            fits[DIGITS[di]] = DigitFit(DIGITS[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
+                                        int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms)
+        success = all(f.success for f in fits.values())
+        self.result_ = IdentificationResult(fits, self.method, wall, success,
+                                            "all digits within the torque tolerance" if success else
+                                            "some digits exceed the torque tolerance: " +
+                                            ", ".join(d for d, f in fits.items() if not f.success))
+        self.params_ = np.full((4, 6, 3), np.nan)
+        self.params_[digits] = params
+        self.onset_index_ = np.zeros(4, int)
+        self.onset_index_[digits] = onset
+
+
+def _cat_prep(preps):
+    keys = ("theta", "dtheta", "tau_star")
+    out = {k: [a for p in preps for a in p[k]] for k in keys}
+    out["chain"] = ChainParams(*(jnp.asarray(np.concatenate([np.asarray(getattr(p["chain"], f)) for p in preps]))
+                                 for f in ChainParams._fields))
+    out["end"] = np.concatenate([p["end"] for p in preps])
+    dts = {round(p["dt"], 12) for p in preps}
+    if len(dts) != 1:
+        raise InputError("trials fitted together must share one sampling interval")
+    out["dt"] = preps[0]["dt"]
+    return out
+
+
+def _group_data(P, onset, cfg):
+    return build_fit_data(P["theta"], P["dtheta"], P["tau_star"], P["chain"], onset, P["end"], P["dt"],
+                          int(cfg["pad_frames"]))
+
+
+def _fit_group(idents, kins, chains, digit_lists):
+    """Fit several trials' digits as one batch (digits are independent, so this is only a batching)."""
+    ident = idents[0]
+    cfg, fam = ident._cfg()
+    t0 = time.perf_counter()
+    onsets = [idf._prepare(k, c, dl, cfg) for idf, k, c, dl in zip(idents, kins, chains, digit_lists)]
+    P = _cat_prep([idf._prep for idf in idents])
+    onset = np.concatenate(onsets)
+    sim_kw = dict(family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    out = (_fit_lm if ident.method == "lm" else _fit_gps)(ident, P, cfg, onset, sim_kw)
+    wall = time.perf_counter() - t0
+    k = 0
+    for idf in idents:
+        D = len(idf.digits_)
+        idf._finish(cfg, tuple(o[k:k + D] for o in out), wall / len(idents))
+        k += D
+
+
+def fit_many(kins, chains, method: str = "lm", **kw) -> list[ActuatorIdentifier]:
+    """Identify several trials in one batch (one compiled solve); returns one fitted identifier per trial.
+    Each result's ``wall_time_s`` is the batch's wall time divided by the number of trials."""
+    idents = [ActuatorIdentifier(method, **kw) for _ in kins]
+    _fit_group(idents, list(kins), list(chains), [None] * len(kins))
+    return idents
+
+
+def _fit_lm(ident, P, cfg, onset, sim_kw):
+    lmc = cfg["lm"]
+    S = int(ident.n_starts or lmc["n_starts"])
+    iters = int(ident.iterations or lmc["iterations"])
+    dt = P["dt"]
+    data = _group_data(P, onset, cfg)
+    n = int(data.theta.shape[1])
+    starts, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], S)
+    lo, hi = bounds_array(cfg)
+    z0 = np.log(np.clip(starts, lo, hi)).reshape(starts.shape[0], S, 18)
+    fit_kw = dict(sim_kw, n_sub=int(cfg.get("fit_substeps", sim_kw["n_sub"])))
+    z, cost, nacc, H = lm_batch(jnp.asarray(z0), data, dt, jnp.asarray(np.log(lo).ravel()),
+                                jnp.asarray(np.log(hi).ravel()), np.radians(float(lmc["angle_scale_deg"])),
+                                float(lmc["torque_weight"]), float(lmc["initial_damping"]), n=n,
+                                iterations=iters, **fit_kw)
+    z, cost, H = np.asarray(z), np.asarray(cost), np.asarray(H)
+    best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
+    D = z.shape[0]
+    zb = z[np.arange(D), best]
+    params = np.exp(zb).reshape(D, 6, 3)
+    sim = simulate_fit(jnp.asarray(params), data, dt, n=n, **sim_kw)
+    rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+    # Gauss-Newton covariance of log-parameters: s^2 (J^T J)^-1, s^2 = ||r||^2 / (m - p)
+    m = 6 * np.asarray(data.mask).sum(axis=1)
+    cv = np.zeros((D, 6, 3))
+    for d in range(D):
+        s2 = 2 * cost[d, best[d]] / max(m[d] - 18, 1)
+        cov = s2 * np.linalg.pinv(H[d, best[d]], rcond=1e-12)
+        cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, 3)
+    nsim = np.full(D, S * (19 * (iters + 1) + iters + 1) + 1)
+    njac = np.full(D, S * (iters + 1))
+    nit = np.full(D, iters)
+    status = ["lm-done"] * D
+    msg = [f"{S} starts x {iters} Levenberg-Marquardt iterations from the equation-error grid"] * D
+    return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
+
+
+def _fit_gps(ident, P, cfg, onset, sim_kw):
+    g = cfg["gps"]
+    dt = P["dt"]
+    ig = cfg["initial_guess"]
+    x0 = np.array([[float(ig[nm])] * 3 for nm in PARAM_NAMES])
+    D = len(onset)
+    data = _group_data(P, onset, cfg)
+    n = int(data.theta.shape[1])
+    r = gps_batch(data, dt, np.repeat(x0[None], D, 0), cfg, n=n, **sim_kw)
+    nsim, nit = r["n_simulations"].copy(), r["iterations"].copy()
+    tol = float(cfg["torque_nmse_tol"])
+    step = max(1, int(round(float(g["onset_step_s"]) / dt)))
+    lens = np.array([len(a) for a in P["theta"]])
+    for _ in range(int(g["max_onset_moves"])):
+        need = r["nmse"].max(axis=1) >= tol
+        if not need.any():
+            break
+        improved = np.zeros(D, bool)
+        for direction in (+1, -1):
+            new_on = np.where(need & ~improved, np.clip(onset + direction * step, 0, lens - 10), onset)
+            moved = new_on != onset
+            if not moved.any():
+                continue
+            data2 = _group_data(P, new_on, cfg)
+            r2 = gps_batch(data2, dt, r["x"], cfg, n=int(data2.theta.shape[1]), active=moved, **sim_kw)
+            nsim += r2["n_simulations"]; nit += r2["iterations"]
+            better = moved & (r2["nmse"].max(axis=1) < r["nmse"].max(axis=1))
+            for d in np.flatnonzero(better):
+                for key_ in ("x", "f", "rmse", "nmse"):
+                    r[key_][d] = r2[key_][d]
+                r["status"][d] = r2["status"][d]; r["message"][d] = r2["message"][d]
+            onset = np.where(better, new_on, onset)
+            improved |= better
+        if not improved.any():
+            break
+    cv = np.full((D, 6, 3), np.nan)
+    status = [f"gps:{s}" for s in r["status"]]
+    return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"])
+
+
+# -------------------------------------------------------------------------------------- hand-level
+class HandFit(NamedTuple):
+    """A fitted hand on the kinematics' time grid (n frames).
+
+    theta_sim_ (n, 4, 3) rad (NaN before each digit's onset and for digits not fitted); tau_, tau_flex_,
+    tau_ext_ (n, 4, 3) N m; tau_star_ (n, 4, 3) N m inverse dynamics of the smoothed measurement;
+    rmse_deg_ (4, 3); torque_nmse_ (4, 3); params_ (4, 6, 3); onset_index_ (4,); result_
+    (:class:`IdentificationResult`); time (n,) s."""
+
+    time: np.ndarray
+    theta_sim_: np.ndarray
+    tau_: np.ndarray
+    tau_flex_: np.ndarray
+    tau_ext_: np.ndarray
+    tau_star_: np.ndarray
+    rmse_deg_: np.ndarray
+    torque_nmse_: np.ndarray
+    params_: np.ndarray
+    onset_index_: np.ndarray
+    result_: IdentificationResult
+
+
+def fit_hand(kin, chain: ChainParams, method: str = "lm", *, model: ModelParameters | None = None,
+             family: str | None = None, **kw) -> HandFit:
+    """Identify every complete digit of ``kin`` and return the fitted trajectories and torques."""
+    ident = ActuatorIdentifier(method, model=model, family=family, **kw).fit(kin, chain)
+    return hand_fit_from(ident, kin)
+
+
+def hand_fit_from(ident: ActuatorIdentifier, kin) -> HandFit:
+    """Simulate an identifier's parameters over its data and lay the results on the kinematics grid."""
+    cfg, fam = ident._cfg()
+    P = ident._prep
+    digits = ident.digits_
+    onset = ident.onset_index_[digits]
+    data = _group_data(P, onset, cfg)
+    n = int(data.theta.shape[1])
+    sim = simulate_fit(jnp.asarray(ident.params_[digits]), data, P["dt"], n=n, family=fam,
+                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    N = P["N"]
+    shape = (N, 4, 3)
+    out = {k: np.full(shape, np.nan) for k in ("theta", "tau", "tau_flex", "tau_ext")}
+    ts_full = np.full(shape, np.nan)
+    rmse = np.full((4, 3), np.nan); nmse = np.full((4, 3), np.nan)
+    for k, di in enumerate(digits):
+        L = N - onset[k]
+        for key in out:
+            out[key][onset[k]:, di] = np.asarray(getattr(sim, key))[k, :L]
+        ts_full[:, di] = P["tau_star"][k]
+        f = ident.result_.digits[DIGITS[di]]
+        rmse[di], nmse[di] = f.rmse_deg, f.torque_nmse
+    return HandFit(np.asarray(kin.time), out["theta"], out["tau"], out["tau_flex"], out["tau_ext"], ts_full,
+                   rmse, nmse, ident.params_, ident.onset_index_, ident.result_)

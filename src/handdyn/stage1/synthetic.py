@@ -1,0 +1,149 @@
+"""Synthetic trials for testing the identification: random plausible actuator parameters -> forward
+simulation -> noise -> a :class:`~handdyn.core.trial.Trial` that goes through the same smoothing path as
+real data.
+
+'Plausible' is a documented filter, not a tuned set: gains are drawn through the closed-loop behaviour they
+give at the end of the movement (natural frequency and damping ratio per joint, see :func:`_draw`, clipped
+to the source's bounds), because gains drawn log-uniformly over the bounds almost never bring all three
+joints to their target (about 1 % of draws); a draw is kept when the simulated movement
+
+* flexes every joint by 10-90 deg net, in the right direction, and ends within 2 deg of its target at T
+  with a velocity below 20 deg/s (the actuator's theta_end is then the measured end posture, as in the
+  identification),
+* never goes more than 10 deg against the flexion direction or overshoots the target by more than 10 deg.
+
+The trial starts ``pre_s`` before the onset at rest (so the onset detection has something to find) and
+ends at T.  Angles are sampled at ``fs`` Hz with Gaussian noise of ``noise_deg``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core.anthropometry import hand_segments
+from ..core.dynamics import ChainParams, mass_matrix
+from ..core.parameters import ModelParameters, load_model
+from ..core.trial import Trial, trial_from_arrays
+from .simulate import Boundary, simulate
+
+
+class SyntheticTrial(NamedTuple):
+    """A synthetic trial and its truth: params (4, 6, 3), onset (s, in trial time), movement time T (s),
+    true angles (n_true, 4, 3) rad on the 120 Hz simulation grid from the onset, and true torque (N m)."""
+
+    trial: Trial
+    params: np.ndarray
+    onset_s: float
+    T: float
+    theta_true: np.ndarray
+    tau_true: np.ndarray
+    dt: float
+
+
+def _draw(rng, inertia_diag, T):
+    """Parameters (..., 6, 3) drawn through closed-loop properties at the end of the movement: natural
+    frequency omega in [8, 16] / T (rad/s) per digit, damping ratio zeta in [0.8, 2.5] per joint, split
+    between the flexor and the extensor (q ~ 1 and s = beta at u = 1) by uniform fractions in [0.2, 0.95];
+    alpha ~ U[6, 30] 1/s per digit; joints of a digit within +-20 % of the digit's omega and alpha;
+    beta ~ U[1, 20] per joint.  ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`."""
+    shape = inertia_diag.shape
+    T = np.asarray(T)[..., None]
+    # frequency and activation rate shared by the joints of a digit (within +-20 %): joints with very
+    # different timing throw the distal segment backwards through the inertial coupling.
+    jit = lambda: rng.uniform(0.8, 1.2, shape)
+    omega = rng.uniform(8.0, 16.0, shape[:-1] + (1,)) / T * jit()
+    zeta = rng.uniform(0.8, 2.5, shape)
+    alpha = rng.uniform(6.0, 30.0, shape[:-1] + (1,)) * jit()
+    beta = rng.uniform(1.0, 20.0, shape)
+    k = inertia_diag * omega**2
+    d = 2.0 * zeta * np.sqrt(k * inertia_diag)
+    f1, f2 = rng.uniform(0.2, 0.95, shape), rng.uniform(0.2, 0.95, shape)
+    gains = np.stack([k * f1, k * (1 - f1) / beta, d * f2, d * (1 - f2) / beta], axis=-2)
+    gains = np.clip(gains, 1e-6, 1e-2)
+    return np.concatenate([gains, alpha[..., None, :], beta[..., None, :]], axis=-2)
+
+
+def effective_inertia(chain, theta0, theta_end) -> np.ndarray:
+    """Inertia (kg m^2) each joint's actuator sees when all joints move together from ``theta0`` to
+    ``theta_end`` (rad, (..., 3)): (M(theta_end) dtheta)_j / dtheta_j, at least M_jj.  Distal joints see
+    several times their own inertia through the coupling terms; gains sized on M_jj alone let the distal
+    segment be thrown backwards by the proximal acceleration."""
+    d = np.asarray(theta_end) - np.asarray(theta0)
+    m = np.asarray(mass_matrix(jnp.asarray(theta_end), chain))
+    eff = np.einsum("...ij,...j->...i", m, d) / d
+    return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
+
+
+def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
+    """The plausibility filter of the module docstring; theta/dtheta (..., n, 3) rad, rad/s; returns (...,)
+    bool per digit."""
+    th = np.degrees(theta)
+    d0 = np.degrees(theta_end - theta0)[..., None, :]
+    rel = (th - np.degrees(theta0)[..., None, :]) * np.sign(d0)
+    end_err = np.abs(th[..., n_T - 1, :] - np.degrees(theta_end))
+    end_vel = np.abs(np.degrees(dtheta[..., n_T - 1, :]))
+    ok = (np.abs(d0[..., 0, :]) >= 10) & (np.abs(d0[..., 0, :]) <= 90)
+    ok &= (end_err < 2.0) & (end_vel < 20.0)
+    ok &= rel[..., :n_T, :].min(axis=-2) > -10.0
+    ok &= rel[..., :n_T, :].max(axis=-2) < np.abs(d0[..., 0, :]) + 10.0
+    return ok.all(axis=-1)
+
+
+def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameters | None = None,
+                          hand_length_mm: float = 190.0, noise_deg: float = 0.5, fs: float = 120.0,
+                          pre_s: float = 0.3, T_range=(0.8, 1.4), family: str = "gamma",
+                          max_rounds: int = 20) -> list[SyntheticTrial]:
+    """``n_trials`` synthetic 4-digit trials (see the module docstring).  Deterministic for a ``seed``."""
+    model = model or load_model()
+    rng = np.random.default_rng(seed)
+    seg = hand_segments(model, hand_length_mm / 1e3)
+    chain = ChainParams.from_segments(seg)
+    dt = 1.0 / 120.0
+    out: list[SyntheticTrial] = []
+    batch = 128
+    for _ in range(max_rounds):
+        if len(out) >= n_trials:
+            break
+        T = float(np.round(rng.uniform(*T_range) * 120.0) / 120.0)
+        n = int(round(T * 120)) + 1
+        th0 = np.radians(rng.uniform(-5, 20, (batch, 4, 3)))
+        th_end = th0 + np.radians(rng.uniform(25, 75, (batch, 4, 3)) * np.array([1.0, 1.0, 0.6]))
+        params = _draw(rng, effective_inertia(chain, th0, th_end), np.full((batch, 4), T))
+        z = jnp.zeros_like(jnp.asarray(th0))
+        sim = simulate(params, chain, Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T), dt, n,
+                       family=family)
+        theta, dtheta, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
+        ok = plausible(theta, dtheta, th0, th_end, n)  # (batch, 4)
+        pools = [np.flatnonzero(ok[:, d]) for d in range(4)]
+        for k in range(min(len(p) for p in pools)):
+            if len(out) >= n_trials:
+                break
+            idx = [pools[d][k] for d in range(4)]
+            sel = lambda a: np.stack([a[idx[d], d] for d in range(4)])
+            out.append(_to_trial(len(out), sel(theta), sel(tau), sel(params), T, dt, noise_deg, fs, pre_s,
+                                 hand_length_mm, rng, seed))
+    if len(out) < n_trials:
+        raise RuntimeError(f"only {len(out)} plausible synthetic trials after {max_rounds} rounds")
+    return out
+
+
+def _to_trial(k, theta, tau, params, T, dt, noise_deg, fs, pre_s, hand_length_mm, rng, seed) -> SyntheticTrial:
+    # theta: (4, n_T, 3) on the simulation grid from the onset
+    th = np.transpose(theta, (1, 0, 2))
+    tq = np.transpose(tau, (1, 0, 2))
+    t_sim = np.arange(th.shape[0]) * dt
+    t_out = np.arange(-pre_s, T + 1e-9, 1.0 / fs)
+    # rest before the onset, then the simulated movement (cubic interpolation of the 120 Hz solution)
+    from scipy.interpolate import CubicSpline
+
+    cs = CubicSpline(t_sim, th, axis=0)
+    ang = np.where(t_out[:, None, None] < 0, th[0][None], cs(np.clip(t_out, 0, T)))
+    ang_deg = np.degrees(ang) + rng.normal(0.0, noise_deg, ang.shape)
+    trial = trial_from_arrays(t_out - t_out[0], ang_deg.reshape(len(t_out), 12), hand_length_mm=hand_length_mm,
+                              subject=f"synthetic-{seed}", movement="flexion", source="synthetic",
+                              name=f"synthetic_{seed}_{k:03d}")
+    return SyntheticTrial(trial, params, pre_s, T, th, tq, dt)
