@@ -421,10 +421,13 @@ def write_trial_csv(trial: Trial, path: str | Path, *, force: bool = False, side
 
 
 def write_mot(path: str | Path, time: np.ndarray, columns: Mapping[str, np.ndarray], *, in_degrees: bool = True,
-              name: str = "handdyn", kind: str = "mot", force: bool = False) -> None:
-    """Write an OpenSim storage file (.mot for coordinates, .sto for forces/torques).
+              name: str = "handdyn", kind: str = "mot", force: bool = False,
+              metadata: Mapping[str, str] | None = None) -> None:
+    """Write an OpenSim storage file (.mot for coordinates, .sto for forces/torques), readable by OpenSim 4.x
+    (``TimeSeriesTable``, ``Storage``) and by :func:`read_trial`.
 
-    ``columns`` maps labels to arrays (deg when ``in_degrees`` for angles; N or N m for .sto).
+    ``columns`` maps labels to arrays (deg when ``in_degrees`` for angles; N or N m for .sto).  ``metadata``
+    adds ``key=value`` header lines, e.g. ``{"units": "N"}``; OpenSim keeps them as table metadata.
     """
     from ..errors import OutputError
 
@@ -433,7 +436,12 @@ def write_mot(path: str | Path, time: np.ndarray, columns: Mapping[str, np.ndarr
         raise OutputError(f"{p}: exists; use --force to replace it")
     labels = list(columns)
     lines = [name, "version=1", f"nRows={len(time)}", f"nColumns={len(labels) + 1}",
-             f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(["time", *labels])]
+             f"inDegrees={'yes' if in_degrees else 'no'}"]
+    for k, v in (metadata or {}).items():
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", k) or "\n" in str(v) or "=" in str(v):
+            raise ValueError(f"bad metadata entry {k!r}={v!r}")
+        lines.append(f"{k}={v}")
+    lines += ["endheader", "\t".join(["time", *labels])]
     data = np.column_stack([np.asarray(time, float)] + [np.asarray(columns[c], float) for c in labels])
     if not np.isfinite(data).all():
         raise OutputError(f"{p}: refusing to write non-finite values")
