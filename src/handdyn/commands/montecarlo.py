@@ -1,0 +1,274 @@
+"""``handdyn montecarlo``: the probabilistic model (source Ch. IV) on one measured movement."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+_SOURCE_TABLE41 = {"FDP_DIP": (3.04, 0.29), "TE_DIP": (1.88, 0.19), "FDP_PIP": (7.05, 1.12),
+                   "FDS_PIP": (5.27, 0.95), "ES_PIP": (2.92, 0.29), "FDP_MCP": (10.56, 1.32),
+                   "FDS_MCP": (11.78, 1.38)}   # source Table 4.1, mm, mean (SD), N = 2000
+
+
+def _passive_settings(mode: str) -> tuple[str, ...]:
+    from ..errors import InputError
+
+    table = {"both": ("with_passive", "without_passive"), "with": ("with_passive",),
+             "without": ("without_passive",)}
+    if mode not in table:
+        raise InputError(f"--passive must be 'both', 'with' or 'without', not {mode!r}")
+    return table[mode]
+
+
+def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None = None, seed: int = 0,
+                           passive: str = "both", digit: str = "index", chunk: int | None = None,
+                           model_path=None, hand_length=None, hand_breadth=None, fill_gaps=False,
+                           cut: str = "auto", lowpass=None, force: bool = False, quiet: bool = True,
+                           form: str = "printed") -> Path:
+    """Library entry point of the command: sample, solve, write OUT; returns OUT."""
+    import numpy as np
+
+    from ..analysis.probabilistic import MonteCarloTendonForces
+    from ..core.parameters import DIGITS
+    from ..core.signal import prepare_kinematics
+    from ..errors import InputError
+
+    if digit not in DIGITS:
+        raise InputError(f"--digit must be one of {', '.join(DIGITS)}, not {digit!r}")
+    if cut not in ("auto", "none"):
+        raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    if samples is not None and samples < 2:
+        raise InputError("--samples must be at least 2")
+    if chunk is not None and chunk < 1:
+        raise InputError("--chunk must be at least 1")
+    settings = _passive_settings(passive)
+    model = O.load(model_path)
+    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
+    di = DIGITS.index(digit)
+    if not trial.present[di].all():
+        raise InputError(f"the {digit} finger needs all three joints (MCP, PIP, DIP)", file=trial_path)
+    kin = prepare_kinematics(trial, model, cut=cut, cutoff_hz=lowpass)
+    est = MonteCarloTendonForces(model, n_samples=samples, seed=seed, passive=settings, digit=digit, chunk=chunk,
+                                 form=form)
+    hb = None if trial.hand_breadth_m is None else trial.hand_breadth_m * 1e3
+    if quiet:
+        est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
+                hand_length_mm=trial.hand_length_m * 1e3, hand_breadth_mm=hb)
+    else:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
+                      TimeElapsedColumn(), TimeRemainingColumn(), transient=True) as bar:
+            task = bar.add_task("solve", total=None)
+            est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
+                    hand_length_mm=trial.hand_length_m * 1e3, hand_breadth_mm=hb,
+                    progress=lambda d, t: bar.update(task, completed=d, total=t))
+    with O_dir(out, force) as od:
+        write_results(od, est, kin, trial, trial_path=trial_path, model=model, seed=seed, cut=cut)
+    return out
+
+
+def _blank_nan(df):
+    """Columns holding NaN (a failed frame, a missing fit) are written with empty cells, never as NaN."""
+    out = df.copy()
+    for c in out.columns:
+        if out[c].isna().any():
+            out[c] = out[c].astype(object).where(out[c].notna(), "")
+    return out
+
+
+def O_dir(out, force):
+    from ..core.results import OutputDir
+
+    return OutputDir(out, force=force)
+
+
+def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
+    """Write every output of a fitted :class:`MonteCarloTendonForces` into the open OutputDir ``od``;
+    returns the summary dict."""
+    import numpy as np
+    import pandas as pd
+    import xarray as xr
+
+    from ..analysis import mc_figures as F
+    from ..analysis.probabilistic import PARAMETER_UNITS, fit_gamma, flexor_moment_arms
+    from ..core.results import provenance
+    from ..stage2.tendons import TENDONS
+
+    res = est.result_
+    dist = est.distribution_
+    pr = model.raw.get("probabilistic", {})
+    time = res.time
+    T = time.size
+    thr = est.threshold
+    settings = list(res.forces)
+
+    # ---- netCDF: every sample's forces, torques and parameters
+    data = {f"forces_{k}": (("sample", "time", "tendon"), res.forces[k]) for k in settings}
+    data.update({f"status_{k}": (("sample", "time"), res.status[k].astype(np.int8)) for k in settings})
+    data.update({f"deterministic_forces_{k}": (("time", "tendon"), res.deterministic[k]) for k in settings})
+    data["tau"] = (("sample", "time", "joint"), res.tau)
+    data["deterministic_tau"] = (("time", "joint"), res.deterministic_tau)
+    data["theta"] = (("time", "joint"), res.theta)
+    data["parameters"] = (("sample", "parameter"), res.samples.values)
+    ds = xr.Dataset(data, coords={"sample": np.arange(res.samples.values.shape[0]), "time": time,
+                                  "tendon": list(TENDONS), "joint": ["mcp", "pip", "dip"],
+                                  "parameter": list(res.samples.names)},
+                    attrs={"units_forces": "N", "units_tau": "N m", "units_theta": "rad", "units_time": "s",
+                           "parameter_units": ", ".join(f"{n}: {u}" for n, u in PARAMETER_UNITS.items()),
+                           "status_codes": "0 optimal, 1 infeasible, 2 max_iter, 3 inaccurate (forces NaN)",
+                           "digit": res.digit, "seed": int(seed), "source": "handdyn montecarlo (source Ch. IV)"})
+    od.write_netcdf("forces.nc", ds)
+
+    # ---- force statistics over time
+    cols = {"time": time}
+    for k in settings:
+        st = est.statistics_[k]
+        for c, nm in enumerate(("fdp", "fds")):
+            cols[f"{nm}_mean_{k}"] = st.mean[:, c]
+            cols[f"{nm}_sd_{k}"] = st.sd[:, c]
+            cols[f"{nm}_deterministic_{k}"] = res.deterministic[k][:, c]
+        cols[f"p_fds_active_{k}"] = st.p_fds_active
+        cols[f"n_valid_{k}"] = st.n_valid
+    stat_df = pd.DataFrame(cols)
+    od.write_csv("force_statistics.csv", _blank_nan(stat_df))
+
+    # ---- Table 4.1
+    rows = []
+    for key, (m, s) in est.table41_.items():
+        tendon, joint = key.split("_")
+        src = _SOURCE_TABLE41.get(key, (None, None))
+        rows.append({"joint": joint, "tendon": tendon, "mean_mm": m, "sd_mm": s,
+                     "source_mean_mm": src[0], "source_sd_mm": src[1]})
+    od.write_csv("table41_moment_arms.csv", pd.DataFrame(rows))
+
+    # ---- postures: moment arms at one posture, force distributions with gamma fits
+    frac = [float(f) for f in pr.get("posture_fractions", [0.25, 0.5, 0.75])]
+    frames = sorted({min(T - 1, max(0, int(round(f * (T - 1))))) for f in frac})
+    hist_frame = min(T - 1, max(0, int(round(float(pr.get("histogram_posture_fraction", 0.5)) * (T - 1)))))
+    arms = flexor_moment_arms(res.theta, res.samples.values, res.samples.names)
+    at_posture = {k: v[:, hist_frame] for k, v in arms.items()}
+    gam = []
+    for k in settings:
+        for fi in frames:
+            for c, nm in enumerate(("FDP", "FDS")):
+                g = fit_gamma(res.forces[k][:, fi, c])
+                v = res.forces[k][:, fi, c]
+                v = v[np.isfinite(v)]
+                gam.append({"setting": k, "time_s": float(time[fi]), "frame": int(fi), "tendon": nm,
+                            "mean_N": float(np.nanmean(v)), "sd_N": float(np.nanstd(v, ddof=1)),
+                            "p_above_threshold": float(np.mean(v > thr)) if v.size else None,
+                            "gamma_shape": None if g is None else g.shape,
+                            "gamma_scale_N": None if g is None else g.scale,
+                            "zero_fraction": None if g is None else g.zero_fraction,
+                            "ks_statistic": None if g is None else g.ks_statistic,
+                            "ks_pvalue": None if g is None else g.ks_pvalue})
+    gdf = pd.DataFrame(gam)
+    od.write_csv("force_distributions.csv", _blank_nan(gdf))
+
+    # ---- figures
+    od.savefig("forces_mean_sd.png", F.force_profiles(time, est.statistics_, res.deterministic))
+    od.savefig("moment_arms_posture.png", F.moment_arm_histograms(
+        at_posture, f"moment arms at t = {time[hist_frame]:.2f} s (N = {res.samples.values.shape[0]})"))
+    od.savefig("moment_arms_movement.png", F.moment_arm_histograms(
+        {k: v.ravel() for k, v in arms.items()}, "moment arms over the whole movement"))
+    od.savefig("force_distributions.png", F.force_distributions(res.forces, time, frames))
+    od.savefig("p_fds_active.png", F.fds_active_probability(time, est.statistics_, thr))
+
+    # ---- summary.json
+    def st_json(k):
+        st = est.statistics_[k]
+        det = res.deterministic[k]
+        return {"force_range_N": {n: list(v) for n, v in st.force_range.items()},
+                "p_fds_active_range": list(st.p_fds_active_range),
+                "switch_time_s": st.switch_time_s,
+                "fds_dominant_at_start": st.fds_dominant_start,
+                "max_before_switch_mean_sd_N": {n: list(v) for n, v in st.max_before_switch.items()},
+                "max_after_switch_mean_sd_N": {n: list(v) for n, v in st.max_after_switch.items()},
+                "fraction_samples_fdp_dominant_throughout": st.fdp_dominant_throughout,
+                "peak_mean_N": {"FDP": float(np.nanmax(st.mean[:, 0])), "FDS": float(np.nanmax(st.mean[:, 1]))},
+                "deterministic": {"peak_N": {"FDP": float(np.nanmax(det[:, 0])), "FDS": float(np.nanmax(det[:, 1]))},
+                                  "fds_silent_frames": int(np.sum(det[:, 1] <= thr)),
+                                  "switch_time_s": _switch(time, det)},
+                "status_counts": {n: int(np.sum(res.status[k] == c)) for c, n in
+                                  ((0, "optimal"), (1, "infeasible"), (2, "max_iter"), (3, "inaccurate"))}}
+
+    summary = {
+        "command": "montecarlo", **provenance(),
+        "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
+        "model": {"sources": list(model.sources)}, "smoothing": kin.info,
+        "settings": {"samples": int(res.samples.values.shape[0]), "seed": int(seed), "digit": res.digit,
+                     "chunk_samples": res.chunk, "passive": settings, "cut": cut,
+                     "form": est.form, "fds_active_threshold_N": thr, "nonphysical": dist.nonphysical,
+                     "posture_frames": frames, "histogram_frame": hist_frame},
+        "movement": {"n_frames": int(T), "duration_s": float(time[-1] - time[0]), "t_offset_s": kin.t_offset,
+                     "range_deg": {j: float(np.degrees(np.ptp(res.theta[:, i]))) for i, j in
+                                   enumerate(("mcp", "pip", "dip"))}},
+        "distribution": {n: {"kind": dist.kind[i], "mean": float(dist.mean[i]), "sd": float(dist.sd[i]),
+                             "unit": PARAMETER_UNITS[n],
+                             "sample_mean": float(res.samples.values[:, i].mean()),
+                             "sample_sd": float(res.samples.values[:, i].std(ddof=1))}
+                         for i, n in enumerate(dist.names)},
+        "nonphysical_draws": res.samples.counts(),
+        "table41_moment_arms_mm": {k: {"mean": m, "sd": s, "source": _SOURCE_TABLE41.get(k)}
+                                   for k, (m, s) in est.table41_.items()},
+        "torque_peak_abs_mean_Nm": {j: float(np.mean(np.max(np.abs(res.tau[..., i]), axis=1)))
+                                    for i, j in enumerate(("mcp", "pip", "dip"))},
+        "results": {k: st_json(k) for k in settings},
+        "success": bool(res.success), "message": res.message,
+        "units": {"time": "s", "force": "N", "torque": "N m", "moment_arm": "mm"},
+    }
+    od.write_json("summary.json", summary)
+    return summary
+
+
+def _switch(time, det):
+    from ..analysis.probabilistic import switch_time
+
+    return switch_time(time, det[:, 0], det[:, 1])
+
+
+def run_demo_step(trial_csv_path, demo_tmp_folder) -> Path:
+    """The demo's Monte-Carlo step: 200 samples (both passive settings) into ``<folder>/montecarlo``."""
+    out = Path(demo_tmp_folder) / "montecarlo"
+    return run_montecarlo_command(Path(trial_csv_path), out, samples=200, seed=0, force=True, quiet=True)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("montecarlo")
+    def montecarlo(
+        trial: Path = typer.Argument(..., help="Trial file: CSV (time in s, <digit>_<joint> in deg) or .mot/.sto."),
+        out: Path = O.OutOpt,
+        samples: Optional[int] = typer.Option(None, "--samples", "-n", help="Monte-Carlo samples (default 2000)."),
+        seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same results bit for bit."),
+        with_passive: Optional[bool] = typer.Option(
+            None, "--with-passive/--without-passive", help="Only with / only without the passive MCP torque."),
+        both: bool = typer.Option(False, "--both", help="Both with and without passive torque (the default)."),
+        digit: str = typer.Option("index", "--digit", help="Digit to model (index, middle, ring, little)."),
+        chunk: Optional[int] = typer.Option(None, "--chunk", help="Samples solved together (memory; default 100)."),
+        model: Optional[Path] = O.ModelOpt,
+        hand_length: Optional[float] = O.HandLengthOpt,
+        hand_breadth: Optional[float] = O.HandBreadthOpt,
+        fill_gaps: bool = O.FillGapsOpt,
+        cut: str = O.CutOpt,
+        lowpass: Optional[float] = O.CutoffOpt,
+        force: bool = O.ForceOpt,
+        quiet: bool = O.QuietOpt,
+    ):
+        """Tendon-force distributions of one measured movement by Monte-Carlo sampling of the model parameters.
+
+        Writes OUT/forces.nc (every sample's forces N, sample x time x tendon; torques; parameters),
+        force_statistics.csv (mean, SD, deterministic FDP/FDS N, P(FDS > 0.01 N) over time),
+        table41_moment_arms.csv (mm), force_distributions.csv (gamma fits), figures and summary.json.
+        """
+        mode = "both" if (both or with_passive is None) else ("with" if with_passive else "without")
+        run_montecarlo_command(trial, out, samples=samples, seed=seed, passive=mode, digit=digit, chunk=chunk,
+                               model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
+                               fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, quiet=quiet)
+        if not quiet:
+            typer.echo(f"wrote {out}/forces.nc, force_statistics.csv, table41_moment_arms.csv, "
+                       "force_distributions.csv, summary.json and figures")

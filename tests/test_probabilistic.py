@@ -1,0 +1,201 @@
+"""Probabilistic model (issue 6): sampling, rejection accounting, reproducibility, the deterministic solution."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from handdyn.analysis.probabilistic import (PARAMETER_NAMES, ParameterDistribution, distribution_from_model,
+                                            force_statistics, run_montecarlo, sample_parameters, switch_time,
+                                            tendon_params_from_samples)
+from handdyn.core.anthropometry import hand_segments
+from handdyn.core.dynamics import ChainParams, inverse_dynamics
+from handdyn.core.parameters import load_model
+from handdyn.errors import ModelFileError, NumericalError
+from handdyn.stage2 import solve_tendon_forces, tendon_params
+
+HL_MM = 185.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def dist(model):
+    return distribution_from_model(model, hand_length_mm=HL_MM)
+
+
+@pytest.fixture(scope="module")
+def movement():
+    """A short index flexion (12 frames at 120 Hz over 0.1 s of a 1 s half-cosine, PIP leading)."""
+    t = np.arange(12) / 120.0 + 0.3
+    amp = np.radians([50.0, 70.0, 35.0])
+    lag = np.array([0.1, 0.0, 0.05])
+    u = np.clip((t[:, None] - lag) / 0.9, 0, 1)
+    th = amp * 0.5 * (1 - np.cos(np.pi * u)) + np.radians(5.0)
+    w = np.pi / 0.9
+    dth = amp * 0.5 * w * np.sin(np.pi * u) * ((u > 0) & (u < 1))
+    ddth = amp * 0.5 * w ** 2 * np.cos(np.pi * u) * ((u > 0) & (u < 1))
+    return t - t[0], th, dth, ddth
+
+
+def one_param(mean, sd, nonphysical="reject", kind="normal", max_rounds=200):
+    return ParameterDistribution(names=("fdp_pcsa",), mean=np.array([mean]), sd=np.array([sd]), kind=(kind,),
+                                 low=np.array([0.0]), high=np.array([np.inf]), correlation=np.eye(1),
+                                 nonphysical=nonphysical, max_rounds=max_rounds)
+
+
+def test_declared_distribution_follows_model_and_source_spread(dist, model):
+    assert dist.names == PARAMETER_NAMES and len(dist.names) == 20
+    base = tendon_params(model).digit(0)
+    i = dist.index("fdp_d_mcp")
+    assert dist.mean[i] == pytest.approx(float(base.flex_d[0, 0, 0]) * 1e3)
+    # SD = 0.1 |mean| (source Ch. IV), passive coefficients included
+    for n in ("fdp_y_pip", "fds_pcsa", "te_r", "passive_a", "passive_d"):
+        k = dist.index(n)
+        assert dist.sd[k] == pytest.approx(0.1 * abs(dist.mean[k]))
+    # hand size: centred on the trial, population CV and correlation
+    il, ib = dist.index("hand_length"), dist.index("hand_breadth")
+    assert dist.mean[il] == HL_MM
+    assert dist.sd[il] / dist.mean[il] == pytest.approx(11.13 / 181.36)
+    assert dist.correlation[il, ib] == pytest.approx(0.78)
+
+
+def test_fixed_seed_is_bit_for_bit_reproducible_and_prefix_stable(dist):
+    a = sample_parameters(dist, 300, seed=7)
+    b = sample_parameters(dist, 300, seed=7)
+    assert np.array_equal(a.values, b.values)
+    # sample i depends only on (seed, i): a shorter run is a prefix of a longer one
+    c = sample_parameters(dist, 120, seed=7)
+    assert np.array_equal(c.values, a.values[:120])
+    assert not np.array_equal(sample_parameters(dist, 300, seed=8).values, a.values)
+    # a numpy Generator seed is reproducible too
+    g1 = sample_parameters(dist, 10, seed=np.random.default_rng(3)).values
+    g2 = sample_parameters(dist, 10, seed=np.random.default_rng(3)).values
+    assert np.array_equal(g1, g2)
+
+
+def test_sample_mean_within_monte_carlo_error_of_declared_mean(dist):
+    n = 4000
+    s = sample_parameters(dist, n, seed=11)
+    m = s.values.mean(axis=0)
+    sd = s.values.std(axis=0, ddof=1)
+    se = dist.expected_sd() / math.sqrt(n)
+    z = (m - dist.expected_mean()) / se
+    # 20 parameters: |z| < 4 fails by chance with probability 20 * 6e-5
+    assert np.all(np.abs(z) < 4.0), dict(zip(dist.names, np.round(z, 2)))
+    # and the spread: relative SE of an SD is about 1 / sqrt(2 (n - 1))
+    assert np.all(np.abs(sd / dist.expected_sd() - 1) < 4.0 / math.sqrt(2 * (n - 1)))
+    # the hand length/breadth correlation is reproduced
+    r = np.corrcoef(s.column("hand_length"), s.column("hand_breadth"))[0, 1]
+    assert abs(r - 0.78) < 4 * (1 - 0.78 ** 2) / math.sqrt(n)
+    assert s.rejected_draws == 0       # at CV 0.1 nothing is 10 SD below zero
+
+
+def test_rejection_accounting_matches_known_probability():
+    # N(1, 1) PCSA: P(draw <= 0) = Phi(-1) = 0.1587
+    p = stats.norm.cdf(-1.0)
+    n = 20000
+    s = sample_parameters(one_param(1.0, 1.0), n, seed=5)
+    assert np.all(s.values > 0)
+    # rejected draws before each acceptance are geometric: mean p/(1-p), var p/(1-p)^2 per sample
+    mean, sd = n * p / (1 - p), math.sqrt(n * p / (1 - p) ** 2)
+    assert abs(s.rejected_draws - mean) < 5 * sd
+    assert s.rejected_by_parameter[0] == s.rejected_draws
+    assert s.counts()["rejected_draws"] == s.rejected_draws
+    # accepted values follow the normal truncated at 0 (mean 1 + phi(1) / Phi(1))
+    tmean = 1 + stats.norm.pdf(1.0) / stats.norm.cdf(1.0)
+    tsd = stats.truncnorm.std(-1.0, np.inf, loc=1, scale=1)
+    assert abs(s.values.mean() - tmean) < 5 * tsd / math.sqrt(n)
+    # truncation: the count is binomial(n, p), clipped values sit just above the bound
+    t = sample_parameters(one_param(1.0, 1.0, "truncate"), n, seed=5)
+    assert abs(t.truncated[0] - n * p) < 5 * math.sqrt(n * p * (1 - p))
+    assert t.rejected_draws == 0 and np.all(t.values > 0)
+    assert np.sum(t.values < 1e-5) == t.truncated[0]
+    # a distribution almost entirely below the bound is refused, not looped on forever
+    with pytest.raises(NumericalError):
+        sample_parameters(one_param(-5.0, 1.0, max_rounds=20), 50, seed=0)
+
+
+def test_other_marginals_and_bad_declarations(model):
+    n = 20000
+    ln = sample_parameters(one_param(2.0, 0.5, kind="lognormal"), n, seed=2).values[:, 0]
+    assert abs(ln.mean() - 2.0) < 5 * 0.5 / math.sqrt(n) and abs(ln.std() - 0.5) < 0.02
+    d = one_param(2.0, 0.5, kind="uniform")
+    d = ParameterDistribution(**{**d.__dict__, "low": np.array([1.0]), "high": np.array([3.0])})
+    u = sample_parameters(d, n, seed=2).values[:, 0]
+    assert u.min() >= 1.0 and u.max() <= 3.0 and abs(u.mean() - 2.0) < 0.02
+    tn = sample_parameters(one_param(0.5, 1.0, kind="truncnorm"), n, seed=2)
+    assert tn.rejected_draws == 0 and tn.values.min() >= 0
+    assert abs(tn.values.mean() - one_param(0.5, 1.0, kind="truncnorm").expected_mean()[0]) < 0.03
+    with pytest.raises(ModelFileError):
+        distribution_from_model(load_model(overrides={"probabilistic": {"parameters": {
+            "fdp_pcsa_distribution": "cauchy"}}}))
+    with pytest.raises(ModelFileError):
+        distribution_from_model(load_model(overrides={"probabilistic": {"parameters": {
+            "correlations": [["fdp_pcsa", "fds_pcsa", 1.5]]}}}))
+    # a declared correlation between the PCSAs is reproduced
+    dc = distribution_from_model(load_model(overrides={"probabilistic": {"parameters": {
+        "correlations": [["fdp_pcsa", "fds_pcsa", 0.6]]}}}))
+    s = sample_parameters(dc, 4000, seed=1)
+    assert abs(np.corrcoef(s.column("fdp_pcsa"), s.column("fds_pcsa"))[0, 1] - 0.6) < 0.05
+
+
+def test_mean_parameters_rebuild_the_stage2_defaults(dist, model):
+    base = tendon_params(model).digit(0)
+    tp = tendon_params_from_samples(dist.mean[None], dist.names, base)
+    for name, a, b in zip(base._fields, tp, base):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=0, err_msg=name)
+
+
+def test_engine_deterministic_equals_stage2_and_reproducible_across_chunks(model, dist, movement):
+    t, th, dth, ddth = movement
+    kw = dict(n_samples=5, seed=3, passive=("with_passive",))
+    r1 = run_montecarlo(th, dth, ddth, t, model, dist, chunk=5, **kw)
+    r1b = run_montecarlo(th, dth, ddth, t, model, dist, chunk=5, **kw)
+    r2 = run_montecarlo(th, dth, ddth, t, model, dist, chunk=2, **kw)
+    assert r1.success, r1.message
+    # same seed and chunk: bit for bit
+    assert np.array_equal(r1.forces["with_passive"], r1b.forces["with_passive"])
+    # other chunk: identical parameters and torques; forces agree to the Stage II solver's tolerance (its
+    # printed-form search is not bitwise independent of the batch it is given)
+    assert np.array_equal(r1.samples.values, r2.samples.values)
+    assert np.array_equal(r1.tau, r2.tau)
+    np.testing.assert_allclose(r1.forces["with_passive"], r2.forces["with_passive"], rtol=0, atol=1e-7)
+    # the per-sample torque follows the sampled anthropometry (and differs between samples)
+    assert np.ptp(r1.tau[:, :, 1], axis=0).max() > 0
+    # deterministic solution = the Stage II solver with the default parameters and the trial's hand
+    seg = hand_segments(model, HL_MM * 1e-3)
+    tau = np.asarray(inverse_dynamics(th, dth, ddth, ChainParams.from_segments(seg).digit(0)))
+    np.testing.assert_allclose(r1.deterministic_tau, tau, rtol=1e-10, atol=1e-14)
+    ref = solve_tendon_forces(th, tau, tendon_params(model).digit(0), passive=True)
+    assert ref.success
+    np.testing.assert_allclose(r1.deterministic["with_passive"], ref.forces, rtol=1e-7, atol=1e-9)
+    # sample forces are the Stage II solutions of that sample's parameters and torques
+    tp = tendon_params_from_samples(r1.samples.values[:1], dist.names, tendon_params(model).digit(0))
+    one = solve_tendon_forces(th, r1.tau[0], type(tp)(*(np.asarray(f)[0] for f in tp)), passive=True)
+    np.testing.assert_allclose(r1.forces["with_passive"][0], one.forces, rtol=0, atol=1e-7)
+
+
+def test_switch_time_and_force_statistics():
+    t = np.linspace(0, 1, 11)
+    fdp = np.linspace(0, 2, 11)
+    fds = np.linspace(1, 0, 11)          # crossing where 2t = 1 - t
+    assert switch_time(t, fdp, fds) == pytest.approx(1 / 3)
+    assert switch_time(t, fds + 5, fds) is None     # FDS never leads
+    assert switch_time(t, fdp * 0, fds + 1) is None  # FDP never takes over
+    S = 400
+    rng = np.random.default_rng(0)
+    f = np.zeros((S, t.size, 11))
+    f[:, :, 0] = fdp
+    f[:, :, 1] = np.where(rng.random((S, t.size)) < 0.3, 0.5, 0.0)
+    f[0, 3] = np.nan                              # a failed frame is excluded, not counted as silent
+    st = force_statistics(t, f, threshold=0.01)
+    assert st.n_valid[3] == S - 1 and st.n_valid[0] == S
+    assert np.all(np.abs(st.p_fds_active - 0.3) < 5 * math.sqrt(0.3 * 0.7 / S))
+    assert st.force_range["FDP"] == (0.0, 2.0)
