@@ -38,8 +38,16 @@ def _register_all() -> None:
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    verbose: int = typer.Option(0, "-v", "--verbose", count=True, help="Log more (-v info, -vv debug) to stderr."),
+    json_progress: bool = typer.Option(False, "--json", help="Progress as JSON lines on stderr (for scripts)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+) -> None:
     """Biodynamic modelling of multi-fingered hand movement.  Angles in degrees at the boundary, SI inside."""
+    from .progress import configure_logging, set_default_mode
+
+    configure_logging(verbose)
+    set_default_mode("quiet" if quiet else "json" if json_progress else "bar")
 
 
 _register_all()

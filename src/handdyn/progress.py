@@ -66,5 +66,15 @@ class Progress:
             self._rich.__exit__(*exc)
 
 
-def progress_mode(quiet: bool, json_progress: bool) -> str:
-    return "quiet" if quiet else "json" if json_progress else "bar"
+_DEFAULT_MODE = "bar"
+
+
+def set_default_mode(mode: str) -> None:
+    """Set by the CLI's global ``--json`` / ``--quiet`` options; commands' own ``--quiet`` still wins."""
+    global _DEFAULT_MODE
+    _DEFAULT_MODE = mode
+
+
+def progress_mode(quiet: bool = False, json_progress: bool = False) -> str:
+    """The progress mode a command should use: its own flags first, then the global CLI options."""
+    return "quiet" if quiet else "json" if json_progress else _DEFAULT_MODE
