@@ -1,0 +1,206 @@
+"""``handdyn study``: Stage I fits, Stage II forces and the invariants analysis for every trial of a folder
+(source Ch. III), resumable, in-process or on Dask, with the source's tables and figures."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+DEFAULT_NAME_PATTERN = None
+
+
+def _labels_for(path: Path, trial, pattern: str | None, table: dict | None) -> dict:
+    labels = {}
+    if trial.subject is not None:
+        labels["subject"] = str(trial.subject)
+    if trial.movement is not None:
+        labels["movement"] = str(trial.movement)
+    if pattern:
+        m = re.search(pattern, path.stem)
+        if m:
+            labels.update({k: v for k, v in m.groupdict().items() if v is not None})
+    if table and path.stem in table:
+        labels.update({k: str(v) for k, v in table[path.stem].items()})
+    return labels
+
+
+def study_trial(task: dict) -> dict:
+    """One trial of a study (runs in a worker): read, smooth and cut, fit (Stage I), forces (Stage II),
+    invariants.  Returns a JSON-ready record (``handdyn.analysis.study`` schema)."""
+    import numpy as np
+
+    from ..analysis.invariants import trial_invariants
+    from ..core.anthropometry import hand_segments
+    from ..core.dynamics import ChainParams
+    from ..core.io import read_trial
+    from ..core.parameters import DIGITS, JOINTS, load_model
+    from ..core.signal import prepare_kinematics
+    from ..stage1.identify import fit_hand
+    from ..stage2.forces import solve_tendon_forces
+    from ..stage2.tendons import tendon_params
+
+    path = Path(task["path"])
+    model = load_model(task.get("model"))
+    trial = read_trial(path, hand_length_mm=task.get("hand_length_mm"), fill_gaps=task.get("fill_gaps", False))
+    labels = _labels_for(path, trial, task.get("name_pattern"), task.get("labels_table"))
+    kin = prepare_kinematics(trial, model, cut=task.get("cut", "auto"))
+    chain = ChainParams.from_segments(hand_segments(model, trial.hand_length_m, trial.hand_breadth_m))
+    hf = fit_hand(kin, chain, task.get("method", "lm"), model=model)
+    digits = [i for i in range(4) if np.isfinite(hf.rmse_deg_[i]).all()]
+    rec = {"name": path.stem, "status": "ok", "message": "", "labels": labels,
+           "config_hash": task["config_hash"], "file": str(path), "n_frames": int(kin.time.size),
+           "rmse_deg": {f"{DIGITS[i]}_{j}": (float(hf.rmse_deg_[i, k]) if i in digits else None)
+                        for i in range(4) for k, j in enumerate(JOINTS)},
+           "torque_nmse": {f"{DIGITS[i]}_{j}": (float(hf.torque_nmse_[i, k]) if i in digits else None)
+                           for i in range(4) for k, j in enumerate(JOINTS)},
+           "fit_success": {DIGITS[i]: bool(hf.result_.digits[DIGITS[i]].success) for i in digits},
+           "smoothing": kin.info}
+    if len(digits) < 2:
+        rec.update(status="failed", message="fewer than two digits could be fitted")
+        return rec
+    # Stage II on the fitted movement (frames after every digit's onset, where all are simulated).
+    ok = np.isfinite(hf.theta_sim_[:, digits]).all(axis=(1, 2)) & np.isfinite(hf.tau_[:, digits]).all(axis=(1, 2))
+    th, tau = hf.theta_sim_[ok], hf.tau_[ok]
+    params = tendon_params(model)
+    fr = solve_tendon_forces(np.nan_to_num(th), np.nan_to_num(tau), params, passive=task.get("passive", False))
+    forces = np.asarray(fr.forces)
+    good = np.isfinite(forces[:, digits]).all(axis=(1, 2))
+    rec["force_status"] = fr.status_counts()
+    if good.sum() < 10:
+        rec.update(status="failed", message=f"only {int(good.sum())} frames with feasible tendon forces")
+        return rec
+    inv = trial_invariants(th[good][:, digits], forces[good][:, digits])
+    rec["invariants"] = inv
+    rec["peak_force_N"] = {f"{DIGITS[i]}": float(np.max(forces[good][:, i])) for i in digits}
+    return rec
+
+
+def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="auto", group="movement",
+              name_pattern=None, labels_csv=None, hand_length=None, passive=False, workers=None,
+              scheduler=None, retry_failed=False, mode="bar", limit=None) -> dict:
+    import pandas as pd
+
+    from ..analysis import study as S
+    from ..core.io import file_sha256, find_trials
+    from ..core.results import provenance
+    from ..errors import InputError
+    from ..parallel import TaskFailure, map_tasks
+    from ..progress import Progress
+
+    files = find_trials(folder)
+    if limit:
+        files = files[: int(limit)]
+    labels_table = None
+    if labels_csv is not None:
+        try:
+            df = pd.read_csv(labels_csv, dtype=str)
+        except (OSError, pd.errors.ParserError, UnicodeDecodeError) as e:
+            raise InputError(f"cannot read labels table: {e}", file=labels_csv) from None
+        if "name" not in df.columns:
+            raise InputError("labels table needs a 'name' column (trial file stem)", file=labels_csv)
+        labels_table = {r["name"]: {k: v for k, v in r.items() if k != "name"} for r in df.to_dict("records")}
+    if name_pattern:
+        try:
+            re.compile(name_pattern)
+        except re.error as e:
+            raise InputError(f"--name-pattern is not a valid regular expression: {e}") from None
+    settings = {"method": method, "cut": cut, "passive": passive, "model": str(model_path) if model_path else None,
+                "hand_length_mm": hand_length, "name_pattern": name_pattern,
+                "model_sha256": file_sha256(model_path) if model_path else None}
+    chash = S.config_fingerprint(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    store = S.TrialStore(out / "trials", config_hash=chash, retry_failed=retry_failed)
+    names = [p.stem for p in files]
+    pending = set(store.pending(names))
+    todo = [p for p in files if p.stem in pending]
+    tasks = [{"path": str(p), **settings, "labels_table": labels_table, "config_hash": chash} for p in todo]
+    with Progress(len(files), "study", mode) as prog:
+        prog.advance(len(files) - len(todo), item="(already done)", status="skipped")
+
+        def done(key, res):
+            if isinstance(res, TaskFailure):
+                res = {"name": Path(key).stem, "status": "failed", "message": res.error, "labels": {},
+                       "config_hash": chash}
+            store.save(res)
+            prog.advance(1, item=key, status=res.get("status", "ok"))
+
+        map_tasks(study_trial, tasks, keys=[p.stem for p in todo], workers=workers, scheduler=scheduler,
+                  on_done=done)
+    records = store.records(names)
+    summary = S.study_summary(records, group=group)
+    summary.update(provenance(), command="study", settings=settings, group=group,
+                   n_trials=len(names), n_ok=sum(r.get("status") == "ok" for r in records),
+                   failed={r["name"]: r.get("message", "") for r in records if r.get("status") != "ok"})
+    _write_outputs(out, records, summary, group)
+    return summary
+
+
+def _write_outputs(out: Path, records, summary, group):
+    import json
+    import os
+
+    from ..analysis import study as S
+    from ..core.results import _jsonable
+
+    def atomic(name, write):
+        tmp = out / f".{name}.tmp-{os.getpid()}"
+        write(tmp)
+        os.replace(tmp, out / name)
+
+    tidy = S.rmse_table(records, group=group)
+    atomic("table_3_1_rmse.csv", lambda p: S.format_rmse_table(tidy, group=group).to_csv(p, index=False))
+    atomic("rmse_tidy.csv", lambda p: tidy.to_csv(p, index=False))
+    inv = S.invariants_table(records, group=group)
+    atomic("table_3_2_invariants.csv", lambda p: S.format_invariants_table(inv, group=group).to_csv(p, index=False))
+    atomic("per_trial.csv", lambda p: S.per_trial_table(records, group=group).to_csv(p, index=False))
+    atomic("summary.json", lambda p: p.write_text(json.dumps(_jsonable(summary), indent=2, allow_nan=False)))
+    import matplotlib.pyplot as plt
+
+    from ..analysis import figures as F
+
+    pv = S.pvaf_by_group(records, group=group)
+    if pv:
+        fig = F.pvaf_figure(pv)
+        atomic("fig_3_6_pvaf.png", lambda p: fig.savefig(p, dpi=110, bbox_inches="tight", format="png"))
+        plt.close(fig)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("study")
+    def study(
+        folder: Path = typer.Argument(..., help="Folder of trial files (CSV + JSON sidecars, .mot/.sto)."),
+        out: Path = O.OutOpt,
+        group: str = typer.Option("movement", "--group", help="Label column that defines the groups compared."),
+        name_pattern: Optional[str] = typer.Option(None, "--name-pattern",
+                                                   help="Regex with named groups that extracts labels from file "
+                                                        "names, e.g. 's(?P<subject>\\d+)_o\\d-(?P<object>[a-z-]+)_r'."),
+        labels: Optional[Path] = typer.Option(None, "--labels", help="CSV with a 'name' column and label columns."),
+        method: str = typer.Option("lm", "--method", help="Stage I identification method (lm or gps)."),
+        cut: str = O.CutOpt,
+        passive: bool = typer.Option(False, "--passive/--no-passive", help="MCP passive torque in Stage II."),
+        hand_length: Optional[float] = O.HandLengthOpt,
+        model: Optional[Path] = O.ModelOpt,
+        workers: Optional[int] = typer.Option(None, "--workers", help="Run on a local Dask cluster of N workers."),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on an existing Dask scheduler."),
+        retry_failed: bool = typer.Option(False, "--retry-failed", help="Re-run trials that failed before."),
+        limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials (quick looks)."),
+        quiet: bool = O.QuietOpt,
+    ):
+        """Fit, solve forces and analyse invariants for every trial; resumable (finished trials are skipped).
+
+        Writes OUT/trials/<name>.json per trial, OUT/table_3_1_rmse.csv (RMSE deg per group, digit, joint),
+        OUT/table_3_2_invariants.csv, OUT/per_trial.csv, figures and OUT/summary.json.
+        """
+        from ..progress import progress_mode
+
+        s = run_study(folder, out, model_path=model, method=method, cut=cut, group=group,
+                      name_pattern=name_pattern, labels_csv=labels, hand_length=hand_length, passive=passive,
+                      workers=workers, scheduler=scheduler, retry_failed=retry_failed,
+                      mode=progress_mode(quiet), limit=limit)
+        if not quiet:
+            typer.echo(f"{s['n_ok']}/{s['n_trials']} trials analysed; tables in {out}/")
