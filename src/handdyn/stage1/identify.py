@@ -214,6 +214,27 @@ def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: i
     return out, mout
 
 
+def closed_loop_start(data: FitData) -> np.ndarray:
+    """A start (D, 6, 3) from the measured movement alone: gains giving every joint, at the end of the
+    movement, a natural frequency of 12 / T rad/s and a damping ratio of 1.5 on the inertia it sees when all
+    joints move together (:func:`handdyn.stage1.synthetic.effective_inertia`), 60 % flexor / 40 % extensor,
+    alpha = 15 /s, beta = 5.  Complements the equation-error starts where tau* is too noisy to fit."""
+    from .synthetic import effective_inertia
+
+    bd = data.boundary
+    th0, the = np.asarray(bd.theta0), np.asarray(bd.theta_end)
+    d = the - th0
+    the = np.where(np.abs(d) < 1e-3, th0 + 1e-3, the)
+    I = effective_inertia(data.chain, th0, the)
+    T = np.asarray(bd.T)[:, None]
+    w = 12.0 / T
+    k = I * w**2
+    c = 2 * 1.5 * np.sqrt(k * I)
+    beta = 5.0
+    p = np.stack([0.6 * k, 0.4 * k / beta, 0.6 * c, 0.4 * c / beta, np.full_like(k, 15.0), np.full_like(k, beta)], 1)
+    return p
+
+
 # ------------------------------------------------------------------------------------ LM refinement
 def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w):
     tau_rms = jnp.sqrt((d.tau_star**2 * d.mask[:, None]).sum(0) / jnp.maximum(d.mask.sum(), 1.0))
@@ -560,8 +581,14 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     data = _group_data(P, onset, cfg)
     n = int(data.theta.shape[1])
     starts, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], S)
+    if bool(lmc.get("closed_loop_start", True)):
+        starts = np.concatenate([starts, closed_loop_start(data)[:, None]], axis=1)
+    S = starts.shape[1]
     lo, hi = bounds_array(cfg)
-    z0 = np.log(np.clip(starts, lo, hi)).reshape(starts.shape[0], S, 18)
+    # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
+    # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
+    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
+    z0 = np.log(np.clip(starts, floor, hi)).reshape(starts.shape[0], S, 18)
     fit_kw = dict(sim_kw, n_sub=int(cfg.get("fit_substeps", sim_kw["n_sub"])))
     z, cost, nacc, H = lm_batch(jnp.asarray(z0), data, dt, jnp.asarray(np.log(lo).ravel()),
                                 jnp.asarray(np.log(hi).ravel()), np.radians(float(lmc["angle_scale_deg"])),
@@ -635,10 +662,12 @@ class HandFit(NamedTuple):
 
     theta_sim_ (n, 4, 3) rad (NaN before each digit's onset and for digits not fitted); tau_, tau_flex_,
     tau_ext_ (n, 4, 3) N m; tau_star_ (n, 4, 3) N m inverse dynamics of the smoothed measurement;
+    theta_meas_ (n, 4, 3) rad the smoothed measurement;
     rmse_deg_ (4, 3); torque_nmse_ (4, 3); params_ (4, 6, 3); onset_index_ (4,); result_
     (:class:`IdentificationResult`); time (n,) s."""
 
     time: np.ndarray
+    theta_meas_: np.ndarray
     theta_sim_: np.ndarray
     tau_: np.ndarray
     tau_flex_: np.ndarray
@@ -680,5 +709,5 @@ def hand_fit_from(ident: ActuatorIdentifier, kin) -> HandFit:
         ts_full[:, di] = P["tau_star"][k]
         f = ident.result_.digits[DIGITS[di]]
         rmse[di], nmse[di] = f.rmse_deg, f.torque_nmse
-    return HandFit(np.asarray(kin.time), out["theta"], out["tau"], out["tau_flex"], out["tau_ext"], ts_full,
+    return HandFit(np.asarray(kin.time), np.asarray(kin.theta), out["theta"], out["tau"], out["tau_flex"], out["tau_ext"], ts_full,
                    rmse, nmse, ident.params_, ident.onset_index_, ident.result_)

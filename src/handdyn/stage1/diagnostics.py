@@ -1,0 +1,106 @@
+"""Inverse-simulation failure (SPEC 5.5, source Fig. 2.6) and prediction across trials (SPEC 5.6).
+
+*Inverse simulation*: feeding the inverse-dynamics torques tau* of the smoothed measurement straight into a
+forward simulation (open loop, no feedback) drifts away from the measurement because every error in tau*
+(smoothing, segment model) integrates twice.  :func:`inverse_simulation_drift` replays tau* with classical
+RK4 at one step per frame as the source did, and with 8 RK4 substeps per frame (a converged integration, so
+the drift is the torque's, not the integrator's); the fitted model's RMSE is reported beside it.
+
+*Prediction*: :func:`predict_rmse` applies a parameter set identified on one trial to another trial of the
+same digit (its own measured start, end posture and movement time); :func:`leave_one_subject_out` builds
+the table of prediction RMSEs when each subject's trials are predicted from the median (in log space) of
+the parameters identified on all other subjects.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..core.dynamics import ChainParams
+from ..core.parameters import DIGITS, JOINTS, load_model
+from .identify import _group_data, _metrics, simulate_fit
+from .simulate import rk4_replay
+
+
+def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
+    """Per digit and joint: RMSE (deg) of the open-loop RK4 replay of tau* (1 step per frame and
+    ``n_sub_fine`` steps per frame) against the smoothed measurement, beside the fitted model's RMSE, over
+    the same window (each digit's onset to the end).  ``ident`` is a fitted ActuatorIdentifier."""
+    P = ident._prep
+    dt = P["dt"]
+    out = {}
+    for k, di in enumerate(ident.digits_):
+        i0 = int(ident.onset_index_[di])
+        th = np.asarray(P["theta"][k])[i0:]
+        dth = np.asarray(P["dtheta"][k])[i0:]
+        ts = np.asarray(P["tau_star"][k])[i0:]
+        ch = ChainParams(*(jnp.asarray(np.asarray(a)[k]) for a in P["chain"]))
+        row = {}
+        for label, ns in (("rk4_1step", 1), (f"rk4_{n_sub_fine}steps", n_sub_fine)):
+            rep = np.asarray(rk4_replay(jnp.asarray(ts), ch, jnp.asarray(th[0]), jnp.asarray(dth[0]), dt, n_sub=ns))
+            err = np.degrees(rep - th)
+            err = np.where(np.isfinite(err), err, 1e6)
+            row[label] = {j: float(np.sqrt(np.mean(err[:, c] ** 2))) for c, j in enumerate(JOINTS)}
+        row["fitted_model"] = {j: float(v) for j, v in zip(JOINTS, ident.result_.digits[DIGITS[di]].rmse_deg)}
+        out[DIGITS[di]] = row
+    return out
+
+
+def predict_rmse(params, ident_target, model=None) -> dict:
+    """RMSE (deg, per joint) and torque NMSE of a parameter set applied to the digits of another fitted
+    trial: ``params`` maps digit name -> (6, 3) array; ``ident_target`` a fitted ActuatorIdentifier whose data
+    (onset, start state, end posture, movement time) are used.  Returns {digit: {"rmse_deg", "torque_nmse"}}."""
+    cfg, fam = ident_target._cfg()
+    P = ident_target._prep
+    digits = [di for di in ident_target.digits_ if DIGITS[di] in params]
+    if not digits:
+        return {}
+    idx = [ident_target.digits_.index(di) for di in digits]
+    sub = dict(P, theta=[P["theta"][i] for i in idx], dtheta=[P["dtheta"][i] for i in idx],
+               tau_star=[P["tau_star"][i] for i in idx], end=P["end"][idx],
+               chain=ChainParams(*(jnp.asarray(np.asarray(a)[idx]) for a in P["chain"])))
+    data = _group_data(sub, ident_target.onset_index_[digits], cfg)
+    n = int(data.theta.shape[1])
+    p = jnp.asarray(np.stack([np.asarray(params[DIGITS[di]]) for di in digits]))
+    sim = simulate_fit(p, data, P["dt"], n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    rm, nm = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+    return {DIGITS[di]: {"rmse_deg": rm[k], "torque_nmse": nm[k]} for k, di in enumerate(digits)}
+
+
+def leave_one_subject_out(fits: list[tuple[str, object]]) -> dict:
+    """Leave-one-subject-out prediction.  ``fits``: list of (subject, fitted ActuatorIdentifier).
+
+    For each subject s and digit d: the median log-parameters over all other subjects' fits of d predict
+    every trial of s.  Returns {"table": {subject: {digit: mean predicted RMSE over joints and trials}},
+    "own_fit": same layout with the trials' own fitted RMSE, "n": counts, "grand_mean_pred",
+    "grand_mean_own"} (deg)."""
+    by_digit = defaultdict(list)
+    for subj, idf in fits:
+        for d, f in idf.result_.digits.items():
+            by_digit[d].append((subj, np.log(f.params)))
+    table, own, counts = defaultdict(dict), defaultdict(dict), defaultdict(dict)
+    preds, owns = [], []
+    for subj in sorted({s for s, _ in fits}):
+        pop = {}
+        for d, lst in by_digit.items():
+            others = [p for s, p in lst if s != subj]
+            if others:
+                pop[d] = np.exp(np.median(np.stack(others), axis=0))
+        acc = defaultdict(list); acc_own = defaultdict(list)
+        for s, idf in fits:
+            if s != subj:
+                continue
+            r = predict_rmse(pop, idf)
+            for d, v in r.items():
+                acc[d].append(float(np.mean(v["rmse_deg"])))
+                acc_own[d].append(float(np.mean(idf.result_.digits[d].rmse_deg)))
+        for d in acc:
+            table[subj][d] = float(np.mean(acc[d])); own[subj][d] = float(np.mean(acc_own[d]))
+            counts[subj][d] = len(acc[d])
+            preds += acc[d]; owns += acc_own[d]
+    return {"table": dict(table), "own_fit": dict(own), "n": dict(counts),
+            "grand_mean_pred": float(np.mean(preds)) if preds else float("nan"),
+            "grand_mean_own": float(np.mean(owns)) if owns else float("nan")}

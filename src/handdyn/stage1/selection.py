@@ -1,0 +1,106 @@
+"""Which real movements Stage I fits: the source's 'well-coordinated' criterion made explicit (SPEC 5.3a).
+
+The source fitted trials with a bell-shaped joint velocity and a single- or double-peaked acceleration.
+Rule used here, per digit, on the MCP and the PIP inside the flexion window (the DIP is not used: gloves
+such as the reach-to-grasp CyberGlove derive it from the PIP):
+
+1. all three joints recorded and finite in the window;
+2. the flexion velocity peaks at least ``min_peak_velocity_deg_s`` (the joint really flexes);
+3. at most ``max_velocity_peaks`` velocity peaks above ``peak_fraction`` of the largest (and at least that
+   prominent): one bell, or two merged bells;
+4. no reversal: the velocity never falls below ``-max_reversal_fraction`` of the peak;
+5. the acceleration has at most ``max_acceleration_peaks`` positive and at most as many negative peaks
+   above ``peak_fraction`` of its largest magnitude.
+
+Every reason a digit fails is reported (``reasons``), not only the first.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.signal import find_peaks
+
+from ..core.parameters import DIGITS, ModelParameters, load_model
+
+
+class Selection(NamedTuple):
+    """ok: qualifies; reasons: list of failed rules (empty when ok); metrics: numbers behind the decision."""
+
+    ok: bool
+    reasons: list
+    metrics: dict
+
+
+def _peaks(x, frac):
+    top = np.max(x) if x.size else 0.0
+    if top <= 0:
+        return 0
+    pk, _ = find_peaks(x, height=frac * top, prominence=frac * top)
+    # a maximum at the window edge counts as a peak too
+    n = len(pk) + int(x[0] >= frac * top and (x.size < 2 or x[0] > x[1])) \
+        + int(x[-1] >= frac * top and (x.size < 2 or x[-1] > x[-2]))
+    return n
+
+
+def select_digit(dtheta: np.ndarray, ddtheta: np.ndarray, present_ok: bool, cfg: dict) -> Selection:
+    """Apply the rule to one digit: ``dtheta`` (n, 3) rad/s and ``ddtheta`` (n, 3) rad/s^2 in the window."""
+    reasons, metrics = [], {}
+    if not present_ok or not (np.isfinite(dtheta).all() and np.isfinite(ddtheta).all()):
+        return Selection(False, ["missing joint data"], metrics)
+    frac = float(cfg["peak_fraction"])
+    for k, jn in ((0, "mcp"), (1, "pip")):
+        v = np.degrees(dtheta[:, k]); a = np.degrees(ddtheta[:, k])
+        vp = float(v.max())
+        nv = _peaks(v, frac)
+        rev = float(-v.min() / vp) if vp > 0 else np.inf
+        na_pos, na_neg = _peaks(a, frac * np.abs(a).max() / max(a.max(), 1e-12)) if a.max() > 0 else 0, \
+            _peaks(-a, frac * np.abs(a).max() / max((-a).max(), 1e-12)) if (-a).max() > 0 else 0
+        metrics[jn] = {"peak_velocity_deg_s": vp, "velocity_peaks": nv, "reversal_fraction": rev,
+                       "acceleration_peaks_pos": na_pos, "acceleration_peaks_neg": na_neg}
+        if vp < float(cfg["min_peak_velocity_deg_s"]):
+            reasons.append(f"{jn}: peak flexion velocity {vp:.0f} deg/s below {cfg['min_peak_velocity_deg_s']}")
+            continue
+        if nv > int(cfg["max_velocity_peaks"]):
+            reasons.append(f"{jn}: {nv} velocity peaks (not bell-shaped)")
+        if rev > float(cfg["max_reversal_fraction"]):
+            reasons.append(f"{jn}: velocity reverses to {rev:.0%} of its peak")
+        if max(na_pos, na_neg) > int(cfg["max_acceleration_peaks"]):
+            reasons.append(f"{jn}: acceleration has {na_pos}+{na_neg} peaks")
+    return Selection(not reasons, reasons, metrics)
+
+
+def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int, int, dict]:
+    """Indices (i_fit, i0, i1) in full-record kinematics: the lead's flexion-phase cut i0..i1
+    (:func:`handdyn.core.signal.cut_flexion_phase`; the selection is judged on it) and the start of the fit
+    window i_fit, ``[stage1.onset] pre_onset_s`` before i0 so that the onset detection can find the quiet
+    start (the 5 % point is already moving)."""
+    from ..core.signal import cut_flexion_phase
+
+    model = model or load_model()
+    pc = model.phase_cut
+    i0, i1, info = cut_flexion_phase(kin.time, kin.theta, kin.present,
+                                     search_window_s=float(pc["search_window_s"]),
+                                     lower_fraction=float(pc["lower_fraction"]),
+                                     upper_fraction=float(pc["upper_fraction"]))
+    pre = int(round(float(model.section("stage1")["onset"]["pre_onset_s"]) * kin.fs))
+    info = dict(info, fit_start_index=max(0, i0 - pre), cut_start_index=i0, end_index=i1)
+    return max(0, i0 - pre), i0, i1, info
+
+
+def slice_kinematics(kin, i0: int, i1: int):
+    """Kinematics restricted to samples i0..i1 (inclusive), time restarting at 0."""
+    sl = slice(i0, i1 + 1)
+    return kin._replace(time=kin.time[sl] - kin.time[i0], theta=kin.theta[sl], dtheta=kin.dtheta[sl],
+                        ddtheta=kin.ddtheta[sl], t_offset=kin.t_offset + float(kin.time[i0]))
+
+
+def select_trial(kin_window, model: ModelParameters | None = None) -> dict:
+    """{digit: :class:`Selection`} for windowed kinematics."""
+    cfg = (model or load_model()).section("stage1")["selection"]
+    out = {}
+    for i, d in enumerate(DIGITS):
+        out[d] = select_digit(np.asarray(kin_window.dtheta)[:, i], np.asarray(kin_window.ddtheta)[:, i],
+                              bool(kin_window.present[i].all()), cfg)
+    return out

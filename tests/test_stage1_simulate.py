@@ -1,0 +1,98 @@
+"""Stage I forward simulation against a tight-tolerance reference, batching and gradients (SPEC 5.3)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import handdyn  # noqa: F401
+from handdyn.core.anthropometry import hand_segments
+from handdyn.core.dynamics import ChainParams, forward_dynamics
+from handdyn.core.parameters import load_model
+from handdyn.stage1.actuator import actuator_torque
+from handdyn.stage1.simulate import Boundary, simulate
+
+DT = 1.0 / 120.0
+
+
+@pytest.fixture(scope="module")
+def chains():
+    return ChainParams.from_segments(hand_segments(load_model(), 0.19))
+
+
+def _reference(p, chain, bd, n):
+    @jax.jit
+    def f(t, y):
+        th, w = y[:3], y[3:]
+        tau = actuator_torque(t, bd.T, th, w, bd.theta_end, bd.dtheta_end, p).tau
+        return jnp.concatenate([w, forward_dynamics(th, w, tau, chain)])
+
+    jac = jax.jit(jax.jacfwd(f, argnums=1))
+    y0 = np.concatenate([bd.theta0, bd.dtheta0])
+    ts = np.arange(n) * DT
+    sol = solve_ivp(lambda t, y: np.asarray(f(t, y)), (0, ts[-1]), y0, method="Radau", t_eval=ts, rtol=1e-10,
+                    atol=1e-12, jac=lambda t, y: np.asarray(jac(t, y)))
+    assert sol.success
+    return sol.y[:3].T
+
+
+def _param_sets():
+    rng = np.random.default_rng(11)
+    sets = []
+    for k in range(5):                      # random in-bound sets
+        sets.append(np.concatenate([np.exp(rng.uniform(np.log(1e-6), np.log(1e-2), (4, 3))),
+                                    rng.uniform(1, 50, (2, 3))]))
+    stiff = np.concatenate([np.full((4, 3), 1e-2), np.full((1, 3), 50.0), np.full((1, 3), 50.0)])
+    sets.append(stiff)                      # corner: all gains at the upper bound, fastest q, steepest s
+    slow_beta = sets[0].copy(); slow_beta[5] = 1.09   # beta < 2: unbounded slope of s at the onset
+    sets.append(slow_beta)
+    return sets
+
+
+def test_error_against_radau_reference(chains):
+    chain = jax.tree.map(lambda a: a[0], chains)     # index finger: the smallest distal inertia but one
+    bd = Boundary(jnp.radians(jnp.array([5.0, 3.0, 1.0])), jnp.zeros(3), jnp.radians(jnp.array([50.0, 60.0, 30.0])),
+                  jnp.zeros(3), jnp.asarray(1.0))
+    n = 145                                           # 1.2 s: beyond T, where s(u) is clipped
+    sets = _param_sets()
+    sim = simulate(np.stack(sets), chain, bd, DT, n)  # one batched call
+    for k, p in enumerate(sets):
+        ref = _reference(p, chain, bd, n)
+        err = np.degrees(np.abs(np.asarray(sim.theta[k]) - ref)).max()
+        assert err < 0.01, (k, err)
+
+
+def test_batching_matches_single_runs(chains):
+    rng = np.random.default_rng(5)
+    P = np.concatenate([np.exp(rng.uniform(np.log(1e-5), np.log(5e-3), (2, 4, 4, 3))),
+                        rng.uniform(2, 30, (2, 4, 2, 3))], axis=2)          # (trials, digits, 6, 3)
+    th0 = jnp.asarray(np.radians(rng.uniform(0, 10, (2, 4, 3))))
+    the = th0 + np.radians(40.0)
+    bd = Boundary(th0, jnp.zeros_like(th0), the, jnp.zeros_like(th0), jnp.asarray([[0.9], [1.1]]))
+    out = simulate(P, chains, bd, DT, 60)
+    assert out.theta.shape == (2, 4, 60, 3) and out.tau_flex.shape == (2, 4, 60, 3)
+    one = simulate(P[1, 2], jax.tree.map(lambda a: a[2], chains),
+                   Boundary(th0[1, 2], jnp.zeros(3), the[1, 2], jnp.zeros(3), jnp.asarray(1.1)), DT, 60)
+    np.testing.assert_allclose(np.asarray(out.theta[1, 2]), np.asarray(one.theta), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(out.tau), np.asarray(out.tau_flex + out.tau_ext), rtol=1e-12, atol=1e-18)
+
+
+def test_gradient_matches_finite_differences(chains):
+    chain = jax.tree.map(lambda a: a[1], chains)
+    bd = Boundary(jnp.zeros(3), jnp.zeros(3), jnp.radians(jnp.array([60.0, 70.0, 30.0])), jnp.zeros(3), jnp.asarray(1.0))
+    p0 = np.log(np.array([[2e-3] * 3, [2e-4] * 3, [2e-4] * 3, [1e-4] * 3, [10.0] * 3, [3.0] * 3]))
+    target = np.asarray(simulate(np.exp(p0) * 1.1, chain, bd, DT, 90).theta)
+
+    def loss(z):
+        th = simulate(jnp.exp(z), chain, bd, DT, 90).theta
+        return jnp.sum((th - target) ** 2)
+
+    g_rev = np.asarray(jax.grad(loss)(jnp.asarray(p0)))           # reverse mode (checkpointed steps)
+    g_fwd = np.asarray(jax.jacfwd(loss)(jnp.asarray(p0)))
+    np.testing.assert_allclose(g_rev, g_fwd, rtol=1e-8, atol=1e-14)
+    h = 1e-6
+    for idx in [(0, 0), (2, 1), (4, 2), (5, 0)]:
+        e = np.zeros_like(p0); e[idx] = h
+        fd = (float(loss(p0 + e)) - float(loss(p0 - e))) / (2 * h)
+        assert g_rev[idx] == pytest.approx(fd, rel=1e-4, abs=1e-10)
