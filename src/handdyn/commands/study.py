@@ -114,7 +114,7 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
                 "model_sha256": file_sha256(model_path) if model_path else None}
     chash = S.config_fingerprint(settings)
     out.mkdir(parents=True, exist_ok=True)
-    store = S.TrialStore(out / "trials", config_hash=chash, retry_failed=retry_failed)
+    store = S.TrialStore(out, config_hash=chash, retry_failed=retry_failed)
     names = [p.stem for p in files]
     pending = set(store.pending(names))
     todo = [p for p in files if p.stem in pending]
