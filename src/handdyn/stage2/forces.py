@@ -118,7 +118,11 @@ def _build(fr, lo, hi, kappa, cell):
     n = 19 if cell else 15
     # objective in units of (N/cm^2)^2 / s^2: keeps the Hessian O(1) for real muscles
     h = jnp.concatenate([wgt.T * 1e-8, jnp.zeros((n - N_TENDONS,) + s.shape)], axis=0)
-    u = jnp.concatenate([fmax.T / s, jnp.full((n - N_TENDONS,) + s.shape, jnp.inf)], axis=0)
+    # An upper bound 1e4 times the force scale can never bind (the torques would need forces that size);
+    # dropping it keeps its barrier term from slowing the interior point on small-torque frames.
+    ub = fmax.T / s
+    ub = jnp.where(ub > 1e4, jnp.inf, ub)
+    u = jnp.concatenate([ub, jnp.full((n - N_TENDONS,) + s.shape, jnp.inf)], axis=0)
     return QPBatch(h, a, b, u), s
 
 
@@ -165,7 +169,7 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096, max_iter: int = 80,
-         threads: int = 2):
+         first_pass_iter: int = 24, threads: int = 2):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL)."""
     B = fr.M.shape[0]
@@ -182,9 +186,22 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096
         size = _bucket(nb, chunk)
         pad = np.concatenate([np.arange(st, en), np.full(size - nb, st)]) if nb else np.zeros(size, int)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
+        # few stragglers again, alone, with the full cap.
         ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
-                       max_iter=max_iter)
-        results[ci] = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :nb], ev)
+                       max_iter=first_pass_iter)
+        ev = jax.tree_util.tree_map(lambda a: np.array(a)[..., :nb], ev)
+        late = np.where(~ev.ok & (ev.iterations >= first_pass_iter))[0]
+        if late.size:
+            size2 = _bucket(late.size, chunk)
+            pad2 = np.concatenate([late, np.full(size2 - late.size, late[0])]) + st
+            sub2 = Frames(*[jnp.asarray(f[pad2]) for f in fr])
+            ev2 = _eval_jit(sub2, jnp.asarray(lo[pad2]), jnp.asarray(hi[pad2]), kappa=kappa, cell=cell,
+                            max_iter=max_iter)
+            ev2 = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :late.size], ev2)
+            for name in _Eval._fields:
+                getattr(ev, name)[..., late] = getattr(ev2, name)
+        results[ci] = ev
 
     if B == 0:
         return None
@@ -301,7 +318,7 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 36,
-                        certify: bool = True, chunk: int = 4096, threads: int = 2) -> ForceResult:
+                        certify: bool = False, chunk: int = 4096, threads: int = 2) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -309,7 +326,10 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     :class:`TendonParams` broadcasting against the leading axes (e.g. (4,) digits against (n, 4) frames,
     or (S, 1) samples against (1, T) frames); cost_mask: (11,) bool objective set (default eq. 2.16);
     passive: subtract the MCP passive torque of eq. 4.3; form: ``"printed"`` (eq. 2.13 as printed, exact
-    1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP).
+    1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP); grid / refine_iter:
+    the a_LE scan and its refinement; certify: also bound every grid cell by its relaxation (10 more QPs
+    per frame the [0, 1] relaxation does not settle) so that ``certified_gap`` is tight — the forces do
+    not change; chunk, threads: problems per compiled call and host threads running them.
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
@@ -347,12 +367,23 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         relax_ok = rel.ok
         relax_res = rel.feas_res
         a_c = _alpha_from(rel.x, zeros, ones)
-        cand = _run(fr, a_c, a_c, 0, cell=False, **kw)
-        n_qp += B
-        best_x, best_obj, best_ok, best_a = cand.x, cand.obj.copy(), cand.ok.copy(), a_c.copy()
+        # Where EIP's band share q equals a_c F11 the relaxed point IS a point of the printed problem at
+        # a_c: the lower bound is attained, the frame is solved and certified without another QP.
+        xr = rel.x
+        fscale = np.maximum(np.max(np.abs(xr[:11]), axis=0), 1e-300)
+        consistent = rel.ok & (np.abs(xr[17] - a_c * xr[10]) <= 1e-10 * fscale) & \
+            (np.abs(xr[15] - a_c * xr[9]) <= 1e-10 * fscale)
+        best_x, best_obj, best_ok, best_a = xr.copy(), np.where(consistent, rel.obj, np.inf), consistent.copy(), a_c.copy()
         lb = np.where(rel.ok, rel.obj, np.nan)
         tol_gap = 1e-7
-        todo = np.where(rel.ok & ~(cand.ok & (cand.obj <= rel.obj * (1 + tol_gap) + 1e-300)))[0]
+        need = np.where(rel.ok & ~consistent)[0]
+        if need.size:
+            cand = _run(_take(fr, need), a_c[need], a_c[need], 0, cell=False, **kw)
+            n_qp += need.size
+            best_x[:, need] = cand.x
+            best_obj[need] = cand.obj
+            best_ok[need] = cand.ok
+        todo = need[~(best_ok[need] & (best_obj[need] <= rel.obj[need] * (1 + tol_gap) + 1e-300))]
         if todo.size:
             sub = _take(fr, todo)
             grid_a = np.linspace(0.0, 1.0, grid)
@@ -432,8 +463,9 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                 # an infeasible cell contributes +inf (no point of the printed problem there)
                 cell_lb = np.where(cv.ok, cv.obj, np.where(cv.feas_res > 1e-6, np.inf, -np.inf)).reshape(ng, cells)
                 lb_sub = np.min(cell_lb, axis=1)
-                lb[todo] = np.maximum(np.where(np.isfinite(lb_sub) | (lb_sub == np.inf), lb_sub, np.nan),
-                                      lb[todo])
+                # a cell whose QP did not converge leaves its bound unknown: keep the [0, 1] relaxation's
+                known = np.isfinite(lb_sub) | (lb_sub == np.inf)
+                lb[todo] = np.where(known, np.maximum(lb_sub, lb[todo]), lb[todo])
         alpha_le = best_a
 
     # ---------------- unscale, verify in physical units, assign status -------------------------------
@@ -468,7 +500,8 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     # objective bound in Pa^2 (scaled objective * s^2 * 1e8)
     lb_pa = np.where(np.isfinite(lb), lb * scale ** 2 * 1e8, np.nan)
     obj_out = np.where(good, obj, np.nan)
-    gap = np.where(good, (obj_out - np.minimum(lb_pa, obj_out)) / np.where(obj_out > 0, obj_out, 1.0), np.nan)
+    # relative distance to the certified lower bound; may be ~ -1e-9 from the interior-point tolerance
+    gap = np.where(good, (obj_out - lb_pa) / np.where(obj_out > 0, obj_out, 1.0), np.nan)
     gap = np.where(good & (obj_out == 0), 0.0, gap)
     counts = {name: int(np.sum(status == code)) for code, name in STATUS_NAMES.items()}
     success = counts["optimal"] == B

@@ -174,7 +174,8 @@ def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float 
     ncomp = n + nfin
     x0 = jnp.where(fin, jnp.minimum(1.0, 0.5 * uf), 1.0)
     zl0 = jnp.ones_like(h)
-    zu0 = jnp.where(fin, 1.0, 0.0)
+    # balanced start: t z_u = x z_l = 1 (z_u = 1 with a far bound starts badly off-centre and jams)
+    zu0 = jnp.where(fin, 1.0 / jnp.where(fin, uf - x0, 1.0), 0.0)
     lam0 = jnp.zeros_like(b)
     bnorm = 1.0 + jnp.max(jnp.abs(b), axis=0)
 
@@ -191,8 +192,7 @@ def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float 
                 & (mu <= tol * 0.1))
 
     def body(carry):
-        x, zl, zu, lam, it, done = carry
-        rd, rp, t, mu = residuals(x, zl, zu, lam)
+        x, zl, zu, lam, it, done, rd, rp, t, mu = carry
         # primal regularisation: costless interior variables would otherwise give D ~ z/x -> 0 and a Schur
         # complement too ill-conditioned to factor; the residuals stay exact, only the direction changes
         D = h + zl / x + jnp.where(fin, zu / t, 0.0) + PRIMAL_REG
@@ -233,19 +233,18 @@ def solve_batch(st: QPStructure, qp: QPBatch, *, max_iter: int = 40, tol: float 
         zln = jnp.where(keep, zl, zln)
         zun = jnp.where(keep, zu, zun)
         lamn = jnp.where(keep, lam, lamn)
-        rd2, rp2, _, mu2 = residuals(xn, zln, zun, lamn)
+        rd2, rp2, t2, mu2 = residuals(xn, zln, zun, lamn)
         donen = keep | is_done(rd2, rp2, mu2, xn)
         itn = it + (~done).astype(it.dtype)
-        return xn, zln, zun, lamn, itn, donen
+        return xn, zln, zun, lamn, itn, donen, rd2, rp2, t2, mu2
 
     def cond(carry):
         return (jnp.max(carry[4]) < max_iter) & ~jnp.all(carry[5])
 
     it0 = jnp.zeros(h.shape[1:], dtype=jnp.int32)
-    rd0, rp0, _, mu0 = residuals(x0, zl0, zu0, lam0)
-    carry = (x0, zl0, zu0, lam0, it0, is_done(rd0, rp0, mu0, x0))
-    x, zl, zu, lam, it, _ = jax.lax.while_loop(cond, body, carry)
-    rd, rp, t, mu = residuals(x, zl, zu, lam)
+    rd0, rp0, t0, mu0 = residuals(x0, zl0, zu0, lam0)
+    carry = (x0, zl0, zu0, lam0, it0, is_done(rd0, rp0, mu0, x0), rd0, rp0, t0, mu0)
+    x, zl, zu, lam, it, _, rd, rp, t, mu = jax.lax.while_loop(cond, body, carry)
     converged = is_done(rd, rp, mu, x) & jnp.all(x >= 0, axis=0)
     prim = jnp.max(jnp.abs(rp), axis=0)
     dual = jnp.max(jnp.abs(rd), axis=0)

@@ -176,14 +176,14 @@ def excursion_g(theta):
     """g(theta) of the flexor tendon-excursion model (dimensionless; theta in rad): m = d + y g(theta).
 
     g(theta) = theta / (2 sin^2(theta/2)) - cot(theta/2); g(0) = 0, g(pi/2) = pi/2 - 1.  Near 0 the
-    closed form cancels catastrophically, so a Taylor series (theta/3 + theta^3/180 + theta^5/7560) is used.
+    closed form cancels catastrophically, so its Taylor series theta/3 + theta^3/90 + theta^5/2520 is used.
     """
     th = jnp.asarray(theta)
     small = jnp.abs(th) < 1e-2
     ts = jnp.where(small, 1.0, th)
     h = 0.5 * ts
     closed = ts / (2.0 * jnp.sin(h) ** 2) - jnp.cos(h) / jnp.sin(h)
-    series = th / 3.0 + th ** 3 / 180.0 + th ** 5 / 7560.0
+    series = th / 3.0 + th ** 3 / 90.0 + th ** 5 / 2520.0
     return jnp.where(small, series, closed)
 
 

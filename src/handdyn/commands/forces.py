@@ -1,0 +1,253 @@
+"""``handdyn forces``: tendon forces of digits 2-5 from joint torques (Stage II, source eq. 2.10-2.16)."""
+
+from __future__ import annotations
+
+import time as _time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+
+def read_torque_table(path: Path):
+    """Read a Stage I ``simulated.csv`` (``time`` s, ``<digit>_<joint>`` deg, ``tau_<digit>_<joint>`` N m).
+
+    Returns (time (n,), theta (n, 4, 3) rad, tau (n, 4, 3) N m, digits with all six columns).  Raises
+    :class:`~handdyn.errors.InputError` naming the file and the column for a missing or non-numeric column.
+    """
+    import numpy as np
+    import pandas as pd
+
+    from ..core.parameters import DIGITS, JOINTS
+    from ..errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("torque file not found", file=path)
+    try:
+        df = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+        raise InputError(f"not a readable CSV table ({type(e).__name__})", file=path) from None
+    cols = [str(c).strip() for c in df.columns]
+    df.columns = cols
+    if "time" not in cols:
+        raise InputError("missing column", file=path, column="time",
+                         hint="expected time, <digit>_<joint> (deg) and tau_<digit>_<joint> (N m)")
+    known = {"time"} | {f"{p}{d}_{j}" for p in ("", "tau_") for d in DIGITS for j in JOINTS}
+    for c in cols:
+        if c not in known and not c.startswith("status"):
+            raise InputError("unexpected column", file=path, column=c,
+                             hint="expected time, <digit>_<joint> (deg) and tau_<digit>_<joint> (N m)")
+    digits = []
+    for i, d in enumerate(DIGITS):
+        need = [f"{d}_{j}" for j in JOINTS] + [f"tau_{d}_{j}" for j in JOINTS]
+        have = [c in cols for c in need]
+        if all(have):
+            digits.append(i)
+        elif any(have):
+            missing = need[have.index(False)]
+            raise InputError("missing column (a digit needs all three angles and all three torques)",
+                             file=path, column=missing)
+    if not digits:
+        raise InputError("no digit has its angle and torque columns", file=path, column="tau_index_mcp")
+    n = len(df)
+    if n == 0:
+        raise InputError("no rows", file=path)
+
+    def numeric(c):
+        v = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
+        bad = np.where(~np.isfinite(v))[0]
+        if bad.size:
+            raise InputError("not a finite number", file=path, column=c, row=int(bad[0]) + 2)
+        return v
+
+    t = numeric("time")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("time must be strictly increasing", file=path, column="time",
+                         row=int(np.where(np.diff(t) <= 0)[0][0]) + 3)
+    theta = np.full((n, 4, 3), np.nan)
+    tau = np.full((n, 4, 3), np.nan)
+    for i in digits:
+        for k, j in enumerate(JOINTS):
+            theta[:, i, k] = np.radians(numeric(f"{DIGITS[i]}_{j}"))
+            tau[:, i, k] = numeric(f"tau_{DIGITS[i]}_{j}")
+    return t, theta, tau, digits
+
+
+def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, passive: bool = True,
+               model_path=None, form: str = "printed", hand_length=None, hand_breadth=None, fill_gaps=False,
+               force: bool = False, cut: str = "none", lowpass=None, quiet: bool = True) -> Path:
+    """Library entry point of the command; returns the results folder."""
+    import numpy as np
+    import pandas as pd
+
+    from ..core.io import file_sha256
+    from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import OutputDir, provenance
+    from ..errors import InputError
+    from ..stage2 import figures
+    from ..stage2.forces import OPTIMAL, STATUS_NAMES, TendonForceSolver
+    from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, objective_mask, tendon_names,
+                                  tendon_params)
+
+    if form not in ("printed", "variant"):
+        raise InputError(f"--form must be 'printed' or 'variant', not {form!r}")
+    if cut not in ("auto", "none"):
+        raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    model = O.load(model_path)
+    params = tendon_params(model)
+    mask = objective_mask(model)
+    trial_path = Path(trial_path)
+    if not trial_path.is_file():
+        raise InputError("trial file not found", file=trial_path)
+    source = {}
+    if from_fit is not None:
+        table = Path(from_fit) / "simulated.csv"
+        t, theta, tau, digits = read_torque_table(table)
+        source = {"torques": "stage I fit", "file": str(table), "sha256": file_sha256(table)}
+        meta = {"file": str(trial_path), "sha256": file_sha256(trial_path)}
+        smoothing = None
+    else:
+        from ..core.inverse import trial_inverse_dynamics
+
+        trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
+        res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)
+        digits = list(res.digits)
+        if not digits:
+            raise InputError("no digit has all three joints (MCP, PIP, DIP); tendon forces need them",
+                             file=trial_path)
+        t = res.kin.time + res.kin.t_offset
+        theta, tau = res.kin.theta, res.tau
+        source = {"torques": "inverse dynamics of the smoothed measurement"}
+        meta = {"file": str(trial_path), "sha256": trial.extra.get("sha256") or file_sha256(trial_path),
+                **trial.metadata()}
+        smoothing = res.kin.info
+    sel = np.asarray(digits)
+    sub = type(params)(*[np.asarray(f)[sel] for f in params])
+    t0 = _time.perf_counter()
+    solver = TendonForceSolver(sub, form=form, passive=passive, cost_mask=mask,
+                               compare_variant=(form == "printed")).fit(theta[:, sel], tau[:, sel])
+    wall = _time.perf_counter() - t0
+    r = solver.result_
+    n = t.size
+    F = np.full((n, 4, N_TENDONS), np.nan)
+    F[:, sel] = r.forces
+    status = np.full((n, 4), -1)
+    status[:, sel] = r.status
+
+    # ---- tables ---------------------------------------------------------------------------------
+    fcols = {"time": t}
+    for i in digits:
+        names = tendon_names(DIGITS[i])
+        for k in range(N_TENDONS):
+            v = F[:, i, k]
+            # a failed frame has no forces: its cells stay empty and the status column says why
+            fcols[f"{DIGITS[i]}_{names[k]}"] = v if np.isfinite(v).all() else \
+                pd.Series(v).astype(object).where(np.isfinite(v), "")
+    frame_status = []
+    for row in status[:, sel]:
+        bad = [f"{DIGITS[digits[j]]}:{STATUS_NAMES[int(s)]}" for j, s in enumerate(row) if s != OPTIMAL]
+        frame_status.append("optimal" if not bad else ";".join(bad))
+    df = pd.DataFrame(fcols)
+    df.insert(1, "status", frame_status)
+    mcols = {"time": t}
+    for j, i in enumerate(digits):
+        names = tendon_names(DIGITS[i])
+        for k in range(N_TENDONS):
+            for rr, row in enumerate(ROWS):
+                if MOMENT_MASK[rr, k]:
+                    mcols[f"{DIGITS[i]}_{names[k]}_{row}"] = r.moment_arms[:, j, rr, k]
+    dma = pd.DataFrame(mcols)
+
+    # ---- summary ----------------------------------------------------------------------------------
+    per_digit = {}
+    peak = {}
+    for j, i in enumerate(digits):
+        d = DIGITS[i]
+        names = tendon_names(d)
+        st = r.status[:, j]
+        per_digit[d] = {STATUS_NAMES[c]: int(np.sum(st == c)) for c in STATUS_NAMES}
+        for k in range(N_TENDONS):
+            v = r.forces[:, j, k]
+            peak[f"{d}_{names[k]}"] = float(np.nanmax(v)) if np.isfinite(v).any() else None
+    ok = r.status == OPTIMAL
+    gap = getattr(solver, "form_gap_", None)
+
+    def stats(v):
+        v = np.asarray(v, float)[np.isfinite(v)]
+        return None if v.size == 0 else {"min": float(v.min()), "median": float(np.median(v)),
+                                         "max": float(v.max())}
+
+    infeasible = [{"time": float(t[a]), "digit": DIGITS[digits[b]], "status": STATUS_NAMES[int(r.status[a, b])],
+                   "residual": float(r.residual[a, b])} for a, b in zip(*np.where(~ok))][:50]
+    tens = model.raw["tendons"]
+    summary = {
+        "command": "forces", **provenance(),
+        "input": meta, "torque_source": source, "model": {"sources": list(model.sources)},
+        "smoothing": smoothing,
+        "settings": {"form": form, "passive_mcp_torque": passive,
+                     "objective_set": [n_ for n_, m_ in zip(tendon_names("index"), mask) if m_],
+                     "specific_tension_N_cm2": tens["pcsa"]["specific_tension_n_cm2"],
+                     "alpha_le_grid": solver.grid, "digits_modelled": [DIGITS[i] for i in digits]},
+        "status_counts": r.status_counts(), "status_counts_per_digit": per_digit,
+        "success": r.success, "message": r.message,
+        "failed_frames": infeasible,
+        "peak_force_N": peak,
+        "objective_Pa2": {"sum": float(np.nansum(r.objective)), "per_frame": stats(r.objective)},
+        "max_equation_residual": float(np.nanmax(np.where(ok, r.residual, np.nan))) if ok.any() else None,
+        "certified_gap": stats(r.certified_gap),
+        "printed_vs_variant_relative_gap": stats(gap) if gap is not None else None,
+        "frames_where_forms_differ": int(np.sum(np.asarray(gap) > 1e-6)) if gap is not None else None,
+        "alpha_where_active": {nm: stats(r.alpha[..., q]) for q, nm in enumerate(("ui", "lum", "le"))},
+        "convex_qps_solved": r.n_qp, "solve_wall_s": wall,
+        "units": {"time": "s", "force": "N", "moment_arm": "m", "objective": "Pa^2 (sum of squared stress)",
+                  "residual": "N m (moment rows) / N (network rows)"},
+    }
+    with OutputDir(out, force=force) as od:
+        od.write_csv("forces.csv", df)
+        od.write_csv("moment_arms.csv", dma)
+        od.write_json("summary.json", summary)
+        title = f"{trial_path.stem}: tendon forces ({form} eq. 2.13, passive {'on' if passive else 'off'})"
+        if 0 in digits:
+            od.savefig("forces_index.png", figures.digit_forces(t, F[:, 0], 0, title=title))
+        od.savefig("forces_digits.png", figures.all_digit_forces(t, F, digits, title=title))
+    return out
+
+
+def run_demo_step(trial: Path, folder: Path) -> None:
+    """``handdyn demo``: tendon forces of the demo trial by inverse dynamics, into ``folder/forces``."""
+    run_forces(trial, Path(folder) / "forces", force=True)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("forces")
+    def forces(
+        trial: Path = typer.Argument(..., help="Trial file: CSV (time in s, <digit>_<joint> in deg) or .mot/.sto."),
+        out: Path = O.OutOpt,
+        from_fit: Optional[Path] = typer.Option(None, "--from-fit",
+                                                help="Stage I results folder: use its simulated.csv angles and torques."),
+        passive: bool = typer.Option(True, "--passive/--no-passive", help="Include the MCP passive torque (eq. 4.3)."),
+        form: str = typer.Option("printed", "--form",
+                                 help="'printed' eq. 2.13 (default, exact 1-D a_LE search) or 'variant' (1-2a_LE)(F10+F11)."),
+        model: Optional[Path] = O.ModelOpt,
+        hand_length: Optional[float] = O.HandLengthOpt,
+        hand_breadth: Optional[float] = O.HandBreadthOpt,
+        fill_gaps: bool = O.FillGapsOpt,
+        cut: str = typer.Option("none", "--cut", help="'none' (default): whole record; 'auto': flexion phase only."),
+        lowpass: Optional[float] = O.CutoffOpt,
+        force: bool = O.ForceOpt,
+        quiet: bool = O.QuietOpt,
+    ):
+        """Forces (N) of the 11 tendons of each digit from joint torques (Stage II).
+
+        Writes OUT/forces.csv (time s, status, <digit>_<tendon> N), OUT/moment_arms.csv
+        (<digit>_<tendon>_<joint> m), OUT/summary.json and figures forces_index.png, forces_digits.png.
+        Frames without a non-negative solution are reported as infeasible (empty force cells).
+        """
+        run_forces(trial, out, from_fit=from_fit, passive=passive, model_path=model, form=form,
+                   hand_length=hand_length, hand_breadth=hand_breadth, fill_gaps=fill_gaps, force=force,
+                   cut=cut, lowpass=lowpass, quiet=quiet)
+        if not quiet:
+            typer.echo(f"wrote {out}/forces.csv, moment_arms.csv, summary.json, forces_*.png")

@@ -1,0 +1,148 @@
+"""Stage II solver: optimality against a multi-start SLSQP reference, residuals, statuses, batching."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import handdyn
+from handdyn.stage2 import forces as fz
+from handdyn.stage2.forces import INFEASIBLE, OPTIMAL, TendonForceSolver, solve_tendon_forces
+from handdyn.stage2.reference import slsqp_reference
+from handdyn.stage2.tendons import TendonParams, tendon_params
+
+MASK = np.array([1, 1, 0, 0, 0, 0, 1, 1, 1, 0, 1], bool)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return tendon_params(handdyn.load_model())
+
+
+def random_frames(n, seed):
+    """n frames x 4 digits: postures over the active range, torques of free-flexion size, every sign."""
+    rng = np.random.default_rng(seed)
+    th = np.radians(rng.uniform([-10, 0, 0], [90, 100, 80], (n, 4, 3)))
+    tau = rng.choice([-1.0, 1.0], (n, 4, 3)) * 10 ** rng.uniform(-5, np.log10(5e-3), (n, 4, 3))
+    return th, tau
+
+
+@pytest.fixture(scope="module")
+def solved(params):
+    th, tau = random_frames(250, seed=11)            # 1,000 digit-frames
+    res = solve_tendon_forces(th, tau, params, passive=False)
+    return th, tau, res
+
+
+@pytest.mark.slow
+def test_optimality_against_multistart_slsqp(params, solved):
+    th, tau, res = solved
+    assert res.success, res.message
+    fr, *_ = fz._flatten(th, tau, params, False, MASK)
+    ours = res.objective.reshape(-1)
+    assert ours.size >= 1000
+    ref = np.empty_like(ours)
+    for i in range(ours.size):
+        r = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
+                            n_starts=6, seed=i)
+        if r.objective > ours[i] * (1 + 1e-6):
+            # SLSQP reports spurious stationary points (SPEC 6): give the reference more starts
+            r2 = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
+                                 n_starts=24, seed=1000 + i)
+            r = min(r, r2, key=lambda q: q.objective)
+        ref[i] = r.objective
+    rel = (ours - ref) / ref
+    # never worse than the best general-purpose answer, and equal to it to 1e-6 (relative)
+    assert np.all(rel <= 1e-6), (np.max(rel), np.argmax(rel))
+    assert np.all(np.abs(rel) <= 1e-6), (np.min(rel), np.argmin(rel))
+
+
+def test_residuals_bounds_and_certificates(params, solved):
+    th, tau, res = solved
+    F = res.forces
+    assert np.all(np.isfinite(F)) and np.all(F >= 0)
+    assert np.all(F <= np.asarray(params.fmax)[None] * (1 + 1e-12))
+    assert np.max(res.residual) < 1e-9                      # N m / N
+    # recompute the moment balance independently from the returned forces
+    M = res.moment_arms
+    mom = np.einsum("...ij,...j->...i", M, F)
+    assert np.max(np.abs(mom[..., :3] - tau)) < 1e-9
+    assert np.max(np.abs(mom[..., 3])) < 1e-9
+    assert np.all(np.isfinite(res.certified_gap)) and np.all(res.certified_gap >= -1e-7)
+    # virtual muscles of digits 3-4 stay silent
+    assert np.max(F[:, 1:3, 10]) < 1e-6 * np.max(F[:, 1:3, :])
+    # alpha only where its muscle is active, and inside [0, 1]
+    a = res.alpha
+    assert np.all((a[np.isfinite(a)] >= -1e-12) & (a[np.isfinite(a)] <= 1 + 1e-12))
+
+
+def test_variant_is_one_convex_qp_and_matches_slsqp(params):
+    th, tau = random_frames(30, seed=5)
+    res = solve_tendon_forces(th, tau, params, passive=False, form="variant")
+    assert res.success
+    assert np.max(res.certified_gap) <= 1e-12               # the QP optimum is its own certificate
+    fr, *_ = fz._flatten(th, tau, params, False, MASK)
+    ours = res.objective.reshape(-1)
+    for i in range(0, ours.size, 3):
+        r = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
+                            variant=True, n_starts=6, seed=i)
+        assert ours[i] <= r.objective * (1 + 1e-6)
+        assert ours[i] >= r.objective * (1 - 1e-6)
+
+
+def test_positive_homogeneity(params):
+    th, tau = random_frames(8, seed=2)
+    base = solve_tendon_forces(th, tau, params, passive=False)
+    for s in (1e-3, 10.0):       # F_max does not bind at these sizes
+        sc = solve_tendon_forces(th, tau * s, params, passive=False)
+        assert np.allclose(sc.forces, base.forces * s, rtol=1e-6, atol=1e-9 * s * np.max(base.forces))
+
+
+def test_infeasible_frames_are_reported_not_returned(params):
+    th, tau = random_frames(3, seed=9)
+    th, tau = th[:, 0], tau[:, 0].copy()                    # index finger only
+    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
+    tau[1] = [500.0, 0.0, 0.0]                              # beyond every F_max x moment arm
+    res = solve_tendon_forces(th, tau, p0, passive=False)
+    assert res.status[0] == OPTIMAL and res.status[2] == OPTIMAL
+    assert res.status[1] == INFEASIBLE and np.all(np.isnan(res.forces[1])) and np.isnan(res.objective[1])
+    assert not res.success and "infeasible" in res.message
+    # no non-negative forces at all: every MCP-crossing unit abducts the same way, so M4 F = 0 forces
+    # them to zero, and then no muscle is left to balance an MCP torque
+    abd = np.abs(np.asarray(p0.abd))
+    p1 = p0._replace(abd=abd)
+    res1 = solve_tendon_forces(th, np.array([[2e-3, 1e-3, 5e-4]] * 3), p1, passive=False)
+    assert np.all(res1.status == INFEASIBLE)
+    assert np.all(np.isnan(res1.forces))
+    assert np.all(res1.residual > 1e-6)                     # the best point found is reported, not returned
+
+
+def test_parameter_samples_are_batched_inputs(params):
+    """Monte-Carlo layout: (S, 1) parameter samples against (1, T) frames equals a loop over samples."""
+    rng = np.random.default_rng(4)
+    T, S = 6, 3
+    th = np.radians(rng.uniform([0, 0, 0], [80, 90, 60], (T, 3)))
+    tau = np.abs(rng.normal(0, 1e-3, (T, 3)))
+    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
+    fac = rng.uniform(0.8, 1.2, (S, 1))
+    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None],
+                     flex_y=np.asarray(p0.flex_y) * fac[..., None, None],
+                     pcsa=np.asarray(p0.pcsa) * fac[..., None], fmax=np.asarray(p0.fmax) * fac[..., None],
+                     chi_rb=np.full((S, 1), p0.chi_rb), chi_ub=np.full((S, 1), p0.chi_ub),
+                     keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
+                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    batch = solve_tendon_forces(th[None], tau[None], ps, passive=True)
+    assert batch.forces.shape == (S, T, 11)
+    for s in range(S):
+        one = TendonParams(*[np.asarray(f)[s, 0] if np.ndim(f) >= 1 and np.shape(f)[0] == S else f for f in ps])
+        single = solve_tendon_forces(th, tau, one, passive=True)
+        assert np.allclose(batch.forces[s], single.forces, rtol=1e-7, atol=1e-12)
+
+
+def test_estimator_interface(params):
+    th, tau = random_frames(4, seed=1)
+    est = TendonForceSolver(params, passive=False, compare_variant=True)
+    assert est.fit(th, tau) is est
+    assert est.forces_.shape == (4, 4, 11) and est.success_ and est.score() == 1.0
+    assert est.form_gap_.shape == (4, 4)
+    assert np.all(np.isfinite(est.variant_objective_))
