@@ -1,0 +1,46 @@
+"""High-level functions of the Python API: one call from a trial to a Stage I fit or to tendon forces.
+
+>>> import handdyn as hd                                         # doctest: +SKIP
+>>> trial = hd.read_trial("grasp.csv")                           # doctest: +SKIP
+>>> fit = hd.fit(trial)            # Stage I: HandFit with theta_sim_, tau_, rmse_deg_, ...
+>>> res = hd.forces(trial)         # Stage II from inverse dynamics: ForceResult (forces (n, 4, 11) N)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .core.anthropometry import hand_segments
+from .core.dynamics import ChainParams
+from .core.parameters import ModelParameters, load_model
+from .core.signal import prepare_kinematics
+from .core.trial import Trial
+
+
+def _chain(trial: Trial, model: ModelParameters) -> ChainParams:
+    return ChainParams.from_segments(hand_segments(model, trial.hand_length_m, trial.hand_breadth_m))
+
+
+def fit(trial: Trial, *, method: str = "lm", model: ModelParameters | None = None, cut: str = "auto", **kw):
+    """Stage I: smooth (and by default cut out the flexion phase of) ``trial`` and identify the actuator of
+    every complete digit.  Returns a :class:`handdyn.stage1.identify.HandFit` (angles rad, torques N m)."""
+    from .stage1.identify import fit_hand
+
+    model = model or load_model()
+    kin = prepare_kinematics(trial, model, cut=cut)
+    return fit_hand(kin, _chain(trial, model), method, model=model, **kw)
+
+
+def forces(trial: Trial, *, model: ModelParameters | None = None, cut: str = "none", passive: bool = False, **kw):
+    """Stage II from measured kinematics: inverse-dynamics torques of the smoothed trial, then the tendon
+    forces of every frame.  Returns a :class:`handdyn.stage2.forces.ForceResult` (forces (n, 4, 11) N) for
+    the complete digits (other digits' frames are NaN with status 'skipped')."""
+    from .core.inverse import trial_inverse_dynamics
+    from .stage2.forces import solve_tendon_forces
+    from .stage2.tendons import tendon_params
+
+    model = model or load_model()
+    inv = trial_inverse_dynamics(trial, model, cut=cut)
+    th = np.nan_to_num(inv.kin.theta)
+    tau = np.nan_to_num(inv.tau)
+    return solve_tendon_forces(th, tau, tendon_params(model), passive=passive, **kw)
