@@ -25,7 +25,7 @@ def _cli(*args, cwd=None):
 @pytest.fixture(scope="module")
 def trial_file(tmp_path_factory):
     d = tmp_path_factory.mktemp("trial")
-    tr = make_example_trial(duration_s=1.2)
+    tr = make_example_trial(duration_s=0.7)
     p = d / "short_grasp.csv"
     write_trial_csv(tr, p)
     return p

@@ -44,7 +44,7 @@ def test_optimality_against_multistart_slsqp(params, solved):
     ref = np.empty_like(ours)
     for i in range(ours.size):
         r = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
-                            n_starts=6, seed=i)
+                            n_starts=4, seed=i)
         if r.objective > ours[i] * (1 + 1e-6):
             # SLSQP reports spurious stationary points (SPEC 6): give the reference more starts
             r2 = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],

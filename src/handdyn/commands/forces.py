@@ -197,13 +197,14 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         "peak_force_N": peak,
         "objective_Pa2": {"sum": float(np.nansum(r.objective)), "per_frame": stats(r.objective)},
         "max_equation_residual": float(np.nanmax(np.where(ok, r.residual, np.nan))) if ok.any() else None,
+        "max_network_residual": float(np.nanmax(np.where(ok, r.network_residual, np.nan))) if ok.any() else None,
         "certified_gap": stats(r.certified_gap),
         "printed_vs_variant_relative_gap": stats(gap) if gap is not None else None,
         "frames_where_forms_differ": int(np.sum(np.asarray(gap) > 1e-6)) if gap is not None else None,
         "alpha_where_active": {nm: stats(r.alpha[..., q]) for q, nm in enumerate(("ui", "lum", "le"))},
         "convex_qps_solved": r.n_qp, "solve_wall_s": wall,
         "units": {"time": "s", "force": "N", "moment_arm": "m", "objective": "Pa^2 (sum of squared stress)",
-                  "residual": "N m (moment rows) / N (network rows)"},
+                  "residual": "N m (moment rows)", "network_residual": "N (eq. 2.12-2.15 rows)"},
     }
     with OutputDir(out, force=force) as od:
         od.write_csv("forces.csv", df)

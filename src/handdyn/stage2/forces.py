@@ -246,8 +246,9 @@ class ForceResult(NamedTuple):
 
     forces (..., 11) N, NaN where status != optimal; alpha (..., 3) a_UI, a_LUM, a_LE, NaN where the muscle
     it multiplies is silent (UI, LUM, EDC+EIP) or the frame failed; objective (...) Pa^2; status (...) int
-    (``STATUS_NAMES``); residual (...) largest equation residual (moments N m, network N) of the returned
-    point (of the best point found for failed frames); lower_bound (...) Pa^2, a certified lower bound on
+    (``STATUS_NAMES``); residual (...) largest moment-equation residual (N m: 3 flexion rows and ab/ad)
+    of the returned point (of the best point found for failed frames); network_residual (...) largest
+    residual of eq. 2.12-2.15 and the lift identities (N); lower_bound (...) Pa^2, a certified lower bound on
     the objective (``form="printed"``: from interval relaxations; ``variant``: the optimum itself);
     certified_gap (...) (objective - lower_bound) / objective; kkt_ok (...) bound multipliers of the
     final convex QP have the right sign; moment_arms (..., 4, 11) m; tau_passive (..., 3) N m;
@@ -259,6 +260,7 @@ class ForceResult(NamedTuple):
     objective: np.ndarray
     status: np.ndarray
     residual: np.ndarray
+    network_residual: np.ndarray
     lower_bound: np.ndarray
     certified_gap: np.ndarray
     kkt_ok: np.ndarray
@@ -274,10 +276,11 @@ class ForceResult(NamedTuple):
 
 
 def _residuals(fr: Frames, F, lifts, alpha_le, kappa):
-    """Largest residual of the 8 equations (moment rows in N m, network rows in N) plus the lift identities."""
+    """Largest residual of the 4 moment rows (N m) and of the 4 network rows plus the lift identities (N)."""
     M = fr.M
     mom = np.einsum("bij,bj->bi", M, F)
-    r = [np.abs(mom[:, :3] - fr.tau_net).max(-1), np.abs(mom[:, 3])]
+    r_mom = np.maximum(np.abs(mom[:, :3] - fr.tau_net).max(-1), np.abs(mom[:, 3]))
+    r = []
     f = [F[:, i] for i in range(11)]
     w, w2, v, v2 = lifts
     r.append(np.abs(f[2] - fr.chi_rb * f[5] - fr.chi_ub * f[4]))
@@ -287,7 +290,7 @@ def _residuals(fr: Frames, F, lifts, alpha_le, kappa):
     r.append(np.abs(f[5] - share - v + fr.keps_rb))
     r.append(np.abs(f[8] - w - w2))
     r.append(np.abs(f[6] - v - v2))
-    return np.max(np.stack(r), axis=0)
+    return r_mom, np.max(np.stack(r), axis=0)
 
 
 def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
@@ -475,9 +478,9 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     a_le_eff = np.where(np.isfinite(alpha_le), alpha_le, 0.0)
     if form == "variant":
         # with F11 inside eq. 2.13 the residual is evaluated with the implied share
-        res = _residuals(fr, F, lifts, a_le_eff, 1)
+        res, net = _residuals(fr, F, lifts, a_le_eff, 1)
     else:
-        res = _residuals(fr, F, lifts, a_le_eff, 0)
+        res, net = _residuals(fr, F, lifts, a_le_eff, 0)
     obj = np.sum(fr.weight * F * F, axis=1)
     in_bounds = np.all((F >= 0) & (F <= fr.fmax * (1 + 1e-12)), axis=1)
     status = np.full(B, OPTIMAL)
@@ -485,7 +488,9 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     infeasible = ~conv & (relax_res > 1e-6)
     status[infeasible] = INFEASIBLE
     status[~infeasible & ~conv] = MAX_ITER
-    good = conv & (res < 1e-9) & in_bounds
+    # moment rows: absolute 1e-9 N m; network rows (forces, N): 1e-9 relative to the largest force
+    fbig = np.maximum(1.0, np.max(np.abs(np.nan_to_num(F)), axis=1))
+    good = conv & (res < 1e-9) & (net < 1e-9 * fbig) & in_bounds
     status[conv & ~good] = INACCURATE
     status[~finite_in] = INFEASIBLE
     good &= finite_in
@@ -509,7 +514,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         "; ".join(f"{v} {k}" for k, v in counts.items() if v) + f" of {B} frames"
     shp = lambda a, extra=(): np.asarray(a).reshape(lead + extra)  # noqa: E731
     return ForceResult(forces=shp(Fout, (N_TENDONS,)), alpha=shp(alpha, (3,)), objective=shp(obj_out),
-                       status=shp(status), residual=shp(res), lower_bound=shp(lb_pa),
+                       status=shp(status), residual=shp(res), network_residual=shp(net), lower_bound=shp(lb_pa),
                        certified_gap=shp(gap), kkt_ok=shp(good), moment_arms=np.asarray(Mfull),
                        tau_passive=np.asarray(tp), form=form, n_qp=int(n_qp), success=bool(success), message=msg)
 
