@@ -56,7 +56,12 @@ _register_all()
 def main() -> None:
     """Entry point: run the app and turn handdyn errors into one line and an exit code."""
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False)
+        # Without standalone mode typer turns an interrupt (SIGINT) into a returned 130, not an exception.
+        if isinstance(rc, int) and rc != 0:
+            if rc == 130:
+                typer.echo("handdyn: interrupted (finished work is kept; re-run to resume)", err=True)
+            sys.exit(rc)
     except HanddynError as e:
         typer.echo(f"handdyn: error: {e}", err=True)
         sys.exit(e.exit_code)
@@ -67,7 +72,7 @@ def main() -> None:
         typer.echo("handdyn: aborted", err=True)
         sys.exit(130)
     except KeyboardInterrupt:
-        typer.echo("handdyn: interrupted", err=True)
+        typer.echo("handdyn: interrupted (finished work is kept; re-run to resume)", err=True)
         sys.exit(130)
     except Exception as e:  # click usage errors and the unexpected
         if hasattr(e, "show") and hasattr(e, "exit_code"):  # click/typer usage errors

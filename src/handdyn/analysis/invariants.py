@@ -397,6 +397,16 @@ def anova(data: pd.DataFrame, responses: Sequence[str], group: str = "movement",
         rhs = " + ".join(t for _, t in terms)
         if interaction and len(terms) == 2:
             rhs += f" + {terms[0][1]}:{terms[1][1]}"
+        levels = [df[f"_f{factors.index(f)}"].nunique() for f, _ in terms]
+        n_par = 1 + sum(k - 1 for k in levels)
+        if interaction and len(terms) == 2:
+            n_par += (levels[0] - 1) * (levels[1] - 1)
+        if n_par >= n:
+            # e.g. one trial per subject with one movement type: no residual degrees of freedom to test with
+            rows.append(dict(response=resp, term="(none)", df=np.nan, sum_sq=np.nan, mean_sq=np.nan, F=np.nan,
+                             p=np.nan, n=n, note="; ".join(notes + [f"{n_par} parameters for {n} trials: no "
+                                                                    "residual degrees of freedom, nothing tested"])))
+            continue
         fit = smf.ols(f"_y ~ {rhs}", data=df.astype({"_y": float})).fit()
         table = anova_lm(fit, typ=typ)
         constant = float(np.ptp(df["_y"].to_numpy(float))) == 0.0

@@ -1,0 +1,62 @@
+"""Issue 9: a study interrupted by SIGINT keeps its finished trials, and the re-run completes with records
+identical to those of an uninterrupted run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+def _records(folder):
+    out = {}
+    for p in sorted((folder / "trials").glob("*.json")):
+        rec = json.loads(p.read_text())
+        out[p.stem] = rec
+    return out
+
+
+@pytest.mark.slow
+def test_sigint_then_resume_equals_uninterrupted(tmp_path):
+    from handdyn.core.io import write_trial_csv
+    from handdyn.stage1.synthetic import make_synthetic_trials
+
+    data = tmp_path / "data"
+    data.mkdir()
+    for i, st in enumerate(make_synthetic_trials(3, seed=5)):
+        write_trial_csv(st.trial.with_(movement="grasp", subject=f"p{i}"), data / f"t{i}.csv")
+    cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    ref = tmp_path / "ref"
+    r = subprocess.run([*cmd, "-o", str(ref)], env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([*cmd, "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and len(list((out / "trials").glob("*.json"))) < 1:
+        if proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    interrupted = proc.poll() is None
+    if interrupted:
+        proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    if interrupted:
+        assert proc.returncode == 130, err[-2000:]
+        assert "Traceback" not in err
+        done = _records(out)
+        assert 1 <= len(done) < 3
+        assert not (out / "summary.json").exists()
+        assert not list(out.glob(".*tmp*")) and not list((out / "trials").glob(".*"))
+    r = subprocess.run([*cmd, "-o", str(out)], env=env, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _records(out) == _records(ref)
+    assert json.loads((out / "summary.json").read_text())["n_ok"] == 3
