@@ -5,7 +5,7 @@ beside the same work done frame by frame with scipy's SLSQP on the printed probl
 in the same run and extrapolated.  Target: 2000 samples x 150 frames in at most 10 s on 2 cores.
 
     python benchmarks/bench_montecarlo.py [--samples 2000] [--frames 150] [--passive with|without|both]
-                                          [--slsqp-frames 60]
+                                          [--slsqp-frames 60] [--trial CSV --hand-length MM]
 """
 
 from __future__ import annotations
@@ -77,12 +77,24 @@ def main() -> None:
     ap.add_argument("--passive", default="with", choices=("with", "without", "both"))
     ap.add_argument("--slsqp-frames", type=int, default=60)
     ap.add_argument("--chunk", type=int, default=100)
+    ap.add_argument("--trial", default=None, help="measured trial CSV (index flexion phase cut out, first "
+                    "--frames frames; needs a hand length in its sidecar or --hand-length) instead of the synthetic one")
+    ap.add_argument("--hand-length", type=float, default=181.36, help="mm, for --trial")
     args = ap.parse_args()
     settings = {"with": ("with_passive",), "without": ("without_passive",),
                 "both": ("with_passive", "without_passive")}[args.passive]
     model = load_model()
     dist = distribution_from_model(model, hand_length_mm=181.36)
-    t, th, dth, ddth = flexion(args.frames)
+    if args.trial:
+        from handdyn.core.io import read_trial
+        from handdyn.core.signal import prepare_kinematics
+
+        kin = prepare_kinematics(read_trial(args.trial, hand_length_mm=args.hand_length), model, cut="auto")
+        sl = slice(0, args.frames)
+        t, th, dth, ddth = kin.time[sl], kin.theta[sl, 0], kin.dtheta[sl, 0], kin.ddtheta[sl, 0]
+        args.frames = t.size
+    else:
+        t, th, dth, ddth = flexion(args.frames)
 
     # warm-up (compilation) on a small run with the same chunk shape, reported separately
     t0 = time.perf_counter()
@@ -117,7 +129,7 @@ def main() -> None:
     t_sq = time.perf_counter() - t0
     per = t_sq / len(picks)
     ext = per * n_frames
-    print(f"movement: {args.frames} frames; samples: {args.samples}; settings: {', '.join(settings)}")
+    print(f"movement: {args.trial or 'synthetic half-cosine flexion'}, {args.frames} frames; samples: {args.samples}; settings: {', '.join(settings)}")
     print(f"handdyn run_montecarlo: {ours:.2f} s wall for {n_frames} sample-frames "
           f"({1e3 * ours / n_frames:.3f} ms/frame; warm-up/compile run {warm:.1f} s); status: {res.message}")
     print(f"scipy SLSQP per frame: {1e3 * per:.2f} ms/frame on {len(picks)} frames ({ok} reported success) "

@@ -175,7 +175,8 @@ def test_engine_deterministic_equals_stage2_and_reproducible_across_chunks(model
     np.testing.assert_allclose(r1.deterministic_tau, tau, rtol=1e-10, atol=1e-14)
     ref = solve_tendon_forces(th, tau, tendon_params(model).digit(0), passive=True)
     assert ref.success
-    np.testing.assert_allclose(r1.deterministic["with_passive"], ref.forces, rtol=1e-7, atol=1e-9)
+    # equal to the solver's tolerance: inputs equal to ~1e-14 move weakly determined forces (RI, EIP) by ~1e-8 N
+    np.testing.assert_allclose(r1.deterministic["with_passive"], ref.forces, rtol=1e-6, atol=1e-7)
     # sample forces are the Stage II solutions of that sample's parameters and torques
     tp = tendon_params_from_samples(r1.samples.values[:1], dist.names, tendon_params(model).digit(0))
     one = solve_tendon_forces(th, r1.tau[0], type(tp)(*(np.asarray(f)[0] for f in tp)), passive=True)

@@ -122,6 +122,9 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
                            "parameter_units": ", ".join(f"{n}: {u}" for n, u in PARAMETER_UNITS.items()),
                            "status_codes": "0 optimal, 1 infeasible, 2 max_iter, 3 inaccurate (forces NaN)",
                            "digit": res.digit, "seed": int(seed), "source": "handdyn montecarlo (source Ch. IV)"})
+    for v in ds.data_vars:       # zlib: silent tendons (exact zeros) and int8 status compress well
+        if ds[v].ndim >= 2:
+            ds[v].encoding.update(zlib=True, complevel=4)
     od.write_netcdf("forces.nc", ds)
 
     # ---- force statistics over time
@@ -233,9 +236,11 @@ def _switch(time, det):
 
 
 def run_demo_step(trial_csv_path, demo_tmp_folder) -> Path:
-    """The demo's Monte-Carlo step: 200 samples (both passive settings) into ``<folder>/montecarlo``."""
+    """The demo's Monte-Carlo step: 100 samples (both passive settings, one chunk each) into
+    ``<folder>/montecarlo``; small because the printed-form search without passive torque costs about
+    20 convex QPs per frame."""
     out = Path(demo_tmp_folder) / "montecarlo"
-    return run_montecarlo_command(Path(trial_csv_path), out, samples=200, seed=0, force=True, quiet=True)
+    return run_montecarlo_command(Path(trial_csv_path), out, samples=100, seed=0, chunk=100, force=True, quiet=True)
 
 
 def register(app: typer.Typer) -> None:
