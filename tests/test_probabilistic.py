@@ -200,3 +200,34 @@ def test_switch_time_and_force_statistics():
     assert st.n_valid[3] == S - 1 and st.n_valid[0] == S
     assert np.all(np.abs(st.p_fds_active - 0.3) < 5 * math.sqrt(0.3 * 0.7 / S))
     assert st.force_range["FDP"] == (0.0, 2.0)
+
+
+@pytest.mark.slow
+def test_montecarlo_command_writes_every_output(cli, example_csv, tmp_path):
+    import json
+
+    import xarray as xr
+
+    out = tmp_path / "mc"
+    r = cli("montecarlo", example_csv, "-o", out, "--samples", "3", "--seed", "4", "--with-passive", "-q")
+    assert r.code == 0, r.err
+    for name in ("forces.nc", "summary.json", "force_statistics.csv", "table41_moment_arms.csv",
+                 "force_distributions.csv", "forces_mean_sd.png", "moment_arms_posture.png",
+                 "moment_arms_movement.png", "force_distributions.png", "p_fds_active.png"):
+        assert (out / name).is_file(), name
+    s = json.loads((out / "summary.json").read_text())
+    assert s["settings"]["samples"] == 3 and s["settings"]["seed"] == 4
+    assert s["settings"]["passive"] == ["with_passive"]
+    assert len(s["input"]["sha256"]) == 64 and s["handdyn_version"]
+    assert s["nonphysical_draws"]["rejected_draws"] == 0
+    res = s["results"]["with_passive"]
+    assert set(res) >= {"force_range_N", "p_fds_active_range", "switch_time_s", "status_counts"}
+    with xr.open_dataset(out / "forces.nc", engine="h5netcdf") as ds:
+        assert ds["forces_with_passive"].dims == ("sample", "time", "tendon")
+        assert ds.sizes["sample"] == 3 and ds.sizes["tendon"] == 11
+        assert "forces_without_passive" not in ds
+    # the results folder is never overwritten without --force, and bad options are one-line errors
+    again = cli("montecarlo", example_csv, "-o", out, "--samples", "3")
+    assert again.code != 0 and "exists" in again.err
+    bad = cli("montecarlo", example_csv, "-o", tmp_path / "x", "--digit", "thumb")
+    assert bad.code != 0 and "digit" in bad.err and not (tmp_path / "x").exists()

@@ -46,6 +46,10 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
     if chunk is not None and chunk < 1:
         raise InputError("--chunk must be at least 1")
     settings = _passive_settings(passive)
+    if Path(out).exists() and not force:      # fail before minutes of sampling, not after
+        from ..errors import OutputError
+
+        raise OutputError(f"{out}: exists; use --force to replace it")
     model = O.load(model_path)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     di = DIGITS.index(digit)
