@@ -214,11 +214,13 @@ def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: i
     return out, mout
 
 
-def closed_loop_start(data: FitData) -> np.ndarray:
-    """A start (D, 6, 3) from the measured movement alone: gains giving every joint, at the end of the
-    movement, a natural frequency of 12 / T rad/s and a damping ratio of 1.5 on the inertia it sees when all
-    joints move together (:func:`handdyn.stage1.synthetic.effective_inertia`), 60 % flexor / 40 % extensor,
-    alpha = 15 /s, beta = 5.  Complements the equation-error starts where tau* is too noisy to fit."""
+def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9, 1.4, 2.2),
+                       alphas=(6.0, 12.0, 24.0), beta: float = 5.0, flex_fraction: float = 0.6) -> np.ndarray:
+    """Candidate starts (D, K, 6, 3) from the measured movement alone: gains that give every joint, at the end
+    of the movement, a natural frequency omega / T (rad/s) and damping ratio zeta on the inertia it sees
+    when all joints move together (:func:`handdyn.stage1.synthetic.effective_inertia`), split
+    ``flex_fraction`` flexor / rest extensor, for a small grid of (omega, zeta, alpha).  They complement the
+    equation-error starts where tau* is too noisy to fit; the best candidates by simulated cost are kept."""
     from .synthetic import effective_inertia
 
     bd = data.boundary
@@ -227,12 +229,25 @@ def closed_loop_start(data: FitData) -> np.ndarray:
     the = np.where(np.abs(d) < 1e-3, th0 + 1e-3, the)
     I = effective_inertia(data.chain, th0, the)
     T = np.asarray(bd.T)[:, None]
-    w = 12.0 / T
-    k = I * w**2
-    c = 2 * 1.5 * np.sqrt(k * I)
-    beta = 5.0
-    p = np.stack([0.6 * k, 0.4 * k / beta, 0.6 * c, 0.4 * c / beta, np.full_like(k, 15.0), np.full_like(k, beta)], 1)
-    return p
+    out = []
+    for w_ in omegas:
+        for z_ in zetas:
+            for a_ in alphas:
+                k = I * (w_ / T) ** 2
+                c = 2 * z_ * np.sqrt(k * I)
+                out.append(np.stack([flex_fraction * k, (1 - flex_fraction) * k / beta, flex_fraction * c,
+                                     (1 - flex_fraction) * c / beta, np.full_like(k, a_), np.full_like(k, beta)], 1))
+    return np.stack(out, axis=1)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
+    """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 18): one simulation each."""
+    def one_digit(zs, d):
+        res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
+        c = jax.vmap(lambda zz: 0.5 * jnp.sum(res(zz) ** 2))(zs)
+        return jnp.where(jnp.isfinite(c), c, jnp.inf)
+    return jax.vmap(one_digit)(z, data)
 
 
 # ------------------------------------------------------------------------------------ LM refinement
@@ -322,12 +337,12 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
 
     def evaluate(zs):  # zs (D, P, 18)
         rm, nm = evaluate_batch(jnp.asarray(to_x(zs)), data, dt, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
-        rm, nm = np.asarray(rm), np.asarray(nm)
+        rm, nm = np.array(rm), np.array(nm)          # writable copies (updated in place below)
         f = np.linalg.norm(rm, axis=-1)
         return np.where(np.isfinite(f), f, np.inf), rm, nm
 
     f0, rm0, nm0 = evaluate(z[:, None])
-    f, rm, nm = f0[:, 0], rm0[:, 0], nm0[:, 0]
+    f, rm, nm = f0[:, 0].copy(), rm0[:, 0].copy(), nm0[:, 0].copy()
     for d in range(D):
         cache[d][key(z[d])] = (f[d], rm[d], nm[d])
     nsim += active
@@ -580,16 +595,22 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     dt = P["dt"]
     data = _group_data(P, onset, cfg)
     n = int(data.theta.shape[1])
-    starts, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], S)
-    if bool(lmc.get("closed_loop_start", True)):
-        starts = np.concatenate([starts, closed_loop_start(data)[:, None]], axis=1)
-    S = starts.shape[1]
+    fit_kw = dict(sim_kw, n_sub=int(cfg.get("fit_substeps", sim_kw["n_sub"])))
     lo, hi = bounds_array(cfg)
     # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
     # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
     floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
-    z0 = np.log(np.clip(starts, floor, hi)).reshape(starts.shape[0], S, 18)
-    fit_kw = dict(sim_kw, n_sub=int(cfg.get("fit_substeps", sim_kw["n_sub"])))
+    n_eq = int(lmc.get("equation_error_candidates", 4))
+    cands, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], n_eq)
+    if bool(lmc.get("closed_loop_start", True)):
+        cands = np.concatenate([cands, closed_loop_starts(data)], axis=1)
+    D, K = cands.shape[:2]
+    zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, 18)
+    # screening: one simulation per candidate, the S cheapest start the Levenberg-Marquardt runs
+    costs = np.asarray(start_costs(jnp.asarray(zc), data, dt, np.radians(float(lmc["angle_scale_deg"])),
+                                   float(lmc["torque_weight"]), n=n, **fit_kw))
+    pick = np.argsort(costs, axis=1)[:, :S]
+    z0 = np.take_along_axis(zc, pick[:, :, None], axis=1)
     z, cost, nacc, H = lm_batch(jnp.asarray(z0), data, dt, jnp.asarray(np.log(lo).ravel()),
                                 jnp.asarray(np.log(hi).ravel()), np.radians(float(lmc["angle_scale_deg"])),
                                 float(lmc["torque_weight"]), float(lmc["initial_damping"]), n=n,
@@ -608,11 +629,11 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
         s2 = 2 * cost[d, best[d]] / max(m[d] - 18, 1)
         cov = s2 * np.linalg.pinv(H[d, best[d]], rcond=1e-12)
         cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, 3)
-    nsim = np.full(D, S * (19 * (iters + 1) + iters + 1) + 1)
+    nsim = np.full(D, K + S * (19 * (iters + 1) + iters + 1) + 1)
     njac = np.full(D, S * (iters + 1))
     nit = np.full(D, iters)
     status = ["lm-done"] * D
-    msg = [f"{S} starts x {iters} Levenberg-Marquardt iterations from the equation-error grid"] * D
+    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {iters} Levenberg-Marquardt iterations"] * D
     return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
 
 

@@ -13,7 +13,8 @@ joints to their target (about 1 % of draws); a draw is kept when the simulated m
 * never goes more than 10 deg against the flexion direction or overshoots the target by more than 10 deg.
 
 The trial starts ``pre_s`` before the onset at rest (so the onset detection has something to find) and
-ends at T.  Angles are sampled at ``fs`` Hz with Gaussian noise of ``noise_deg``.
+runs ``post_s`` past T (the actuator holds the end posture); :func:`synthetic_kinematics` windows it to
+[0, onset + T] after smoothing, like the flexion-phase window of a real recording.  Angles are sampled at ``fs`` Hz with Gaussian noise of ``noise_deg``.
 """
 
 from __future__ import annotations
@@ -78,6 +79,13 @@ def effective_inertia(chain, theta0, theta_end) -> np.ndarray:
     return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
 
 
+# The identification takes theta_end and dtheta_end from the (smoothed) measured end of the movement, so
+# a synthetic movement is only consistent with its own parameters if it really ends at its target: a 2 deg
+# miss against gains near 1e-2 N m/rad changes the trajectory by several degrees.
+END_TOL_DEG = 0.25
+END_VEL_DEG_S = 3.0
+
+
 def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
     """The plausibility filter of the module docstring; theta/dtheta (..., n, 3) rad, rad/s; returns (...,)
     bool per digit."""
@@ -87,7 +95,7 @@ def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
     end_err = np.abs(th[..., n_T - 1, :] - np.degrees(theta_end))
     end_vel = np.abs(np.degrees(dtheta[..., n_T - 1, :]))
     ok = (np.abs(d0[..., 0, :]) >= 10) & (np.abs(d0[..., 0, :]) <= 90)
-    ok &= (end_err < 2.0) & (end_vel < 20.0)
+    ok &= (end_err < END_TOL_DEG) & (end_vel < END_VEL_DEG_S)
     ok &= rel[..., :n_T, :].min(axis=-2) > -10.0
     ok &= rel[..., :n_T, :].max(axis=-2) < np.abs(d0[..., 0, :]) + 10.0
     return ok.all(axis=-1)
@@ -95,8 +103,8 @@ def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
 
 def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameters | None = None,
                           hand_length_mm: float = 190.0, noise_deg: float = 0.5, fs: float = 120.0,
-                          pre_s: float = 0.3, T_range=(0.8, 1.4), family: str = "gamma",
-                          max_rounds: int = 20) -> list[SyntheticTrial]:
+                          pre_s: float = 0.3, post_s: float = 0.3, T_range=(0.8, 1.4), family: str = "gamma",
+                          max_rounds: int = 40) -> list[SyntheticTrial]:
     """``n_trials`` synthetic 4-digit trials (see the module docstring).  Deterministic for a ``seed``."""
     model = model or load_model()
     rng = np.random.default_rng(seed)
@@ -104,12 +112,13 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
     chain = ChainParams.from_segments(seg)
     dt = 1.0 / 120.0
     out: list[SyntheticTrial] = []
-    batch = 128
+    batch = 256
     for _ in range(max_rounds):
         if len(out) >= n_trials:
             break
         T = float(np.round(rng.uniform(*T_range) * 120.0) / 120.0)
-        n = int(round(T * 120)) + 1
+        n_T = int(round(T * 120)) + 1
+        n = n_T + int(round(post_s * 120))          # the movement continues (held by the actuator) after T
         th0 = np.radians(rng.uniform(-5, 20, (batch, 4, 3)))
         th_end = th0 + np.radians(rng.uniform(25, 75, (batch, 4, 3)) * np.array([1.0, 1.0, 0.6]))
         params = _draw(rng, effective_inertia(chain, th0, th_end), np.full((batch, 4), T))
@@ -117,7 +126,7 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
         sim = simulate(params, chain, Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T), dt, n,
                        family=family)
         theta, dtheta, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
-        ok = plausible(theta, dtheta, th0, th_end, n)  # (batch, 4)
+        ok = plausible(theta, dtheta, th0, th_end, n_T)  # (batch, 4)
         pools = [np.flatnonzero(ok[:, d]) for d in range(4)]
         for k in range(min(len(p) for p in pools)):
             if len(out) >= n_trials:
@@ -125,25 +134,40 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
             idx = [pools[d][k] for d in range(4)]
             sel = lambda a: np.stack([a[idx[d], d] for d in range(4)])
             out.append(_to_trial(len(out), sel(theta), sel(tau), sel(params), T, dt, noise_deg, fs, pre_s,
-                                 hand_length_mm, rng, seed))
+                                 post_s, hand_length_mm, rng, seed))
     if len(out) < n_trials:
         raise RuntimeError(f"only {len(out)} plausible synthetic trials after {max_rounds} rounds")
     return out
 
 
-def _to_trial(k, theta, tau, params, T, dt, noise_deg, fs, pre_s, hand_length_mm, rng, seed) -> SyntheticTrial:
+def _to_trial(k, theta, tau, params, T, dt, noise_deg, fs, pre_s, post_s, hand_length_mm, rng, seed) -> SyntheticTrial:
     # theta: (4, n_T, 3) on the simulation grid from the onset
     th = np.transpose(theta, (1, 0, 2))
     tq = np.transpose(tau, (1, 0, 2))
     t_sim = np.arange(th.shape[0]) * dt
-    t_out = np.arange(-pre_s, T + 1e-9, 1.0 / fs)
+    t_end = t_sim[-1]
+    t_out = np.arange(-pre_s, t_end + 1e-9, 1.0 / fs)
     # rest before the onset, then the simulated movement (cubic interpolation of the 120 Hz solution)
     from scipy.interpolate import CubicSpline
 
     cs = CubicSpline(t_sim, th, axis=0)
-    ang = np.where(t_out[:, None, None] < 0, th[0][None], cs(np.clip(t_out, 0, T)))
+    ang = np.where(t_out[:, None, None] < 0, th[0][None], cs(np.clip(t_out, 0, t_end)))
     ang_deg = np.degrees(ang) + rng.normal(0.0, noise_deg, ang.shape)
     trial = trial_from_arrays(t_out - t_out[0], ang_deg.reshape(len(t_out), 12), hand_length_mm=hand_length_mm,
                               subject=f"synthetic-{seed}", movement="flexion", source="synthetic",
                               name=f"synthetic_{seed}_{k:03d}")
-    return SyntheticTrial(trial, params, pre_s, T, th, tq, dt)
+    n_T = int(round(T / dt)) + 1
+    return SyntheticTrial(trial, params, pre_s, T, th[:n_T], tq[:n_T], dt)
+
+
+def synthetic_kinematics(st: SyntheticTrial, model: ModelParameters | None = None):
+    """Smoothed kinematics of a synthetic trial through the real-data path
+    (:func:`handdyn.core.signal.prepare_kinematics`), windowed from the trial start (``pre_s`` before the
+    onset) to the end of the movement T: the recording continues after T, as real recordings do, so the
+    window end is free of filter edge effects."""
+    from ..core.signal import prepare_kinematics
+    from .selection import slice_kinematics
+
+    kin = prepare_kinematics(st.trial, model or load_model())
+    i1 = int(round((st.onset_s + st.T) * kin.fs))
+    return slice_kinematics(kin, 0, min(i1, kin.time.size - 1))
