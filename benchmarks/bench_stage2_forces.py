@@ -72,7 +72,11 @@ def main():
     # comparison frames: the movement under a few parameter samples
     thc = np.broadcast_to(th[None], (ps.pcsa.shape[0],) + th.shape)
     tauc = np.broadcast_to(tau[None], thc.shape)
-    solve_tendon_forces(thc, tauc, ps, certify=False)                      # compile
+    # warm-up: compiles every padded batch size once (also cached on disk for later runs); not timed below
+    t0 = time.perf_counter()
+    solve_tendon_forces(thc, tauc, ps, certify=False)
+    solve_tendon_forces(th[None], tau[None], sample_params(p0, 40, seed=3), certify=False)
+    print(f"warm-up incl. compilation: {time.perf_counter() - t0:.1f} s")
     t0 = time.perf_counter()
     res = solve_tendon_forces(thc, tauc, ps, certify=False)
     t_ours = time.perf_counter() - t0

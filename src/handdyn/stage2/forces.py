@@ -154,21 +154,23 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
     return _Eval(x, obj, dobj, ok, sol.primal_res, s, sol.polished, sol.iterations)
 
 
-_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell", "max_iter"))
+# max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
+_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
 
 
 def _bucket(n: int, chunk: int) -> int:
-    b = 256
-    while b < n and b < chunk:
-        b *= 2
-    return b
+    """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
+    for b in (256, 1024):
+        if n <= b and b < chunk:
+            return b
+    return chunk
 
 
 def _take(fr: Frames, idx) -> Frames:
     return Frames(*[f[idx] for f in fr])
 
 
-def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096, max_iter: int = 80,
+def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
          first_pass_iter: int = 24, threads: int = 2):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL)."""
@@ -189,7 +191,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096
         # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
         # few stragglers again, alone, with the full cap.
         ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
-                       max_iter=first_pass_iter)
+                       max_iter=jnp.int32(first_pass_iter))
         ev = jax.tree_util.tree_map(lambda a: np.array(a)[..., :nb], ev)
         late = np.where(~ev.ok & (ev.iterations >= first_pass_iter))[0]
         if late.size:
@@ -197,7 +199,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 4096
             pad2 = np.concatenate([late, np.full(size2 - late.size, late[0])]) + st
             sub2 = Frames(*[jnp.asarray(f[pad2]) for f in fr])
             ev2 = _eval_jit(sub2, jnp.asarray(lo[pad2]), jnp.asarray(hi[pad2]), kappa=kappa, cell=cell,
-                            max_iter=max_iter)
+                            max_iter=jnp.int32(max_iter))
             ev2 = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :late.size], ev2)
             for name in _Eval._fields:
                 getattr(ev, name)[..., late] = getattr(ev2, name)
@@ -321,7 +323,7 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 36,
-                        certify: bool = False, chunk: int = 4096, threads: int = 2) -> ForceResult:
+                        certify: bool = False, chunk: int = 1024, threads: int = 2) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
