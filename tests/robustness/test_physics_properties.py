@@ -50,3 +50,32 @@ def test_inverse_dynamics_is_batch_independent():
         for k in range(5):
             np.testing.assert_allclose(inverse_dynamics(th[i, k], w[i, k], a[i, k], CHAIN), whole[i, k],
                                        rtol=1e-13, atol=1e-20)
+
+
+def test_tendon_forces_do_not_depend_on_chunking_and_satisfy_equilibrium():
+    from handdyn.stage2.forces import solve_tendon_forces
+    from handdyn.stage2.tendons import tendon_params
+
+    model = handdyn.load_model()
+    params = tendon_params(model)
+    rng = np.random.default_rng(0)
+    n = 40
+    theta = np.radians(rng.uniform([0, 0, 0], [80, 90, 60], size=(n, 4, 3)))
+    tau = rng.uniform(-2e-3, 3e-3, size=(n, 4, 3))
+    a = solve_tendon_forces(theta, tau, params, passive=True, chunk=4096)
+    b = solve_tendon_forces(theta, tau, params, passive=True, chunk=16)
+    ok = np.asarray(a.status) == 0
+    assert ok.mean() > 0.5
+    # Chunking changes array shapes and so the last bits of XLA's arithmetic, and the interior-point solver
+    # stops at its tolerance: forces agree to the solver's accuracy (1e-6 relative objective), far below
+    # any physiological resolution, and the status of every frame is the same.
+    assert (np.asarray(a.status) == np.asarray(b.status)).all()
+    np.testing.assert_allclose(np.asarray(a.forces)[ok], np.asarray(b.forces)[ok], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(a.objective)[ok], np.asarray(b.objective)[ok], rtol=1e-6)
+    assert (np.asarray(a.residual)[ok] < 1e-9).all()
+    F = np.asarray(a.forces)[ok]
+    assert (F >= -1e-12).all() and np.isfinite(F).all()
+    # moments: the returned moment arms times forces plus passive equal the net torque
+    m = np.asarray(a.moment_arms)[ok][..., :3, :]  # rows MCP, PIP, DIP flexion
+    tp = np.asarray(a.tau_passive)[ok]
+    np.testing.assert_allclose(np.einsum("...jk,...k->...j", m, F) + tp, tau[ok], atol=1e-9)
