@@ -126,9 +126,9 @@ _JS = r"""
     data.digits.forEach(function(d, i){
       const ox = i * W + 20, oy = 40;
       ctx.fillStyle = '#333'; ctx.font = '14px sans-serif'; ctx.fillText(d, ox, 20);
-      Object.keys(data.series).forEach(function(lab){
+      Object.keys(data.series).sort().forEach(function(lab){   // 'measured' under 'simulated'
         const pts = data.series[lab][k][i];
-        ctx.strokeStyle = colors[lab] || '#555'; ctx.lineWidth = 5; ctx.beginPath();
+        ctx.strokeStyle = colors[lab] || '#555'; ctx.lineWidth = lab === 'measured' ? 8 : 3; ctx.beginPath();
         pts.forEach(function(p, j){ const x = ox + p[0] * scale, y = oy - p[1] * scale;
           if (j === 0) ctx.moveTo(x, y); else ctx.lineTo(x, y); });
         ctx.stroke();

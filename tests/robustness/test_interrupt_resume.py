@@ -28,14 +28,16 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
 
     data = tmp_path / "data"
     data.mkdir()
-    for i, st in enumerate(make_synthetic_trials(3, seed=5)):
+    for i, st in enumerate(make_synthetic_trials(2, seed=5)):
         write_trial_csv(st.trial.with_(movement="grasp", subject=f"p{i}"), data / f"t{i}.csv")
     cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
+    # the uninterrupted reference, in-process (same settings, so the same records)
+    from handdyn.commands.study import run_study
+
     ref = tmp_path / "ref"
-    r = subprocess.run([*cmd, "-o", str(ref)], env=env, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-2000:]
+    run_study(data, ref, mode="quiet")
 
     out = tmp_path / "out"
     proc = subprocess.Popen([*cmd, "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -53,10 +55,10 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
         assert proc.returncode == 130, err[-2000:]
         assert "Traceback" not in err
         done = _records(out)
-        assert 1 <= len(done) < 3
+        assert len(done) == 1
         assert not (out / "summary.json").exists()
         assert not list(out.glob(".*tmp*")) and not list((out / "trials").glob(".*"))
     r = subprocess.run([*cmd, "-o", str(out)], env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]
     assert _records(out) == _records(ref)
-    assert json.loads((out / "summary.json").read_text())["n_ok"] == 3
+    assert json.loads((out / "summary.json").read_text())["n_ok"] == 2

@@ -40,6 +40,10 @@ def run_demo(out: Path, force: bool = False, quiet: bool = False) -> Path:
                 steps.append(name)
                 echo(f"demo: {name} done")
         od.write_json("demo.json", {"steps": steps, "input": "input/example_grasp.csv"})
+    from .report import write_report
+
+    report = write_report(out, force=True)
+    echo(f"demo: report written to {report}")
     return out
 
 

@@ -90,10 +90,31 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     from ..stage1.diagnostics import inverse_simulation_drift
     from ..stage1.identify import hand_fit_from
 
+    import numpy as np
+
+    from ..core.anthropometry import segments_table
+    from ..core.io import write_mot
+    from ..core.parameters import DIGITS, JOINTS
+
     hf = hand_fit_from(ident, kin)
     drift = inverse_simulation_drift(ident)
-    od.write_json(f"{prefix}summary.json", _summary(trial, trial_path, model, kin, sel, info, ident, method, drift))
-    od.write_csv(f"{prefix}simulated.csv", _simulated_frame(hf, kin, ident.digits_))
+    summary = _summary(trial, trial_path, model, kin, sel, info, ident, method, drift)
+    summary.setdefault("segments", segments_table(seg))
+    od.write_json(f"{prefix}summary.json", summary)
+    frame = _simulated_frame(hf, kin, ident.digits_)
+    # the smoothed measurement beside the simulation (report animation, users' own plots)
+    for i in ident.digits_:
+        for k, j in enumerate(JOINTS):
+            frame[f"measured_{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
+    od.write_csv(f"{prefix}simulated.csv", frame)
+    # OpenSim: simulated coordinates (deg) and net joint torques (N m)
+    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_ for j in JOINTS}
+    write_mot(od.path(f"{prefix}simulated.mot"), frame["time"].to_numpy(), angle_cols, in_degrees=True,
+              name="handdyn simulated kinematics", force=True)
+    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_
+                for j in JOINTS}
+    write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
+              name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
     if figures:
         from ..stage1 import figures as F
 
@@ -221,6 +242,11 @@ def table_2_2(df) -> dict:
     allv = df[[f"rmse_{j}" for j in JOINTS]].to_numpy().ravel() if len(df) else np.zeros(0)
     frame = pd.DataFrame(rows).fillna(-1.0)
     return {"frame": frame, "json": js, "grand_mean": float(np.mean(allv)) if allv.size else None}
+
+
+def run_demo_step(trial: Path, folder: Path) -> None:
+    """``handdyn demo``: Stage I fit of the demo trial into ``folder/fit``."""
+    run_fit(trial, Path(folder) / "fit", force=True)
 
 
 def register(app: typer.Typer) -> None:

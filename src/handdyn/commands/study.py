@@ -82,7 +82,7 @@ def study_trial(task: dict) -> dict:
 
 def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="auto", group="movement",
               name_pattern=None, labels_csv=None, hand_length=None, passive=False, workers=None,
-              scheduler=None, retry_failed=False, mode="bar", limit=None) -> dict:
+              scheduler=None, retry_failed=False, mode="bar", limit=None, glob="*") -> dict:
     import pandas as pd
 
     from ..analysis import study as S
@@ -93,6 +93,10 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
     from ..progress import Progress
 
     files = find_trials(folder)
+    if glob != "*":
+        files = [p for p in files if p.match(glob)]
+        if not files:
+            raise InputError(f"no trial file matches --glob {glob!r}", file=folder)
     if limit:
         files = files[: int(limit)]
     labels_table = None
@@ -189,6 +193,7 @@ def register(app: typer.Typer) -> None:
         scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on an existing Dask scheduler."),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Re-run trials that failed before."),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials (quick looks)."),
+        glob: str = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern."),
         quiet: bool = O.QuietOpt,
     ):
         """Fit, solve forces and analyse invariants for every trial; resumable (finished trials are skipped).
@@ -201,6 +206,6 @@ def register(app: typer.Typer) -> None:
         s = run_study(folder, out, model_path=model, method=method, cut=cut, group=group,
                       name_pattern=name_pattern, labels_csv=labels, hand_length=hand_length, passive=passive,
                       workers=workers, scheduler=scheduler, retry_failed=retry_failed,
-                      mode=progress_mode(quiet), limit=limit)
+                      mode=progress_mode(quiet), limit=limit, glob=glob)
         if not quiet:
             typer.echo(f"{s['n_ok']}/{s['n_trials']} trials analysed; tables in {out}/")
