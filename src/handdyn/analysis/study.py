@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.parameters import DIGITS, JOINTS
+from ..core.results import _jsonable  # noqa: F401  (one JSON conversion for every output)
 from ..errors import OutputError
 
 # The source's reference values (Ch. III results; SPEC section 9), for side-by-side reporting.
@@ -50,24 +51,6 @@ SOURCE_REFERENCE = {
 }
 
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def _jsonable(obj: Any) -> Any:
-    """NaN/inf -> None and numpy scalars/arrays -> Python, recursively (strict JSON)."""
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> Path:

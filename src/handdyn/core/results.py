@@ -22,7 +22,8 @@ from ..errors import OutputError
 
 
 def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
+    """Strict-JSON form: NaN/inf -> None, numpy scalars/arrays -> Python, recursively."""
+    if isinstance(obj, dict) or (hasattr(obj, "items") and hasattr(obj, "keys")):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
