@@ -61,3 +61,26 @@ def test_dask_local_cluster_gives_identical_results(tmp_path, example_csv):
         np.testing.assert_array_equal(a, b)  # bit-identical
     assert isinstance(dist[3], TaskFailure) and "broken.csv" in dist[3].error
     assert isinstance(local[3], TaskFailure)
+
+
+@pytest.mark.slow
+def test_montecarlo_on_dask_equals_in_process():
+    """Issue 8: the Monte-Carlo engine gives identical numbers in-process and on a 2-worker LocalCluster."""
+    pytest.importorskip("distributed")
+    import handdyn
+    from handdyn.analysis.probabilistic import distribution_from_model, run_montecarlo
+
+    model = handdyn.load_model()
+    t = np.arange(0, 0.25, 1 / 120)
+    u = np.clip(t / 0.25, 0, 1)
+    s = 10 * u**3 - 15 * u**4 + 6 * u**5
+    th = np.radians(np.stack([30 + 40 * s, 20 + 40 * s, 5 + 15 * s], -1))
+    dth = np.gradient(th, t, axis=0)
+    ddth = np.gradient(dth, t, axis=0)
+    dist = distribution_from_model(model, digit="index", hand_length_mm=185.0)
+    kw = dict(n_samples=8, seed=3, passive=("with_passive",), chunk=4)
+    a = run_montecarlo(th, dth, ddth, t, model, dist, **kw)
+    b = run_montecarlo(th, dth, ddth, t, model, dist, workers=2, **kw)
+    np.testing.assert_array_equal(a.tau, b.tau)
+    np.testing.assert_array_equal(a.status["with_passive"], b.status["with_passive"])
+    np.testing.assert_array_equal(a.forces["with_passive"], b.forces["with_passive"])

@@ -499,16 +499,34 @@ def _solve(theta, tau, tp: TendonParams, passive: bool, form: str, threads: int)
     return solve_tendon_forces(np.asarray(theta)[None], tau, tp1, passive=passive, form=form, threads=threads)
 
 
+def _chunk_forces(task: dict):
+    """One chunk of samples (runs in-process or on a Dask worker): torques (K, T, 3) and, per passive
+    setting, forces (K, T, 11) and status (K, T)."""
+    di, th, dth, ddth = task["di"], task["th"], task["dth"], task["ddth"]
+    cp = chain_params_from_samples(task["vals"], task["names"], task["model"], di)
+    cp = ChainParams(*(f[:, None, :] for f in cp))          # (K, 1, 3) against (T, 3)
+    tau = np.asarray(inverse_dynamics(th, dth, ddth, cp))
+    tp = tendon_params_from_samples(task["vals"], task["names"], task["base"])
+    forces, status = {}, {}
+    for k in task["passive"]:
+        res = _solve(th, tau, tp, PASSIVE_SETTINGS[k], task["form"], task["threads"])
+        forces[k], status[k] = np.asarray(res.forces), np.asarray(res.status)
+    return tau, forces, status
+
+
 def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: ParameterDistribution, *,
                    n_samples: int = 2000, seed=0, passive: Sequence[str] = ("with_passive", "without_passive"),
                    digit: str = "index", chunk: int = 100, form: str = "printed", threads: int = 2,
-                   progress: Callable[[int, int], None] | None = None) -> MonteCarloResult:
+                   progress: Callable[[int, int], None] | None = None, workers: int | None = None,
+                   scheduler: str | None = None) -> MonteCarloResult:
     """Monte-Carlo tendon forces of one digit's measured movement.
 
     theta, dtheta, ddtheta: (T, 3) rad, rad/s, rad/s^2 (mcp, pip, dip), the same in every sample; time (T,)
     s.  Per sample: inverse-dynamics torque with the sampled segments, then the Stage II solver on every
     frame, ``chunk`` samples at a time (memory ~ chunk x T frames; results do not depend on it).
-    ``progress(done, total)`` is called after each chunk.
+    ``progress(done, total)`` is called after each chunk.  ``workers`` / ``scheduler``: run the chunks on a
+    local Dask cluster / an existing one (:func:`handdyn.parallel.map_tasks`); the samples are drawn here
+    first, so every executor solves the same chunks and returns the same numbers.
     """
     for k in passive:
         if k not in PASSIVE_SETTINGS:
@@ -525,21 +543,29 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
     status = {k: np.empty((n_samples, T), int) for k in passive}
     starts = list(range(0, n_samples, chunk))
     total = len(starts) * len(passive)
-    done = 0
-    for st in starts:
+    tasks = [dict(vals=samples.values[st:min(n_samples, st + chunk)], names=samples.names, model=model, di=di,
+                  th=th, dth=dth, ddth=ddth, base=base, passive=tuple(passive), form=form, threads=threads)
+             for st in starts]
+    done = [0]
+
+    def on_done(key, res):
+        done[0] += len(passive)
+        if progress is not None:
+            progress(done[0], total)
+
+    from ..errors import NumericalError
+    from ..parallel import TaskFailure, map_tasks
+
+    results = map_tasks(_chunk_forces, tasks, keys=[f"samples-{st}" for st in starts], workers=workers,
+                        scheduler=scheduler, on_done=on_done)
+    for st, res in zip(starts, results):
+        if isinstance(res, TaskFailure):
+            raise NumericalError(f"Monte-Carlo chunk {res.key} failed: {res.error}")
         sl = slice(st, min(n_samples, st + chunk))
-        vals = samples.values[sl]
-        cp = chain_params_from_samples(vals, samples.names, model, di)
-        cp = ChainParams(*(f[:, None, :] for f in cp))          # (K, 1, 3) against (T, 3)
-        tau[sl] = np.asarray(inverse_dynamics(th, dth, ddth, cp))
-        tp = tendon_params_from_samples(vals, samples.names, base)
+        tau[sl] = res[0]
         for k in passive:
-            res = _solve(th, tau[sl], tp, PASSIVE_SETTINGS[k], form, threads)
-            forces[k][sl] = res.forces
-            status[k][sl] = res.status
-            done += 1
-            if progress is not None:
-                progress(done, total)
+            forces[k][sl] = res[1][k]
+            status[k][sl] = res[2][k]
     # deterministic model: every parameter at its declared mean
     mvals = dist.mean[None]
     cp = chain_params_from_samples(mvals, dist.names, model, di)
@@ -674,8 +700,11 @@ class MonteCarloTendonForces:
     def __init__(self, model: ModelParameters, *, n_samples: int | None = None, seed=0,
                  passive: Sequence[str] = ("with_passive", "without_passive"), digit: str = "index",
                  chunk: int | None = None, form: str = "printed", threads: int = 2,
-                 distribution: ParameterDistribution | None = None):
+                 distribution: ParameterDistribution | None = None, workers: int | None = None,
+                 scheduler: str | None = None):
         pr = model.raw.get("probabilistic", {})
+        self.workers = workers
+        self.scheduler = scheduler
         self.model = model
         self.n_samples = int(n_samples if n_samples is not None else pr.get("samples", 2000))
         self.seed = seed
@@ -694,7 +723,8 @@ class MonteCarloTendonForces:
                                                             hand_breadth_mm=hand_breadth_mm)
         res = run_montecarlo(theta, dtheta, ddtheta, time, self.model, dist, n_samples=self.n_samples,
                              seed=self.seed, passive=self.passive, digit=self.digit, chunk=self.chunk,
-                             form=self.form, threads=self.threads, progress=progress)
+                             form=self.form, threads=self.threads, progress=progress, workers=self.workers,
+                             scheduler=self.scheduler)
         self.distribution_ = dist
         self.result_ = res
         self.samples_ = res.samples

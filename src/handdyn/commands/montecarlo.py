@@ -28,7 +28,7 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
                            passive: str = "both", digit: str = "index", chunk: int | None = None,
                            model_path=None, hand_length=None, hand_breadth=None, fill_gaps=False,
                            cut: str = "auto", lowpass=None, force: bool = False, quiet: bool = True,
-                           form: str = "printed") -> Path:
+                           form: str = "printed", workers: int | None = None, scheduler: str | None = None) -> Path:
     """Library entry point of the command: sample, solve, write OUT; returns OUT."""
     import numpy as np
 
@@ -57,7 +57,7 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
         raise InputError(f"the {digit} finger needs all three joints (MCP, PIP, DIP)", file=trial_path)
     kin = prepare_kinematics(trial, model, cut=cut, cutoff_hz=lowpass)
     est = MonteCarloTendonForces(model, n_samples=samples, seed=seed, passive=settings, digit=digit, chunk=chunk,
-                                 form=form)
+                                 form=form, workers=workers, scheduler=scheduler)
     hb = None if trial.hand_breadth_m is None else trial.hand_breadth_m * 1e3
     if quiet:
         est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
@@ -267,6 +267,9 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
+        workers: Optional[int] = typer.Option(None, "--workers", help="Solve the chunks on a local Dask cluster."),
+        scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Solve the chunks on an existing Dask "
+                                                                          "scheduler (address)."),
     ):
         """Tendon-force distributions of one measured movement by Monte-Carlo sampling of the model parameters.
 
@@ -277,7 +280,8 @@ def register(app: typer.Typer) -> None:
         mode = "both" if (both or with_passive is None) else ("with" if with_passive else "without")
         run_montecarlo_command(trial, out, samples=samples, seed=seed, passive=mode, digit=digit, chunk=chunk,
                                model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
-                               fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, quiet=quiet)
+                               fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, quiet=quiet,
+                               workers=workers, scheduler=scheduler)
         if not quiet:
             typer.echo(f"wrote {out}/forces.nc, force_statistics.csv, table41_moment_arms.csv, "
                        "force_distributions.csv, summary.json and figures")
