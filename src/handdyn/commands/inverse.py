@@ -52,7 +52,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         for k, j in enumerate(JOINTS):
             if kin.present[i, k]:
                 ang[f"{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
-    with O_dir(out, force) as od:
+    with OutputDir(out, force=force) as od:
         od.write_csv("torques.csv", df)
         od.write_csv("angles.csv", pd.DataFrame(ang))
         od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=-9999.0)
@@ -82,12 +82,6 @@ def kinematics_dataset(kin, tau, digits):
     ds["time"].attrs["units"] = "s"
     ds.attrs["missing_values"] = "joint not recorded or digit not modelled (netCDF _FillValue -9999)"
     return ds
-
-
-def O_dir(out, force):
-    from ..core.results import OutputDir
-
-    return OutputDir(out, force=force)
 
 
 def register(app: typer.Typer) -> None:

@@ -220,7 +220,7 @@ def _check_length(value, key: str, rng, file) -> float | None:
 
 def _build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length_mm, hand_breadth_mm=None,
                  file="<array>", fill_gaps=False, angle_range=ANGLE_RANGE_DEG, subject=None, movement=None,
-                 side=None, source=None, name=None, extra=None, report: dict | None = None) -> Trial:
+                 side=None, source=None, name=None, extra=None) -> Trial:
     _validate_time(time, file)
     filled = 0
     clean = {}
@@ -252,8 +252,6 @@ def _build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_lengt
             if c in clean:
                 angles[:, i, k] = np.radians(clean[c])
                 present[i, k] = True
-    if report is not None:
-        report["filled_samples"] = filled
     ex = dict(extra or {})
     ex["filled_samples"] = filled
     return Trial(time=time, angles=angles, present=present, hand_length_m=hl * 1e-3,
