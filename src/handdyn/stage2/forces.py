@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .qp import QPBatch, QPStructure, solve_batch, structure
+from .qp import DualState, QPBatch, QPStructure, farkas_certificate, solve_batch, solve_batch_dual, structure
 from .tendons import N_TENDONS, TENDONS, TendonParams, moment_arms, passive_torque
 
 # status codes of a frame
@@ -135,23 +135,48 @@ class _Eval(NamedTuple):
     scale: jnp.ndarray    # (B,) force scale s (N)
     polished: jnp.ndarray
     iterations: jnp.ndarray
+    lam: jnp.ndarray      # (12, B) equality multipliers (point problems: rows 10, 11 zero)
+    infeasible: jnp.ndarray  # (B,) certified infeasible (Farkas certificate of the dual method)
+
+
+def _dobj(x, lam, kappa):
+    # dJ/da (J = sum h x^2 = 2 * QP objective): -2 lam^T (dA/da) x at lo = hi
+    dA_x5 = 2 * x[9] + 2 * kappa * x[10]
+    dA_x67 = -(x[9] + x[10])
+    return -2.0 * (lam[5] * dA_x5 + (lam[6] + lam[7]) * dA_x67)
+
+
+def _pad_point(x):
+    # pad a point solution to the cell layout (p = 0, p' = F10, q = 0, q' = F11) so callers see one layout
+    return jnp.concatenate([x, jnp.zeros_like(x[:1]), x[9:10], jnp.zeros_like(x[:1]), x[10:11]], axis=0)
+
+
+def _evaluate_dual(fr, a_le, kappa, lam0, x0, max_iter):
+    """The point problem at a_LE warm-started from (lam0 (10, B), x0 (15, B)) by the dual method."""
+    qp, s = _build(fr, a_le, a_le, kappa, False)
+    sol, _, infeas = solve_batch_dual(STRUCT_POINT, qp, DualState(lam0, x0), max_iter=max_iter)
+    x = _pad_point(sol.x)
+    obj = jnp.sum(qp.h[:N_TENDONS] * x[:N_TENDONS] ** 2, axis=0)
+    ok = sol.kkt_ok & (sol.primal_res <= 1e-9)
+    obj = jnp.where(ok, obj, jnp.inf)
+    lam = jnp.concatenate([sol.lam, jnp.zeros_like(sol.lam[:2])], axis=0)
+    feas = jnp.where(infeas, jnp.maximum(sol.primal_res, 1.0), sol.primal_res)
+    return _Eval(x, obj, _dobj(x, lam, kappa), ok, feas, s, sol.polished, sol.iterations, lam, infeas)
+
+
+_eval_dual_jit = jax.jit(_evaluate_dual, static_argnames=("kappa",))
 
 
 def _evaluate(fr, lo, hi, kappa, cell, max_iter):
     qp, s = _build(fr, lo, hi, kappa, cell)
     sol = solve_batch(STRUCT_CELL if cell else STRUCT_POINT, qp, max_iter=max_iter)
-    x = sol.x
-    if not cell:     # pad to the cell layout (p = 0, p' = F10, q = 0, q' = F11) so callers see one layout
-        x = jnp.concatenate([x, jnp.zeros_like(x[:1]), x[9:10], jnp.zeros_like(x[:1]), x[10:11]], axis=0)
+    x = sol.x if cell else _pad_point(sol.x)
     obj = jnp.sum(qp.h[:N_TENDONS] * x[:N_TENDONS] ** 2, axis=0)
-    lam = sol.lam
-    # dJ/da (J = sum h x^2 = 2 * QP objective): -2 lam^T (dA/da) x at lo = hi
-    dA_x5 = 2 * x[9] + 2 * kappa * x[10]
-    dA_x67 = -(x[9] + x[10])
-    dobj = -2.0 * (lam[5] * dA_x5 + (lam[6] + lam[7]) * dA_x67)
+    lam = sol.lam if cell else jnp.concatenate([sol.lam, jnp.zeros_like(sol.lam[:2])], axis=0)
     ok = sol.kkt_ok & (sol.primal_res <= 1e-9)
     obj = jnp.where(ok, obj, jnp.inf)
-    return _Eval(x, obj, dobj, ok, sol.primal_res, s, sol.polished, sol.iterations)
+    return _Eval(x, obj, _dobj(x, lam, kappa), ok, sol.primal_res, s, sol.polished, sol.iterations, lam,
+                 farkas_certificate(STRUCT_CELL if cell else STRUCT_POINT, qp, sol.lam) & ~ok)
 
 
 # max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
@@ -171,44 +196,81 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 24, threads: int = 2):
+         first_pass_iter: int = 24, threads: int = 2, warm=None, dual_iter: int = 12):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
-    a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL)."""
+    a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
+
+    ``warm`` = (lam (12, B), x (19, B), valid (B,)) for point problems: frames with a valid warm start
+    are first solved by the dual method (at most ``dual_iter`` steps); the rest, and every frame the dual
+    method neither solved nor proved infeasible, by the interior point.  Every frame's result depends on
+    that frame's inputs only (problems in a batch never interact), so chunking does not change it.
+    """
     B = fr.M.shape[0]
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
     hi = np.broadcast_to(np.asarray(hi, float), (B,))
-    out = {k: [None] * 0 for k in _Eval._fields}
     starts = list(range(0, B, chunk)) or [0]
     results: list = [None] * len(starts)
 
-    def work(ci):
-        st = starts[ci]
-        en = min(B, st + chunk)
-        nb = en - st
-        size = _bucket(nb, chunk)
-        pad = np.concatenate([np.arange(st, en), np.full(size - nb, st)]) if nb else np.zeros(size, int)
+    def padded(idx):
+        size = _bucket(idx.size, chunk)
+        return np.concatenate([idx, np.full(size - idx.size, idx[0])])
+
+    def to_host(ev, n):
+        return _Eval(*[np.array(a)[..., :n] for a in ev])
+
+    def ipm_eval(idx):
+        pad = padded(idx)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
         # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
         # few stragglers again, alone, with the full cap.
-        ev = _eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
-                       max_iter=jnp.int32(first_pass_iter))
-        ev = jax.tree_util.tree_map(lambda a: np.array(a)[..., :nb], ev)
-        late = np.where(~ev.ok & (ev.iterations >= first_pass_iter))[0]
+        ev = to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+                               max_iter=jnp.int32(first_pass_iter)), idx.size)
+        # Stragglers that are provably infeasible (a Farkas certificate from the multipliers, which grow
+        # without bound there) are not worth the long pass: scans over a_LE meet many of them.
+        late = np.where(~ev.ok & (ev.iterations >= first_pass_iter) & ~ev.infeasible)[0]
         if late.size:
-            size2 = _bucket(late.size, chunk)
-            pad2 = np.concatenate([late, np.full(size2 - late.size, late[0])]) + st
-            sub2 = Frames(*[jnp.asarray(f[pad2]) for f in fr])
-            ev2 = _eval_jit(sub2, jnp.asarray(lo[pad2]), jnp.asarray(hi[pad2]), kappa=kappa, cell=cell,
-                            max_iter=jnp.int32(max_iter))
-            ev2 = jax.tree_util.tree_map(lambda a: np.asarray(a)[..., :late.size], ev2)
+            ev2 = ipm_eval_full(idx[late])
             for name in _Eval._fields:
                 getattr(ev, name)[..., late] = getattr(ev2, name)
+        return ev
+
+    def ipm_eval_full(idx):
+        pad = padded(idx)
+        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        return to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+                                 max_iter=jnp.int32(max_iter)), idx.size)
+
+    def dual_eval(idx):
+        pad = padded(idx)
+        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        wl, wx, _ = warm
+        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pad]),
+                                      jnp.asarray(wx[:15, pad]), jnp.int32(dual_iter)), idx.size)
+
+    def work(ci):
+        idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
+        if warm is not None and not cell:
+            valid = warm[2][idx]
+            ev = None
+            if valid.any():
+                ev_d = dual_eval(idx[valid])
+                ev = _Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
+                for name in _Eval._fields:
+                    getattr(ev, name)[..., valid] = getattr(ev_d, name)
+            redo = ~valid if ev is None else (~valid | ~(ev.ok | ev.infeasible))
+            if ev is None:
+                ev = ipm_eval(idx)
+            elif redo.any():
+                ev2 = ipm_eval(idx[redo])
+                for name in _Eval._fields:
+                    getattr(ev, name)[..., redo] = getattr(ev2, name)
+        else:
+            ev = ipm_eval(idx)
         results[ci] = ev
 
     if B == 0:
         return None
     if threads > 1 and len(starts) > 1:
-        pool = []
         lock_idx = iter(range(len(starts)))
         lock = threading.Lock()
 
@@ -228,9 +290,13 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     else:
         for ci in range(len(starts)):
             work(ci)
-    for k in _Eval._fields:
-        out[k] = np.concatenate([getattr(r, k) for r in results], axis=-1)
-    return _Eval(**out)
+    return _Eval(**{k: np.concatenate([getattr(r, k) for r in results], axis=-1) for k in _Eval._fields})
+
+
+def _warm_of(ev: _Eval, valid=None):
+    """Warm-start triple for :func:`_run` from an evaluation (valid where it was solved)."""
+    ok = ev.ok if valid is None else (ev.ok & valid)
+    return ev.lam, ev.x, ok & np.all(np.isfinite(ev.x), axis=0) & np.all(np.isfinite(ev.lam), axis=0)
 
 
 def _alpha_from(x, lo, hi):
@@ -321,8 +387,91 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
     return fr, lead, M, tp
 
 
+def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rtol: float = 1e-9):
+    """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid).
+
+    Around the best grid point J is bracketed by its neighbours; each round evaluates two points inside
+    the half-bracket the envelope derivative dJ/da points into: the secant root of dJ/da (exact for a
+    smooth, locally quadratic minimum), the intersection of the two end tangents (exact for a kink,
+    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame stops when the tangent lower bound of its bracket
+    is within ``rtol`` of its best value (J convex near its minimum, which the grid brackets), when the
+    best point is a bound with the derivative pointing outward (the minimum is a = 0 or a = 1), or when
+    the bracket is below 1e-12.  Returns the best value, a, scaled solution per frame and the QP count.
+    """
+    ng, G = gv.obj.reshape(-1, len(grid_a)).shape
+    K = G + 3 * refine_iter
+    A = np.full((ng, K), np.nan)
+    J = np.full((ng, K), np.inf)
+    D = np.full((ng, K), np.nan)
+    A[:, :G] = grid_a
+    J[:, :G] = gv.obj.reshape(ng, G)
+    D[:, :G] = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, G)
+    X = gv.x.reshape(_N, ng, G)
+    kb = np.argmin(J[:, :G], axis=1)
+    best_x = X[:, np.arange(ng), kb]
+    best_lam = gv.lam.reshape(-1, ng, G)[:, np.arange(ng), kb]
+    n_qp = 0
+    ar = np.arange(ng)
+    active = np.isfinite(J[ar, kb])
+    for it in range(refine_iter + 1):
+        n = G + 3 * it
+        b = np.argmin(J[:, :n], axis=1)
+        ab, jb, db = A[ar, b], J[ar, b], D[ar, b]
+        # neighbours of the best point among the points evaluated so far
+        left = np.where(A[:, :n] < ab[:, None], A[:, :n], -np.inf)
+        right = np.where(A[:, :n] > ab[:, None], A[:, :n], np.inf)
+        il, ir = np.argmax(left, axis=1), np.argmin(right, axis=1)
+        has_l, has_r = np.isfinite(left[ar, il]), np.isfinite(right[ar, ir])
+        go_r = db < 0
+        o = np.where(go_r, ir, il)                 # the other end of the half-bracket
+        has_o = np.where(go_r, has_r, has_l)
+        ao, jo, do = A[ar, o], J[ar, o], D[ar, o]
+        # a bound with the derivative pointing out of [0, 1], or a stationary best point: done
+        active &= has_o & np.isfinite(db) & (db != 0)
+        u, w = np.where(go_r, ab, ao), np.where(go_r, ao, ab)
+        ju, jw = np.where(go_r, jb, jo), np.where(go_r, jo, jb)
+        du, dw = np.where(go_r, db, do), np.where(go_r, do, db)
+        width = w - u
+        both = np.isfinite(jo) & np.isfinite(do) & (du < 0) & (dw > 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_tan = (jw - ju + du * u - dw * w) / (du - dw)
+            lb = ju + du * (a_tan - u)
+            a_sec = u - du * width / (dw - du)
+        gap_ok = both & (jb - lb <= rtol * np.abs(jb))
+        active &= ~gap_ok & (width > 1e-12)
+        if it == refine_iter or not active.any():
+            break
+        inner = lambda p: np.clip(np.where(np.isfinite(p), p, 0.5 * (u + w)), u + 1e-3 * width, w - 1e-3 * width)  # noqa: E731
+        # without a usable far end (infeasible there): halve towards it, and probe near the best point
+        p1 = np.where(both, inner(a_sec), 0.5 * (u + w))
+        p2 = np.where(both, inner(a_tan), np.where(go_r, u + 0.1 * width, w - 0.1 * width))
+        # and the midpoint: at a kink both model points fall on the best point's side; halving moves the
+        # far end, whose tangent then improves
+        p3 = 0.5 * (u + w)
+        ids = np.where(active)[0]
+        pa = np.concatenate([p1[ids], p2[ids], p3[ids]])
+        rep = np.concatenate([ids, ids, ids])
+        # every trial point warm-starts from its frame's best point (a few dual Newton steps away)
+        ev = _run(_take(sub, rep), pa, pa, 0, cell=False,
+                  warm=(best_lam[:, rep], best_x[:, rep], np.isfinite(jb[rep])), **kw)
+        n_qp += rep.size
+        m = ids.size
+        for s, sl in ((0, slice(0, m)), (1, slice(m, 2 * m)), (2, slice(2 * m, 3 * m))):
+            col = n + s
+            A[ids, col] = pa[sl]
+            J[ids, col] = ev.obj[sl]
+            D[ids, col] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
+            better = ev.obj[sl] < jb[ids]
+            jb[ids] = np.where(better, ev.obj[sl], jb[ids])
+            best_x[:, ids] = np.where(better[None], ev.x[:, sl], best_x[:, ids])
+            best_lam[:, ids] = np.where(better[None], ev.lam[:, sl], best_lam[:, ids])
+        # frames never improved keep the grid solution; inactive frames keep their best so far
+    b = np.argmin(J, axis=1)
+    return J[ar, b], A[ar, b], best_x, n_qp
+
+
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
-                        form: str = "printed", grid: int = 11, refine_iter: int = 36,
+                        form: str = "printed", grid: int = 11, refine_iter: int = 10,
                         certify: bool = False, chunk: int = 1024, threads: int = 2) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
@@ -383,73 +532,33 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         tol_gap = 1e-7
         need = np.where(rel.ok & ~consistent)[0]
         if need.size:
-            cand = _run(_take(fr, need), a_c[need], a_c[need], 0, cell=False, **kw)
+            cand = _run(_take(fr, need), a_c[need], a_c[need], 0, cell=False,
+                        warm=tuple(w[..., need] for w in _warm_of(rel)), **kw)
             n_qp += need.size
             best_x[:, need] = cand.x
             best_obj[need] = cand.obj
             best_ok[need] = cand.ok
-        todo = need[~(best_ok[need] & (best_obj[need] <= rel.obj[need] * (1 + tol_gap) + 1e-300))]
+        settled = best_ok[need] & (best_obj[need] <= rel.obj[need] * (1 + tol_gap) + 1e-300)
+        todo = need[~settled]
+        pos = np.where(~settled)[0]
         if todo.size:
             sub = _take(fr, todo)
             grid_a = np.linspace(0.0, 1.0, grid)
             ng = todo.size
-            rep = np.repeat(np.arange(ng), grid)
-            ag = np.tile(grid_a, ng)
-            gv = _run(_take(sub, rep), ag, ag, 0, cell=False, **kw)
-            n_qp += rep.size
-            J = gv.obj.reshape(ng, grid)
-            dJ = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, grid)
-            k = np.argmin(J, axis=1)
-            Jk = J[np.arange(ng), k]
-            # Bracket the minimum next to the best grid point: dJ/da < 0 there -> it lies to the right
-            # (orient = +1), else to the left.  The neighbour may be infeasible (J = inf): the feasible
-            # a_LE set ends inside the bracket, and the optimum often sits on that end (a kink).
-            ar = np.arange(ng)
-            dk = dJ[ar, k]
-            orient = np.where(dk < 0, 1, -1)
-            other = np.clip(k + orient, 0, grid - 1)
-            a_l = np.where(orient > 0, grid_a[k], grid_a[other])
-            a_r = np.where(orient > 0, grid_a[other], grid_a[k])
-            d_l = np.where(orient > 0, dk, dJ[ar, other])
-            d_r = np.where(orient > 0, dJ[ar, other], dk)
-            sub_best_obj = Jk.copy()
-            sub_best_a = grid_a[k].copy()
-            sub_best_x = gv.x.reshape(_N, ng, grid)[:, ar, k]
-            active = (other != k) & np.isfinite(dk) & (dk != 0)
-            side = np.zeros(ng)      # Illinois bookkeeping
-            for _ in range(refine_iter):
-                if not active.any():
-                    break
-                w = a_r - a_l
-                both = np.isfinite(d_l) & np.isfinite(d_r) & (d_l < 0) & (d_r > 0)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    sec = a_l - d_l * w / (d_r - d_l)
-                okm = both & np.isfinite(sec) & (sec > a_l + 0.01 * w) & (sec < a_r - 0.01 * w)
-                a_new = np.where(okm, sec, 0.5 * (a_l + a_r))
-                ids = np.where(active)[0]
-                ev = _run(_take(sub, ids), a_new[ids], a_new[ids], 0, cell=False, **kw)
-                n_qp += ids.size
-                jn = np.full(ng, np.inf)
-                dn = np.full(ng, np.nan)
-                jn[ids] = ev.obj
-                dn[ids] = np.where(ev.ok, ev.dobj, np.nan)
-                better = jn < sub_best_obj
-                sub_best_obj = np.where(better, jn, sub_best_obj)
-                sub_best_a = np.where(better, a_new, sub_best_a)
-                xb = np.full((_N, ng), np.nan)
-                xb[:, ids] = ev.x
-                sub_best_x = np.where(better[None], xb, sub_best_x)
-                feas = np.isfinite(dn)
-                go_left = np.where(feas, dn > 0, orient > 0)      # the new point becomes the right end
-                a_r = np.where(active & go_left, a_new, a_r)
-                d_r = np.where(active & go_left, np.where(feas, dn, np.nan), d_r)
-                a_l = np.where(active & ~go_left, a_new, a_l)
-                d_l = np.where(active & ~go_left, np.where(feas, dn, np.nan), d_l)
-                # Illinois: halve the stale end's derivative when the same end moves twice in a row
-                d_l = np.where(active & go_left & (side == 1), 0.5 * d_l, d_l)
-                d_r = np.where(active & ~go_left & (side == -1), 0.5 * d_r, d_r)
-                side = np.where(active, np.where(go_left, 1, -1), side)
-                active = active & ((a_r - a_l) > 1e-10) & ~(feas & (dn == 0))
+            # the grid as a chain: each point warm-starts from the frame's last solved one
+            warm = tuple(w[..., pos] for w in _warm_of(cand))
+            evs = []
+            for ak in grid_a:
+                ev = _run(sub, np.full(ng, ak), np.full(ng, ak), 0, cell=False, warm=warm, **kw)
+                evs.append(ev)
+                nw = _warm_of(ev)
+                warm = tuple(np.where(nw[2], a, b) for a, b in zip(nw, warm))
+            n_qp += ng * grid
+            # frames x grid, frame-major, as _refine_alpha expects
+            gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
+                         for f in _Eval._fields])
+            sub_best_obj, sub_best_a, sub_best_x, nq = _refine_alpha(sub, grid_a, gv, refine_iter, kw)
+            n_qp += nq
             imp = sub_best_obj < best_obj[todo]
             best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
             best_a[todo] = np.where(imp, sub_best_a, best_a[todo])
@@ -503,7 +612,8 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         a_lum = np.where(F[:, 6] > 1e-9 * fmag, lifts[2] / np.where(F[:, 6] > 0, F[:, 6], 1.0), np.nan)
         ext = F[:, 9] + F[:, 10]
         a_le = np.where(ext > 1e-9 * fmag, alpha_le, np.nan)
-    alpha = np.where(good[:, None], np.stack([a_ui, a_lum, a_le], axis=1), np.nan)
+    # the lift identities hold to the network tolerance, so w / F9 may exceed 1 by rounding where F9 is tiny
+    alpha = np.where(good[:, None], np.clip(np.stack([a_ui, a_lum, a_le], axis=1), 0.0, 1.0), np.nan)
     # objective bound in Pa^2 (scaled objective * s^2 * 1e8)
     lb_pa = np.where(np.isfinite(lb), lb * scale ** 2 * 1e8, np.nan)
     obj_out = np.where(good, obj, np.nan)

@@ -257,3 +257,149 @@ def structure(pairs: Sequence[tuple[int, int]], n: int, m: int) -> QPStructure:
         raise ValueError("duplicate nonzero positions")
     rows, cols = zip(*pairs)
     return QPStructure(tuple(rows), tuple(cols), n, m)
+
+
+# ------------------------------------------------------------------------------------------------
+# Warm-startable dual semismooth Newton with proximal regularisation (for many related problems)
+class DualState(NamedTuple):
+    """Warm-start state of :func:`solve_batch_dual`: lam (m, B) equality multipliers and xbar (n, B) the
+    proximal centre (the previous solution)."""
+
+    lam: jnp.ndarray
+    xbar: jnp.ndarray
+
+
+_STEPS = (1.0, 0.5, 0.25, 0.1, 0.02)
+
+
+def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None, *, max_iter: int = 40,
+                     tol: float = 1e-10, prox: float = 1e-3):
+    """Solve the same problems as :func:`solve_batch` by a proximal dual Newton method; pure, jit-able.
+
+    Why a second method: the interior point cannot be warm-started, but the Stage II scan over a_LE solves
+    chains of nearly identical problems.  Here each problem is solved through its dual
+
+        maximise_lam  b^T lam - 1/2 sum_k (h_k + d) x_k(lam)^2,   x_k(lam) = max(0, (A^T lam + d xbar)_k / (h_k + d))
+
+    which is concave, piecewise quadratic and once differentiable: semismooth Newton steps (Hessian
+    A diag(1[x > 0] / (h + d)) A^T) with a vectorised Armijo backtracking find its maximum, typically in
+    2-3 steps from a neighbour's multipliers.  The proximal term d/2 |x - xbar|^2 (d = ``prox`` times the
+    smallest positive h) makes every subproblem strictly convex, so costless variables (h = 0) cause no
+    singularity; re-centring xbar at the subproblem's solution (the proximal-point method) removes its
+    effect, so the converged point solves the original problem exactly.  Upper bounds are NOT imposed:
+    a solution above u is reported as not converged (the caller falls back to :func:`solve_batch`).
+
+    ``converged``: primal residual <= tol (1 + |b|), stationarity on positive variables and dual
+    feasibility (A^T lam <= 0 where x = 0) <= 10 tol (1 + |h x|), x <= u.  Returns the solution and the
+    state to warm-start the next, related, solve, and ``infeasible`` (B,): a Farkas certificate was found
+    (y with b^T y > 0 and A^T y <= 0: no x >= 0 solves A x = b, so the dual grew without bound).
+    """
+    h, a, b, u = qp
+    ax = lambda x: _ax(st, a, x)            # noqa: E731
+    atl = lambda l: _atl(st, a, l)          # noqa: E731
+    hpos = jnp.where(h > 0, h, jnp.inf)
+    d = prox * jnp.where(jnp.isfinite(jnp.min(hpos, axis=0)), jnp.min(hpos, axis=0), 1.0)
+    ht = h + d
+    bnorm = 1.0 + jnp.max(jnp.abs(b), axis=0)
+    if warm is None:
+        lam0 = jnp.zeros_like(b)
+        xbar0 = jnp.zeros_like(h)
+        cold = True
+    else:
+        lam0, xbar0 = warm
+        cold = False
+
+    def xof(lam, xbar):
+        return jnp.maximum(0.0, (atl(lam) + d * xbar) / ht)
+
+    def dualval(lam, x):
+        return jnp.sum(b * lam, axis=0) - 0.5 * jnp.sum(ht * x * x, axis=0)
+
+    def kkt(lam, x):
+        g = atl(lam)
+        rp = jnp.max(jnp.abs(ax(x) - b), axis=0)
+        scale = 1.0 + jnp.max(jnp.abs(h * x), axis=0)
+        stat = jnp.max(jnp.where(x > 0, jnp.abs(h * x - g), jnp.maximum(g, 0.0)), axis=0)
+        return rp, stat, scale
+
+    def farkas(lam):
+        return farkas_certificate(st, qp, lam)
+
+    def body(carry):
+        lam, xbar, it, done = carry
+        x = xof(lam, xbar)
+        r = b - ax(x)
+        # a solved subproblem re-centres the proximal term (the proximal-point step), and the Newton step
+        # below then works on the new subproblem at once
+        sub_ok = (jnp.max(jnp.abs(r), axis=0) <= 10 * tol * bnorm) & ~done
+        xbar = jnp.where(sub_ok, x, xbar)
+        x = jnp.where(sub_ok, xof(lam, xbar), x)
+        r = jnp.where(sub_ok, b - ax(x), r)
+        # Newton direction on the current subproblem; a cold start's first step treats every variable as
+        # positive (the least-norm solution of A x = b), which lands near the right active set
+        first = (it == 0) & cold
+        dinv = jnp.where((x > 0) | first, 1.0 / ht, 0.0)
+        S = _schur(st, a, dinv, 0.0)
+        diag_max = jnp.max(jnp.stack([S[(i, i)] for i in range(st.m)]), axis=0)
+        for i in range(st.m):
+            S[(i, i)] = S[(i, i)] + 1e-13 * diag_max + 1e-300
+        L = _cholesky(S, st.m)
+        dl = _chol_solve(L, st.m, r)
+        f0 = dualval(lam, x)
+        slope = jnp.sum(r * dl, axis=0)
+        best_t = jnp.zeros_like(f0)
+        found = jnp.zeros(f0.shape, bool)
+        for t in _STEPS:
+            lt = lam + t * dl
+            ft = dualval(lt, xof(lt, xbar))
+            # the slack term: near the optimum the dual value changes below its rounding error
+            okt = ~found & (ft >= f0 + 1e-4 * t * slope - 1e-13 * (1.0 + jnp.abs(f0))) & jnp.isfinite(ft)
+            best_t = jnp.where(okt, t, best_t)
+            found = found | okt
+        # no acceptable step (rounding at the optimum): take the smallest one, the residual decides
+        best_t = jnp.where(found, best_t, _STEPS[-1])
+        lam_new = lam + best_t * dl
+        xbar_new = xbar
+        xn = xof(lam_new, xbar_new)
+        rp, stat, scale = kkt(lam_new, xn)
+        fin = jnp.all(jnp.isfinite(lam_new), axis=0)
+        done_new = done | (fin & (rp <= tol * bnorm) & (stat <= 10 * tol * scale)) | ~fin | farkas(lam_new)
+        lam_new = jnp.where(done, lam, lam_new)
+        xbar_new = jnp.where(done, xbar, xbar_new)
+        it_new = it + (~done).astype(it.dtype)
+        return lam_new, xbar_new, it_new, done_new
+
+    def cond(carry):
+        return (jnp.max(carry[2]) < max_iter) & ~jnp.all(carry[3])
+
+    it0 = jnp.zeros(h.shape[1:], dtype=jnp.int32)
+    x0 = xof(lam0, xbar0)
+    rp0, stat0, sc0 = kkt(lam0, x0)
+    done0 = (rp0 <= tol * bnorm) & (stat0 <= 10 * tol * sc0)
+    lam, xbar, it, _ = jax.lax.while_loop(cond, body, (lam0, xbar0, it0, done0))
+    x = xof(lam, xbar)
+    rp, stat, scale = kkt(lam, x)
+    fin = jnp.all(jnp.isfinite(x), axis=0) & jnp.all(jnp.isfinite(lam), axis=0)
+    within = jnp.all(x <= u * (1 + 1e-12), axis=0)
+    conv = fin & (rp <= tol * bnorm) & (stat <= 10 * tol * scale) & within
+    g = atl(lam)
+    zl = jnp.maximum(h * x - g, 0.0)
+    sol = QPSolution(x, lam, zl, jnp.zeros_like(zl), it, conv, jnp.zeros_like(conv), rp, stat, conv)
+    return sol, DualState(lam, x), farkas(lam) & ~conv
+
+
+def farkas_certificate(st: QPStructure, qp: QPBatch, lam):
+    """True where ``lam`` (m, B) proves that A x = b has no solution 0 <= x <= u of practical size
+    (Farkas' lemma): with y = lam / max|lam| and g = A^T y, b^T y - sum_{u finite} u max(0, g) > 1e-6 (1 + |b|)
+    while g <= 1e-12 wherever u is infinite.  A feasible x would give b^T y = x^T g <= that sum + 1e-12 sum x,
+    so it would need sum x > 1e6 (1 + |b|): forces a million times the frame's force scale.  Both solvers'
+    multipliers grow along such a y on an infeasible problem."""
+    _, a, b, u = qp
+    bnorm = 1.0 + jnp.max(jnp.abs(b), axis=0)
+    big = jnp.max(jnp.abs(lam), axis=0)
+    y = lam / jnp.maximum(big, 1e-300)
+    g = _atl(st, a, y)
+    fin = jnp.isfinite(u)
+    bound_part = jnp.sum(jnp.where(fin, jnp.where(fin, u, 0.0) * jnp.maximum(g, 0.0), 0.0), axis=0)
+    free_ok = jnp.max(jnp.where(fin, -jnp.inf, g), axis=0) <= 1e-12
+    return (jnp.sum(b * y, axis=0) - bound_part > 1e-6 * bnorm) & free_ok & (big > 0)
