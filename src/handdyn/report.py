@@ -35,11 +35,65 @@ def _inside(root: Path, p: Path) -> bool:
 def _read_json(root: Path, p: Path) -> dict | None:
     if not _inside(root, p):
         return None
-    try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"invalid JSON: {e}", file=p) from None
+    from .core.io import _read_text, loads_strict_json
+
+    obj = loads_strict_json(_read_text(p), p)
     return obj if isinstance(obj, dict) else None
+
+
+def _status_rows(summary: dict) -> list[tuple[str, str, str, bool]]:
+    """(what, status, detail, ok) rows of the numerical outcome recorded in a summary.json: per digit for a
+    fit, per digit frame counts for forces, per setting sample-frame counts for montecarlo, per trial for a
+    study or a folder fit.  A row is not ok when the computation failed, diverged or was infeasible."""
+    rows = []
+
+    def _d(x):
+        return x if isinstance(x, dict) else {}
+
+    if "success" in summary:
+        rows.append(("overall", "ok" if summary["success"] is True else "FAILED",
+                     str(summary.get("message", "")), summary["success"] is True))
+    for d, f in _d(summary.get("digits")).items():          # fit: one row per fitted digit
+        f = _d(f)
+        rmse = _d(f.get("rmse_deg"))
+        finite = bool(rmse) and all(isinstance(v, (int, float)) for v in rmse.values())
+        ok = f.get("success") is True and finite
+        detail = str(f.get("message", ""))
+        if not finite:
+            detail = "non-finite angle error (the simulation diverged); " + detail
+        rows.append((f"digit {d}", str(f.get("status", "?")), detail, ok))
+    for d in summary.get("not_fitted") or []:                # fit: digits not fitted (a choice, not a fault)
+        reasons = _d(_d(summary.get("selection")).get(d)).get("reasons") or []
+        rows.append((f"digit {d}", "not fitted", "; ".join(map(str, reasons)), True))
+    for d, counts in _d(summary.get("status_counts_per_digit")).items():   # forces: frames per status
+        counts = _d(counts)
+        bad = {k: v for k, v in counts.items() if k != "optimal" and v}
+        rows.append((f"digit {d} frames", "optimal" if not bad else "; ".join(f"{k}: {v}" for k, v in bad.items()),
+                     f"{counts.get('optimal', 0)} optimal of {sum(v for v in counts.values() if isinstance(v, int))}",
+                     not bad))
+    for k, res in _d(summary.get("results")).items():        # montecarlo: sample-frames per setting
+        counts = _d(_d(res).get("status_counts"))
+        if counts:
+            bad = {a: b for a, b in counts.items() if a != "optimal" and b}
+            rows.append((f"{k} sample-frames", "optimal" if not bad else "; ".join(f"{a}: {b}" for a, b in bad.items()),
+                         f"{counts.get('optimal', 0)} optimal", not bad))
+    for name, msg in _d(summary.get("failed")).items():      # study: failed trials
+        rows.append((f"trial {name}", "failed", str(msg), False))
+    for name, msg in _d(summary.get("skipped")).items():     # folder fit: skipped trials
+        rows.append((f"trial {name}", "skipped", str(msg), False))
+    return rows
+
+
+def _status_html(summary: dict) -> str:
+    rows = _status_rows(summary)
+    if not rows:
+        return ""
+    n_bad = sum(not ok for *_, ok in rows)
+    head = ("<h3>numerical status" + (f" — <span class='bad'>{n_bad} not ok</span>" if n_bad else " — all ok")
+            + "</h3><table class='numstatus'><tr><th>what</th><th>status</th><th>detail</th></tr>")
+    body = "".join(f"<tr class='{'ok' if ok else 'bad'}'><td>{html.escape(w)}</td><td>{html.escape(st)}</td>"
+                   f"<td>{html.escape(det)}</td></tr>" for w, st, det, ok in rows)
+    return head + body + "</table>"
 
 
 def _table_html(df: pd.DataFrame, caption: str) -> str:
@@ -92,14 +146,18 @@ def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
         p = folder / name
         if not _inside(root, p):
             continue
-        df = pd.read_csv(p)
-        th = _angles(df, prefix)
-        if th is None or "time" not in df or label in series:
+        try:
+            df = pd.read_csv(p)
+            th = _angles(df, prefix)
+            if th is None or "time" not in df or label in series:
+                continue
+            t = df["time"].to_numpy(float)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError, TypeError):
+            continue  # a damaged file: its table says "not shown", and it gives no animation
+        if not (np.isfinite(th).all() and np.isfinite(t).all()) or t.size < 2 or (np.diff(t) <= 0).any():
             continue
-        if not np.isfinite(th).all():
-            continue
-        time = df["time"].to_numpy(float) if time is None else time
-        series[label] = (df["time"].to_numpy(float), th)
+        time = t if time is None else time
+        series[label] = (t, th)
     if not series:
         return None
     t_all = series[next(iter(series))][0]
@@ -145,7 +203,8 @@ _JS = r"""
 _CSS = """body{font-family:sans-serif;margin:2em;max-width:1400px;color:#222}
 table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{padding:2px 6px;border-bottom:1px solid #ddd}
 img{max-width:100%;border:1px solid #eee}pre{background:#f6f6f6;padding:1em;overflow:auto;font-size:12px}
-.note{color:#666;font-size:12px}section{border-top:2px solid #ccc;margin-top:2em}"""
+.note{color:#666;font-size:12px}section{border-top:2px solid #ccc;margin-top:2em}
+.bad{background:#fdd;color:#900;font-weight:bold}tr.ok td:nth-child(2){color:#070}"""
 
 
 def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None]:
@@ -155,6 +214,7 @@ def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None
     for key in ("status", "message"):
         if key in summary:
             parts.append(f"<p><b>{key}:</b> {html.escape(str(summary[key]))}</p>")
+    parts.append(_status_html(summary))
     for png in sorted(folder.glob("*.png")):
         if _inside(root, png):
             b64 = base64.b64encode(png.read_bytes()).decode("ascii")

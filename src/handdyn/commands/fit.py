@@ -48,6 +48,8 @@ def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None
         "smoothing": kin.info, "window": {**info, "t_offset_s": kin.t_offset, "duration_s": float(kin.time[-1])},
         "selection": {d: {"qualifies": s.ok, "reasons": s.reasons} for d, s in sel.items()},
         "method": method, "wall_time_s": r.wall_time_s, "success": r.success, "message": r.message,
+        "settings": {"method": method, "window": info.get("status"), "lowpass_hz": kin.info.get("lowpass_hz"),
+                     "digits_fitted": [DIGITS[i] for i in ident.digits_]},
         "n_simulations": r.n_simulations,
         "digits": {d: f.as_dict() for d, f in r.digits.items()},
         "rmse_deg": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.rmse_deg)} for d, f in r.digits.items()},
@@ -164,7 +166,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     import numpy as np
     import pandas as pd
 
-    from ..core.io import find_trials
+    from ..core.io import file_sha256, find_trials
     from ..core.parameters import DIGITS, JOINTS
     from ..core.results import OutputDir, provenance
     from ..errors import HanddynError, InputError
@@ -210,7 +212,9 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
             od.write_csv("table_rmse.csv", table["frame"])
         n_dt = 4 * (len(selection))
         od.write_json("summary.json", {
-            "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files)},
+            "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files),
+                                                        "sha256": {f.name: file_sha256(f) for f in files}},
+            "settings": {"method": method, "cut": cut, "lowpass_hz": lowpass, "select": select},
             "method": method, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),

@@ -20,6 +20,7 @@ def read_torque_table(path: Path):
     import numpy as np
     import pandas as pd
 
+    from ..core.io import ANGLE_RANGE_DEG, _validate_angles
     from ..core.parameters import DIGITS, JOINTS
     from ..errors import InputError
 
@@ -36,6 +37,9 @@ def read_torque_table(path: Path):
         raise InputError("missing column", file=path, column="time",
                          hint="expected time, <digit>_<joint> (deg) and tau_<digit>_<joint> (N m)")
     known = {"time"} | {f"{p}{d}_{j}" for p in ("", "tau_") for d in DIGITS for j in JOINTS}
+    # the other columns ``handdyn fit`` writes into simulated.csv (not used here, but not an error either)
+    known |= {f"active_{d}" for d in DIGITS} | {f"{p}{d}_{j}" for p in ("tau_flex_", "tau_ext_", "tau_star_",
+                                                                       "measured_") for d in DIGITS for j in JOINTS}
     for c in cols:
         if c not in known and not c.startswith("status"):
             raise InputError("unexpected column", file=path, column=c,
@@ -63,17 +67,53 @@ def read_torque_table(path: Path):
             raise InputError("not a finite number", file=path, column=c, row=int(bad[0]) + 2)
         return v
 
+    for c in cols:  # every numeric column, used or not: an empty cell anywhere means a truncated file
+        if not c.startswith("status"):
+            numeric(c)
     t = numeric("time")
     if np.any(np.diff(t) <= 0):
         raise InputError("time must be strictly increasing", file=path, column="time",
                          row=int(np.where(np.diff(t) <= 0)[0][0]) + 3)
     theta = np.full((n, 4, 3), np.nan)
     tau = np.full((n, 4, 3), np.nan)
+    angles = {}
     for i in digits:
         for k, j in enumerate(JOINTS):
-            theta[:, i, k] = np.radians(numeric(f"{DIGITS[i]}_{j}"))
+            angles[f"{DIGITS[i]}_{j}"] = numeric(f"{DIGITS[i]}_{j}")
+            theta[:, i, k] = np.radians(angles[f"{DIGITS[i]}_{j}"])
             tau[:, i, k] = numeric(f"tau_{DIGITS[i]}_{j}")
+    # the same plausibility rules as a trial file: degrees, physiological range (catches radians, 1e300)
+    _validate_angles(t, angles, path, ANGLE_RANGE_DEG)
     return t, theta, tau, digits
+
+
+def _fit_folder_table(folder: Path, trial_sha256: str) -> tuple[Path, dict]:
+    """``FOLDER/simulated.csv`` of a Stage I results folder, checked: a regular file inside the folder (no
+    symbolic link out of it), and, where the folder has its summary.json, one written by ``handdyn fit`` for
+    the same trial file (same sha256), so forces are never labelled with another trial."""
+    from ..core.io import _read_text, file_sha256, loads_strict_json
+    from ..errors import InputError
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("not a Stage I results folder", file=folder)
+    table = folder / "simulated.csv"
+    if table.is_symlink() or (table.exists() and folder.resolve() not in table.resolve().parents):
+        raise InputError("is a symbolic link; results-folder files must lie inside the folder", file=table)
+    info = {}
+    sj = folder / "summary.json"
+    if sj.is_symlink():
+        raise InputError("is a symbolic link; results-folder files must lie inside the folder", file=sj)
+    if sj.exists():
+        summary = loads_strict_json(_read_text(sj), sj)
+        if not isinstance(summary, dict) or summary.get("command") != "fit":
+            raise InputError("not the summary of a 'handdyn fit' results folder", file=sj, hint="key 'command'")
+        want = (summary.get("input") or {}).get("sha256") if isinstance(summary.get("input"), dict) else None
+        if want != trial_sha256:
+            raise InputError("the fit was made from another trial file (input.sha256 differs)", file=sj,
+                             hint="give the trial file that was fitted")
+        info = {"fit_summary": str(sj), "fit_summary_sha256": file_sha256(sj)}
+    return table, info
 
 
 def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, passive: bool = True,
@@ -104,9 +144,9 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         raise InputError("trial file not found", file=trial_path)
     source = {}
     if from_fit is not None:
-        table = Path(from_fit) / "simulated.csv"
+        table, fit_info = _fit_folder_table(Path(from_fit), file_sha256(trial_path))
         t, theta, tau, digits = read_torque_table(table)
-        source = {"torques": "stage I fit", "file": str(table), "sha256": file_sha256(table)}
+        source = {"torques": "stage I fit", "file": str(table), "sha256": file_sha256(table), **fit_info}
         meta = {"file": str(trial_path), "sha256": file_sha256(trial_path)}
         smoothing = None
     else:

@@ -43,6 +43,8 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         "command": "inverse", **provenance(), "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"),
                                                        **trial.metadata()},
         "model": {"sources": list(model.sources)}, "smoothing": kin.info,
+        "settings": {"cut": cut, "lowpass_hz": lowpass, "fill_gaps": fill_gaps, "hand_length_mm": hand_length,
+                     "hand_breadth_mm": hand_breadth},
         "digits_modelled": [DIGITS[i] for i in res.digits],
         "segments": segments_table(res.segments), "peak_abs_torque_Nm": peak,
         "units": {"time": "s", "torque": "N m", "length": "m", "mass": "kg", "inertia": "kg m^2"},

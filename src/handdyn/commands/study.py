@@ -88,7 +88,7 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
     from ..analysis import study as S
     from ..core.io import file_sha256, find_trials
     from ..core.results import provenance
-    from ..errors import InputError
+    from ..errors import InputError, OutputError
     from ..parallel import TaskFailure, map_tasks
     from ..progress import Progress
 
@@ -113,11 +113,22 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
             re.compile(name_pattern)
         except re.error as e:
             raise InputError(f"--name-pattern is not a valid regular expression: {e}") from None
+    if method not in ("lm", "gps"):
+        raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    if cut not in ("auto", "none"):
+        raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    O.load(model_path)  # a bad model file is one error now, not one failed record per trial
     settings = {"method": method, "cut": cut, "passive": passive, "model": str(model_path) if model_path else None,
                 "hand_length_mm": hand_length, "name_pattern": name_pattern,
                 "model_sha256": file_sha256(model_path) if model_path else None}
     chash = S.config_fingerprint(settings)
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"{out}: cannot create the results folder: {e.strerror}") from None
     store = S.TrialStore(out, config_hash=chash, retry_failed=retry_failed)
     names = [p.stem for p in files]
     pending = set(store.pending(names))
@@ -130,7 +141,10 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
             if isinstance(res, TaskFailure):
                 res = {"name": Path(key).stem, "status": "failed", "message": res.error, "labels": {},
                        "config_hash": chash}
-            store.save(res)
+            try:
+                store.save(res)
+            except OSError as e:  # a full disk or a read-only store: stop with the finished records kept
+                raise OutputError(f"{store.path(res['name'])}: cannot write: {e.strerror}") from None
             prog.advance(1, item=key, status=res.get("status", "ok"))
 
         map_tasks(study_trial, tasks, keys=[p.stem for p in todo], workers=workers, scheduler=scheduler,
@@ -138,6 +152,7 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
     records = store.records(names)
     summary = S.study_summary(records, group=group)
     summary.update(provenance(), command="study", settings=settings, group=group,
+                   input={"folder": str(folder), "sha256": {p.name: file_sha256(p) for p in files}},
                    n_trials=len(names), n_ok=sum(r.get("status") == "ok" for r in records),
                    failed={r["name"]: r.get("message", "") for r in records if r.get("status") != "ok"})
     _write_outputs(out, records, summary, group)
@@ -151,10 +166,16 @@ def _write_outputs(out: Path, records, summary, group):
     from ..analysis import study as S
     from ..core.results import _jsonable
 
+    from ..errors import OutputError
+
     def atomic(name, write):
         tmp = out / f".{name}.tmp-{os.getpid()}"
-        write(tmp)
-        os.replace(tmp, out / name)
+        try:
+            write(tmp)
+            os.replace(tmp, out / name)
+        except OSError as e:
+            tmp.unlink(missing_ok=True)
+            raise OutputError(f"{out / name}: cannot write: {e.strerror}") from None
 
     tidy = S.rmse_table(records, group=group)
     atomic("table_3_1_rmse.csv", lambda p: S.format_rmse_table(tidy, group=group).to_csv(p, index=False))

@@ -259,17 +259,40 @@ def _build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_lengt
                  movement=movement, side=side, source=source, name=name or Path(str(file)).stem, extra=ex)
 
 
+# --- strict JSON ------------------------------------------------------------------------------------------
+def _no_constants(token: str):
+    raise ValueError(f"'{token}' is not a JSON number")
+
+
+def _no_duplicates(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicated key '{k}'")
+        out[k] = v
+    return out
+
+
+def loads_strict_json(text: str, file) -> object:
+    """Parse JSON strictly: Python's ``json`` accepts ``NaN``/``Infinity`` tokens and silently keeps the last of
+    duplicated keys; both would let a bad file pass as valid, so both are an :class:`InputError` here."""
+    try:
+        return json.loads(text, parse_constant=_no_constants, object_pairs_hook=_no_duplicates)
+    except json.JSONDecodeError as e:
+        raise InputError(f"invalid JSON: {e.msg} (line {e.lineno}, column {e.colno})", file=file) from None
+    except ValueError as e:
+        raise InputError(f"invalid JSON: {e}", file=file) from None
+    except RecursionError:
+        raise InputError("invalid JSON: nested too deeply", file=file) from None
+
+
 # --- sidecar ----------------------------------------------------------------------------------------------
 def read_sidecar(path: Path) -> dict:
     """Metadata from ``<name>.json`` beside a trial file (empty dict if absent)."""
     side = path.with_suffix(".json")
     if not side.exists():
         return {}
-    text = _read_text(side)
-    try:
-        meta = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"invalid JSON: {e.msg} (line {e.lineno}, column {e.colno})", file=side) from None
+    meta = loads_strict_json(_read_text(side), side)
     if not isinstance(meta, dict):
         raise InputError("the sidecar must hold a JSON object", file=side)
     unknown = [k for k in meta if k not in META_KEYS and k != "extra"]
@@ -301,8 +324,12 @@ def read_trial(path: str | Path, *, hand_length_mm: float | None = None, hand_br
     else:
         raise InputError(f"unsupported file type '{suffix}'", file=p, hint="use .csv, .mot or .sto")
     meta = read_sidecar(p)
-    hl = hand_length_mm if hand_length_mm is not None else meta.get("hand_length_mm")
-    hb = hand_breadth_mm if hand_breadth_mm is not None else meta.get("hand_breadth_mm")
+    side = p.with_suffix(".json")
+    # a value from the sidecar is checked there, so the error names the file that holds it
+    hl = hand_length_mm if hand_length_mm is not None else _check_length(
+        meta.get("hand_length_mm"), "hand_length_mm", HAND_LENGTH_RANGE_MM, side)
+    hb = hand_breadth_mm if hand_breadth_mm is not None else _check_length(
+        meta.get("hand_breadth_mm"), "hand_breadth_mm", HAND_BREADTH_RANGE_MM, side)
     if hl is None:
         raise InputError("missing hand length", file=p,
                          hint=f"give hand_length_mm in {p.with_suffix('.json').name} or --hand-length MM")

@@ -56,7 +56,7 @@ def _check_citations(table: Mapping, path: str, file: str) -> None:
             _check_citations(value, f"{path}.{key}" if path else key, file)
 
 
-def _positive_list(table: Mapping, key: str, n: int, path: str, file: str) -> list[float]:
+def _positive_list(table: Mapping, key: str, n: int, path: str, file: str, below: float | None = None) -> list[float]:
     vals = table.get(key)
     if not isinstance(vals, list) or len(vals) != n:
         raise ModelFileError(f"'{path}.{key}' must be a list of {n} numbers", file=file)
@@ -64,15 +64,27 @@ def _positive_list(table: Mapping, key: str, n: int, path: str, file: str) -> li
     for i, v in enumerate(vals):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             raise ModelFileError(f"'{path}.{key}[{i}]' = {v!r} must be a positive finite number", file=file)
+        if below is not None and v >= below:
+            raise ModelFileError(f"'{path}.{key}[{i}]' = {v!r} must be below {below:g}", file=file,
+                                 hint="a fraction of the hand length")
         out.append(float(v))
     return out
 
 
-def _positive(table: Mapping, key: str, path: str, file: str) -> float:
+def _positive(table: Mapping, key: str, path: str, file: str, below: float | None = None) -> float:
     v = table.get(key)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
         raise ModelFileError(f"'{path}.{key}' = {v!r} must be a positive finite number", file=file)
+    if below is not None and v >= below:
+        raise ModelFileError(f"'{path}.{key}' = {v!r} must be below {below:g}", file=file,
+                             hint="an implausible value: a unit mix-up?")
     return float(v)
+
+
+# Sanity ceilings (not physiology): values at or above these are unit mix-ups or typos.  Tissue densities
+# are about 1e3 kg/m^3; a phalanx or a radius is a fraction of the hand length; resampling far above the
+# glove/camera rates (<= 1 kHz) would only allocate huge arrays.
+_CEILING = {"density_kg_m3": 2.0e4, "breadth_to_length_ratio": 2.0, "resample_hz": 1.0e4, "max_hold_s": 10.0}
 
 
 @dataclass(frozen=True)
@@ -116,14 +128,15 @@ def _validate(raw: dict, file: str) -> None:
     a = raw.get("anthropometry")
     if not isinstance(a, dict):
         raise ModelFileError("missing table 'anthropometry'", file=file)
-    _positive(a, "density_kg_m3", "anthropometry", file)
-    _positive(a, "breadth_to_length_ratio", "anthropometry", file)
+    for key in ("density_kg_m3", "breadth_to_length_ratio"):
+        _positive(a, key, "anthropometry", file, below=_CEILING[key])
     for d in DIGITS:
-        _positive_list(a.get("segment_length_fraction", {}), d, 3, "anthropometry.segment_length_fraction", file)
-        _positive_list(a.get("radius_fraction", {}), d, 4, "anthropometry.radius_fraction", file)
+        _positive_list(a.get("segment_length_fraction", {}), d, 3, "anthropometry.segment_length_fraction", file,
+                       below=1.0)
+        _positive_list(a.get("radius_fraction", {}), d, 4, "anthropometry.radius_fraction", file, below=1.0)
     p = raw.get("preprocessing", {})
     for key in ("resample_hz", "lowpass_hz", "max_hold_s"):
-        _positive(p, key, "preprocessing", file)
+        _positive(p, key, "preprocessing", file, below=_CEILING.get(key))
     if p["lowpass_hz"] >= p["resample_hz"] / 2:
         raise ModelFileError("'preprocessing.lowpass_hz' must be below half of 'resample_hz'", file=file)
 
