@@ -137,6 +137,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if method not in ("lm", "gps"):
         raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    from ..core.results import check_output
+
+    check_output(out, force)
     model = O.load(model_path)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,

@@ -136,6 +136,9 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         raise InputError(f"--form must be 'printed' or 'variant', not {form!r}")
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    from ..core.results import check_output
+
+    check_output(out, force)
     model = O.load(model_path)
     params = tendon_params(model)
     mask = objective_mask(model)

@@ -25,6 +25,9 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    from ..core.results import check_output
+
+    check_output(out, force)
     model = O.load(model_path)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)

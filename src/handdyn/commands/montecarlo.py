@@ -46,10 +46,9 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
     if chunk is not None and chunk < 1:
         raise InputError("--chunk must be at least 1")
     settings = _passive_settings(passive)
-    if Path(out).exists() and not force:      # fail before minutes of sampling, not after
-        from ..errors import OutputError
+    from ..core.results import check_output
 
-        raise OutputError(f"{out}: exists; use --force to replace it")
+    check_output(out, force)      # fail before minutes of sampling, not after
     model = O.load(model_path)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     di = DIGITS.index(digit)

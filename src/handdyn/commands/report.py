@@ -25,7 +25,10 @@ def write_report(folder: Path, out: Optional[Path] = None, force: bool = False) 
         tmp.write_text(text, encoding="utf-8")
         os.replace(tmp, target)
     except OSError as e:
-        tmp.unlink(missing_ok=True)
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass  # the folder itself is not writable: there is no temporary file to remove
         raise OutputError(f"{target}: cannot write: {e.strerror}") from None
     return target
 

@@ -174,7 +174,10 @@ def _write_outputs(out: Path, records, summary, group):
             write(tmp)
             os.replace(tmp, out / name)
         except OSError as e:
-            tmp.unlink(missing_ok=True)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
             raise OutputError(f"{out / name}: cannot write: {e.strerror}") from None
 
     tidy = S.rmse_table(records, group=group)

@@ -57,6 +57,21 @@ def provenance(**extra) -> dict:
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
 
 
+def check_output(path: str | Path, force: bool = False) -> None:
+    """Fail before the work, not after it: ``path`` exists and ``force`` is not given, or it cannot be a
+    folder (a regular file stands at it or at one of its parents)."""
+    p = Path(path)
+    if p.exists() and not force:
+        raise OutputError(f"{p}: exists; use --force to replace it")
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{p}: exists and is not a folder")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"{p}: cannot create the results folder: {parent} is a file")
+            break
+
+
 class OutputDir:
     """Atomic results folder.
 
@@ -87,6 +102,7 @@ class OutputDir:
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
+        old = None
         try:
             if self.final.exists():
                 old = self.final.with_name(f".{self.final.name}.old-{os.getpid()}")
@@ -97,6 +113,8 @@ class OutputDir:
                 os.replace(self.tmp, self.final)
         except OSError as e:
             shutil.rmtree(self.tmp, ignore_errors=True)
+            if old is not None and old.exists() and not self.final.exists():
+                os.replace(old, self.final)  # the new results could not be put in place: keep the previous ones
             raise OutputError(f"{self.final}: cannot write results: {e.strerror}") from None
         return False
 
