@@ -107,13 +107,18 @@ class TrialStore:
 
     def load(self, name: str) -> dict | None:
         """The stored record of ``name``, or None if there is none (an unreadable file counts as none)."""
+        from ..core.io import loads_strict_json
+        from ..errors import InputError
+
         p = self.path(name)
         try:
-            return json.loads(p.read_text(encoding="utf-8"))
+            # strict: a record with NaN/Infinity tokens or duplicated keys was not written by us; redo the trial
+            rec = loads_strict_json(p.read_text(encoding="utf-8"), p)
         except FileNotFoundError:
             return None
-        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        except (InputError, UnicodeDecodeError, OSError):
             return None
+        return rec if isinstance(rec, dict) else None
 
     def is_done(self, name: str) -> bool:
         rec = self.load(name)

@@ -102,18 +102,31 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     drift = inverse_simulation_drift(ident)
     summary = _summary(trial, trial_path, model, kin, sel, info, ident, method, drift)
     summary.setdefault("segments", segments_table(seg))
+    # A digit whose simulation is not finite after its onset (diverged) is reported, never written as NaN:
+    # its columns are left out of the tables and its status says why.
+    written = [i for i in ident.digits_ if all(np.isfinite(a[int(hf.onset_index_[i]):, i]).all()
+                                               for a in (hf.theta_sim_, hf.tau_, hf.tau_flex_, hf.tau_ext_))]
+    diverged = [DIGITS[i] for i in ident.digits_ if i not in written]
+    for d in diverged:
+        rec = summary["digits"][d]
+        rec.update(success=False, status=f"{rec['status']}; simulation-not-finite",
+                   message=f"{rec['message']}; the simulation diverged (non-finite angles or torques): "
+                           "left out of simulated.csv/.mot/.sto")
+        summary["success"] = False
+        summary["message"] = f"{summary['message']}; simulation diverged: {', '.join(diverged)}"
+    summary["diverged_digits"] = diverged
     od.write_json(f"{prefix}summary.json", summary)
-    frame = _simulated_frame(hf, kin, ident.digits_)
+    frame = _simulated_frame(hf, kin, written)
     # the smoothed measurement beside the simulation (report animation, users' own plots)
-    for i in ident.digits_:
+    for i in written:
         for k, j in enumerate(JOINTS):
             frame[f"measured_{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
     od.write_csv(f"{prefix}simulated.csv", frame)
     # OpenSim: simulated coordinates (deg) and net joint torques (N m)
-    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_ for j in JOINTS}
+    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in written for j in JOINTS}
     write_mot(od.path(f"{prefix}simulated.mot"), frame["time"].to_numpy(), angle_cols, in_degrees=True,
               name="handdyn simulated kinematics", force=True)
-    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_
+    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in written
                 for j in JOINTS}
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
@@ -211,7 +224,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         df = pd.DataFrame(rows)
         table = table_2_2(df)
         if len(df):
-            od.write_csv("fits.csv", df)
+            od.write_csv("fits.csv", df.astype(object).where(df.notna(), ""))  # a diverged fit: empty cells
             od.write_csv("table_rmse.csv", table["frame"])
         n_dt = 4 * (len(selection))
         od.write_json("summary.json", {
