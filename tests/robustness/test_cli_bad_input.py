@@ -489,6 +489,53 @@ def test_existing_results_need_force(cli, tmp_path, command):
 def test_case_count():
     """The number of bad inputs tried through the CLI (reported in the issue's closing note)."""
     n = (len(TRIAL_CASES) * len(TRIAL_COMMANDS) + 1 + len(MODEL_CASES) * (len(TRIAL_COMMANDS) + 1)
-         + len(FROM_FIT_CASES) + len(REPORT_CASES) + 1 + len(STUDY_CASES) + len(OPTION_CASES) + 6)
+         + len(FROM_FIT_CASES) + len(REPORT_CASES) + 1 + len(STUDY_CASES) + len(OPTION_CASES) + 6 + 60)
     print(f"\nbad-input CLI cases: {n}")
     assert n >= 250
+
+
+# ---- property-based: malformed CSV files through the whole CLI
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_junk = st.sampled_from(["", "nan", "inf", "1e300", "-1e400", "abc", "1,2", '"', "\x00", "9e9", "0x1F", "\xb0"])
+
+
+@st.composite
+def _damaged_csv(draw):
+    lines = _csv_text().splitlines()
+    for _ in range(draw(st.integers(1, 3))):
+        r = draw(st.integers(0, len(lines) - 1))
+        op = draw(st.sampled_from(["cell", "cut", "drop-cell", "swap", "dup", "truncate-file"]))
+        parts = lines[r].split(",")
+        if op == "cell":
+            parts[draw(st.integers(0, len(parts) - 1))] = draw(_junk)
+            lines[r] = ",".join(parts)
+        elif op == "cut":
+            lines[r] = lines[r][: draw(st.integers(0, max(0, len(lines[r]) - 1)))]
+        elif op == "drop-cell" and len(parts) > 1:
+            parts.pop(draw(st.integers(0, len(parts) - 1)))
+            lines[r] = ",".join(parts)
+        elif op == "swap" and r + 2 < len(lines) and r > 0:
+            lines[r], lines[r + 1] = lines[r + 1], lines[r]
+        elif op == "dup" and r > 0:
+            lines.insert(r, lines[r])
+        elif op == "truncate-file":
+            lines = lines[: max(1, r)]
+    enc = draw(st.sampled_from(["utf-8", "utf-8", "utf-8", "latin-1", "utf-16"]))
+    return "\n".join(lines).encode(enc, errors="replace")
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=_damaged_csv())
+def test_damaged_csv_through_the_cli(cli, tmp_path_factory, data):
+    """Whatever the damage: either a valid run or exit 2 with one line naming the file; never a traceback,
+    never a partial folder."""
+    tmp = tmp_path_factory.mktemp("fz")
+    p = _trial(tmp, data)
+    out = tmp / "out"
+    res = cli("-q", "inverse", p, "-o", out)
+    if res.code == 0:
+        assert (out / "summary.json").exists()
+        return
+    _check(res, out, "t.csv")

@@ -9,7 +9,6 @@ values for one digit); a frame whose torque the tendons cannot produce (infeasib
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -51,18 +50,16 @@ def _assert_no_nan_outputs(folder: Path):
 # --------------------------------------------------------------------------------------- Stage I faults
 @pytest.fixture(scope="module")
 def faulty_fit(tmp_path_factory):
-    """One real fit of a short two-digit trial, with both Stage I faults injected."""
+    """One real fit of a 1 s synthetic four-digit trial, with both Stage I faults injected."""
     from handdyn.commands.fit import run_fit
     from handdyn.stage1 import identify
 
+    from handdyn.stage1.synthetic import make_synthetic_trials
+
     d = tmp_path_factory.mktemp("faulty")
-    tr = make_example_trial(duration_s=0.7)
-    pres = np.zeros((4, 3), bool)
-    pres[:2] = True
-    ang = tr.angles.copy()
-    ang[:, 2:] = np.nan
-    trial = d / "two.csv"
-    write_trial_csv(tr.with_(angles=ang, present=pres), trial)
+    # the trial of tests/test_stage1_cli.py (same shapes, so the compiled simulator is shared)
+    trial = d / "syn.csv"
+    write_trial_csv(make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0))[0].trial, trial)
     model = d / "stiff.toml"
     # gains of 10-100 N m/rad: a hundred to a thousand times a finger's; the identification is pinned at its
     # lower bounds and cannot reach the torque tolerance
@@ -87,7 +84,7 @@ def faulty_fit(tmp_path_factory):
 
 
 def _poison(a):
-    """The second digit of the batch 'diverges' from frame 12 on: inf, then NaN (as an overflow would)."""
+    """The second digit of the batch (middle) 'diverges' from frame 12 on: inf, then NaN (as an overflow would)."""
     a = a.copy()
     a[1, 12:14] = np.inf
     a[1, 14:] = np.nan
@@ -104,15 +101,15 @@ def test_fit_faults_in_summary(faulty_fit):
     assert idx["success"] is False and "torque-nmse-above-tol" in idx["status"]
     gains = {f"{g}_{j}" for g in ("kp_flex", "kp_ext", "kd_flex", "kd_ext") for j in ("mcp", "pip", "dip")}
     assert gains <= set(idx["weakly_identified"])
-    kp = idx["params"]["kp_flex"]
-    assert all(math.isclose(kp[j], 10.0, rel_tol=1e-3) or math.isclose(kp[j], 100.0, rel_tol=1e-3)
+    assert all(10.0 * (1 - 1e-9) <= idx["params"][g][j] <= 100.0 * (1 + 1e-9) for g in ("kp_flex", "kd_flex")
                for j in ("mcp", "pip", "dip"))
     # diverged: reported, never written
     assert mid["success"] is False and "simulation-not-finite" in mid["status"]
     assert s["diverged_digits"] == ["middle"]
     assert all(v is None for v in s["rmse_deg"]["middle"].values())
     sim = pd.read_csv(out / "simulated.csv")
-    assert "index_mcp" in sim and not any(c.startswith("middle") or "_middle_" in c for c in sim.columns)
+    assert "index_mcp" in sim and "little_dip" in sim
+    assert not any(c.startswith("middle") or "_middle_" in c for c in sim.columns)
     assert "middle" not in (out / "simulated.mot").read_text()
 
 
@@ -127,8 +124,9 @@ def test_fit_faults_shown_in_report(faulty_fit, cli):
     res = cli("-q", "report", out, "-o", out.parent / "fit.html")
     assert res.code == 0, res
     text = (out.parent / "fit.html").read_text()
-    assert "numerical status" in text and "2 not ok" in text
     rows = _status_rows_of(text)
+    n_bad = sum(cls == "bad" for cls, _ in rows.values())
+    assert f"numerical status — <span class='bad'>{n_bad} not ok</span>" in text and n_bad == 5  # overall + 4
     assert rows["digit index"][0] == "bad" and "torque-nmse-above-tol" in rows["digit index"][1]
     assert rows["digit middle"][0] == "bad" and "simulation-not-finite" in rows["digit middle"][1]
 
@@ -141,7 +139,7 @@ def test_forces_from_the_faulty_fit_use_the_finite_digit(faulty_fit, cli):
     res = cli("-q", "forces", trial, "--from-fit", fit, "-o", out)
     assert res.code == 0, res
     s = json.loads((out / "summary.json").read_text())
-    assert s["settings"]["digits_modelled"] == ["index"]
+    assert s["settings"]["digits_modelled"] == ["index", "ring", "little"]
     assert s["torque_source"]["fit_summary_sha256"]
     _assert_no_nan_outputs(out)
 

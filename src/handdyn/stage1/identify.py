@@ -600,6 +600,9 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
     # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
     floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
+    # never below the lower bounds: LM keeps its start when no step is accepted, so a start outside the
+    # bounds would be returned as the "identified" parameters
+    floor = np.maximum(floor, lo)
     n_eq = int(lmc.get("equation_error_candidates", 4))
     cands, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], n_eq)
     if bool(lmc.get("closed_loop_start", True)):
