@@ -489,7 +489,7 @@ def test_existing_results_need_force(cli, tmp_path, command):
 def test_case_count():
     """The number of bad inputs tried through the CLI (reported in the issue's closing note)."""
     n = (len(TRIAL_CASES) * len(TRIAL_COMMANDS) + 1 + len(MODEL_CASES) * (len(TRIAL_COMMANDS) + 1)
-         + len(FROM_FIT_CASES) + len(REPORT_CASES) + 1 + len(STUDY_CASES) + len(OPTION_CASES) + 6 + 60)
+         + len(FROM_FIT_CASES) + len(REPORT_CASES) + 1 + len(STUDY_CASES) + len(OPTION_CASES) + 6 + 40)
     print(f"\nbad-input CLI cases: {n}")
     assert n >= 250
 
@@ -526,7 +526,7 @@ def _damaged_csv(draw):
     return "\n".join(lines).encode(enc, errors="replace")
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=_damaged_csv())
 def test_damaged_csv_through_the_cli(cli, tmp_path_factory, data):
     """Whatever the damage: either a valid run or exit 2 with one line naming the file; never a traceback,

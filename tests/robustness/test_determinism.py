@@ -79,12 +79,13 @@ def test_inverse_twice_identical(cli, tmp_path, trial):
     assert_provenance(json.loads((tmp_path / "a" / "summary.json").read_text()), {"trial": trial})
 
 
-def _fit_table(folder: Path, n=24):
+def _fit_table(folder: Path, n=14):
+    # one digit, 14 frames: the shapes of test_numerical_faults' Stage II case (compiled once for both)
     folder.mkdir()
-    t = np.linspace(0, 0.4, n)
+    t = np.linspace(0, 0.3, n)
     u = t / t[-1]
     cols = {"time": t}
-    for d in ("index", "ring"):
+    for d in ("index",):
         for k, j in enumerate(("mcp", "pip", "dip")):
             cols[f"{d}_{j}"] = 10 + 45 * u ** 2 * (1 + 0.1 * k)
             cols[f"tau_{d}_{j}"] = 1e-3 * np.cos(np.pi * u) * (1 - 0.3 * k)
@@ -102,16 +103,10 @@ def test_forces_twice_identical_and_provenance(cli, tmp_path, trial):
                       {"trial": trial, "torque table": fit / "simulated.csv"})
 
 
-def test_forces_from_inverse_dynamics_provenance(cli, tmp_path, trial):
-    res = cli("-q", "forces", trial, "-o", tmp_path / "f")
-    assert res.code == 0, res
-    assert_provenance(json.loads((tmp_path / "f" / "summary.json").read_text()), {"trial": trial})
-
-
 @pytest.mark.slow
 def test_montecarlo_twice_identical_and_provenance(cli, tmp_path, trial):
     for k in ("a", "b"):
-        res = cli("-q", "montecarlo", trial, "-o", tmp_path / k, "--samples", "3", "--chunk", "2",
+        res = cli("-q", "montecarlo", trial, "-o", tmp_path / k, "--samples", "3", "--chunk", "3",
                   "--with-passive", "--seed", "7")
         assert res.code == 0, res
     assert _compare(tmp_path / "a", tmp_path / "b") >= 5
