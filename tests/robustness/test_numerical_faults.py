@@ -93,8 +93,12 @@ def _poison(a):
 
 @pytest.mark.slow
 def test_fit_faults_in_summary(faulty_fit):
-    _, out = faulty_fit
+    trial, out = faulty_fit
     s = json.loads((out / "summary.json").read_text())
+    from handdyn.core.io import file_sha256
+
+    # provenance (issue 9.4): version, settings, input checksum
+    assert s["handdyn_version"] and s["settings"]["method"] == "lm" and s["input"]["sha256"] == file_sha256(trial)
     assert s["success"] is False
     idx, mid = s["digits"]["index"], s["digits"]["middle"]
     # at its bounds: every parameter flagged, the torque tolerance missed, and said so
