@@ -48,6 +48,8 @@ def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None
         "smoothing": kin.info, "window": {**info, "t_offset_s": kin.t_offset, "duration_s": float(kin.time[-1])},
         "selection": {d: {"qualifies": s.ok, "reasons": s.reasons} for d, s in sel.items()},
         "method": method, "wall_time_s": r.wall_time_s, "success": r.success, "message": r.message,
+        "settings": {"method": method, "window": info.get("status"), "lowpass_hz": kin.info.get("lowpass_hz"),
+                     "digits_fitted": [DIGITS[i] for i in ident.digits_]},
         "n_simulations": r.n_simulations,
         "digits": {d: f.as_dict() for d, f in r.digits.items()},
         "rmse_deg": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.rmse_deg)} for d, f in r.digits.items()},
@@ -100,18 +102,31 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     drift = inverse_simulation_drift(ident)
     summary = _summary(trial, trial_path, model, kin, sel, info, ident, method, drift)
     summary.setdefault("segments", segments_table(seg))
+    # A digit whose simulation is not finite after its onset (diverged) is reported, never written as NaN:
+    # its columns are left out of the tables and its status says why.
+    written = [i for i in ident.digits_ if all(np.isfinite(a[int(hf.onset_index_[i]):, i]).all()
+                                               for a in (hf.theta_sim_, hf.tau_, hf.tau_flex_, hf.tau_ext_))]
+    diverged = [DIGITS[i] for i in ident.digits_ if i not in written]
+    for d in diverged:
+        rec = summary["digits"][d]
+        rec.update(success=False, status=f"{rec['status']}; simulation-not-finite",
+                   message=f"{rec['message']}; the simulation diverged (non-finite angles or torques): "
+                           "left out of simulated.csv/.mot/.sto")
+        summary["success"] = False
+        summary["message"] = f"{summary['message']}; simulation diverged: {', '.join(diverged)}"
+    summary["diverged_digits"] = diverged
     od.write_json(f"{prefix}summary.json", summary)
-    frame = _simulated_frame(hf, kin, ident.digits_)
+    frame = _simulated_frame(hf, kin, written)
     # the smoothed measurement beside the simulation (report animation, users' own plots)
-    for i in ident.digits_:
+    for i in written:
         for k, j in enumerate(JOINTS):
             frame[f"measured_{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
     od.write_csv(f"{prefix}simulated.csv", frame)
     # OpenSim: simulated coordinates (deg) and net joint torques (N m)
-    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_ for j in JOINTS}
+    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in written for j in JOINTS}
     write_mot(od.path(f"{prefix}simulated.mot"), frame["time"].to_numpy(), angle_cols, in_degrees=True,
               name="handdyn simulated kinematics", force=True)
-    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in ident.digits_
+    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in written
                 for j in JOINTS}
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
@@ -135,6 +150,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if method not in ("lm", "gps"):
         raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    from ..core.results import check_output
+
+    check_output(out, force)
     model = O.load(model_path)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
@@ -164,7 +182,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     import numpy as np
     import pandas as pd
 
-    from ..core.io import find_trials
+    from ..core.io import file_sha256, find_trials
     from ..core.parameters import DIGITS, JOINTS
     from ..core.results import OutputDir, provenance
     from ..errors import HanddynError, InputError
@@ -206,11 +224,13 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         df = pd.DataFrame(rows)
         table = table_2_2(df)
         if len(df):
-            od.write_csv("fits.csv", df)
+            od.write_csv("fits.csv", df.astype(object).where(df.notna(), ""))  # a diverged fit: empty cells
             od.write_csv("table_rmse.csv", table["frame"])
         n_dt = 4 * (len(selection))
         od.write_json("summary.json", {
-            "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files)},
+            "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files),
+                                                        "sha256": {f.name: file_sha256(f) for f in files}},
+            "settings": {"method": method, "cut": cut, "lowpass_hz": lowpass, "select": select},
             "method": method, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),

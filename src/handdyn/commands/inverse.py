@@ -25,6 +25,9 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    from ..core.results import check_output
+
+    check_output(out, force)
     model = O.load(model_path)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)
@@ -43,6 +46,8 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         "command": "inverse", **provenance(), "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"),
                                                        **trial.metadata()},
         "model": {"sources": list(model.sources)}, "smoothing": kin.info,
+        "settings": {"cut": cut, "lowpass_hz": lowpass, "fill_gaps": fill_gaps, "hand_length_mm": hand_length,
+                     "hand_breadth_mm": hand_breadth},
         "digits_modelled": [DIGITS[i] for i in res.digits],
         "segments": segments_table(res.segments), "peak_abs_torque_Nm": peak,
         "units": {"time": "s", "torque": "N m", "length": "m", "mass": "kg", "inertia": "kg m^2"},
