@@ -31,8 +31,10 @@ chunk size.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import jax
@@ -514,11 +516,57 @@ def _chunk_forces(task: dict):
     return tau, forces, status
 
 
+def _run_key(samples, th, dth, ddth, passive, form, digit, base, chunk) -> str:
+    """Checksum of everything a chunk's numbers depend on (a checkpoint is reused only under the same key)."""
+    import hashlib
+
+    from .. import __version__
+
+    h = hashlib.sha256()
+    for a in (samples.values, th, dth, ddth, *(np.asarray(f, float) for f in base)):
+        h.update(np.ascontiguousarray(np.asarray(a, float)).tobytes())
+    h.update(repr((tuple(samples.names), tuple(passive), form, digit, int(chunk), __version__)).encode())
+    return h.hexdigest()
+
+
+def _save_chunk(path: Path, key: str, res) -> None:
+    """Atomically write one finished chunk (HDF5 via h5py: plain arrays, nothing executable)."""
+    import h5py
+
+    tau, forces, status = res
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["key"] = key
+        f["tau"] = tau
+        for k in forces:
+            f[f"forces/{k}"] = forces[k]
+            f[f"status/{k}"] = status[k]
+    os.replace(tmp, path)
+
+
+def _load_chunk(path: Path, key: str, passive, n: int, T: int):
+    """A checkpointed chunk if it belongs to this run and is complete, else None (it is then recomputed)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("key") != key:
+                return None
+            tau = np.asarray(f["tau"])
+            forces = {k: np.asarray(f[f"forces/{k}"]) for k in passive}
+            status = {k: np.asarray(f[f"status/{k}"]) for k in passive}
+    except (OSError, KeyError, ValueError):
+        return None
+    if tau.shape != (n, T, 3) or any(forces[k].shape != (n, T, len(TENDONS)) for k in passive):
+        return None
+    return tau, forces, status
+
+
 def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: ParameterDistribution, *,
                    n_samples: int = 2000, seed=0, passive: Sequence[str] = ("with_passive", "without_passive"),
                    digit: str = "index", chunk: int = 100, form: str = "printed", threads: int = 2,
                    progress: Callable[[int, int], None] | None = None, workers: int | None = None,
-                   scheduler: str | None = None) -> MonteCarloResult:
+                   scheduler: str | None = None, checkpoint: str | Path | None = None) -> MonteCarloResult:
     """Monte-Carlo tendon forces of one digit's measured movement.
 
     theta, dtheta, ddtheta: (T, 3) rad, rad/s, rad/s^2 (mcp, pip, dip), the same in every sample; time (T,)
@@ -526,7 +574,9 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
     frame, ``chunk`` samples at a time (memory ~ chunk x T frames; results do not depend on it).
     ``progress(done, total)`` is called after each chunk.  ``workers`` / ``scheduler``: run the chunks on a
     local Dask cluster / an existing one (:func:`handdyn.parallel.map_tasks`); the samples are drawn here
-    first, so every executor solves the same chunks and returns the same numbers.
+    first, so every executor solves the same chunks and returns the same numbers.  ``checkpoint``: a folder
+    where every finished chunk is stored at once (atomically); a later call with the same inputs reuses
+    them and solves only the missing chunks, so an interrupted run resumes with identical results.
     """
     for k in passive:
         if k not in PASSIVE_SETTINGS:
@@ -543,12 +593,26 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
     status = {k: np.empty((n_samples, T), int) for k in passive}
     starts = list(range(0, n_samples, chunk))
     total = len(starts) * len(passive)
+    ckpt = None if checkpoint is None else Path(checkpoint)
+    loaded: dict[int, tuple] = {}
+    if ckpt is not None:
+        run_key = _run_key(samples, th, dth, ddth, passive, form, digit, base, chunk)
+        ckpt.mkdir(parents=True, exist_ok=True)
+        for st in starts:
+            got = _load_chunk(ckpt / f"chunk-{st:07d}.h5", run_key, passive, min(n_samples, st + chunk) - st, T)
+            if got is not None:
+                loaded[st] = got
+    todo = [st for st in starts if st not in loaded]
     tasks = [dict(vals=samples.values[st:min(n_samples, st + chunk)], names=samples.names, model=model, di=di,
                   th=th, dth=dth, ddth=ddth, base=base, passive=tuple(passive), form=form, threads=threads)
-             for st in starts]
-    done = [0]
+             for st in todo]
+    done = [len(loaded) * len(passive)]
 
     def on_done(key, res):
+        from ..parallel import TaskFailure as _TF
+
+        if ckpt is not None and not isinstance(res, _TF):
+            _save_chunk(ckpt / f"chunk-{int(key.split('-')[1]):07d}.h5", run_key, res)
         done[0] += len(passive)
         if progress is not None:
             progress(done[0], total)
@@ -556,9 +620,11 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
     from ..errors import NumericalError
     from ..parallel import TaskFailure, map_tasks
 
-    results = map_tasks(_chunk_forces, tasks, keys=[f"samples-{st}" for st in starts], workers=workers,
+    results = map_tasks(_chunk_forces, tasks, keys=[f"samples-{st}" for st in todo], workers=workers,
                         scheduler=scheduler, on_done=on_done)
-    for st, res in zip(starts, results):
+    results = dict(zip(todo, results)) | loaded
+    for st in starts:
+        res = results[st]
         if isinstance(res, TaskFailure):
             raise NumericalError(f"Monte-Carlo chunk {res.key} failed: {res.error}")
         sl = slice(st, min(n_samples, st + chunk))
@@ -701,8 +767,9 @@ class MonteCarloTendonForces:
                  passive: Sequence[str] = ("with_passive", "without_passive"), digit: str = "index",
                  chunk: int | None = None, form: str = "printed", threads: int = 2,
                  distribution: ParameterDistribution | None = None, workers: int | None = None,
-                 scheduler: str | None = None):
+                 scheduler: str | None = None, checkpoint: str | Path | None = None):
         pr = model.raw.get("probabilistic", {})
+        self.checkpoint = checkpoint
         self.workers = workers
         self.scheduler = scheduler
         self.model = model
@@ -724,7 +791,7 @@ class MonteCarloTendonForces:
         res = run_montecarlo(theta, dtheta, ddtheta, time, self.model, dist, n_samples=self.n_samples,
                              seed=self.seed, passive=self.passive, digit=self.digit, chunk=self.chunk,
                              form=self.form, threads=self.threads, progress=progress, workers=self.workers,
-                             scheduler=self.scheduler)
+                             scheduler=self.scheduler, checkpoint=self.checkpoint)
         self.distribution_ = dist
         self.result_ = res
         self.samples_ = res.samples

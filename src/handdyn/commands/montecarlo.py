@@ -55,8 +55,11 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
     if not trial.present[di].all():
         raise InputError(f"the {digit} finger needs all three joints (MCP, PIP, DIP)", file=trial_path)
     kin = prepare_kinematics(trial, model, cut=cut, cutoff_hz=lowpass)
+    # finished chunks are kept beside OUT until the results are written: an interrupted run (Ctrl-C, a
+    # killed job) resumes from them with identical numbers
+    ckpt = out.parent / f".{out.name}.montecarlo-checkpoint"
     est = MonteCarloTendonForces(model, n_samples=samples, seed=seed, passive=settings, digit=digit, chunk=chunk,
-                                 form=form, workers=workers, scheduler=scheduler)
+                                 form=form, workers=workers, scheduler=scheduler, checkpoint=ckpt)
     hb = None if trial.hand_breadth_m is None else trial.hand_breadth_m * 1e3
     if quiet:
         est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
@@ -72,6 +75,9 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
                     progress=lambda d, t: bar.update(task, completed=d, total=t))
     with O_dir(out, force) as od:
         write_results(od, est, kin, trial, trial_path=trial_path, model=model, seed=seed, cut=cut)
+    import shutil
+
+    shutil.rmtree(ckpt, ignore_errors=True)
     return out
 
 
