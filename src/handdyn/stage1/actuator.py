@@ -98,6 +98,30 @@ def s_lognormal(t, T, beta):
     return jnp.where(t > 0, dens, 0.0)
 
 
+# Minimum-jerk ramps (Flash & Hogan 1985): the smoothest bounded-duration transition (zero velocity and
+# acceleration at both ends, polynomial 10x^3 - 15x^4 + 6x^5).  Unlike the gamma and lognormal rises, which
+# approach their plateau only asymptotically, these activations finish in finite time, as a centrally
+# planned, time-limited command would.  Each keeps the source's one shape parameter per component.
+def _minjerk(x):
+    x = jnp.clip(x, 0.0, 1.0)
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+def q_minjerk(t, T, alpha):
+    """Minimum-jerk rise from 0 to 1 over 2 x 2.674/alpha s: its midpoint is the median of
+    :func:`q_gamma`, so alpha keeps its meaning (1/s) across families."""
+    return _minjerk(jnp.maximum(t, 0.0) * alpha / (2.0 * _GAMMA3_MEDIAN))
+
+
+def s_minjerk(t, T, beta):
+    """Minimum-jerk ramp on normalized time u from a delay u0 to 1, amplitude ``beta`` (s(1) = beta, as the
+    Beta(beta, 1) density): u0 = 2 * 0.5^(1/beta) - 1 puts the ramp's midpoint at the median of
+    Beta(beta, 1), so beta = 1 ramps over the whole movement and large beta is a late burst."""
+    u = _u(t, T)
+    u0 = 2.0 * jnp.exp(-jnp.log(2.0) / beta) - 1.0
+    return beta * _minjerk((u - u0) / jnp.maximum(1.0 - u0, 1e-9))
+
+
 class TimeFamily(NamedTuple):
     """A pair of rising time functions: ``flexor(t, T, alpha)`` and ``extensor(t, T, beta)`` (unitless)."""
 
@@ -114,6 +138,8 @@ FAMILIES: dict[str, TimeFamily] = {
                           "q as printed in the source eq. 2.5 (overshoots 1), s = Beta(beta, 1) density"),
     "lognormal": TimeFamily("lognormal", q_lognormal, s_lognormal,
                             "Plamondon lognormal: q = lognormal CDF, s = lognormal impulse response on u"),
+    "minjerk": TimeFamily("minjerk", q_minjerk, s_minjerk,
+                          "Flash-Hogan minimum-jerk ramps: q rises 0 -> 1 in finite time, s a delayed ramp to beta"),
 }
 
 

@@ -1,0 +1,231 @@
+"""``handdyn compare-time-functions``: Stage I fits of every trial of a folder with several families of rising
+time functions (source Ch. V: the gamma/beta pair was chosen "somewhat arbitrarily"), compared by RMSE,
+torque NMSE and information criteria (:mod:`handdyn.stage1.model_selection`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+DEFAULT_FAMILIES = ("gamma", "lognormal", "minjerk")
+
+
+def prepare_folder(folder: Path, model, *, hand_length=None, hand_breadth=None, fill_gaps=False, cut="auto",
+                   select=True, glob="*", limit=None):
+    """Read, smooth and cut every trial of a folder: list of (file, trial, kin, selection, digits, (seg, chain))
+    and {file name: reason} of the skipped ones."""
+    from ..core.io import find_trials
+    from ..core.parameters import DIGITS
+    from ..errors import HanddynError, InputError
+    from .fit import _chain, _prepare
+
+    files = find_trials(folder)
+    if glob != "*":
+        files = [p for p in files if p.match(glob)]
+    if limit:
+        files = files[: int(limit)]
+    if not files:
+        raise InputError("no trial files" + (f" match --glob {glob!r}" if glob != "*" else "") + " in the folder",
+                         file=folder)
+    prepared, skipped = [], {}
+    for f in files:
+        try:
+            trial = O.read(f, hand_length, hand_breadth, fill_gaps)
+            kin, sel, _ = _prepare(trial, model, cut, None)
+        except HanddynError as e:
+            skipped[f.name] = str(e)
+            continue
+        digits = [i for i in kin.complete_digits() if (not select or sel[DIGITS[i]].ok)]
+        if not digits:
+            skipped[f.name] = "no digit passes the selection" if select else "no complete digit"
+            continue
+        prepared.append((f, trial, kin, sel, digits, _chain(model, trial)))
+    return prepared, skipped
+
+
+def compare_families(prepared, model, families, *, chunk: int = 4, progress=None) -> "pd.DataFrame":
+    """Fit every prepared trial with every family; one row per (family, trial, digit) with rmse_<joint> (deg),
+    nmse_<joint>, duration_s (fit window from the onset), aic, bic (18 parameters per digit) and success."""
+    import numpy as np
+    import pandas as pd
+
+    from ..core.parameters import JOINTS
+    from ..stage1.identify import ActuatorIdentifier, _fit_group
+    from ..stage1.model_selection import information_criteria
+
+    from ..core.parameters import DIGITS
+
+    rows = []
+    for fam in families:
+        for c in range(0, len(prepared), chunk):
+            part = prepared[c:c + chunk]
+            ids = [ActuatorIdentifier("lm", model=model, family=fam) for _ in part]
+            _fit_group(ids, [p[2] for p in part], [p[5][1] for p in part], [p[4] for p in part])
+            for (f, trial, kin, sel, digits, _), idf in zip(part, ids):
+                dt = idf._prep["dt"]
+                cut = float(kin.info["lowpass_hz"])
+                for di in idf.digits_:
+                    fit = idf.result_.digits[DIGITS[di]]
+                    dur = (idf._prep["N"] - 1 - int(idf.onset_index_[di])) * dt
+                    ic = information_criteria(fit.rmse_deg[None], [dur], cut, 18)
+                    rows.append({"family": fam, "trial": trial.name, "subject": trial.subject, "digit": fit.digit,
+                                 **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
+                                 **{f"nmse_{j}": float(v) for j, v in zip(JOINTS, fit.torque_nmse)},
+                                 "rmse_mean": float(np.mean(fit.rmse_deg)), "nmse_max": float(np.max(fit.torque_nmse)),
+                                 "duration_s": dur, "n_eff": ic["n_eff"], "aic": ic["aic"], "bic": ic["bic"],
+                                 "success": bool(fit.success)})
+            if progress is not None:
+                progress(fam, min(c + chunk, len(prepared)), len(prepared))
+    return pd.DataFrame(rows)
+
+
+def family_table(df, tol: float) -> "pd.DataFrame":
+    """Per family: digit-trials, mean (SD) RMSE (deg), median torque NMSE, share within the torque tolerance,
+    summed AIC and BIC and their differences from the first family, and how often each family has the
+    lowest BIC of a digit-trial (only digit-trials fitted by every family are compared)."""
+    import numpy as np
+    import pandas as pd
+
+    fams = list(dict.fromkeys(df["family"]))
+    key = ["trial", "digit"]
+    common = df.groupby(key)["family"].nunique()
+    common = common[common == len(fams)].index
+    d = df.set_index(key).loc[common].reset_index()
+    best = d.loc[d.groupby(key)["bic"].idxmin(), "family"].value_counts()
+    nm_cols = [c for c in d.columns if c.startswith("nmse_") and c != "nmse_max"]
+    rows = []
+    ref = None
+    for f in fams:
+        g = d[d["family"] == f]
+        aic, bic = float(g["aic"].sum()), float(g["bic"].sum())
+        if ref is None:
+            ref = (aic, bic)
+        nm = g[nm_cols].to_numpy()
+        rows.append({"family": f, "n_digit_trials": int(len(g)), "rmse_mean_deg": float(g["rmse_mean"].mean()),
+                     "rmse_sd_deg": float(g["rmse_mean"].std(ddof=1)) if len(g) > 1 else 0.0,
+                     "rmse_median_deg": float(g["rmse_mean"].median()),
+                     "torque_nmse_median": float(np.median(nm)), "torque_nmse_mean": float(np.mean(nm)),
+                     "within_torque_tol": float(np.mean(g["nmse_max"] < tol)),
+                     "aic_sum": aic, "bic_sum": bic, "delta_aic": aic - ref[0], "delta_bic": bic - ref[1],
+                     "best_bic_count": int(best.get(f, 0))})
+    return pd.DataFrame(rows)
+
+
+def family_figure(df, families):
+    """RMSE per family (box plots over digit-trials), per-digit-trial BIC difference from the first family,
+    and the rising functions themselves at alpha = 10 1/s, beta = 5 (T = 1 s)."""
+    import jax.numpy as jnp
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from ..stage1.actuator import get_family
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    data = [df.loc[df["family"] == f, "rmse_mean"].to_numpy() for f in families]
+    ax[0].boxplot(data, showfliers=False)
+    ax[0].set_xticks(range(1, len(families) + 1), families)
+    ax[0].set_ylabel("RMSE per digit-trial (deg, mean of joints)")
+    ax[0].set_title("kinematic error")
+    piv = df.pivot_table(index=["trial", "digit"], columns="family", values="bic").dropna()
+    for i, f in enumerate(families[1:], start=1):
+        if f in piv:
+            v = (piv[f] - piv[families[0]]).to_numpy()
+            ax[1].hist(v, bins=30, alpha=0.5, label=f"{f} - {families[0]}")
+    ax[1].axvline(0, color="k", lw=0.8)
+    ax[1].set_xlabel("BIC difference per digit-trial (< 0: better than " + families[0] + ")")
+    ax[1].legend(fontsize=8)
+    ax[1].set_title("information criterion")
+    t = np.linspace(0, 1.0, 201)
+    for f in families:
+        fam = get_family(f)
+        l, = ax[2].plot(t, np.asarray(fam.flexor(jnp.asarray(t), 1.0, 10.0)), label=f"{f} q")
+        ax[2].plot(t, np.asarray(fam.extensor(jnp.asarray(t), 1.0, 5.0)) / 5.0, "--", color=l.get_color(),
+                   label=f"{f} s/beta")
+    ax[2].set_xlabel("t (s), T = 1 s, alpha = 10 1/s, beta = 5")
+    ax[2].set_ylabel("activation")
+    ax[2].legend(fontsize=7, ncol=2)
+    ax[2].set_title("rising functions")
+    fig.tight_layout()
+    return fig
+
+
+def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_path=None, hand_length=None,
+                hand_breadth=None, fill_gaps=False, cut="auto", select=True, glob="*", limit=None, force=False,
+                quiet=True) -> dict:
+    """Library entry point of ``handdyn compare-time-functions``; returns the summary."""
+    import time
+
+    from ..core.results import OutputDir, provenance
+    from ..errors import InputError
+    from ..stage1.actuator import get_family
+
+    families = [f.strip() for f in families if f.strip()]
+    if len(families) < 2:
+        raise InputError("--families needs at least two time-function families to compare")
+    for f in families:
+        get_family(f)
+    if cut not in ("auto", "none"):
+        raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    model = O.load(model_path)
+    t0 = time.perf_counter()
+    with OutputDir(out, force=force) as od:
+        prepared, skipped = prepare_folder(Path(folder), model, hand_length=hand_length, hand_breadth=hand_breadth,
+                                           fill_gaps=fill_gaps, cut=cut, select=select, glob=glob, limit=limit)
+        if not prepared:
+            raise InputError("no trial has a digit to fit", file=folder)
+        say = None if quiet else (lambda f, i, n: typer.echo(f"  {f}: {i}/{n} trials", err=True))
+        df = compare_families(prepared, model, families, progress=say)
+        tol = float(model.section("stage1")["torque_nmse_tol"])
+        tab = family_table(df, tol)
+        od.write_csv("fits.csv", df)
+        od.write_csv("table_time_functions.csv", tab)
+        od.savefig("time_functions.png", family_figure(df, families))
+        summary = {"command": "compare-time-functions", **provenance(),
+                   "input": {"folder": str(folder), "n_trials": len(prepared), "glob": glob, "limit": limit,
+                             "selection": "qualifying digits" if select else "every complete digit"},
+                   "families": {f: get_family(f).description for f in families},
+                   "information_criterion": "AIC/BIC on kinematic residuals, n_eff = 2 x low-pass cut-off x window "
+                                            "duration per joint (handdyn.stage1.model_selection); 18 parameters "
+                                            "per digit; sums over digit-trials fitted by every family",
+                   "table": tab.to_dict("records"), "skipped": skipped, "wall_time_s": time.perf_counter() - t0,
+                   "units": {"rmse": "deg", "torque_nmse": "1", "duration": "s"}}
+        od.write_json("summary.json", summary)
+    return summary
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("compare-time-functions")
+    def compare_time_functions(
+        folder: Path = typer.Argument(..., help="Folder of trial files (CSV + JSON sidecars, .mot/.sto)."),
+        out: Path = O.OutOpt,
+        families: str = typer.Option(",".join(DEFAULT_FAMILIES), "--families",
+                                     help="Comma-separated time-function families (the first is the reference)."),
+        model: Optional[Path] = O.ModelOpt,
+        hand_length: Optional[float] = O.HandLengthOpt,
+        hand_breadth: Optional[float] = O.HandBreadthOpt,
+        fill_gaps: bool = O.FillGapsOpt,
+        cut: str = O.CutOpt,
+        select: bool = typer.Option(True, "--select/--all-digits", help="Fit only the 'well-coordinated' digits (default) or every complete digit."),
+        glob: str = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern."),
+        limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials."),
+        force: bool = O.ForceOpt,
+        quiet: bool = O.QuietOpt,
+    ):
+        """Fit every trial with each family of rising time functions and compare them.
+
+        Writes OUT/fits.csv (per family, trial and digit: rmse_<joint> deg, nmse_<joint>, AIC, BIC),
+        OUT/table_time_functions.csv (per family: mean RMSE, median torque NMSE, summed AIC/BIC and their
+        differences from the first family), OUT/time_functions.png and OUT/summary.json.
+        """
+        s = run_compare(folder, out, families=families.split(","), model_path=model, hand_length=hand_length,
+                        hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, select=select, glob=glob,
+                        limit=limit, force=force, quiet=quiet)
+        if not quiet:
+            typer.echo(f"compared {len(s['families'])} families on {s['input']['n_trials']} trials; wrote {out}")

@@ -1,0 +1,286 @@
+"""A centralized, minimum-input controller for the four digits of a hand (source Ch. V, "future work").
+
+The source's Stage I is decentralized: 6 parameters per joint, 18 per digit, 72 per hand, every digit
+identified on its own.  Here all 72 parameters of a hand are generated from k inputs ``z``::
+
+    log p = clip(mu + W z, log lo, log hi),    p = 72 actuator parameters (4 digits x 6 x 3 joints)
+
+``mu`` (72,) and ``W`` (72, k) are learned across a population of fitted trials as the mean and the first k
+principal directions of the log-parameters (:class:`CentralMap`).  Why PCA of log-parameters:
+
+* the parameters are positive and span four decades (gains 1e-6 ... 1e-2), and the identification already
+  works in log space (:mod:`handdyn.stage1.identify`), so a unit in log space means the same relative change
+  for every parameter and needs no further scaling;
+* among all affine rank-k maps, the truncated principal components minimize the squared reconstruction
+  error of the population (Eckart & Young 1936), the components are nested (the k-input controller contains
+  the (k-1)-input one, so a fit for k can start from the fit for k-1), and the map is fitted in closed form,
+  from the few tens of hands that are available (a nonlinear map -- an autoencoder -- would need far more);
+* the latent coordinates are ordered by how much of the population's variation they carry, which is the
+  natural order for a "minimum input" search over k.
+
+The k inputs are identified with the machinery of Stage I: the residuals of :func:`identify._residual_fn`
+(kinematic error per angle scale and torque error per rms torque, all four digits together since they are
+coupled through ``z``) minimized by bounded Levenberg-Marquardt, the Jacobian a forward difference computed
+as one batch of k perturbed simulations of the four digits.
+
+Units: ``z`` is dimensionless (log-parameter units along unit principal directions); parameters as in
+:data:`handdyn.stage1.actuator.PARAM_UNITS`.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InputError
+from .actuator import bounds_array
+from .identify import FD_STEP, FitData, _metrics, _residual_fn, simulate_fit
+
+N_HAND = 72  # 4 digits x 6 parameters x 3 joints
+
+
+# ------------------------------------------------------------------------------------------- the map
+class CentralMap:
+    """PCA of hand log-parameters: ``fit(params)`` with params (N, 4, 6, 3) (or log-parameters (N, 72) with
+    ``log=True``) learns ``mean_`` (72,), ``components_`` (72, K) orthonormal columns in decreasing order of
+    ``explained_variance_`` (K,) (log-units squared), K = min(N - 1, 72).  ``generate(z)`` gives parameters
+    (..., 4, 6, 3) for inputs z (..., k) with k <= K; ``project(params, k)`` the least-squares inputs."""
+
+    def __init__(self, n_inputs: int | None = None):
+        self.n_inputs = n_inputs
+
+    def fit(self, params, log: bool = False) -> "CentralMap":
+        X = np.asarray(params, float).reshape(len(params), -1)
+        if X.shape[1] != N_HAND:
+            raise InputError(f"a central map needs {N_HAND} parameters per hand, got {X.shape[1]}")
+        if not log:
+            if not (X > 0).all():
+                raise InputError("hand parameters for a central map must be positive and finite")
+            X = np.log(X)
+        if not np.isfinite(X).all():
+            raise InputError("hand parameters for a central map contain NaN (fit every digit first)")
+        if len(X) < 2:
+            raise InputError("a central map needs at least two fitted hands")
+        self.mean_ = X.mean(axis=0)
+        _, s, vt = np.linalg.svd(X - self.mean_, full_matrices=False)
+        K = min(len(X) - 1, N_HAND)
+        self.components_ = vt[:K].T
+        self.explained_variance_ = s[:K] ** 2 / (len(X) - 1)
+        total = float(np.sum(s**2) / (len(X) - 1))
+        self.explained_variance_ratio_ = self.explained_variance_ / max(total, 1e-300)
+        self.n_samples_ = len(X)
+        return self
+
+    @property
+    def max_inputs(self) -> int:
+        return int(self.components_.shape[1])
+
+    def weights(self, k: int | None = None) -> np.ndarray:
+        """W (72, k): the first k principal directions."""
+        k = self.n_inputs if k is None else k
+        if k is None or not 0 <= k <= self.max_inputs:
+            raise InputError(f"--inputs must be between 0 and {self.max_inputs} for this map (learned from "
+                             f"{self.n_samples_} hands), not {k}")
+        return self.components_[:, :k]
+
+    def generate(self, z) -> np.ndarray:
+        z = np.asarray(z, float)
+        W = self.weights(z.shape[-1])
+        return np.exp(self.mean_ + z @ W.T).reshape(z.shape[:-1] + (4, 6, 3))
+
+    def project(self, params, k: int | None = None) -> np.ndarray:
+        X = np.log(np.asarray(params, float)).reshape(-1, N_HAND)
+        return ((X - self.mean_) @ self.weights(k)).reshape(np.shape(params)[:-3] + (-1,))
+
+    def reconstruction_error(self, params, k: int) -> np.ndarray:
+        """RMS log-parameter error (per hand) of the rank-k reconstruction of ``params`` (N, 4, 6, 3)."""
+        X = np.log(np.asarray(params, float)).reshape(-1, N_HAND) - self.mean_
+        W = self.weights(k)
+        return np.sqrt(np.mean((X - X @ W @ W.T) ** 2, axis=1))
+
+    def to_dict(self) -> dict:
+        return {"kind": "pca-log-parameters", "n_samples": int(self.n_samples_),
+                "layout": "log of params (4 digits index..little, 6 PARAM_NAMES, 3 joints MCP, PIP, DIP) row-major",
+                "mean": self.mean_.tolist(), "components": self.components_.tolist(),
+                "explained_variance": self.explained_variance_.tolist(),
+                "explained_variance_ratio": self.explained_variance_ratio_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict, n_inputs: int | None = None) -> "CentralMap":
+        try:
+            m = cls(n_inputs)
+            m.mean_ = np.asarray(d["mean"], float)
+            m.components_ = np.asarray(d["components"], float)
+            m.explained_variance_ = np.asarray(d["explained_variance"], float)
+            m.explained_variance_ratio_ = np.asarray(d["explained_variance_ratio"], float)
+            m.n_samples_ = int(d["n_samples"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"not a central-controller map: {e}") from None
+        if m.mean_.shape != (N_HAND,) or m.components_.shape[0] != N_HAND:
+            raise InputError("not a central-controller map: wrong shapes of 'mean'/'components'")
+        return m
+
+
+def noise_floor_k(explained_variance, noise_variance: float) -> int:
+    """Number of principal components whose variance exceeds that of isotropic noise of the given variance
+    (log-units squared) by more than the Marchenko-Pastur-free rule of thumb factor 4: a simple spectrum
+    criterion for generated populations where the noise is known."""
+    ev = np.asarray(explained_variance)
+    return int(np.sum(ev > 4.0 * noise_variance))
+
+
+def smallest_k(rmse_by_k: dict, reference: float, tol: float) -> int | None:
+    """Smallest k whose mean RMSE (deg) is within ``tol`` (deg) of ``reference``; None if none is."""
+    ok = [k for k, v in sorted(rmse_by_k.items()) if np.isfinite(v) and v <= reference + tol]
+    return ok[0] if ok else None
+
+
+# ---------------------------------------------------------------------------------- identification
+def _hand_residual(data4: FitData, dt, n, family, n_sub, n_grade, angle_scale, torque_w, digit_w):
+    """Residual of one hand as a function of its 72 log-parameters; ``data4`` has a leading axis of 4 digits,
+    ``digit_w`` (4,) 0/1 says which digits' residuals count."""
+    def res(logp):
+        def one(z18, d, w):
+            return _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(z18) * w
+        return jax.vmap(one)(logp.reshape(4, 18), data4, digit_w).ravel()
+    return res
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
+def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scale, torque_w, lam0, *, n: int,
+                     family: str, n_sub: int, n_grade: int, iterations: int):
+    """Bounded Levenberg-Marquardt over the inputs of R hands.
+
+    ``z0`` (R, S, k) starts; ``data`` FitData with leading axes (R, 4); ``mu`` (R, 72), ``W`` (R, 72, k): each
+    hand's map (so held-out hands can use maps learned without them); ``digit_w`` (R, 4) digit weights;
+    ``llo``/``lhi`` (72,) log-bounds.  Returns z (R, S, k), cost (R, S), accepted steps (R, S)."""
+    def one_hand(zs, d4, m, w, dw):
+        res_p = _hand_residual(d4, dt, n, family, n_sub, n_grade, angle_scale, torque_w, dw)
+        res = lambda z: res_p(jnp.clip(m + w @ z, llo, lhi))
+        k = zs.shape[-1]
+        eye = jnp.eye(k) * FD_STEP
+
+        def jac(z, r):
+            R = jax.vmap(res)(z[None, :] + eye)
+            return ((R - r[None, :]) / FD_STEP).T
+
+        def one(z):
+            r = res(z)
+
+            def body(carry, _):
+                z, r, cost, lam, nacc = carry
+                J = jac(z, r)
+                H = J.T @ J
+                g = J.T @ r
+                dg = jnp.diag(H)
+                step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg) + 1e-300), g)
+                zn = z - step
+                rn = res(zn)
+                cn = 0.5 * rn @ rn
+                ok = jnp.isfinite(cn) & (cn < cost)
+                z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
+                lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
+                return (z, r, cost, lam, nacc + ok), None
+            c0 = 0.5 * r @ r
+            c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
+            (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
+            return z, cost, nacc
+        return jax.vmap(one)(zs)
+    return jax.vmap(one_hand)(z0, data, mu, W, digit_w)
+
+
+class CentralResult(NamedTuple):
+    """Central fits of R hands: inputs z (R, k); params (R, 4, 6, 3); rmse_deg (R, 4, 3); torque_nmse
+    (R, 4, 3); cost (R,) LM cost at the solution; n_accepted (R,) accepted LM steps; success; message."""
+
+    z: np.ndarray
+    params: np.ndarray
+    rmse_deg: np.ndarray
+    torque_nmse: np.ndarray
+    cost: np.ndarray
+    n_accepted: np.ndarray
+    success: bool
+    message: str
+
+
+def stack_hands(datas: list[FitData]) -> FitData:
+    """Stack R FitData of 4 digits each (same padded length n) into one with leading axes (R, 4)."""
+    ns = {int(d.theta.shape[1]) for d in datas}
+    if len(ns) != 1:
+        raise InputError("hands fitted together must be padded to the same number of frames")
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *datas)
+
+
+def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma", *, starts=None,
+                digit_w=None, iterations: int | None = None) -> CentralResult:
+    """Identify the k inputs of R hands (``data`` with leading axes (R, 4)); ``mu`` (R, 72) or (72,), ``W``
+    (R, 72, k) or (72, k); ``starts`` (R, S, k) (default z = 0, the population mean); ``digit_w`` (R, 4)
+    which digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then
+    predictions).  ``cfg`` is the ``[stage1]`` table."""
+    R = int(data.theta.shape[0])
+    mu = np.broadcast_to(np.asarray(mu, float), (R, N_HAND))
+    W = np.asarray(W, float)
+    W = np.broadcast_to(W, (R,) + W.shape[-2:])
+    k = W.shape[-1]
+    starts = np.zeros((R, 1, k)) if starts is None else np.asarray(starts, float).reshape(R, -1, k)
+    digit_w = np.ones((R, 4)) if digit_w is None else np.asarray(digit_w, float)
+    lo, hi = bounds_array(cfg)
+    llo, lhi = np.tile(np.log(lo).ravel(), 4), np.tile(np.log(hi).ravel(), 4)
+    lmc = cfg["lm"]
+    n = int(data.theta.shape[2])
+    kw = dict(family=family, n_grade=int(cfg["grade_steps"]))
+    if k == 0:
+        z = np.zeros((R, 0)); cost = np.full(R, np.nan); nacc = np.zeros(R, int)
+    else:
+        zz, cc, na = central_lm_batch(jnp.asarray(starts), data, dt, jnp.asarray(mu), jnp.asarray(W),
+                                      jnp.asarray(digit_w), jnp.asarray(llo), jnp.asarray(lhi),
+                                      np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
+                                      float(lmc["initial_damping"]), n=n,
+                                      n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
+                                      iterations=int(iterations or lmc["iterations"]), **kw)
+        zz, cc, na = np.asarray(zz), np.asarray(cc), np.asarray(na)
+        best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
+        z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]
+    logp = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)
+    params = np.exp(logp).reshape(R, 4, 6, 3)
+    rmse, nmse = evaluate_hands(params, data, dt, cfg, family)
+    ok = bool(np.isfinite(rmse).all())
+    return CentralResult(z, params, rmse, nmse, cost, nacc, ok,
+                         f"{k} inputs, {starts.shape[1]} start(s)" if ok else "non-finite simulation for some hand")
+
+
+def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "gamma"):
+    """RMSE (deg) and torque NMSE (R, 4, 3) of parameters (R, 4, 6, 3) simulated on hands ``data`` (R, 4)
+    with the final-metric step count (``substeps``)."""
+    R = int(data.theta.shape[0])
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((R * 4,) + a.shape[2:]), data)
+    n = int(flat.theta.shape[1])
+    sim = simulate_fit(jnp.asarray(np.asarray(params).reshape(R * 4, 6, 3)), flat, dt, n=n, family=family,
+                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    rm, nm = (np.asarray(a).reshape(R, 4, 3) for a in _metrics(sim.theta, sim.tau, flat.theta, flat.tau_star,
+                                                                 flat.mask))
+    return rm, nm
+
+
+def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, family: str = "gamma", *,
+              extra_starts=None, iterations: int | None = None) -> dict:
+    """Central fits of R hands for every k in ``ks`` (increasing), each hand with its own map (``maps`` (R,),
+    e.g. learned without the hand's subject).  Each k starts from the solution for the previous k padded
+    with 0 (the maps are nested, so the fit cannot get worse with k) and, if given, from
+    ``extra_starts(k)`` -> (R, S, k).  Returns {k: CentralResult}."""
+    out = {}
+    R = int(data.theta.shape[0])
+    mus = np.stack([m.mean_ for m in maps])
+    prev = np.zeros((R, 0))
+    for k in ks:
+        W = np.stack([m.weights(k) for m in maps])
+        chain = np.concatenate([prev, np.zeros((R, k - prev.shape[1]))], axis=1)[:, None, :]
+        starts = chain if extra_starts is None else np.concatenate([chain, extra_starts(k)], axis=1)
+        r = fit_central(data, dt, mus, W, cfg, family, starts=starts, iterations=iterations)
+        out[k] = r
+        prev = r.z
+    return out
