@@ -125,12 +125,14 @@ class CentralMap:
         return m
 
 
-def noise_floor_k(explained_variance, noise_variance: float) -> int:
-    """Number of principal components whose variance exceeds that of isotropic noise of the given variance
-    (log-units squared) by more than the Marchenko-Pastur-free rule of thumb factor 4: a simple spectrum
-    criterion for generated populations where the noise is known."""
-    ev = np.asarray(explained_variance)
-    return int(np.sum(ev > 4.0 * noise_variance))
+def noise_floor_k(explained_variance, noise_variance: float, n_samples: int, margin: float = 2.0) -> int:
+    """Number of principal components that stand above isotropic noise of the given variance (log-units
+    squared): the eigenvalues of a noise-only sample covariance of p = 72 dimensions from n samples stay
+    below the Marchenko-Pastur edge noise_variance (1 + sqrt(p / (n - 1)))^2 (Marchenko & Pastur 1967);
+    ``margin`` covers the finite-sample fluctuation of the largest one.  A spectrum criterion for populations
+    whose fitting noise is known (generated data)."""
+    edge = noise_variance * (1.0 + np.sqrt(N_HAND / max(n_samples - 1, 1))) ** 2
+    return int(np.sum(np.asarray(explained_variance) > margin * edge))
 
 
 def smallest_k(rmse_by_k: dict, reference: float, tol: float) -> int | None:
@@ -267,11 +269,13 @@ def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "g
 
 
 def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, family: str = "gamma", *,
-              extra_starts=None, iterations: int | None = None) -> dict:
+              extra_starts=None, iterations: int | None = None, pad_to: int | None = None) -> dict:
     """Central fits of R hands for every k in ``ks`` (increasing), each hand with its own map (``maps`` (R,),
     e.g. learned without the hand's subject).  Each k starts from the solution for the previous k padded
     with 0 (the maps are nested, so the fit cannot get worse with k) and, if given, from
-    ``extra_starts(k)`` -> (R, S, k).  Returns {k: CentralResult}."""
+    ``extra_starts(k)`` -> (R, S, k).  ``pad_to``: run every k with W padded by zero columns to that many
+    inputs, so one compiled solver serves all k (inputs on zero columns have zero gradient and stay 0) at
+    the price of pad_to + 1 simulations per Jacobian.  Returns {k: CentralResult}."""
     out = {}
     R = int(data.theta.shape[0])
     mus = np.stack([m.mean_ for m in maps])
@@ -280,7 +284,12 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
         W = np.stack([m.weights(k) for m in maps])
         chain = np.concatenate([prev, np.zeros((R, k - prev.shape[1]))], axis=1)[:, None, :]
         starts = chain if extra_starts is None else np.concatenate([chain, extra_starts(k)], axis=1)
+        kk = k if pad_to is None else max(int(pad_to), k)
+        if kk > k:
+            W = np.concatenate([W, np.zeros(W.shape[:2] + (kk - k,))], axis=2)
+            starts = np.concatenate([starts, np.zeros(starts.shape[:2] + (kk - k,))], axis=2)
         r = fit_central(data, dt, mus, W, cfg, family, starts=starts, iterations=iterations)
+        r = r._replace(z=r.z[:, :k])
         out[k] = r
         prev = r.z
     return out
