@@ -125,8 +125,15 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
 
 
 def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_length=None, hand_breadth=None,
-            fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True) -> Path:
-    """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``."""
+            fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True, controller="full",
+            inputs=None, map_path=None) -> Path:
+    """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``.
+
+    ``controller="central"`` with ``inputs`` = k: the centralized k-input controller
+    (:mod:`handdyn.stage1.central`).  A folder is first fitted with the full controller (every complete
+    digit), then maps are learned from those fits without each trial's subject (or, without subject
+    labels, without the trial) unless ``map_path`` (a controller.json) is given; a single file needs
+    ``map_path``."""
     from ..core.results import OutputDir
     from ..errors import InputError
     from ..stage1.identify import ActuatorIdentifier
@@ -135,12 +142,29 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if method not in ("lm", "gps"):
         raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    if controller not in ("full", "central"):
+        raise InputError(f"--controller must be 'full' or 'central', not {controller!r}")
+    central = None
+    if controller == "central":
+        if inputs is None or int(inputs) < 0:
+            raise InputError("--controller central needs --inputs K (K >= 0 inputs)")
+        if select:
+            raise InputError("the central controller drives all four digits: do not combine it with --select")
+        central = (int(inputs), _load_map(map_path) if map_path is not None else None)
+    elif inputs is not None or map_path is not None:
+        raise InputError("--inputs and --map apply to --controller central only")
     model = O.load(model_path)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
-                        select=True if select is None else select, force=force, quiet=quiet)
+                        select=(True if select is None else select) if central is None else False, force=force,
+                        quiet=quiet, central=central)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
+    if central is not None:
+        if central[1] is None:
+            raise InputError("--controller central on one trial needs --map controller.json (written by a folder "
+                             "run with --controller central)")
+        return _run_central_file(trial, Path(trial_path), out, model, cut, lowpass, central, force)
     kin, sel, info = _prepare(trial, model, cut, lowpass)
     digits = [i for i in kin.complete_digits() if (not select or sel[_dn(i)].ok)]
     if not digits:
@@ -160,7 +184,7 @@ def _dn(i):
 
 
 def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
-             force, quiet, chunk: int = 8) -> Path:
+             force, quiet, chunk: int = 8, central=None) -> Path:
     import numpy as np
     import pandas as pd
 
@@ -189,7 +213,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
                 skipped[f.name] = "no digit passes the selection" if select else "no complete digit"
                 pb.advance(1, f.name, "skipped"); continue
             prepared.append((f, trial, kin, sel, info, digits))
-        rows = []
+        rows, full_params = [], {}
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
             idents = [ActuatorIdentifier(method, model=model) for _ in part]
@@ -197,6 +221,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
             _fit_group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
             for (f, trial, kin, sel, info, digits), idf, (seg, _) in zip(part, idents, chains):
                 _write_trial(od, f"{trial.name}/", trial, f, model, kin, sel, info, idf, method, seg, figures=False)
+                full_params[trial.name] = (idf.params_, idf.onset_index_)
                 for d, fit in idf.result_.digits.items():
                     rows.append({"trial": trial.name, "subject": trial.subject, "digit": d,
                                  **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
@@ -218,7 +243,119 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
             "selection": selection, "skipped": skipped, "n_digit_fits": len(df),
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
+            **({"controller": "central", "central": _central_dir(od, prepared, full_params, model, central, chunk)}
+               if central is not None else {"controller": "full"}),
         })
+    return out
+
+
+def _load_map(path):
+    import json
+
+    from ..errors import InputError
+    from ..stage1.central import CentralMap
+
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read the controller map: {e}", file=path) from None
+    return CentralMap.from_dict(d.get("map", d))
+
+
+def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
+    """The central pass of a folder run: maps (given, or learned leave-one-subject-out from the folder's
+    full fits), k-input fits of every trial with four fitted digits, OUT/central/fits.csv and
+    OUT/controller.json (the map learned from every trial, for later single-trial fits)."""
+    import numpy as np
+    import pandas as pd
+
+    from ..core.parameters import DIGITS, JOINTS
+    from ..errors import InputError
+    from ..stage1.central import CentralIdentifier, CentralMap
+
+    k, given = central
+    hands = [p for p in prepared if p[1].name in full_params and np.isfinite(full_params[p[1].name][0]).all()]
+    if len(hands) < (1 if given is not None else 3):
+        raise InputError(f"the central controller needs trials with all four digits fitted; {len(hands)} found")
+    names = [p[1].name for p in hands]
+    subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
+    P = np.stack([full_params[n][0] for n in names])
+    if given is not None:
+        maps, scheme = [given] * len(hands), "given map"
+    else:
+        by_subject = None not in subj and len(set(subj)) >= 2
+        group = subj if by_subject else names
+        maps = [CentralMap().fit(P[[g != group[i] for g in group]]) for i in range(len(hands))]
+        scheme = "leave-one-subject-out" if by_subject else "leave-one-trial-out"
+    rows, zs = [], {}
+    for c in range(0, len(hands), chunk):
+        sl = slice(c, c + chunk)
+        part = hands[sl]
+        starts = np.stack([m.project(p, k) for m, p in zip(maps[sl], P[sl])])[:, None, :] if k else None
+        fits = CentralIdentifier(k, model=model).fit_many([p[2] for p in part], [_chain(model, p[1])[1] for p in part],
+                                                          maps=maps[sl], starts=starts,
+                                                          onsets=[full_params[p[1].name][1] for p in part])
+        for p, ci in zip(part, fits):
+            zs[p[1].name] = ci.z_.tolist()
+            for i, d in enumerate(DIGITS):
+                rows.append({"trial": p[1].name, "subject": p[1].subject, "digit": d,
+                             **{f"rmse_{j}": float(ci.rmse_deg_[i, m]) for m, j in enumerate(JOINTS)},
+                             **{f"nmse_{j}": float(ci.torque_nmse_[i, m]) for m, j in enumerate(JOINTS)}})
+    df = pd.DataFrame(rows)
+    od.write_csv("central/fits.csv", df)
+    full_map = given if given is not None else CentralMap(k).fit(P)
+    od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names})
+    cols = [f"rmse_{j}" for j in JOINTS]
+    return {"inputs": k, "cross_validation": scheme, "n_trials": len(hands),
+            "grand_mean_rmse_deg": float(df[cols].to_numpy().mean()),
+            "torque_nmse_median": float(np.median(df[[f"nmse_{j}" for j in JOINTS]].to_numpy())),
+            "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
+
+
+def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, force) -> Path:
+    import jax
+    import numpy as np
+    import pandas as pd
+
+    from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import OutputDir, provenance
+    from ..stage1.actuator import params_table
+    from ..stage1.central import CentralIdentifier, prepare_hands
+    from ..stage1.identify import simulate_fit, stage1_config
+
+    k, cmap = central
+    kin, sel, info = _prepare(trial, model, cut, lowpass)
+    seg, chain = _chain(model, trial)
+    ci = CentralIdentifier(k, cmap, model=model).fit(kin, chain)
+    cfg = stage1_config(model)
+    data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_])
+    flat = jax.tree_util.tree_map(lambda a: a[0], data)
+    n = int(flat.theta.shape[1])
+    sim = simulate_fit(np.asarray(ci.params_), flat, dt, n=n, family=cfg.get("family", "gamma"),
+                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    cols = {"time": kin.time + kin.t_offset}
+    N = kin.time.size
+    for i, d in enumerate(DIGITS):
+        on = int(ons[0, i]); L = N - on
+        for m, j in enumerate(JOINTS):
+            th = np.full(N, np.asarray(sim.theta)[i, 0, m]); th[on:] = np.asarray(sim.theta)[i, :L, m]
+            tq = np.zeros(N); tq[on:] = np.asarray(sim.tau)[i, :L, m]
+            cols[f"{d}_{j}"] = np.degrees(th); cols[f"tau_{d}_{j}"] = tq
+            cols[f"measured_{d}_{j}"] = np.degrees(kin.theta[:, i, m])
+    with OutputDir(out, force=force) as od:
+        od.write_csv("simulated.csv", pd.DataFrame(cols))
+        od.write_json("summary.json", {
+            "command": "fit", **provenance(), "controller": "central", "inputs": k,
+            "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
+            "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
+                    "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()},
+            "z": ci.z_.tolist(), "params": params_table(ci.params_),
+            "rmse_deg": {d: {j: float(ci.rmse_deg_[i, m]) for m, j in enumerate(JOINTS)} for i, d in enumerate(DIGITS)},
+            "torque_nmse": {d: {j: float(ci.torque_nmse_[i, m]) for m, j in enumerate(JOINTS)}
+                            for i, d in enumerate(DIGITS)},
+            "onset_s": {d: float(ons[0, i] * dt) for i, d in enumerate(DIGITS)},
+            "success": bool(ci.result_.success), "message": ci.result_.message,
+            "units": {"angles": "deg", "torque": "N m", "time": "s", "z": "1 (log-parameter units)"}})
     return out
 
 
@@ -263,6 +400,9 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent) or 'central' (all 72 generated from --inputs K inputs through a map learned across fitted trials)."),
+        inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
+        map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
@@ -272,8 +412,11 @@ def register(app: typer.Typer) -> None:
         simulations, wall time, status, selection, smoothing, inverse-simulation drift), OUT/simulated.csv
         (time s; simulated angles deg; tau, tau_flex, tau_ext, tau_star N m) and figures.  For a folder:
         OUT/<trial>/..., OUT/fits.csv, OUT/table_rmse.csv (Table 2.2 layout, deg) and OUT/summary.json.
+        With --controller central a folder also gets OUT/central/fits.csv (k-input fits, maps learned
+        without each trial's subject) and OUT/controller.json (the map); one trial needs --map.
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
-                fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet)
+                fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
+                controller=controller, inputs=inputs, map_path=map_path)
         if not quiet:
             typer.echo(f"wrote {out}")

@@ -269,13 +269,15 @@ def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "g
 
 
 def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, family: str = "gamma", *,
-              extra_starts=None, iterations: int | None = None, pad_to: int | None = None) -> dict:
+              extra_starts=None, iterations: int | None = None, pad_to: int | None = None,
+              callback=None) -> dict:
     """Central fits of R hands for every k in ``ks`` (increasing), each hand with its own map (``maps`` (R,),
     e.g. learned without the hand's subject).  Each k starts from the solution for the previous k padded
     with 0 (the maps are nested, so the fit cannot get worse with k) and, if given, from
     ``extra_starts(k)`` -> (R, S, k).  ``pad_to``: run every k with W padded by zero columns to that many
     inputs, so one compiled solver serves all k (inputs on zero columns have zero gradient and stay 0) at
-    the price of pad_to + 1 simulations per Jacobian.  Returns {k: CentralResult}."""
+    the price of pad_to + 1 simulations per Jacobian.  ``callback(k, result)`` is called after each k.
+    Returns {k: CentralResult}."""
     out = {}
     R = int(data.theta.shape[0])
     mus = np.stack([m.mean_ for m in maps])
@@ -292,4 +294,95 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
         r = r._replace(z=r.z[:, :k])
         out[k] = r
         prev = r.z
+        if callback is not None:
+            callback(k, r)
     return out
+
+
+# ------------------------------------------------------------------------------------ from kinematics
+def prepare_hands(kins, chains, model=None, onsets=None):
+    """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
+    as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
+    length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
+    from .identify import ActuatorIdentifier, _group_data, stage1_config
+
+    cfg = stage1_config(model)
+    preps, ons = [], []
+    for i, (kin, chain) in enumerate(zip(kins, chains)):
+        idf = ActuatorIdentifier("lm", model=model)
+        on = idf._prepare(kin, chain, None, cfg)
+        if len(idf.digits_) != 4:
+            raise InputError("the central controller drives all four digits; this trial lacks "
+                             + ", ".join(d for k, d in enumerate(("index", "middle", "ring", "little"))
+                                         if k not in idf.digits_))
+        preps.append(idf._prep)
+        ons.append(np.asarray(onsets[i]) if onsets is not None else on)
+    lens = [len(p["theta"][0]) - int(np.min(o)) for p, o in zip(preps, ons)]
+    n = int(np.ceil(max(lens) / int(cfg["pad_frames"])) * int(cfg["pad_frames"]))
+    datas = [_group_data(p, o, dict(cfg, pad_frames=n)) for p, o in zip(preps, ons)]
+    dts = {round(p["dt"], 12) for p in preps}
+    if len(dts) != 1:
+        raise InputError("hands fitted together must share one sampling interval")
+    return stack_hands(datas), preps[0]["dt"], np.stack(ons), preps
+
+
+class CentralIdentifier:
+    """Identify the k inputs of the centralized controller for one or several hands (scikit-learn-like).
+
+    Parameters
+    ----------
+    n_inputs : k, the number of inputs (0 ... the map's ``max_inputs``).
+    central_map : a fitted :class:`CentralMap` (or one per hand, passed to ``fit_many``).
+    model, family, iterations : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
+
+    ``fit(kin, chain)`` sets ``z_`` (k,), ``params_`` (4, 6, 3), ``rmse_deg_`` (4, 3), ``torque_nmse_`` (4, 3),
+    ``onset_index_`` (4,) and ``result_`` (:class:`CentralResult`).  Starts: z = 0 (the population mean) and
+    +-1 SD along the first principal direction, plus any given in ``starts``.
+    """
+
+    def __init__(self, n_inputs: int, central_map: CentralMap | None = None, *, model=None,
+                 family: str | None = None, iterations: int | None = None):
+        self.n_inputs = int(n_inputs)
+        self.central_map = central_map
+        self.model = model
+        self.family = family
+        self.iterations = iterations
+
+    def fit(self, kin, chain, starts=None) -> "CentralIdentifier":
+        r = self.fit_many([kin], [chain], starts=None if starts is None else np.asarray(starts)[None])[0]
+        self.__dict__.update({k: v for k, v in r.__dict__.items() if k.endswith("_")})
+        return self
+
+    def fit_many(self, kins, chains, maps=None, starts=None, onsets=None) -> list["CentralIdentifier"]:
+        """Fit R hands in one batch; ``maps`` one CentralMap per hand (default ``central_map`` for all),
+        ``starts`` (R, S, k) extra starts; returns one fitted CentralIdentifier per hand."""
+        from .identify import stage1_config
+
+        cfg = stage1_config(self.model)
+        fam = self.family or cfg.get("family", "gamma")
+        maps = list(maps) if maps is not None else [self.central_map] * len(kins)
+        if any(m is None for m in maps):
+            raise InputError("the central controller needs a map (learn one from fitted trials first)")
+        data, dt, ons, _ = prepare_hands(kins, chains, self.model, onsets)
+        R, k = len(kins), self.n_inputs
+        W = np.stack([m.weights(k) for m in maps])
+        mus = np.stack([m.mean_ for m in maps])
+        base = [np.zeros((R, k))]
+        if k > 0:
+            for sgn in (1.0, -1.0):
+                z = np.zeros((R, k))
+                z[:, 0] = sgn * np.sqrt([m.explained_variance_[0] for m in maps])
+                base.append(z)
+        st = np.stack(base, axis=1)
+        if starts is not None and k > 0:
+            st = np.concatenate([st, np.asarray(starts, float).reshape(R, -1, k)], axis=1)
+        res = fit_central(data, dt, mus, W, cfg, fam, starts=st, iterations=self.iterations)
+        out = []
+        for r in range(R):
+            c = CentralIdentifier(k, maps[r], model=self.model, family=fam, iterations=self.iterations)
+            c.z_, c.params_ = res.z[r], res.params[r]
+            c.rmse_deg_, c.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
+            c.onset_index_ = ons[r]
+            c.result_ = CentralResult(*(np.asarray(v)[r] if isinstance(v, np.ndarray) else v for v in res))
+            out.append(c)
+        return out

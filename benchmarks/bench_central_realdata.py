@@ -1,0 +1,181 @@
+"""Centralized k-input controller on the real reach-to-grasp recordings (../shared/data/reach-to-grasp,
+validation only): RMSE against k with maps learned leave-one-subject-out, the smallest k within 1 deg of the
+full (72-parameter) model, and systematic prediction (leave-one-subject-out, cross-subject as in the
+source's Fig. 2.8, cross-digit) with the full and the centralized controllers.
+
+    python benchmarks/bench_central_realdata.py --fits /tmp/fits140 --glob '*_r1.csv' --json out.json
+
+``--fits`` is a folder of full Stage I fits, one ``<stem>.npz`` per recording (params (4, 6, 3), onset (4,),
+...; as written by a folder run of the full model); the population of every map is the recordings there
+with all four digits fitted, minus the held-out subject.  The test hands are the recordings matching
+``--glob`` that have a full fit.  Hand length 181.4 mm (the same as the full fits).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import handdyn  # noqa: F401
+from handdyn.commands.fit import _chain, _prepare
+from handdyn.core.io import find_trials, read_trial
+from handdyn.core.parameters import DIGITS, load_model
+from handdyn.stage1.central import CentralMap, evaluate_hands, fit_central, rmse_vs_k, smallest_k, stack_hands
+from handdyn.stage1.identify import ActuatorIdentifier, _group_data, stage1_config
+from handdyn.stage1.model_selection import information_criteria
+
+
+def subject_of(stem: str) -> str:
+    return stem.split("_")[0]
+
+
+def load_fits(folder: Path) -> dict:
+    out = {}
+    for p in sorted(folder.glob("*.npz")):
+        z = np.load(p)
+        prm = z["params"]
+        if np.isfinite(prm).all() and (prm > 0).all():
+            out[p.stem] = {"params": prm, "onset": z["onset"], "rmse": z["rmse_deg"], "nmse": z["torque_nmse"],
+                           "qualifies": z["qualifies"]}
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data" / "reach-to-grasp"))
+    ap.add_argument("--fits", default="/tmp/fits140")
+    ap.add_argument("--glob", default="*_r1.csv")
+    ap.add_argument("--ks", default="1,2,3,4,5,6,8,10,12")
+    ap.add_argument("--iterations", type=int, default=12)
+    ap.add_argument("--hand-length", type=float, default=181.4)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    model = load_model()
+    cfg = stage1_config(model)
+    fits = load_fits(Path(a.fits))
+    files = [f for f in find_trials(Path(a.data)) if f.match(a.glob) and f.stem in fits]
+    print(f"{len(fits)} full fits with 4 digits; {len(files)} test hands ({a.glob})", flush=True)
+    # ---- data of the test hands, prepared exactly as the full fits were (same window, same onsets)
+    preps, onsets, kins = [], [], []
+    for f in files:
+        tr = read_trial(f, hand_length_mm=a.hand_length)
+        kin, sel, info = _prepare(tr, model, "auto", None)
+        idf = ActuatorIdentifier("lm", model=model)
+        on = idf._prepare(kin, _chain(model, tr)[1], None, cfg)
+        if len(idf.digits_) != 4:
+            raise SystemExit(f"{f.name}: not all digits complete")
+        if not np.array_equal(on, fits[f.stem]["onset"]):
+            print(f"  note: {f.name}: onset {on} differs from the full fit's {fits[f.stem]['onset']}; using the fit's")
+        preps.append(idf._prep); onsets.append(fits[f.stem]["onset"])
+    lens = [len(p["theta"][0]) - int(np.min(on)) for p, on in zip(preps, onsets)]
+    n_common = int(np.ceil(max(lens) / 48) * 48)
+    cfg_pad = dict(cfg, pad_frames=n_common)
+    datas = [_group_data(p, on, cfg_pad) for p, on in zip(preps, onsets)]
+    data = stack_hands(datas)
+    dt = preps[0]["dt"]
+    R = len(files)
+    stems = [f.stem for f in files]
+    subj = [subject_of(s) for s in stems]
+    dur = np.array([[float(np.asarray(d.mask[k]).sum() - 1) * dt for k in range(4)] for d in datas])
+    cutoff = float(kin.info["lowpass_hz"])
+    print(f"data prepared: {R} hands, {n_common} frames ({time.perf_counter() - t_start:.0f} s)", flush=True)
+
+    full = np.stack([fits[s]["params"] for s in stems])
+    rm_full, nm_full = evaluate_hands(full, data, dt, cfg)
+    print(f"full (72 parameters): grand mean RMSE {rm_full.mean():.3f} deg (stored fits "
+          f"{np.mean([fits[s]['rmse'] for s in stems]):.3f})", flush=True)
+    # ---- leave-one-subject-out maps
+    maps, pop_n = {}, {}
+    for s in sorted(set(subj)):
+        pop = np.stack([v["params"] for k, v in fits.items() if subject_of(k) != s])
+        maps[s] = CentralMap().fit(pop)
+        pop_n[s] = len(pop)
+    hand_maps = [maps[s] for s in subj]
+    evr = {s: np.cumsum(m.explained_variance_ratio_)[:12].round(3).tolist() for s, m in maps.items()}
+    print("LOSO populations:", pop_n, flush=True)
+    ks = [int(k) for k in a.ks.split(",")]
+
+    def own_projection(k):
+        return np.stack([m.project(full[r], k) for r, m in enumerate(hand_maps)])[:, None, :]
+
+    t0 = time.perf_counter()
+
+    def report(k, r):
+        print(f"  k={k:2d}: grand mean RMSE {r.rmse_deg.mean():.3f} deg, torque NMSE median "
+              f"{np.median(r.torque_nmse):.3f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+    res = rmse_vs_k(data, dt, hand_maps, ks, cfg, extra_starts=own_projection, iterations=a.iterations,
+                    callback=report)
+    curve = {k: float(r.rmse_deg.mean()) for k, r in res.items()}
+    full_mean = float(rm_full.mean())
+    kstar = smallest_k(curve, full_mean, 1.0)
+    print(f"smallest k within 1 deg of the full model ({full_mean:.3f} deg): {kstar}", flush=True)
+
+    def ic_mean(rm, p):
+        return [information_criteria(rm[i], dur[i], cutoff, p) for i in range(R)]
+
+    ic_full = ic_mean(rm_full, 72)
+    ic_tab = {}
+    for k, r in res.items():
+        ic = ic_mean(r.rmse_deg, k)
+        ic_tab[k] = {"delta_aic_mean": float(np.mean([x["aic"] - y["aic"] for x, y in zip(ic, ic_full)])),
+                     "delta_bic_mean": float(np.mean([x["bic"] - y["bic"] for x, y in zip(ic, ic_full)])),
+                     "share_bic_better_than_full": float(np.mean([x["bic"] < y["bic"] for x, y in zip(ic, ic_full)]))}
+    # ---- prediction
+    pred = {}
+    pred["own_fit_full"] = float(rm_full.mean())
+    if kstar is not None:
+        pred["own_fit_central_kstar"] = curve[kstar]
+    # LOSO, full: per-digit median log-parameters of the other subjects
+    med = np.stack([np.exp(np.median(np.log(np.stack([v["params"] for kk, v in fits.items()
+                                                       if subject_of(kk) != s])), axis=0)) for s in subj])
+    pred["loso_full_median"] = float(evaluate_hands(med, data, dt, cfg)[0].mean())
+    # LOSO, central with z = 0: the map's mean (the k-input controller without any input from the subject)
+    mu = np.stack([np.exp(m.mean_).reshape(4, 6, 3) for m in hand_maps])
+    pred["loso_central_z0"] = float(evaluate_hands(mu, data, dt, cfg)[0].mean())
+    # cross-subject (Fig. 2.8): the full parameters of another subject's recording of the same object
+    objs = [s.split("_")[1] for s in stems]
+    other = []
+    for i in range(R):
+        cand = [j for j in range(R) if objs[j] == objs[i] and subj[j] != subj[i]]
+        other.append(cand[0] if cand else (i + 1) % R)
+    rm_x = evaluate_hands(full[other], data, dt, cfg)[0]
+    pred["cross_subject_full"] = float(rm_x.mean())
+    # cross-digit, full: digit A's parameters drive digit B (every ordered pair, same recording)
+    cd = []
+    for sh in (1, 2, 3):
+        src = np.array([(b + sh) % 4 for b in range(4)])
+        cd.append(evaluate_hands(full[:, src], data, dt, cfg)[0])
+    pred["cross_digit_full"] = float(np.mean(cd))
+    # cross-digit, central: inputs fitted on digit A alone (LOSO map), all four digits generated; RMSE of the
+    # three digits not used
+    for kc in sorted({k for k in (kstar, 3) if k is not None}):
+        W = np.stack([m.weights(kc) for m in hand_maps])
+        mus = np.stack([m.mean_ for m in hand_maps])
+        errs = []
+        for A in range(4):
+            w = np.zeros((R, 4)); w[:, A] = 1.0
+            r = fit_central(data, dt, mus, W, cfg, digit_w=w, iterations=a.iterations)
+            errs.append(np.delete(r.rmse_deg, A, axis=1).mean())
+        pred[f"cross_digit_central_k{kc}"] = float(np.mean(errs))
+        print(f"  cross-digit central k={kc}: {pred[f'cross_digit_central_k{kc}']:.3f} deg", flush=True)
+    print("\nprediction (grand mean RMSE, deg):", json.dumps(pred, indent=1), flush=True)
+    out = {"test_hands": stems, "n_population_loso": pop_n, "ks": ks, "rmse_vs_k": curve,
+           "torque_nmse_median_vs_k": {k: float(np.median(r.torque_nmse)) for k, r in res.items()},
+           "rmse_vs_k_per_digit": {k: r.rmse_deg.mean(axis=(0, 2)).tolist() for k, r in res.items()},
+           "full_rmse": full_mean, "full_torque_nmse_median": float(np.median(nm_full)),
+           "full_rmse_per_digit": rm_full.mean(axis=(0, 2)).tolist(), "smallest_k_within_1deg": kstar,
+           "information_criteria_vs_full": ic_tab, "cumulative_explained_variance": evr, "prediction": pred,
+           "iterations": a.iterations, "wall_s": time.perf_counter() - t_start}
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    print(f"done in {time.perf_counter() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
