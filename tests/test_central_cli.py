@@ -60,3 +60,36 @@ def test_fit_central_bad_input(cli, tmp_path):
                       (["--controller", "central", "--inputs", "2", "--map", str(tmp_path / "nope.json")], "map")):
         r = cli("fit", str(tmp_path / "syn.csv"), "-o", str(tmp_path / "o"), *args)
         assert r.code == 2 and msg in r.err and "Traceback" not in r.err, (args, r)
+
+
+def test_study_opt_in_analyses_are_wired(tmp_path, monkeypatch):
+    """``handdyn study --time-functions --central-inputs K`` runs both analyses into OUT/time_functions and
+    OUT/central and copies their tables into the study summary (the analyses are tested above)."""
+    import handdyn.commands.compare_time_functions as ctf
+    import handdyn.commands.fit as fit
+    from handdyn.commands.study import _extra_analyses
+
+    calls = {}
+
+    def fake_compare(folder, out, **kw):
+        calls["tf"] = (out, kw)
+        return {"table": [{"family": "gamma", "rmse_mean_deg": 2.0}]}
+
+    def fake_fit(folder, out, **kw):
+        calls["central"] = (out, kw)
+        out.mkdir(parents=True)
+        (out / "summary.json").write_text(json.dumps({"grand_mean_rmse_deg": 2.0, "central": {
+            "inputs": kw["inputs"], "grand_mean_rmse_deg": 2.5, "inputs_per_trial": {"a": [0.1]}}}))
+        return out
+
+    monkeypatch.setattr(ctf, "run_compare", fake_compare)
+    monkeypatch.setattr(fit, "run_fit", fake_fit)
+    assert _extra_analyses(tmp_path, tmp_path, model_path=None, cut="auto", hand_length=None, glob="*", limit=None,
+                           time_functions=False, central_inputs=None) == {}
+    ex = _extra_analyses(tmp_path, tmp_path, model_path=None, cut="auto", hand_length=181.4, glob="s1*", limit=3,
+                         time_functions=True, central_inputs=4)
+    assert calls["tf"][0] == tmp_path / "time_functions" and calls["tf"][1]["glob"] == "s1*"
+    assert calls["central"][1]["controller"] == "central" and calls["central"][1]["inputs"] == 4
+    assert ex["time_functions"]["table"][0]["family"] == "gamma"
+    assert ex["central"]["grand_mean_rmse_deg"] == 2.5 and ex["central"]["full_grand_mean_rmse_deg"] == 2.0
+    assert "inputs_per_trial" not in ex["central"]

@@ -126,7 +126,7 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
 
 def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_length=None, hand_breadth=None,
             fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True, controller="full",
-            inputs=None, map_path=None) -> Path:
+            inputs=None, map_path=None, glob="*", limit=None) -> Path:
     """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``.
 
     ``controller="central"`` with ``inputs`` = k: the centralized k-input controller
@@ -158,7 +158,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
                         select=(True if select is None else select) if central is None else False, force=force,
-                        quiet=quiet, central=central)
+                        quiet=quiet, central=central, glob=glob, limit=limit)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     if central is not None:
         if central[1] is None:
@@ -184,7 +184,7 @@ def _dn(i):
 
 
 def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
-             force, quiet, chunk: int = 8, central=None) -> Path:
+             force, quiet, chunk: int = 8, central=None, glob="*", limit=None) -> Path:
     import numpy as np
     import pandas as pd
 
@@ -195,7 +195,9 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     from ..progress import Progress, progress_mode
     from ..stage1.identify import ActuatorIdentifier, _fit_group
 
-    files = find_trials(folder)
+    files = [p for p in find_trials(folder) if glob == "*" or p.match(glob)]
+    if limit:
+        files = files[: int(limit)]
     if not files:
         raise InputError("no trial files in the folder", file=folder)
     skipped, prepared, selection = {}, [], {}

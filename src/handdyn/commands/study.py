@@ -82,7 +82,8 @@ def study_trial(task: dict) -> dict:
 
 def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="auto", group="movement",
               name_pattern=None, labels_csv=None, hand_length=None, passive=False, workers=None,
-              scheduler=None, retry_failed=False, mode="bar", limit=None, glob="*") -> dict:
+              scheduler=None, retry_failed=False, mode="bar", limit=None, glob="*", time_functions=False,
+              central_inputs=None) -> dict:
     import pandas as pd
 
     from ..analysis import study as S
@@ -140,8 +141,35 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
     summary.update(provenance(), command="study", settings=settings, group=group,
                    n_trials=len(names), n_ok=sum(r.get("status") == "ok" for r in records),
                    failed={r["name"]: r.get("message", "") for r in records if r.get("status") != "ok"})
+    summary.update(_extra_analyses(folder, out, model_path=model_path, cut=cut, hand_length=hand_length,
+                                   glob=glob, limit=limit, time_functions=time_functions,
+                                   central_inputs=central_inputs))
     _write_outputs(out, records, summary, group)
     return summary
+
+
+def _extra_analyses(folder, out, *, model_path, cut, hand_length, glob, limit, time_functions, central_inputs):
+    """Opt-in analyses beyond the source (Ch. V): the time-function comparison (OUT/time_functions/) and the
+    centralized k-input controller (OUT/central/, maps learned leave-one-subject-out).  Each is a complete
+    results folder of its own; they are recomputed (not resumed) when asked for again."""
+    extra = {}
+    if time_functions:
+        from .compare_time_functions import run_compare
+
+        s = run_compare(folder, out / "time_functions", model_path=model_path, hand_length=hand_length, cut=cut,
+                        select=False, glob=glob, limit=limit, force=True)
+        extra["time_functions"] = {"folder": "time_functions", "table": s["table"]}
+    if central_inputs is not None:
+        import json
+
+        from .fit import run_fit
+
+        run_fit(folder, out / "central", model_path=model_path, hand_length=hand_length, cut=cut,
+                controller="central", inputs=int(central_inputs), glob=glob, limit=limit, force=True)
+        c = json.loads((out / "central" / "summary.json").read_text())
+        extra["central"] = {"folder": "central", "full_grand_mean_rmse_deg": c["grand_mean_rmse_deg"],
+                            **{k: v for k, v in c["central"].items() if k != "inputs_per_trial"}}
+    return extra
 
 
 def _write_outputs(out: Path, records, summary, group):
@@ -194,18 +222,23 @@ def register(app: typer.Typer) -> None:
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Re-run trials that failed before."),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials (quick looks)."),
         glob: str = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern."),
+        time_functions: bool = typer.Option(False, "--time-functions", help="Also compare the time-function families (OUT/time_functions/)."),
+        central_inputs: Optional[int] = typer.Option(None, "--central-inputs", help="Also fit the centralized controller with K inputs (OUT/central/)."),
         quiet: bool = O.QuietOpt,
     ):
         """Fit, solve forces and analyse invariants for every trial; resumable (finished trials are skipped).
 
         Writes OUT/trials/<name>.json per trial, OUT/table_3_1_rmse.csv (RMSE deg per group, digit, joint),
-        OUT/table_3_2_invariants.csv, OUT/per_trial.csv, figures and OUT/summary.json.
+        OUT/table_3_2_invariants.csv, OUT/per_trial.csv, figures and OUT/summary.json.  Opt-in:
+        --time-functions (OUT/time_functions/, see compare-time-functions) and --central-inputs K
+        (OUT/central/, see fit --controller central); their results are in OUT/summary.json too.
         """
         from ..progress import progress_mode
 
         s = run_study(folder, out, model_path=model, method=method, cut=cut, group=group,
                       name_pattern=name_pattern, labels_csv=labels, hand_length=hand_length, passive=passive,
                       workers=workers, scheduler=scheduler, retry_failed=retry_failed,
-                      mode=progress_mode(quiet), limit=limit, glob=glob)
+                      mode=progress_mode(quiet), limit=limit, glob=glob, time_functions=time_functions,
+                      central_inputs=central_inputs)
         if not quiet:
             typer.echo(f"{s['n_ok']}/{s['n_trials']} trials analysed; tables in {out}/")
