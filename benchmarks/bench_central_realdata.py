@@ -53,6 +53,8 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=12)
     ap.add_argument("--hand-length", type=float, default=181.4)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--predict-ks", default="3", help="k of the cross-digit central prediction (and the smallest k found)")
+    ap.add_argument("--skip-prediction", action="store_true", help="only the RMSE-vs-k curve")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     model = load_model()
@@ -128,6 +130,28 @@ def main(argv=None):
                      "share_bic_better_than_full": float(np.mean([x["bic"] < y["bic"] for x, y in zip(ic, ic_full)]))}
     # ---- prediction
     pred = {}
+    if a.skip_prediction:
+        pass
+    else:
+        pred = predictions(fits, full, rm_full, data, dt, cfg, stems, subj, hand_maps, kstar, curve, R, a.iterations,
+                           [int(k) for k in a.predict_ks.split(",")])
+    out = {"test_hands": stems, "n_population_loso": pop_n, "ks": ks, "rmse_vs_k": curve,
+           "torque_nmse_median_vs_k": {k: float(np.median(r.torque_nmse)) for k, r in res.items()},
+           "rmse_vs_k_per_digit": {k: r.rmse_deg.mean(axis=(0, 2)).tolist() for k, r in res.items()},
+           "full_rmse": full_mean, "full_torque_nmse_median": float(np.median(nm_full)),
+           "full_rmse_per_digit": rm_full.mean(axis=(0, 2)).tolist(), "smallest_k_within_1deg": kstar,
+           "information_criteria_vs_full": ic_tab, "cumulative_explained_variance": evr, "prediction": pred,
+           "iterations": a.iterations, "wall_s": time.perf_counter() - t_start}
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    print(f"done in {time.perf_counter() - t_start:.0f} s")
+
+
+def predictions(fits, full, rm_full, data, dt, cfg, stems, subj, hand_maps, kstar, curve, R, iterations, predict_ks):
+    """Prediction RMSEs (deg): own fits, leave-one-subject-out (full: per-digit median of the other
+    subjects; central: z = 0), cross-subject (Fig. 2.8), cross-digit (full: digit A's parameters drive B;
+    central: inputs fitted on digit A alone)."""
+    pred = {}
     pred["own_fit_full"] = float(rm_full.mean())
     if kstar is not None:
         pred["own_fit_central_kstar"] = curve[kstar]
@@ -154,27 +178,18 @@ def main(argv=None):
     pred["cross_digit_full"] = float(np.mean(cd))
     # cross-digit, central: inputs fitted on digit A alone (LOSO map), all four digits generated; RMSE of the
     # three digits not used
-    for kc in sorted({k for k in (kstar, 3) if k is not None}):
+    for kc in sorted({k for k in [kstar, *predict_ks] if k is not None}):
         W = np.stack([m.weights(kc) for m in hand_maps])
         mus = np.stack([m.mean_ for m in hand_maps])
         errs = []
         for A in range(4):
             w = np.zeros((R, 4)); w[:, A] = 1.0
-            r = fit_central(data, dt, mus, W, cfg, digit_w=w, iterations=a.iterations)
+            r = fit_central(data, dt, mus, W, cfg, digit_w=w, iterations=iterations)
             errs.append(np.delete(r.rmse_deg, A, axis=1).mean())
         pred[f"cross_digit_central_k{kc}"] = float(np.mean(errs))
         print(f"  cross-digit central k={kc}: {pred[f'cross_digit_central_k{kc}']:.3f} deg", flush=True)
     print("\nprediction (grand mean RMSE, deg):", json.dumps(pred, indent=1), flush=True)
-    out = {"test_hands": stems, "n_population_loso": pop_n, "ks": ks, "rmse_vs_k": curve,
-           "torque_nmse_median_vs_k": {k: float(np.median(r.torque_nmse)) for k, r in res.items()},
-           "rmse_vs_k_per_digit": {k: r.rmse_deg.mean(axis=(0, 2)).tolist() for k, r in res.items()},
-           "full_rmse": full_mean, "full_torque_nmse_median": float(np.median(nm_full)),
-           "full_rmse_per_digit": rm_full.mean(axis=(0, 2)).tolist(), "smallest_k_within_1deg": kstar,
-           "information_criteria_vs_full": ic_tab, "cumulative_explained_variance": evr, "prediction": pred,
-           "iterations": a.iterations, "wall_s": time.perf_counter() - t_start}
-    if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=1))
-    print(f"done in {time.perf_counter() - t_start:.0f} s")
+    return pred
 
 
 if __name__ == "__main__":
