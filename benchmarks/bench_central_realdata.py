@@ -152,16 +152,23 @@ def predictions(fits, full, rm_full, data, dt, cfg, stems, subj, hand_maps, ksta
     subjects; central: z = 0), cross-subject (Fig. 2.8), cross-digit (full: digit A's parameters drive B;
     central: inputs fitted on digit A alone)."""
     pred = {}
-    pred["own_fit_full"] = float(rm_full.mean())
-    if kstar is not None:
-        pred["own_fit_central_kstar"] = curve[kstar]
+
+    def summ(rm):
+        """Per digit-trial RMSE (mean over joints): mean and median over the finite ones, and the count of
+        simulations that failed (non-finite: parameters that make another digit's chain unstable)."""
+        v = np.asarray(rm, float).mean(axis=-1).ravel()
+        ok = np.isfinite(v) & (v < 1e4)
+        return {"mean": float(v[ok].mean()), "median": float(np.median(v[ok])), "n": int(v.size),
+                "n_failed": int((~ok).sum())}
+
+    pred["own_fit_full"] = summ(rm_full)
     # LOSO, full: per-digit median log-parameters of the other subjects
     med = np.stack([np.exp(np.median(np.log(np.stack([v["params"] for kk, v in fits.items()
                                                        if subject_of(kk) != s])), axis=0)) for s in subj])
-    pred["loso_full_median"] = float(evaluate_hands(med, data, dt, cfg)[0].mean())
+    pred["loso_full_median"] = summ(evaluate_hands(med, data, dt, cfg)[0])
     # LOSO, central with z = 0: the map's mean (the k-input controller without any input from the subject)
     mu = np.stack([np.exp(m.mean_).reshape(4, 6, 3) for m in hand_maps])
-    pred["loso_central_z0"] = float(evaluate_hands(mu, data, dt, cfg)[0].mean())
+    pred["loso_central_z0"] = summ(evaluate_hands(mu, data, dt, cfg)[0])
     # cross-subject (Fig. 2.8): the full parameters of another subject's recording of the same object
     objs = [s.split("_")[1] for s in stems]
     other = []
@@ -169,13 +176,13 @@ def predictions(fits, full, rm_full, data, dt, cfg, stems, subj, hand_maps, ksta
         cand = [j for j in range(R) if objs[j] == objs[i] and subj[j] != subj[i]]
         other.append(cand[0] if cand else (i + 1) % R)
     rm_x = evaluate_hands(full[other], data, dt, cfg)[0]
-    pred["cross_subject_full"] = float(rm_x.mean())
+    pred["cross_subject_full"] = summ(rm_x)
     # cross-digit, full: digit A's parameters drive digit B (every ordered pair, same recording)
     cd = []
     for sh in (1, 2, 3):
         src = np.array([(b + sh) % 4 for b in range(4)])
         cd.append(evaluate_hands(full[:, src], data, dt, cfg)[0])
-    pred["cross_digit_full"] = float(np.mean(cd))
+    pred["cross_digit_full"] = summ(np.stack(cd))
     # cross-digit, central: inputs fitted on digit A alone (LOSO map), all four digits generated; RMSE of the
     # three digits not used
     for kc in sorted({k for k in [kstar, *predict_ks] if k is not None}):
@@ -185,9 +192,14 @@ def predictions(fits, full, rm_full, data, dt, cfg, stems, subj, hand_maps, ksta
         for A in range(4):
             w = np.zeros((R, 4)); w[:, A] = 1.0
             r = fit_central(data, dt, mus, W, cfg, digit_w=w, iterations=iterations)
-            errs.append(np.delete(r.rmse_deg, A, axis=1).mean())
-        pred[f"cross_digit_central_k{kc}"] = float(np.mean(errs))
-        print(f"  cross-digit central k={kc}: {pred[f'cross_digit_central_k{kc}']:.3f} deg", flush=True)
+            errs.append(np.delete(r.rmse_deg, A, axis=1))
+            if A == 0:
+                fitted = [r.rmse_deg[:, A]]
+            else:
+                fitted.append(r.rmse_deg[:, A])
+        pred[f"cross_digit_central_k{kc}"] = summ(np.stack(errs))
+        pred[f"central_fit_on_one_digit_k{kc}"] = summ(np.stack(fitted))
+        print(f"  cross-digit central k={kc}: {pred[f'cross_digit_central_k{kc}']}", flush=True)
     print("\nprediction (grand mean RMSE, deg):", json.dumps(pred, indent=1), flush=True)
     return pred
 

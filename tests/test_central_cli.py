@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 import handdyn  # noqa: F401
 from handdyn.commands.fit import run_fit
@@ -22,6 +23,7 @@ closed_loop_start = false
 """
 
 
+@pytest.mark.slow
 def test_fit_central_folder_then_file(tmp_path):
     (tmp_path / "fast.toml").write_text(FAST)
     src = tmp_path / "trials"
