@@ -1,0 +1,97 @@
+"""``handdyn fit --controller central --inputs K`` on a folder of synthetic trials (maps learned without the
+trial), then on one trial with the folder's controller.json; bad input exits 2 with one line."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import handdyn  # noqa: F401
+from handdyn.commands.fit import run_fit
+from handdyn.core.io import write_trial_csv
+from handdyn.stage1.synthetic import make_synthetic_trials
+
+
+# Few LM iterations and starts: this test checks the plumbing (maps, outputs, the single-trial path), the
+# identification itself is tested in test_stage1_central.py.
+FAST = """[stage1.lm]
+n_starts = 1
+iterations = 3
+equation_error_candidates = 1
+closed_loop_start = false
+"""
+
+
+@pytest.mark.slow
+def test_fit_central_folder_then_file(tmp_path):
+    (tmp_path / "fast.toml").write_text(FAST)
+    src = tmp_path / "trials"
+    src.mkdir()
+    for s in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):
+        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    out = tmp_path / "out"
+    run_fit(src, out, cut="none", controller="central", inputs=1, model_path=tmp_path / "fast.toml")
+    summ = json.loads((out / "summary.json").read_text())
+    c = summ["central"]
+    assert summ["controller"] == "central" and c["inputs"] == 1 and c["n_trials"] == 3
+    assert c["cross_validation"] == "leave-one-trial-out"      # synthetic trials share one subject label
+    df = pd.read_csv(out / "central" / "fits.csv")
+    assert len(df) == 12 and np.isfinite(df.filter(like="rmse_").to_numpy()).all()
+    ctl = json.loads((out / "controller.json").read_text())
+    assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == 72 and len(ctl["trials"]) == 3
+    one = tmp_path / "one"
+    f = sorted(src.glob("*.csv"))[0]
+    run_fit(f, one, cut="none", controller="central", inputs=2, map_path=out / "controller.json",
+            model_path=tmp_path / "fast.toml")
+    s1 = json.loads((one / "summary.json").read_text())
+    assert s1["controller"] == "central" and len(s1["z"]) == 2
+    assert set(s1["rmse_deg"]) == {"index", "middle", "ring", "little"}
+    assert all(np.isfinite(v) for d in s1["rmse_deg"].values() for v in d.values())
+    sim = pd.read_csv(one / "simulated.csv")
+    assert {"time", "index_mcp", "tau_little_dip", "measured_ring_pip"} <= set(sim.columns)
+
+
+def test_fit_central_bad_input(cli, tmp_path):
+    s = make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0))[0]
+    write_trial_csv(s.trial, tmp_path / "syn.csv")
+    for args, msg in ((["--controller", "central"], "--inputs"),
+                      (["--controller", "central", "--inputs", "2"], "--map"),
+                      (["--inputs", "2"], "central only"),
+                      (["--controller", "middle"], "--controller"),
+                      (["--controller", "central", "--inputs", "2", "--map", str(tmp_path / "nope.json")], "map")):
+        r = cli("fit", str(tmp_path / "syn.csv"), "-o", str(tmp_path / "o"), *args)
+        assert r.code == 2 and msg in r.err and "Traceback" not in r.err, (args, r)
+
+
+def test_study_opt_in_analyses_are_wired(tmp_path, monkeypatch):
+    """``handdyn study --time-functions --central-inputs K`` runs both analyses into OUT/time_functions and
+    OUT/central and copies their tables into the study summary (the analyses are tested above)."""
+    import handdyn.commands.compare_time_functions as ctf
+    import handdyn.commands.fit as fit
+    from handdyn.commands.study import _extra_analyses
+
+    calls = {}
+
+    def fake_compare(folder, out, **kw):
+        calls["tf"] = (out, kw)
+        return {"table": [{"family": "gamma", "rmse_mean_deg": 2.0}]}
+
+    def fake_fit(folder, out, **kw):
+        calls["central"] = (out, kw)
+        out.mkdir(parents=True)
+        (out / "summary.json").write_text(json.dumps({"grand_mean_rmse_deg": 2.0, "central": {
+            "inputs": kw["inputs"], "grand_mean_rmse_deg": 2.5, "inputs_per_trial": {"a": [0.1]}}}))
+        return out
+
+    monkeypatch.setattr(ctf, "run_compare", fake_compare)
+    monkeypatch.setattr(fit, "run_fit", fake_fit)
+    assert _extra_analyses(tmp_path, tmp_path, model_path=None, cut="auto", hand_length=None, glob="*", limit=None,
+                           time_functions=False, central_inputs=None) == {}
+    ex = _extra_analyses(tmp_path, tmp_path, model_path=None, cut="auto", hand_length=181.4, glob="s1*", limit=3,
+                         time_functions=True, central_inputs=4)
+    assert calls["tf"][0] == tmp_path / "time_functions" and calls["tf"][1]["glob"] == "s1*"
+    assert calls["central"][1]["controller"] == "central" and calls["central"][1]["inputs"] == 4
+    assert ex["time_functions"]["table"][0]["family"] == "gamma"
+    assert ex["central"]["grand_mean_rmse_deg"] == 2.5 and ex["central"]["full_grand_mean_rmse_deg"] == 2.0
+    assert "inputs_per_trial" not in ex["central"]
