@@ -251,13 +251,20 @@ def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: 
 
 
 # ------------------------------------------------------------------------------------ LM refinement
-def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w):
+def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
+    """Residual vector of one digit as a function of its parameter vector: 18 log-parameters of the
+    actuator, followed by ``n_extra`` x 5 sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear
+    units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals."""
     tau_rms = jnp.sqrt((d.tau_star**2 * d.mask[:, None]).sum(0) / jnp.maximum(d.mask.sum(), 1.0))
     tau_rms = jnp.maximum(tau_rms, 1e-12)
 
     def res(z):
-        p = jnp.exp(z).reshape(6, 3)
-        s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
+        p = jnp.exp(z[:18]).reshape(6, 3)
+        if n_extra:
+            s = _simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade,
+                              strokes=z[18:].reshape(n_extra, 5))
+        else:
+            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
         rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
         rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
         return jnp.concatenate([rk.ravel(), rt.ravel()])
@@ -277,37 +284,43 @@ def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n:
     Returns (z (D, S, 18), cost (D, S), accepted steps (D, S), J^T J (D, S, 18, 18))."""
     def one_digit(zs, d):
         res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
-        eye = jnp.eye(18) * FD_STEP
-
-        def jac(z, r):
-            # step inwards at the upper bound so the perturbed point stays feasible
-            sgn = jnp.where(z + FD_STEP > zhi, -1.0, 1.0)
-            R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
-            return ((R - r[None, :]) / (FD_STEP * sgn[:, None])).T
-
-        def one(z):
-            r = res(z)
-            def body(carry, _):
-                z, r, cost, lam, nacc = carry
-                J = jac(z, r)
-                H = J.T @ J
-                g = J.T @ r
-                dg = jnp.diag(H)
-                step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
-                zn = jnp.clip(z - step, zlo, zhi)
-                rn = res(zn)
-                cn = 0.5 * rn @ rn
-                ok = jnp.isfinite(cn) & (cn < cost)
-                z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
-                lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
-                return (z, r, cost, lam, nacc + ok), None
-            c0 = 0.5 * r @ r
-            c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
-            (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
-            J = jac(z, r)
-            return z, cost, nacc, J.T @ J
-        return jax.vmap(one)(zs)
+        return jax.vmap(lambda z: lm_solve(res, z, zlo, zhi, lam0, iterations))(zs)
     return jax.vmap(one_digit)(z0, data)
+
+
+def lm_solve(res, z, zlo, zhi, lam0, iterations: int):
+    """The Levenberg-Marquardt iteration of :func:`lm_batch` for one start ``z`` (P,) of a residual function
+    ``res`` (P,) -> (m,), bounded by ``zlo``/``zhi`` (P,) (projection).  Shared by the single-actuator and
+    the sub-movement identification.  Returns (z, cost, accepted steps, J^T J)."""
+    eye = jnp.eye(z.shape[-1]) * FD_STEP
+
+    def jac(z, r):
+        # step inwards at the upper bound so the perturbed point stays feasible
+        sgn = jnp.where(z + FD_STEP > zhi, -1.0, 1.0)
+        R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
+        return ((R - r[None, :]) / (FD_STEP * sgn[:, None])).T
+
+    r = res(z)
+
+    def body(carry, _):
+        z, r, cost, lam, nacc = carry
+        J = jac(z, r)
+        H = J.T @ J
+        g = J.T @ r
+        dg = jnp.diag(H)
+        step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+        zn = jnp.clip(z - step, zlo, zhi)
+        rn = res(zn)
+        cn = 0.5 * rn @ rn
+        ok = jnp.isfinite(cn) & (cn < cost)
+        z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
+        lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
+        return (z, r, cost, lam, nacc + ok), None
+    c0 = 0.5 * r @ r
+    c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
+    (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
+    J = jac(z, r)
+    return z, cost, nacc, J.T @ J
 
 
 # ------------------------------------------------------------------------------------------- GPS
@@ -716,8 +729,16 @@ def hand_fit_from(ident: ActuatorIdentifier, kin) -> HandFit:
     onset = ident.onset_index_[digits]
     data = _group_data(P, onset, cfg)
     n = int(data.theta.shape[1])
-    sim = simulate_fit(jnp.asarray(ident.params_[digits]), data, P["dt"], n=n, family=fam,
-                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    strokes = getattr(ident, "strokes_", None)
+    if strokes is not None and strokes.shape[1] > 0:
+        # sub-movement fit (handdyn.stage1.strokes): null strokes of digits with fewer strokes change nothing
+        from .strokes import _simulate_digits
+
+        sim = _simulate_digits(jnp.asarray(ident.params_[digits]), jnp.asarray(strokes[digits]), data, P["dt"],
+                               n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    else:
+        sim = simulate_fit(jnp.asarray(ident.params_[digits]), data, P["dt"], n=n, family=fam,
+                           n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     N = P["N"]
     shape = (N, 4, 3)
     out = {k: np.full(shape, np.nan) for k in ("theta", "tau", "tau_flex", "tau_ext")}

@@ -65,13 +65,25 @@ class SimResult(NamedTuple):
     tau_ext: jnp.ndarray
 
 
-def _accel(t, th, w, p, chain, bd, family):
-    tau = actuator_torque(t, bd.T, th, w, bd.theta_end, bd.dtheta_end, p, family).tau
+def _targets(t, bd, strokes):
+    """Posture (rad) and velocity (rad/s) the actuator pulls toward at time t: the measured end state, or,
+    with sub-movement ``strokes`` (see :mod:`handdyn.stage1.strokes`), the moving reference they define.
+    ``strokes is None`` is decided at trace time, so the single-stroke model compiles to the same code."""
+    if strokes is None:
+        return bd.theta_end, bd.dtheta_end
+    from .strokes import reference
+
+    return reference(t, bd.theta_end, bd.dtheta_end, strokes)
+
+
+def _accel(t, th, w, p, chain, bd, family, strokes=None):
+    the, dthe = _targets(t, bd, strokes)
+    tau = actuator_torque(t, bd.T, th, w, the, dthe, p, family).tau
     m = mass_matrix(th, chain)
     return solve3(m, bias(th, w, chain) + tau), m
 
 
-def _ros_step(t, y, h, p, chain, bd, family):
+def _ros_step(t, y, h, p, chain, bd, family, strokes=None):
     """One ROS34PW2 step of size h (s) from state y = (theta, dtheta)."""
     th, w = y
     m0 = mass_matrix(th, chain)
@@ -83,7 +95,7 @@ def _ros_step(t, y, h, p, chain, bd, family):
     # explicit time dependence of the actuator (Rosenbrock f_t term); evaluated just after t so that the
     # unbounded slope of s at u = 0 (beta < 2) stays finite.
     te = jnp.maximum(t, 1e-3 * h)
-    _, dtau_dt = jax.jvp(lambda tt: actuator_torque(tt, bd.T, th, w, bd.theta_end, bd.dtheta_end, p, family).tau,
+    _, dtau_dt = jax.jvp(lambda tt: actuator_torque(tt, bd.T, th, w, *_targets(tt, bd, strokes), p, family).tau,
                          (te,), (jnp.ones_like(te),))
     for i in range(4):
         th_i, w_i = th, w
@@ -94,7 +106,8 @@ def _ros_step(t, y, h, p, chain, bd, family):
             w_i = w_i + _A[i][j] * ks[j][1]
             g1 = g1 + _GAM[i][j] * ks[j][0]
             g2 = g2 + _GAM[i][j] * ks[j][1]
-        acc, _ = _accel(t + _C[i] * h, th_i, w_i, p, chain, bd, family) if i else _accel(t, th, w, p, chain, bd, family)
+        acc, _ = (_accel(t + _C[i] * h, th_i, w_i, p, chain, bd, family, strokes) if i
+                  else _accel(t, th, w, p, chain, bd, family, strokes))
         # rhs = h f(stage) + h J g ; J g = (g2, M0^-1 (D_p g1 + D_d g2))
         r1 = h * (w_i + g2)
         # M0 r2 = h M0 acc + h (D_p g1 + D_d g2) + d_i h^2 dtau/dt   (f_t = (0, M0^-1 dtau/dt))
@@ -135,7 +148,7 @@ def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
 
 
 @partial(jax.jit, static_argnames=("n_frames", "family", "n_sub", "n_grade"))
-def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_grade: int):
+def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_grade: int, strokes=None):
     y0 = (bd.theta0, bd.dtheta0)
     ts, hs, ends = _step_schedule(n_frames, n_sub, n_grade)
     if n_frames > 1:
@@ -144,7 +157,7 @@ def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n
         @jax.checkpoint
         def step(carry, th_):
             t, h = th_
-            new = _ros_step(t * dt, carry, h * dt, p, chain, bd, family)
+            new = _ros_step(t * dt, carry, h * dt, p, chain, bd, family, strokes)
             return new, new
 
         _, (ths, ws) = jax.lax.scan(step, y0, (jnp.asarray(ts, dt.dtype), jnp.asarray(hs, dt.dtype)))
@@ -153,7 +166,8 @@ def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n
     else:
         theta, dtheta = y0[0][None], y0[1][None]
     times = jnp.arange(n_frames, dtype=dt.dtype) * dt
-    out = actuator_torque(times[:, None], bd.T, theta, dtheta, bd.theta_end, bd.dtheta_end, p, family)
+    the, dthe = _targets(times[:, None], bd, strokes)
+    out = actuator_torque(times[:, None], bd.T, theta, dtheta, the, dthe, p, family)
     return SimResult(theta, dtheta, out.tau, out.tau_flex, out.tau_ext)
 
 

@@ -34,7 +34,8 @@ from .simulate import Boundary, simulate
 
 class SyntheticTrial(NamedTuple):
     """A synthetic trial and its truth: params (4, 6, 3), onset (s, in trial time), movement time T (s),
-    true angles (n_true, 4, 3) rad on the 120 Hz simulation grid from the onset, and true torque (N m)."""
+    true angles (n_true, 4, 3) rad on the 120 Hz simulation grid from the onset, true torque (N m), and
+    the extra sub-movements (4, K, 5) (:mod:`handdyn.stage1.strokes`; None for single-stroke trials)."""
 
     trial: Trial
     params: np.ndarray
@@ -43,6 +44,7 @@ class SyntheticTrial(NamedTuple):
     theta_true: np.ndarray
     tau_true: np.ndarray
     dt: float
+    strokes: np.ndarray | None = None
 
 
 def _draw(rng, inertia_diag, T):
@@ -104,8 +106,11 @@ def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
 def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameters | None = None,
                           hand_length_mm: float = 190.0, noise_deg: float = 0.5, fs: float = 120.0,
                           pre_s: float = 0.3, post_s: float = 0.3, T_range=(0.8, 1.4), family: str = "gamma",
-                          max_rounds: int = 40) -> list[SyntheticTrial]:
-    """``n_trials`` synthetic 4-digit trials (see the module docstring).  Deterministic for a ``seed``."""
+                          max_rounds: int = 40, sub_movements: int = 0) -> list[SyntheticTrial]:
+    """``n_trials`` synthetic 4-digit trials (see the module docstring).  Deterministic for a ``seed``.
+
+    ``sub_movements`` > 0 adds that many extra strokes per digit (:func:`draw_strokes`): the movement
+    flexes in steps through intermediate target postures."""
     model = model or load_model()
     rng = np.random.default_rng(seed)
     seg = hand_segments(model, hand_length_mm / 1e3)
@@ -123,8 +128,15 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
         th_end = th0 + np.radians(rng.uniform(25, 75, (batch, 4, 3)) * np.array([1.0, 1.0, 0.6]))
         params = _draw(rng, effective_inertia(chain, th0, th_end), np.full((batch, 4), T))
         z = jnp.zeros_like(jnp.asarray(th0))
-        sim = simulate(params, chain, Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T), dt, n,
-                       family=family)
+        bd = Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T)
+        if sub_movements:
+            from .strokes import simulate_strokes
+
+            strokes = draw_strokes(rng, th0, th_end, T, sub_movements)
+            sim = simulate_strokes(params, strokes, chain, bd, dt, n, family=family)
+        else:
+            strokes = None
+            sim = simulate(params, chain, bd, dt, n, family=family)
         theta, dtheta, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
         ok = plausible(theta, dtheta, th0, th_end, n_T)  # (batch, 4)
         pools = [np.flatnonzero(ok[:, d]) for d in range(4)]
@@ -133,11 +145,26 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
                 break
             idx = [pools[d][k] for d in range(4)]
             sel = lambda a: np.stack([a[idx[d], d] for d in range(4)])
-            out.append(_to_trial(len(out), sel(theta), sel(tau), sel(params), T, dt, noise_deg, fs, pre_s,
-                                 post_s, hand_length_mm, rng, seed))
+            st = _to_trial(len(out), sel(theta), sel(tau), sel(params), T, dt, noise_deg, fs, pre_s,
+                           post_s, hand_length_mm, rng, seed)
+            out.append(st if strokes is None else st._replace(strokes=sel(strokes)))
     if len(out) < n_trials:
         raise RuntimeError(f"only {len(out)} plausible synthetic trials after {max_rounds} rounds")
     return out
+
+
+def draw_strokes(rng, theta0, theta_end, T: float, K: int) -> np.ndarray:
+    """Extra strokes (batch, 4, K, 5) for movements from ``theta0`` to ``theta_end`` (batch, 4, 3) rad in
+    ``T`` s.  Stroke k + 1 (k = 1..K) starts at (0.25 + 0.5 (k - 1 + U[0.3, 0.6]) / K) T, lasts
+    U[0.2, 0.35] T / K, and carries a fraction U[0.4, 0.6] / K of the net flexion (one fraction for a
+    digit's joints, so the digit pauses as a whole): stroke 1 flexes to an intermediate posture, the later
+    strokes complete the flexion after a pause, as in the two-peaked velocity profiles of real grasps."""
+    B = theta0.shape[0]
+    onset = (0.25 + 0.5 * (np.arange(K) + rng.uniform(0.3, 0.6, (B, 4, K))) / K) * T
+    dur = rng.uniform(0.2, 0.35, (B, 4, K)) / K * T
+    frac = rng.uniform(0.4, 0.6, (B, 4, K)) / K
+    shift = -frac[..., None] * (np.asarray(theta_end) - np.asarray(theta0))[:, :, None, :]
+    return np.concatenate([onset[..., None], dur[..., None], shift], axis=-1)
 
 
 def _to_trial(k, theta, tau, params, T, dt, noise_deg, fs, pre_s, post_s, hand_length_mm, rng, seed) -> SyntheticTrial:

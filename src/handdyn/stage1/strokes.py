@@ -1,0 +1,496 @@
+"""Sub-movement (multi-stroke) actuator of Stage I (issue 10).
+
+Real reach-to-grasp flexions are rarely one bell-shaped stroke: velocity has several peaks and the glove MCP
+often extends before it flexes.  The source's actuator (:mod:`handdyn.stage1.actuator`) pulls every joint
+toward one end posture.  Here a movement is a *sequence of N strokes per digit*: each stroke is the
+source's two-component actuator pulling toward its own target posture from its own onset, and a new
+stroke takes over from the previous one by moving the target with a minimum-jerk profile (Flash & Hogan
+1985, J Neurosci 5:1688; the superposition of sub-movements in the equilibrium trajectory of Flash & Henis
+1991, J Cogn Neurosci 3:220; Plamondon 1995, Biol Cybern 72:295 composes rapid movements of several
+strokes the same way, one lognormal impulse per stroke).  For joint j::
+
+    theta_ref(t)  = theta_end + sum_{k=2..N} Delta_k (1 - m(u_k)),     u_k = clip((t - t0_k) / D_k, 0, 1)
+    dtheta_ref(t) = dtheta_end - sum_{k=2..N} Delta_k m'(u_k) / D_k,   m(u) = 10u^3 - 15u^4 + 6u^5
+    tau = -q(t) [Kp_f (theta - theta_ref) + Kd_f (dtheta - dtheta_ref)]
+          -s(t/T) [Kp_e (theta - theta_ref) + Kd_e (dtheta - dtheta_ref)]
+
+so stroke 1 pulls from the onset toward ``theta_end + sum_k Delta_k``, stroke k (onset t0_k s after the
+movement onset, duration D_k s) moves the target by ``-Delta_k``, and the last target is the measured end
+posture.  With N = 1 there is no sum and the torque is the source's (the same compiled code:
+:func:`handdyn.stage1.simulate._targets`).  The damping pulls toward the target's velocity, as a PD
+controller tracking a virtual trajectory does.
+
+Inputs: the strokes share the digit's gains and time functions (one actuator per joint whose target moves;
+giving each stroke its own 18 parameters would cost 22 inputs per stroke and leave them unidentifiable
+from one trajectory).  A stroke adds 5 inputs per digit -- onset t0 (s), duration D (s) and the target
+shift Delta of each joint (rad) -- so a digit with N strokes uses ``18 + 5 (N - 1)`` free parameters
+(:func:`n_inputs`).  Stroke parameters are held as (..., N - 1, 5) arrays in :data:`STROKE_FIELDS` order.
+
+Identification reuses Stage I's: the N = 1 fit is :class:`~handdyn.stage1.identify.ActuatorIdentifier`
+unchanged; stroke N + 1 is added to the N-stroke solution -- candidate (onset, duration) pairs on a grid,
+the target shift of each one Gauss-Newton step from zero (the simulation is linear in a small shift), the
+cheapest candidates by simulated cost start the same bounded Levenberg-Marquardt
+(:func:`~handdyn.stage1.identify.lm_solve`) over all parameters, and the N-stroke solution with a null
+stroke is kept when nothing beats it, so the fit never gets worse with N.
+
+Choosing N: BIC = n_eff ln(MSE) + k ln(n_eff) (or AIC with 2k) on the kinematic residuals of the final
+simulation, k = n_inputs.  Residuals of data low-passed at f_c and sampled at f_s are serially correlated;
+only about 2 f_c / f_s of the frames carry independent information (the bandwidth ratio cut-off/Nyquist),
+so ``n_eff = frames x 3 joints x 2 f_c / f_s`` (36 for a 1.2 s movement at 5 Hz / 120 Hz).  With
+counts that small the penalty of a stroke is large (5 ln n_eff ~ 18): a stroke must cut the MSE by a
+factor exp(5 ln(n_eff) / n_eff) (about 1.6 at n_eff = 36) to be chosen.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core.dynamics import ChainParams
+from ..core.parameters import DIGITS, JOINTS, ModelParameters
+from ..errors import InputError
+from .actuator import N_PARAMS, bounds_array
+from .identify import (ActuatorIdentifier, DigitFit, FitData, IdentificationResult, _cat_prep, _fit_group,
+                       _group_data, _metrics, _residual_fn, lm_solve)
+from .simulate import Boundary, SimResult, _simulate_one
+
+STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
+STROKE_UNITS = {"onset": "s", "duration": "s", "shift_mcp": "rad", "shift_pip": "rad", "shift_dip": "rad"}
+INPUTS_PER_STROKE = len(STROKE_FIELDS)
+
+
+def n_inputs(n_strokes: int) -> int:
+    """Free parameters (inputs) of one digit with ``n_strokes`` strokes: 18 + 5 (N - 1)."""
+    return N_PARAMS + INPUTS_PER_STROKE * (int(n_strokes) - 1)
+
+
+# ----------------------------------------------------------------------------------------------- model
+def minimum_jerk(u):
+    """Minimum-jerk position profile m(u) = 10u^3 - 15u^4 + 6u^5 and its derivative dm/du on u in [0, 1]
+    (Flash & Hogan 1985); C2 at both ends, so the moving target keeps the integrator smooth."""
+    u = jnp.clip(u, 0.0, 1.0)
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
+
+
+def reference(t, theta_end, dtheta_end, strokes):
+    """Target posture (rad) and velocity (rad/s) of the actuator at time ``t`` (s from the onset; scalar or
+    (..., 1) to broadcast against joints) for sub-movement ``strokes`` (K, 5) (see the module docstring)."""
+    onset, dur, shift = strokes[:, 0:1], strokes[:, 1:2], strokes[:, 2:5]          # (K,1), (K,1), (K,3)
+    tt = jnp.expand_dims(jnp.asarray(t), -1)                                      # (..., 1, 1) or (1,)
+    m, dm = minimum_jerk((tt - onset) / dur)                                      # (..., K, 1)
+    th = theta_end + jnp.sum(shift * (1.0 - m), axis=-2)
+    dth = dtheta_end - jnp.sum(shift * dm / dur, axis=-2)
+    return th, dth
+
+
+def simulate_strokes(params, strokes, chain: ChainParams, boundary: Boundary, dt, n_frames: int, *,
+                     family: str = "gamma", n_sub: int = 2, n_grade: int = 8) -> SimResult:
+    """Forward simulation with sub-movements: like :func:`handdyn.stage1.simulate.simulate` with extra
+    ``strokes`` (..., K, 5) (onset s, duration s, shifts rad) broadcast against ``params`` (..., 6, 3).
+    K = 0 gives the single-stroke simulation."""
+    dt = jnp.asarray(dt, dtype=jnp.float64)
+    strokes = jnp.asarray(strokes, dtype=jnp.float64)
+    K = strokes.shape[-2]
+
+    def one(p, st, l, m, c, i, a, b, e, f, T, d):
+        return _simulate_one(p, ChainParams(l, m, c, i), Boundary(a, b, e, f, T), d, n_frames=int(n_frames),
+                             family=family, n_sub=int(n_sub), n_grade=int(n_grade), strokes=st if K else None)
+
+    vec = jnp.vectorize(one, signature="(6,3),(k,5),(3),(3),(3),(3),(3),(3),(3),(3),(),()->(n,3),(n,3),(n,3),(n,3),(n,3)")
+    out = vec(jnp.asarray(params), strokes, chain.length, chain.mass, chain.com, chain.inertia,
+              boundary.theta0, boundary.dtheta0, boundary.theta_end, boundary.dtheta_end,
+              jnp.asarray(boundary.T, dtype=jnp.float64), dt)
+    return SimResult(*out)
+
+
+def stroke_targets(theta_end, strokes) -> np.ndarray:
+    """Target posture of each stroke (N, 3) rad: stroke 1 pulls toward theta_end + sum of all shifts, each
+    later stroke (in order of onset) removes its own shift; the last target is ``theta_end``."""
+    st = np.asarray(strokes, float).reshape(-1, 5)
+    order = np.argsort(st[:, 0], kind="stable")
+    out = [np.asarray(theta_end, float) + st[:, 2:].sum(0)]
+    for k in order:
+        out.append(out[-1] - st[k, 2:])
+    return np.stack(out)
+
+
+def strokes_table(strokes, theta_end) -> list:
+    """JSON-ready list of a digit's strokes: stroke 1 (onset 0, the source's actuator) then the extra ones,
+    each with onset/duration (s) and the target posture (deg) it pulls toward."""
+    st = np.asarray(strokes, float).reshape(-1, 5)
+    tg = np.degrees(stroke_targets(theta_end, st))
+    order = np.argsort(st[:, 0], kind="stable")
+    rows = [{"stroke": 1, "onset_s": 0.0, "duration_s": None,
+             "target_deg": {j: float(v) for j, v in zip(JOINTS, tg[0])}}]
+    for n, k in enumerate(order):
+        rows.append({"stroke": n + 2, "onset_s": float(st[k, 0]), "duration_s": float(st[k, 1]),
+                     "shift_deg": {j: float(np.degrees(v)) for j, v in zip(JOINTS, st[k, 2:])},
+                     "target_deg": {j: float(v) for j, v in zip(JOINTS, tg[n + 1])}})
+    return rows
+
+
+# ---------------------------------------------------------------------------------------- criterion
+def effective_samples(n_frames, dt: float, cutoff_hz: float) -> np.ndarray:
+    """Effective number of independent kinematic residuals: frames x 3 joints x (cut-off / Nyquist)."""
+    return np.asarray(n_frames, float) * 3.0 * min(1.0, 2.0 * float(cutoff_hz) * float(dt))
+
+
+def information_criteria(mse_rad2, n_eff, k) -> dict:
+    """BIC and AIC of a Gaussian residual model: n_eff ln(MSE) + k ln(n_eff), resp. + 2k (MSE rad^2)."""
+    mse = np.maximum(np.asarray(mse_rad2, float), 1e-30)
+    base = n_eff * np.log(mse)
+    return {"bic": base + k * np.log(n_eff), "aic": base + 2.0 * k}
+
+
+# ---------------------------------------------------------------------------------------- fitting
+class _Static(NamedTuple):
+    n: int
+    family: str
+    n_sub: int
+    n_grade: int
+    n_extra: int
+    iterations: int
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
+def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w, *, n, family, n_sub, n_grade,
+                n_extra):
+    """For each digit's current solution x (D, P) with its last stroke's shift 0, and candidate (onset,
+    duration) (D, C): the Gauss-Newton shift of the new stroke from zero (3 probe simulations) and the
+    cost 0.5 |r|^2 at that shift.  Returns (shifts (D, C, 3), cost (D, C))."""
+    def one_digit(xd, on, du, d):
+        res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
+
+        def one(o, u):
+            xc = xd.at[-5].set(o).at[-4].set(u)
+            r0 = res(xc)
+            R = jax.vmap(lambda e: res(xc.at[-3:].add(e)))(jnp.eye(3) * probe)
+            J = ((R - r0[None]) / probe).T                                      # (m, 3)
+            H = J.T @ J
+            dlt = -jnp.linalg.solve(H + 1e-6 * jnp.diag(jnp.diag(H) + 1e-30), J.T @ r0)
+            r1 = res(xc.at[-3:].set(dlt))
+            c = 0.5 * r1 @ r1
+            return dlt, jnp.where(jnp.isfinite(c), c, jnp.inf)
+        return jax.vmap(one)(on, du)
+    return jax.vmap(one_digit)(x, onsets, durs, data)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
+def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *, n, family, n_sub, n_grade,
+                n_extra, iterations):
+    """Levenberg-Marquardt (:func:`lm_solve`) for starts x0 (D, S, P) with per-digit bounds (D, P)."""
+    def one_digit(xs, lo, hi, d):
+        res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
+        return jax.vmap(lambda z: lm_solve(res, z, lo, hi, lam0, iterations))(xs)
+    return jax.vmap(one_digit)(x0, xlo, xhi, data)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
+def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade, n_extra):
+    def one(xd, d):
+        r = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)(xd)
+        return 0.5 * r @ r
+    return jax.vmap(one)(x, data)
+
+
+@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+def _simulate_digits(params, strokes, data: FitData, dt, *, n, family, n_sub, n_grade):
+    K = strokes.shape[1]
+    return jax.vmap(lambda p, st, d: _simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family,
+                                                   n_sub=n_sub, n_grade=n_grade, strokes=st if K else None)
+                    )(params, strokes, data)
+
+
+def _bounds(cfg, T):
+    """Bounds (D, 5) of one extra stroke of digits with movement times T (D,) s: onset in [0, T], duration
+    in [min_duration_s, T], target shifts within +-max_shift_deg (as rad)."""
+    sc = cfg["strokes"]
+    dmin = float(sc["min_duration_s"])
+    smax = np.radians(float(sc["max_shift_deg"]))
+    T = np.asarray(T, float)
+    lo = np.stack([np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * 3, -1)
+    hi = np.stack([T, np.maximum(T, dmin)] + [np.full_like(T, smax)] * 3, -1)
+    return lo, hi
+
+
+def _xbounds(cfg, T, K):
+    lo, hi = bounds_array(cfg)
+    slo, shi = _bounds(cfg, T)
+    D = len(T)
+    xlo = np.concatenate([np.repeat(np.log(lo).ravel()[None], D, 0)] + [slo] * K, axis=1)
+    xhi = np.concatenate([np.repeat(np.log(hi).ravel()[None], D, 0)] + [shi] * K, axis=1)
+    return xlo, xhi
+
+
+class StrokeFit(NamedTuple):
+    """One digit's fit with N strokes: params (6, 3) (the actuator, PARAM_NAMES order), strokes (N-1, 5)
+    (STROKE_FIELDS, s and rad), rmse_deg (3,), torque_nmse (3,), mse_rad2 (kinematic MSE over joints and
+    frames), n_eff, bic, aic, n_inputs, lm_cost (the LM objective at fit_substeps), success (torque NMSE
+    within the tolerance at every joint)."""
+
+    n_strokes: int
+    params: np.ndarray
+    strokes: np.ndarray
+    rmse_deg: np.ndarray
+    torque_nmse: np.ndarray
+    mse_rad2: float
+    n_eff: float
+    bic: float
+    aic: float
+    n_inputs: int
+    lm_cost: float
+    success: bool
+
+    def as_dict(self, theta_end=None) -> dict:
+        from .actuator import params_table
+
+        d = {"n_strokes": self.n_strokes, "n_inputs": self.n_inputs,
+             "rmse_deg": {j: float(v) for j, v in zip(JOINTS, self.rmse_deg)},
+             "torque_nmse": {j: float(v) for j, v in zip(JOINTS, self.torque_nmse)},
+             "bic": float(self.bic), "aic": float(self.aic), "n_eff": float(self.n_eff),
+             "success": bool(self.success), "params": params_table(self.params)}
+        if theta_end is not None:
+            d["strokes"] = strokes_table(self.strokes, theta_end)
+        return d
+
+
+def add_strokes(P: dict, onset, params1, cfg: dict, family: str, n_max: int, *, cutoff_hz: float,
+                progress=None) -> list:
+    """Fit N = 1 .. ``n_max`` strokes to the digits of prepared data ``P`` (see ``ActuatorIdentifier._prepare``
+    / ``_cat_prep``), starting from their single-stroke solution ``params1`` (D, 6, 3) at ``onset`` (D,).
+
+    Returns, per digit, a list of :class:`StrokeFit` for N = 1 .. n_max (index N - 1)."""
+    lmc, sc = cfg["lm"], cfg["strokes"]
+    tol = float(cfg["torque_nmse_tol"])
+    dt = P["dt"]
+    data = _group_data(P, onset, cfg)
+    n = int(data.theta.shape[1])
+    D = int(data.theta.shape[0])
+    T = np.asarray(data.boundary.T)
+    frames = np.asarray(data.mask).sum(axis=1)
+    n_eff = effective_samples(frames, dt, cutoff_hz)
+    fit_sub = int(cfg.get("fit_substeps", cfg["substeps"]))
+    kw_fit = dict(n=n, family=family, n_sub=fit_sub, n_grade=int(cfg["grade_steps"]))
+    kw_sim = dict(n=n, family=family, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    ascale = np.radians(float(lmc["angle_scale_deg"]))
+    tw = float(lmc["torque_weight"])
+    lo, hi = bounds_array(cfg)
+    x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, 18)
+    out = [[] for _ in range(D)]
+
+    def record(x, K):
+        params = np.exp(x[:, :18]).reshape(D, 6, 3)
+        st = x[:, 18:].reshape(D, K, 5)
+        sim = _simulate_digits(jnp.asarray(params), jnp.asarray(st), data, dt, **kw_sim)
+        rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+        w = np.asarray(data.mask)[..., None]
+        mse = ((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2)) / (3 * frames)
+        ic = information_criteria(mse, n_eff, n_inputs(K + 1))
+        cost = np.asarray(_cost(jnp.asarray(x), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        for d in range(D):
+            out[d].append(StrokeFit(K + 1, params[d], st[d], rmse[d], nmse[d], float(mse[d]), float(n_eff[d]),
+                                    float(ic["bic"][d]), float(ic["aic"][d]), n_inputs(K + 1), float(cost[d]),
+                                    bool(np.isfinite(rmse[d]).all() and (nmse[d] < tol).all())))
+        return cost
+
+    cost = record(x, 0)
+    og = np.asarray(sc["onset_grid"], float)
+    dg = np.asarray(sc["duration_grid"], float)
+    O, U = np.meshgrid(og, dg, indexing="ij")
+    S = int(sc["n_starts"])
+    for K in range(1, int(n_max)):
+        slo, shi = _bounds(cfg, T)
+        ons = np.clip(O.ravel()[None] * T[:, None], slo[:, :1], shi[:, :1])                 # (D, C)
+        dus = np.clip(U.ravel()[None] * T[:, None], slo[:, 1:2], shi[:, 1:2])
+        xz = np.concatenate([x, np.zeros((D, 5))], axis=1)
+        shifts, ccost = (np.asarray(a) for a in _candidates(
+            jnp.asarray(xz), data, dt, jnp.asarray(ons), jnp.asarray(dus), np.radians(float(sc["shift_probe_deg"])),
+            ascale, tw, n_extra=K, **kw_fit))
+        shifts = np.clip(shifts, slo[:, None, 2:], shi[:, None, 2:])
+        pick = np.argsort(np.where(np.isfinite(ccost), ccost, np.inf), axis=1)[:, :S]        # (D, S)
+        starts = np.repeat(xz[:, None], S, 1)
+        ii = np.arange(D)[:, None]
+        starts[:, :, -5] = ons[ii, pick]; starts[:, :, -4] = dus[ii, pick]; starts[:, :, -3:] = shifts[ii, pick]
+        xlo, xhi = _xbounds(cfg, T, K)
+        z, c, _, _ = _lm_strokes(jnp.asarray(starts), data, dt, jnp.asarray(xlo), jnp.asarray(xhi), ascale, tw,
+                                 float(lmc["initial_damping"]), n_extra=K, iterations=int(sc["iterations"]), **kw_fit)
+        z, c = np.asarray(z), np.asarray(c)
+        c = np.where(np.isfinite(c), c, np.inf)
+        b = np.argmin(c, axis=1)
+        zb, cb = z[np.arange(D), b], c[np.arange(D), b]
+        # nested models: the K-stroke solution with a null stroke (shift 0) is a valid (K+1)-stroke one
+        null = xz.copy(); null[:, -5] = 0.0; null[:, -4] = np.maximum(T, slo[:, 1])
+        keep = ~(cb < cost)
+        x = np.where(keep[:, None], null, zb)
+        cost = record(x, K)
+        if progress is not None:
+            progress(K + 1)
+    return out
+
+
+def choose(fits: list, criterion: str = "bic") -> int:
+    """Index (N - 1) of the fit with the least information criterion among a digit's fits."""
+    v = np.array([getattr(f, criterion) for f in fits])
+    v = np.where(np.isfinite(v), v, np.inf)
+    return int(np.argmin(v))
+
+
+# ------------------------------------------------------------------------------------------- estimator
+class StrokeIdentifier(ActuatorIdentifier):
+    """Identify the sub-movement actuator per digit (scikit-learn-like; see the module docstring).
+
+    Parameters
+    ----------
+    strokes : "auto" (N chosen per digit by ``criterion`` among 1 .. ``max_strokes``) or an int N >= 1.
+    method, model, family, n_starts, iterations : as :class:`ActuatorIdentifier` (the N = 1 fit).
+    max_strokes, criterion : defaults from the ``[stage1.strokes]`` model table.
+
+    After ``fit`` the attributes of :class:`ActuatorIdentifier` hold the *chosen* N per digit
+    (``result_`` digits' rmse/NMSE, ``params_`` (4, 6, 3)); in addition ``n_strokes_`` (4,) (0 = not
+    fitted), ``strokes_`` (4, N_max - 1, 5) (unused strokes are null: shift 0), ``stroke_fits_`` (digit ->
+    list of :class:`StrokeFit` for N = 1 .. N_max) and ``n_inputs_`` (digit -> free parameters used).
+    ``fit(..., init=(params (D, 6, 3), onset_index (D,)))`` skips the N = 1 identification and starts from a
+    given single-stroke solution of the fitted digits (e.g. stored results).
+    """
+
+    def __init__(self, strokes="auto", method: str = "lm", *, model: ModelParameters | None = None,
+                 family: str | None = None, n_starts: int | None = None, iterations: int | None = None,
+                 max_strokes: int | None = None, criterion: str | None = None, detect_onset: bool = True):
+        super().__init__(method, model=model, family=family, n_starts=n_starts, iterations=iterations,
+                         detect_onset=detect_onset)
+        self.strokes = strokes
+        self.max_strokes = max_strokes
+        self.criterion = criterion
+
+    def _plan(self, cfg):
+        sc = cfg["strokes"]
+        crit = self.criterion or sc.get("criterion", "bic")
+        if crit not in ("bic", "aic"):
+            raise InputError(f"unknown information criterion '{crit}'", hint="use 'bic' or 'aic'")
+        s = self.strokes
+        if isinstance(s, str) and s != "auto":
+            try:
+                s = int(s)
+            except ValueError:
+                raise InputError(f"--strokes must be 'auto' or a whole number >= 1, not {self.strokes!r}") from None
+        if s == "auto":
+            return int(self.max_strokes or sc["max_strokes"]), True, crit
+        if int(s) < 1:
+            raise InputError(f"--strokes must be 'auto' or a whole number >= 1, not {self.strokes!r}")
+        return int(s), False, crit
+
+    def fit(self, kin, chain: ChainParams, digits=None, init=None) -> "StrokeIdentifier":
+        fit_strokes_group([self], [kin], [chain], [digits], [init])
+        return self
+
+    def _finish_strokes(self, cfg, fits_per_digit, auto, crit, n_fixed, cutoff_hz, wall):
+        r1 = self.result_
+        K = max(len(f) for f in fits_per_digit) - 1 if fits_per_digit else 0
+        self.n_strokes_ = np.zeros(4, int)
+        self.strokes_ = np.zeros((4, K, 5))
+        self.stroke_fits_, self.n_inputs_, self.criterion_ = {}, {}, crit
+        self.cutoff_hz_ = cutoff_hz
+        digits_out = {}
+        for k, di in enumerate(self.digits_):
+            fl = fits_per_digit[k]
+            i = choose(fl, crit) if auto else n_fixed - 1
+            f = fl[i]
+            name = DIGITS[di]
+            self.stroke_fits_[name] = fl
+            self.n_strokes_[di] = f.n_strokes
+            self.n_inputs_[name] = f.n_inputs
+            self.params_[di] = f.params
+            if f.n_strokes > 1:
+                self.strokes_[di, :f.n_strokes - 1] = f.strokes
+            self.strokes_[di, f.n_strokes - 1:, 1] = 1.0          # null strokes: shift 0, any duration > 0
+            base = r1.digits[name]
+            tol = float(cfg["torque_nmse_tol"])
+            st = f"{base.status}; strokes={f.n_strokes}" + ("" if f.success else "; torque-nmse-above-tol")
+            ms = (f"{base.message}; {f.n_strokes} stroke(s) chosen by {crit.upper()}" if auto else
+                  f"{base.message}; {f.n_strokes} stroke(s) fixed") + \
+                ("" if f.success else f"; torque NMSE {np.max(f.torque_nmse):.3f} above tolerance {tol}")
+            digits_out[name] = base._replace(params=f.params, rmse_deg=f.rmse_deg, torque_nmse=f.torque_nmse,
+                                             success=f.success, status=st, message=ms,
+                                             wall_time_s=base.wall_time_s + wall)
+        success = all(f.success for f in digits_out.values())
+        self.result_ = IdentificationResult(digits_out, r1.method, r1.wall_time_s + wall, success,
+                                            "all digits within the torque tolerance" if success else
+                                            "some digits exceed the torque tolerance: " +
+                                            ", ".join(d for d, f in digits_out.items() if not f.success))
+
+    def strokes_summary(self) -> dict:
+        """JSON-ready per-digit record: chosen N, inputs, criterion values per N, RMSE/NMSE per N, strokes."""
+        P = self._prep
+        out = {}
+        for k, di in enumerate(self.digits_):
+            name = DIGITS[di]
+            the = np.asarray(P["theta"][k])[-1]
+            fl = self.stroke_fits_[name]
+            ch = self.n_strokes_[di]
+            out[name] = {"n_strokes": int(ch), "n_inputs": int(self.n_inputs_[name]), "criterion": self.criterion_,
+                         "criterion_values": {str(f.n_strokes): {"bic": f.bic, "aic": f.aic} for f in fl},
+                         "n_eff": fl[0].n_eff,
+                         "per_n": {str(f.n_strokes): {"n_inputs": f.n_inputs,
+                                                      "rmse_deg": {j: float(v) for j, v in zip(JOINTS, f.rmse_deg)},
+                                                      "torque_nmse": {j: float(v) for j, v in zip(JOINTS, f.torque_nmse)},
+                                                      "success": f.success} for f in fl},
+                         "strokes": strokes_table(fl[ch - 1].strokes, the)}
+        return out
+
+
+def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
+    """Fit several trials' digits with sub-movements as one batch (digits are independent: only a batching).
+    ``inits``: per trial None (run the N = 1 identification) or (params (D, 6, 3), onset_index (D,)) of the
+    trial's fitted digits."""
+    ident = idents[0]
+    cfg, fam = ident._cfg()
+    inits = inits or [None] * len(idents)
+    plans = {idf._plan(cfg) for idf in idents}
+    if len(plans) != 1:
+        raise InputError("trials fitted together must share one strokes setting")
+    n_fit, auto, crit = plans.pop()
+    todo = [i for i, z in enumerate(inits) if z is None]
+    if todo:
+        _fit_group([idents[i] for i in todo], [kins[i] for i in todo], [chains[i] for i in todo],
+                   [digit_lists[i] for i in todo])
+    for i, z in enumerate(inits):
+        if z is not None:
+            _init_from(idents[i], kins[i], chains[i], digit_lists[i], z, cfg, fam)
+    t0 = time.perf_counter()
+    P = _cat_prep([idf._prep for idf in idents])
+    onset = np.concatenate([idf.onset_index_[idf.digits_] for idf in idents])
+    params1 = np.concatenate([idf.params_[idf.digits_] for idf in idents])
+    cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
+    fits = add_strokes(P, onset, params1, cfg, fam, n_fit, cutoff_hz=cutoff)
+    wall = (time.perf_counter() - t0) / len(idents)
+    k = 0
+    for idf in idents:
+        Dn = len(idf.digits_)
+        idf._finish_strokes(cfg, fits[k:k + Dn], auto, crit, n_fit, cutoff, wall)
+        k += Dn
+    return idents
+
+
+def _init_from(ident, kin, chain, digits, init, cfg, fam):
+    """Set up ``ident`` as if its N = 1 identification had returned ``init`` = (params, onset)."""
+    from .identify import simulate_fit
+
+    params, onset = (np.asarray(a) for a in init)
+    t0 = time.perf_counter()
+    ident._prepare(kin, chain, digits, cfg)
+    if len(params) != len(ident.digits_) or len(onset) != len(ident.digits_):
+        raise InputError("init must hold one parameter set and one onset per fitted digit")
+    data = _group_data(ident._prep, onset, cfg)
+    n = int(data.theta.shape[1])
+    sim = simulate_fit(jnp.asarray(params), data, ident._prep["dt"], n=n, family=fam,
+                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+    cv = np.full((len(onset), 6, 3), np.nan)
+    nz = np.zeros(len(onset), int)
+    ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),
+                        ["single-stroke solution given (init)"] * len(onset)), time.perf_counter() - t0)
