@@ -85,7 +85,7 @@ def test_one_stroke_is_the_source_simulation_exactly(chain):
 
 def test_information_criterion_penalizes_inputs():
     n_eff = effective_samples(121, 1 / 120, 5.0)
-    assert n_eff == pytest.approx(121 * 3 * 10 / 120)
+    assert n_eff == pytest.approx(121 * 10 / 120)
     ic = information_criteria(np.array([1e-4, 1e-4]), n_eff, np.array([18, 23]))
     assert ic["bic"][1] - ic["bic"][0] == pytest.approx(5 * np.log(n_eff))
     assert ic["aic"][1] - ic["aic"][0] == pytest.approx(10.0)

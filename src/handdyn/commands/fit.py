@@ -54,6 +54,9 @@ def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None
         "torque_nmse": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.torque_nmse)}
                         for d, f in r.digits.items()},
         "inverse_simulation": drift,
+        # free parameters (inputs) each digit's fit used: 18 for the source's actuator, 5 more per stroke
+        "n_inputs": {d: int(getattr(ident, "n_inputs_", {}).get(d, 18)) for d in r.digits},
+        "strokes": ident.strokes_summary() if hasattr(ident, "strokes_summary") else None,
         "units": {"angles": "deg", "torque": "N m", "time": "s", "kp": "N m/rad", "kd": "N m s/rad",
                   "alpha": "1/s", "beta": "1"},
         "not_fitted": [d for i, d in enumerate(DIGITS) if i not in ident.digits_],
@@ -124,22 +127,42 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     return hf
 
 
+def _identifier(method, model, strokes):
+    """The source's single-actuator identifier for ``strokes`` "1", else the sub-movement one."""
+    from ..stage1.identify import ActuatorIdentifier
+    from ..stage1.strokes import StrokeIdentifier
+
+    if str(strokes) == "1":
+        return ActuatorIdentifier(method, model=model)
+    return StrokeIdentifier(strokes, method, model=model)
+
+
+def _check_strokes(strokes):
+    from ..errors import InputError
+
+    s = str(strokes)
+    if s != "auto" and not (s.isdigit() and int(s) >= 1):
+        raise InputError(f"--strokes must be 'auto' or a whole number >= 1, not {strokes!r}")
+    return s
+
+
 def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_length=None, hand_breadth=None,
-            fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True) -> Path:
-    """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``."""
+            fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True, strokes="1") -> Path:
+    """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``.
+    ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the information criterion)."""
     from ..core.results import OutputDir
     from ..errors import InputError
-    from ..stage1.identify import ActuatorIdentifier
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if method not in ("lm", "gps"):
         raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    strokes = _check_strokes(strokes)
     model = O.load(model_path)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
-                        select=True if select is None else select, force=force, quiet=quiet)
+                        select=True if select is None else select, force=force, quiet=quiet, strokes=strokes)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     kin, sel, info = _prepare(trial, model, cut, lowpass)
     digits = [i for i in kin.complete_digits() if (not select or sel[_dn(i)].ok)]
@@ -147,7 +170,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError("no digit to fit" + (" passes the selection" if select else " has all three joints"),
                          file=trial_path)
     seg, chain = _chain(model, trial)
-    ident = ActuatorIdentifier(method, model=model).fit(kin, chain, digits=digits)
+    ident = _identifier(method, model, strokes).fit(kin, chain, digits=digits)
     with OutputDir(out, force=force) as od:
         _write_trial(od, "", trial, trial_path, model, kin, sel, info, ident, method, seg)
     return out
@@ -160,7 +183,7 @@ def _dn(i):
 
 
 def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
-             force, quiet, chunk: int = 8) -> Path:
+             force, quiet, chunk: int = 8, strokes="1") -> Path:
     import numpy as np
     import pandas as pd
 
@@ -169,7 +192,8 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     from ..core.results import OutputDir, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
-    from ..stage1.identify import ActuatorIdentifier, _fit_group
+    from ..stage1.identify import _fit_group
+    from ..stage1.strokes import fit_strokes_group
 
     files = find_trials(folder)
     if not files:
@@ -192,15 +216,18 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         rows = []
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
-            idents = [ActuatorIdentifier(method, model=model) for _ in part]
+            idents = [_identifier(method, model, strokes) for _ in part]
             chains = [_chain(model, p[1]) for p in part]
-            _fit_group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
+            group = _fit_group if strokes == "1" else fit_strokes_group
+            group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
             for (f, trial, kin, sel, info, digits), idf, (seg, _) in zip(part, idents, chains):
                 _write_trial(od, f"{trial.name}/", trial, f, model, kin, sel, info, idf, method, seg, figures=False)
                 for d, fit in idf.result_.digits.items():
                     rows.append({"trial": trial.name, "subject": trial.subject, "digit": d,
                                  **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
                                  **{f"nmse_{j}": float(v) for j, v in zip(JOINTS, fit.torque_nmse)},
+                                 "n_strokes": int(getattr(idf, "n_strokes_", np.ones(4, int))[DIGITS.index(d)]),
+                                 "n_inputs": int(getattr(idf, "n_inputs_", {}).get(d, 18)),
                                  "success": fit.success, "status": fit.status})
                 pb.advance(1, f.name)
         df = pd.DataFrame(rows)
@@ -211,7 +238,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         n_dt = 4 * (len(selection))
         od.write_json("summary.json", {
             "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files)},
-            "method": method, "wall_time_s": time.perf_counter() - t0,
+            "method": method, "strokes": strokes, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),
                                  "per_digit": {d: int(sum(s[d]["qualifies"] for s in selection.values())) for d in DIGITS}},
@@ -263,10 +290,14 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
+        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
         """Identify the Stage I actuator (18 parameters per digit) so that forward dynamics track the trial.
+
+        With --strokes N or auto the actuator's target moves through N strokes (5 more inputs per stroke);
+        summary.json then reports per digit the N used, the criterion values and RMSE per N, and n_inputs.
 
         Writes OUT/summary.json (per digit and joint rmse_deg and torque_nmse, parameters with units, method,
         simulations, wall time, status, selection, smoothing, inverse-simulation drift), OUT/simulated.csv
@@ -274,6 +305,7 @@ def register(app: typer.Typer) -> None:
         OUT/<trial>/..., OUT/fits.csv, OUT/table_rmse.csv (Table 2.2 layout, deg) and OUT/summary.json.
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
-                fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet)
+                fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
+                strokes=strokes)
         if not quiet:
             typer.echo(f"wrote {out}")

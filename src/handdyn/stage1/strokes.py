@@ -28,17 +28,19 @@ shift Delta of each joint (rad) -- so a digit with N strokes uses ``18 + 5 (N - 
 
 Identification reuses Stage I's: the N = 1 fit is :class:`~handdyn.stage1.identify.ActuatorIdentifier`
 unchanged; stroke N + 1 is added to the N-stroke solution -- candidate (onset, duration) pairs on a grid,
-the target shift of each one Gauss-Newton step from zero (the simulation is linear in a small shift), the
-cheapest candidates by simulated cost start the same bounded Levenberg-Marquardt
+the target shift of each one Gauss-Newton step from zero (the simulation is linear in a small shift) or a
+fraction of the net movement (large shifts, which the local step misses), the cheapest candidates by
+simulated cost start the same bounded Levenberg-Marquardt
 (:func:`~handdyn.stage1.identify.lm_solve`) over all parameters, and the N-stroke solution with a null
 stroke is kept when nothing beats it, so the fit never gets worse with N.
 
 Choosing N: BIC = n_eff ln(MSE) + k ln(n_eff) (or AIC with 2k) on the kinematic residuals of the final
 simulation, k = n_inputs.  Residuals of data low-passed at f_c and sampled at f_s are serially correlated;
 only about 2 f_c / f_s of the frames carry independent information (the bandwidth ratio cut-off/Nyquist),
-so ``n_eff = frames x 3 joints x 2 f_c / f_s`` (36 for a 1.2 s movement at 5 Hz / 120 Hz).  With
-counts that small the penalty of a stroke is large (5 ln n_eff ~ 18): a stroke must cut the MSE by a
-factor exp(5 ln(n_eff) / n_eff) (about 1.6 at n_eff = 36) to be chosen.
+and the three joints of a digit move as one coupled chain, so ``n_eff = frames x 2 f_c / f_s`` per digit
+(12 for a 1.2 s movement at 5 Hz / 120 Hz; see :func:`effective_samples`).  With counts that small the
+penalty of a stroke is large (5 ln n_eff ~ 12): a stroke must cut the MSE by a factor
+exp(5 ln(n_eff) / n_eff) (about 2.8 at n_eff = 12) to be chosen.
 """
 
 from __future__ import annotations
@@ -54,9 +56,9 @@ import numpy as np
 from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import InputError
-from .actuator import N_PARAMS, bounds_array
-from .identify import (ActuatorIdentifier, DigitFit, FitData, IdentificationResult, _cat_prep, _fit_group,
-                       _group_data, _metrics, _residual_fn, lm_solve)
+from .actuator import N_PARAMS, bounds_array, regressors
+from .identify import (ActuatorIdentifier, FitData, IdentificationResult, _cat_prep, _fit_group, _group_data,
+                       _metrics, _residual_fn, box_lsq, lm_solve)
 from .simulate import Boundary, SimResult, _simulate_one
 
 STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
@@ -136,8 +138,12 @@ def strokes_table(strokes, theta_end) -> list:
 
 # ---------------------------------------------------------------------------------------- criterion
 def effective_samples(n_frames, dt: float, cutoff_hz: float) -> np.ndarray:
-    """Effective number of independent kinematic residuals: frames x 3 joints x (cut-off / Nyquist)."""
-    return np.asarray(n_frames, float) * 3.0 * min(1.0, 2.0 * float(cutoff_hz) * float(dt))
+    """Effective number of independent kinematic residuals of a digit: frames x (cut-off / Nyquist).
+
+    The three joints count as one series: one coupled chain and one filter move them together (a
+    proximal error displaces the distal segments), and counting them as independent let a short stroke
+    that fits a smoothed-noise wiggle in all three joints at once pass the criterion on generated data."""
+    return np.asarray(n_frames, float) * min(1.0, 2.0 * float(cutoff_hz) * float(dt))
 
 
 def information_criteria(mse_rad2, n_eff, k) -> dict:
@@ -180,6 +186,45 @@ def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w
     return jax.vmap(one_digit)(x, onsets, durs, data)
 
 
+@partial(jax.jit, static_argnames=("family",))
+def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, *, family: str):
+    """Equation-error initialization (SPEC 5.3) under sub-movements: for candidate strokes ``cands``
+    (D, C, K, 5) the target reference is fixed, so the actuator torque along the measured trajectory is
+    again linear in each joint's 4 gains; the bound-constrained least-squares fit to tau* on the (alpha,
+    beta) grid gives, per candidate, the actuator parameters (D, C, 6, 3) of the best grid point per joint
+    and its normalized torque misfit (D, C, 3).  No simulation."""
+    n = data.theta.shape[1]
+    t = jnp.arange(n) * dt
+    nA, nB = alphas.shape[0], betas.shape[0]
+
+    def per_digit(th, dth, ts, mk, the, dthe, T, cs):
+        y = ts * mk[:, None]
+        e = jnp.einsum("nj,nj->j", y, y)
+
+        def per_cand(st):
+            ref, dref = reference(t[:, None], the, dthe, st)                      # (n, 3)
+
+            def per(alpha, beta):
+                A = regressors(t[:, None], T, th, dth, ref, dref, alpha, beta, family) * mk[:, None, None] * gmax
+                G = jnp.einsum("njk,njl->jkl", A, A)
+                G = G + 1e-12 * jnp.trace(G, axis1=-2, axis2=-1)[..., None, None] * jnp.eye(4)
+                c = jnp.einsum("njk,nj->jk", A, y)
+                x, cost = box_lsq(G, c, e, gmin / gmax, 1.0)
+                return x * gmax, cost / jnp.maximum(e, 1e-300)
+
+            g, c = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))(alphas, betas)
+            flat = c.reshape(nA * nB, 3)
+            k = jnp.argmin(flat, axis=0)                                           # (3,)
+            j = jnp.arange(3)
+            gains = g.reshape(nA * nB, 3, 4)[k, j]                                 # (3, 4)
+            p = jnp.concatenate([gains.T, alphas[k // nB][None], betas[k % nB][None]], axis=0)
+            return p, flat[k, j]
+        return jax.vmap(per_cand)(cs)
+    bd = data.boundary
+    return jax.vmap(per_digit)(data.theta, data.dtheta, data.tau_star, data.mask, bd.theta_end, bd.dtheta_end,
+                               bd.T, cands)
+
+
 @partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
 def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *, n, family, n_sub, n_grade,
                 n_extra, iterations):
@@ -192,9 +237,12 @@ def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *,
 
 @partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
 def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade, n_extra):
+    """LM cost 0.5 |r|^2 of parameter vectors x (D, P) or (D, C, P) (one or C candidates per digit)."""
     def one(xd, d):
-        r = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)(xd)
-        return 0.5 * r @ r
+        res = _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
+        f = lambda z: 0.5 * jnp.sum(res(z) ** 2)
+        c = jax.vmap(f)(xd) if xd.ndim == 2 else f(xd)
+        return jnp.where(jnp.isfinite(c), c, jnp.inf)
     return jax.vmap(one)(x, data)
 
 
@@ -207,14 +255,17 @@ def _simulate_digits(params, strokes, data: FitData, dt, *, n, family, n_sub, n_
 
 
 def _bounds(cfg, T):
-    """Bounds (D, 5) of one extra stroke of digits with movement times T (D,) s: onset in [0, T], duration
-    in [min_duration_s, T], target shifts within +-max_shift_deg (as rad)."""
+    """Bounds (D, 5) of one extra stroke of digits with movement times T (D,) s: onset >= 0, duration
+    in [min_duration_s, T], onset at most T - min_duration_s, target shifts within +-max_shift_deg (as
+    rad)."""
     sc = cfg["strokes"]
     dmin = float(sc["min_duration_s"])
     smax = np.radians(float(sc["max_shift_deg"]))
     T = np.asarray(T, float)
     lo = np.stack([np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * 3, -1)
-    hi = np.stack([T, np.maximum(T, dmin)] + [np.full_like(T, smax)] * 3, -1)
+    # a stroke starts at least min_duration_s before the end of the window: one squeezed against the window
+    # end only fits the last frames' smoothing error
+    hi = np.stack([np.maximum(T - dmin, 0.0), np.maximum(T, dmin)] + [np.full_like(T, smax)] * 3, -1)
     return lo, hi
 
 
@@ -281,6 +332,11 @@ def add_strokes(P: dict, onset, params1, cfg: dict, family: str, n_max: int, *, 
     tw = float(lmc["torque_weight"])
     lo, hi = bounds_array(cfg)
     x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, 18)
+    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))     # as the N = 1 starts
+    ng = int(sc["grid"])
+    alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), ng))
+    betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), ng))
+    gmin, gmax = float(cfg["gain_min"]), float(cfg["gain_max"])
     out = [[] for _ in range(D)]
 
     def record(x, K):
@@ -312,10 +368,32 @@ def add_strokes(P: dict, onset, params1, cfg: dict, family: str, n_max: int, *, 
             jnp.asarray(xz), data, dt, jnp.asarray(ons), jnp.asarray(dus), np.radians(float(sc["shift_probe_deg"])),
             ascale, tw, n_extra=K, **kw_fit))
         shifts = np.clip(shifts, slo[:, None, 2:], shi[:, None, 2:])
-        pick = np.argsort(np.where(np.isfinite(ccost), ccost, np.inf), axis=1)[:, :S]        # (D, S)
-        starts = np.repeat(xz[:, None], S, 1)
-        ii = np.arange(D)[:, None]
-        starts[:, :, -5] = ons[ii, pick]; starts[:, :, -4] = dus[ii, pick]; starts[:, :, -3:] = shifts[ii, pick]
+        # The Gauss-Newton shift is local: when the new stroke carries a large part of the movement (a pause
+        # between two flexions, an extension before the flexion) the single-stroke solution it starts from
+        # is far off.  Candidates that put the earlier target at fractions of the net movement cover that.
+        net = np.asarray(data.boundary.theta_end) - np.asarray(data.boundary.theta0)       # (D, 3)
+        fr = np.asarray(sc["shift_fractions"], float)
+        fshift = -fr[None, :, None, None] * net[:, None, None, :]                          # (D, F, 1, 3)
+        fshift = np.broadcast_to(fshift, (D, len(fr), ons.shape[1], 3)).reshape(D, -1, 3)
+        xs = np.repeat(xz[:, None], fshift.shape[1], 1)
+        xs[:, :, -5] = np.tile(ons, (1, len(fr))); xs[:, :, -4] = np.tile(dus, (1, len(fr)))
+        xs[:, :, -3:] = np.clip(fshift, slo[:, None, 2:], shi[:, None, 2:])
+        fcost = np.asarray(_cost(jnp.asarray(xs), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        xg = np.repeat(xz[:, None], ons.shape[1], 1)
+        xg[:, :, -5] = ons; xg[:, :, -4] = dus; xg[:, :, -3:] = shifts
+        # ... and the actuator re-estimated for those strokes (equation error: the stroke-1 actuator of a
+        # two-stroke movement is unlike the single-stroke compromise the warm start carries)
+        cst = xs[:, :, 18:].reshape(D, xs.shape[1], K, 5)
+        pe, _ = equation_error_strokes(data, dt, jnp.asarray(cst), alphas, betas, gmin, gmax,
+                                       family=family)
+        xe = xs.copy()
+        xe[:, :, :18] = np.log(np.clip(np.asarray(pe), floor, hi)).reshape(D, -1, 18)
+        ecost = np.asarray(_cost(jnp.asarray(xe), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        # the S starts are taken in turn from the three families, cheapest first: their costs are not
+        # comparable guides to where the LM ends (a warm start is cheap but may sit in the wrong basin)
+        fams = [(xg, ccost), (xs, fcost), (xe, ecost)]
+        orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
+        starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
         xlo, xhi = _xbounds(cfg, T, K)
         z, c, _, _ = _lm_strokes(jnp.asarray(starts), data, dt, jnp.asarray(xlo), jnp.asarray(xhi), ascale, tw,
                                  float(lmc["initial_damping"]), n_extra=K, iterations=int(sc["iterations"]), **kw_fit)
