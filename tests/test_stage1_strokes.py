@@ -108,13 +108,51 @@ def two_stroke(model):
 def test_criterion_picks_two_strokes_and_reaches_the_noise_floor(model, chain, two_stroke):
     st, kin, floor = two_stroke
     ident = StrokeIdentifier("auto", model=model, detect_onset=False).fit(kin, chain)
+    # N = 1 is the source's identification, bit for bit
+    from handdyn.stage1.identify import ActuatorIdentifier
+
+    one = ActuatorIdentifier("lm", model=model, detect_onset=False).fit(kin, chain)
+    for d, f in one.result_.digits.items():
+        assert np.array_equal(ident.stroke_fits_[d][0].params, f.params)
+        assert np.array_equal(ident.stroke_fits_[d][0].rmse_deg, f.rmse_deg)
     rm = {N: np.array([ident.stroke_fits_[d][N - 1].rmse_deg for d in ident.stroke_fits_]) for N in (1, 2, 3)}
     print("floor", floor.round(2), {N: v.round(2) for N, v in rm.items()}, ident.n_strokes_)
     assert list(ident.n_strokes_) == [2, 2, 2, 2]
     assert {d: v for d, v in ident.n_inputs_.items()} == {d: 23 for d in ident.n_inputs_}
-    # one stroke cannot track the pause between the strokes; two reach the noise floor
-    assert np.all(rm[1].max(axis=1) > 2 * floor.max(axis=1))
-    assert np.all(rm[2] < 1.3 * floor + 0.05)
+    # one stroke cannot track the pause between the strokes; two reach the noise floor (the RMSE of the
+    # smoothed measurement against the noise-free truth), digit by digit over its three joints
+    rms = lambda a: np.sqrt(np.mean(a**2, axis=1))
+    assert np.all(rms(rm[1]) > 2 * rms(floor))
+    assert np.all(rms(rm[2]) < 1.25 * rms(floor))
     assert ident.result_.success
     s = ident.strokes_summary()
     assert s["index"]["n_strokes"] == 2 and set(s["index"]["criterion_values"]) == {"1", "2", "3"}
+
+
+def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
+    from handdyn.commands.fit import run_fit
+    from handdyn.core.io import write_trial_csv
+
+    st = two_stroke[0]
+    write_trial_csv(st.trial, tmp_path / "two.csv")
+    out = tmp_path / "out"
+    run_fit(tmp_path / "two.csv", out, cut="none", strokes="2")
+    import json
+
+    import pandas as pd
+
+    summ = json.loads((out / "summary.json").read_text())
+    for d in ("index", "middle", "ring", "little"):
+        s = summ["strokes"][d]
+        assert s["n_strokes"] == 2 and summ["n_inputs"][d] == s["n_inputs"] == 23
+        assert set(s["criterion_values"]) == {"1", "2"} and len(s["strokes"]) == 2
+        assert s["per_n"]["2"]["rmse_deg"] == pytest.approx(summ["rmse_deg"][d])
+        # the last stroke's target is the measured end posture; the first one's lies before it
+        assert s["strokes"][0]["onset_s"] == 0.0 and s["strokes"][1]["duration_s"] > 0
+    df = pd.read_csv(out / "simulated.csv")
+    assert np.isfinite(df.filter(like="index_").to_numpy()).all()
+
+
+def test_fit_cli_rejects_bad_strokes(cli, tmp_path):
+    r = cli("fit", "missing.csv", "-o", str(tmp_path / "o"), "--strokes", "two")
+    assert r.code == 2 and "--strokes" in r.err
