@@ -105,6 +105,7 @@ def two_stroke(model):
     return st, kin, floor
 
 
+@pytest.mark.slow
 def test_criterion_picks_two_strokes_and_reaches_the_noise_floor(model, chain, two_stroke):
     st, kin, floor = two_stroke
     ident = StrokeIdentifier("auto", model=model, detect_onset=False).fit(kin, chain)
@@ -129,6 +130,7 @@ def test_criterion_picks_two_strokes_and_reaches_the_noise_floor(model, chain, t
     assert s["index"]["n_strokes"] == 2 and set(s["index"]["criterion_values"]) == {"1", "2", "3"}
 
 
+@pytest.mark.slow
 def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
     from handdyn.commands.fit import run_fit
     from handdyn.core.io import write_trial_csv
