@@ -154,15 +154,6 @@ def information_criteria(mse_rad2, n_eff, k) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- fitting
-class _Static(NamedTuple):
-    n: int
-    family: str
-    n_sub: int
-    n_grade: int
-    n_extra: int
-    iterations: int
-
-
 @partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
 def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w, *, n, family, n_sub, n_grade,
                 n_extra):
