@@ -131,7 +131,8 @@ def figure(summary: dict, path: str, max_strokes: int):
         ax.set_xscale("log"); ax.set_xlabel("RMSE, mean of MCP/PIP/DIP (deg)"); ax.set_title(title)
     axes[0].set_ylabel("fraction of digit-trials (ECDF)")
     axes[1].legend(loc="lower right")
-    fig.suptitle("Sub-movement actuator on 140 reach-to-grasp recordings: RMSE against N (dashed: 2.32 deg)")
+    fig.suptitle(f"Sub-movement actuator on {summary['n_recordings']} reach-to-grasp recordings: RMSE against N "
+                 "(dashed: 2.32 deg)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
