@@ -56,6 +56,9 @@ def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None
         "torque_nmse": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.torque_nmse)}
                         for d, f in r.digits.items()},
         "inverse_simulation": drift,
+        # free parameters (inputs) each digit's fit used: 18 for the source's actuator, 5 more per stroke
+        "n_inputs": {d: int(getattr(ident, "n_inputs_", {}).get(d, 18)) for d in r.digits},
+        "strokes": ident.strokes_summary() if hasattr(ident, "strokes_summary") else None,
         "units": {"angles": "deg", "torque": "N m", "time": "s", "kp": "N m/rad", "kd": "N m s/rad",
                   "alpha": "1/s", "beta": "1"},
         "not_fitted": [d for i, d in enumerate(DIGITS) if i not in ident.digits_],
@@ -139,19 +142,38 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     return hf
 
 
+def _identifier(method, model, strokes):
+    """The source's single-actuator identifier for ``strokes`` "1", else the sub-movement one."""
+    from ..stage1.identify import ActuatorIdentifier
+    from ..stage1.strokes import StrokeIdentifier
+
+    if str(strokes) == "1":
+        return ActuatorIdentifier(method, model=model)
+    return StrokeIdentifier(strokes, method, model=model)
+
+
+def _check_strokes(strokes):
+    from ..errors import InputError
+
+    s = str(strokes)
+    if s != "auto" and not (s.isdigit() and int(s) >= 1):
+        raise InputError(f"--strokes must be 'auto' or a whole number >= 1, not {strokes!r}")
+    return s
+
+
 def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_length=None, hand_breadth=None,
             fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True, controller="full",
-            inputs=None, map_path=None, glob="*", limit=None) -> Path:
+            inputs=None, map_path=None, glob="*", limit=None, strokes="1") -> Path:
     """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``.
 
     ``controller="central"`` with ``inputs`` = k: the centralized k-input controller
     (:mod:`handdyn.stage1.central`).  A folder is first fitted with the full controller (every complete
     digit), then maps are learned from those fits without each trial's subject (or, without subject
     labels, without the trial) unless ``map_path`` (a controller.json) is given; a single file needs
-    ``map_path``."""
+    ``map_path``.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
+    information criterion; :mod:`handdyn.stage1.strokes`)."""
     from ..core.results import OutputDir
     from ..errors import InputError
-    from ..stage1.identify import ActuatorIdentifier
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
@@ -168,6 +190,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         central = (int(inputs), _load_map(map_path) if map_path is not None else None)
     elif inputs is not None or map_path is not None:
         raise InputError("--inputs and --map apply to --controller central only")
+    strokes = _check_strokes(strokes)
+    if central is not None and strokes != "1":
+        raise InputError("--strokes applies to the full controller only, not with --controller central")
     from ..core.results import check_output
 
     check_output(out, force)
@@ -176,7 +201,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
                         select=(True if select is None else select) if central is None else False, force=force,
-                        quiet=quiet, central=central, glob=glob, limit=limit)
+                        quiet=quiet, central=central, glob=glob, limit=limit, strokes=strokes)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
     if central is not None:
         if central[1] is None:
@@ -189,7 +214,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError("no digit to fit" + (" passes the selection" if select else " has all three joints"),
                          file=trial_path)
     seg, chain = _chain(model, trial)
-    ident = ActuatorIdentifier(method, model=model).fit(kin, chain, digits=digits)
+    ident = _identifier(method, model, strokes).fit(kin, chain, digits=digits)
     with OutputDir(out, force=force) as od:
         _write_trial(od, "", trial, trial_path, model, kin, sel, info, ident, method, seg)
     return out
@@ -202,7 +227,7 @@ def _dn(i):
 
 
 def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
-             force, quiet, chunk: int = 8, central=None, glob="*", limit=None) -> Path:
+             force, quiet, chunk: int = 8, central=None, glob="*", limit=None, strokes="1") -> Path:
     import numpy as np
     import pandas as pd
 
@@ -211,7 +236,8 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     from ..core.results import OutputDir, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
-    from ..stage1.identify import ActuatorIdentifier, _fit_group
+    from ..stage1.identify import _fit_group
+    from ..stage1.strokes import fit_strokes_group
 
     files = [p for p in find_trials(folder) if glob == "*" or p.match(glob)]
     if limit:
@@ -236,9 +262,10 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         rows, full_params = [], {}
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
-            idents = [ActuatorIdentifier(method, model=model) for _ in part]
+            idents = [_identifier(method, model, strokes) for _ in part]
             chains = [_chain(model, p[1]) for p in part]
-            _fit_group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
+            group = _fit_group if strokes == "1" else fit_strokes_group
+            group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
             for (f, trial, kin, sel, info, digits), idf, (seg, _) in zip(part, idents, chains):
                 _write_trial(od, f"{trial.name}/", trial, f, model, kin, sel, info, idf, method, seg, figures=False)
                 full_params[trial.name] = (idf.params_, idf.onset_index_)
@@ -246,6 +273,8 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
                     rows.append({"trial": trial.name, "subject": trial.subject, "digit": d,
                                  **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
                                  **{f"nmse_{j}": float(v) for j, v in zip(JOINTS, fit.torque_nmse)},
+                                 "n_strokes": int(getattr(idf, "n_strokes_", np.ones(4, int))[DIGITS.index(d)]),
+                                 "n_inputs": int(getattr(idf, "n_inputs_", {}).get(d, 18)),
                                  "success": fit.success, "status": fit.status})
                 pb.advance(1, f.name)
         df = pd.DataFrame(rows)
@@ -257,8 +286,8 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         od.write_json("summary.json", {
             "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files),
                                                         "sha256": {f.name: file_sha256(f) for f in files}},
-            "settings": {"method": method, "cut": cut, "lowpass_hz": lowpass, "select": select},
-            "method": method, "wall_time_s": time.perf_counter() - t0,
+            "settings": {"method": method, "cut": cut, "lowpass_hz": lowpass, "select": select, "strokes": strokes},
+            "method": method, "strokes": strokes, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),
                                  "per_digit": {d: int(sum(s[d]["qualifies"] for s in selection.values())) for d in DIGITS}},
@@ -425,10 +454,14 @@ def register(app: typer.Typer) -> None:
         controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent) or 'central' (all 72 generated from --inputs K inputs through a map learned across fitted trials)."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
+        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
         """Identify the Stage I actuator (18 parameters per digit) so that forward dynamics track the trial.
+
+        With --strokes N or auto the actuator's target moves through N strokes (5 more inputs per stroke);
+        summary.json then reports per digit the N used, the criterion values and RMSE per N, and n_inputs.
 
         Writes OUT/summary.json (per digit and joint rmse_deg and torque_nmse, parameters with units, method,
         simulations, wall time, status, selection, smoothing, inverse-simulation drift), OUT/simulated.csv
@@ -439,6 +472,6 @@ def register(app: typer.Typer) -> None:
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                 fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
-                controller=controller, inputs=inputs, map_path=map_path)
+                controller=controller, inputs=inputs, map_path=map_path, strokes=strokes)
         if not quiet:
             typer.echo(f"wrote {out}")
