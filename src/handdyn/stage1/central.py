@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import InputError
 from .actuator import bounds_array
-from .identify import FD_STEP, FitData, _metrics, _residual_fn, simulate_fit
+from .identify import FitData, _metrics, _residual_fn, lm_solve, simulate_fit
 
 N_HAND = 72  # 4 digits x 6 parameters x 3 joints
 
@@ -164,33 +164,11 @@ def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scal
         res_p = _hand_residual(d4, dt, n, family, n_sub, n_grade, angle_scale, torque_w, dw)
         res = lambda z: res_p(jnp.clip(m + w @ z, llo, lhi))
         k = zs.shape[-1]
-        eye = jnp.eye(k) * FD_STEP
-
-        def jac(z, r):
-            R = jax.vmap(res)(z[None, :] + eye)
-            return ((R - r[None, :]) / FD_STEP).T
+        free = jnp.full((k,), jnp.inf)      # z is unbounded: the map's output is clipped to the bounds instead
 
         def one(z):
-            r = res(z)
-
-            def body(carry, _):
-                z, r, cost, lam, nacc = carry
-                J = jac(z, r)
-                H = J.T @ J
-                g = J.T @ r
-                dg = jnp.diag(H)
-                step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg) + 1e-300), g)
-                zn = z - step
-                rn = res(zn)
-                cn = 0.5 * rn @ rn
-                ok = jnp.isfinite(cn) & (cn < cost)
-                z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
-                lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
-                return (z, r, cost, lam, nacc + ok), None
-            c0 = 0.5 * r @ r
-            c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
-            (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
-            return z, cost, nacc
+            zf, cost, nacc, _ = lm_solve(res, z, -free, free, lam0, iterations)
+            return zf, cost, nacc
         return jax.vmap(one)(zs)
     return jax.vmap(one_hand)(z0, data, mu, W, digit_w)
 
