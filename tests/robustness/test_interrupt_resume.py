@@ -13,6 +13,12 @@ import time
 import pytest
 
 
+def _sigint_default():
+    # A child inherits an *ignored* SIGINT (a shell's background job, some CI runners and test-runner
+    # workers ignore it), and Python then keeps ignoring it: restore the default so Ctrl-C is delivered.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _records(folder):
     out = {}
     for p in sorted((folder / "trials").glob("*.json")):
@@ -41,7 +47,7 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
 
     out = tmp_path / "out"
     proc = subprocess.Popen([*cmd, "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=_sigint_default)
     deadline = time.time() + 600
     while time.time() < deadline and len(list((out / "trials").glob("*.json"))) < 1:
         if proc.poll() is not None:

@@ -13,6 +13,12 @@ import numpy as np
 import pytest
 
 
+def _sigint_default():
+    # A child inherits an *ignored* SIGINT (a shell's background job, some CI runners and test-runner
+    # workers ignore it), and Python then keeps ignoring it: restore the default so Ctrl-C is delivered.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 def test_montecarlo_sigint_then_resume_equals_uninterrupted(tmp_path, example_csv):
     import xarray as xr
@@ -28,7 +34,8 @@ def test_montecarlo_sigint_then_resume_equals_uninterrupted(tmp_path, example_cs
     cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "montecarlo", str(example_csv), "-o", str(out),
            "--samples", "24", "--seed", "3", "--with-passive", "--chunk", "4"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     t0 = time.time()
     while time.time() - t0 < 300 and proc.poll() is None:
         if ckpt.is_dir() and len(list(ckpt.glob("chunk-*.h5"))) >= 2:
