@@ -218,27 +218,27 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     def to_host(ev, n):
         return _Eval(*[np.array(a)[..., :n] for a in ev])
 
-    def ipm_eval(idx):
+    def put(ev, where, part):
+        # results of a sub-batch ``part`` into the columns ``where`` of ``ev``
+        for name in _Eval._fields:
+            getattr(ev, name)[..., where] = getattr(part, name)
+
+    def ipm_pass(idx, iters):
         pad = padded(idx)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        return to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+                                 max_iter=jnp.int32(iters)), idx.size)
+
+    def ipm_eval(idx):
         # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
         # few stragglers again, alone, with the full cap.
-        ev = to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
-                               max_iter=jnp.int32(first_pass_iter)), idx.size)
+        ev = ipm_pass(idx, first_pass_iter)
         # Stragglers that are provably infeasible (a Farkas certificate from the multipliers, which grow
         # without bound there) are not worth the long pass: scans over a_LE meet many of them.
         late = np.where(~ev.ok & (ev.iterations >= first_pass_iter) & ~ev.infeasible)[0]
         if late.size:
-            ev2 = ipm_eval_full(idx[late])
-            for name in _Eval._fields:
-                getattr(ev, name)[..., late] = getattr(ev2, name)
+            put(ev, late, ipm_pass(idx[late], max_iter))
         return ev
-
-    def ipm_eval_full(idx):
-        pad = padded(idx)
-        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
-        return to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
-                                 max_iter=jnp.int32(max_iter)), idx.size)
 
     def dual_eval(idx):
         pad = padded(idx)
@@ -249,23 +249,16 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def work(ci):
         idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
-        if warm is not None and not cell:
-            valid = warm[2][idx]
-            ev = None
-            if valid.any():
-                ev_d = dual_eval(idx[valid])
-                ev = _Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
-                for name in _Eval._fields:
-                    getattr(ev, name)[..., valid] = getattr(ev_d, name)
-            redo = ~valid if ev is None else (~valid | ~(ev.ok | ev.infeasible))
-            if ev is None:
-                ev = ipm_eval(idx)
-            elif redo.any():
-                ev2 = ipm_eval(idx[redo])
-                for name in _Eval._fields:
-                    getattr(ev, name)[..., redo] = getattr(ev2, name)
-        else:
+        if warm is None or cell or not warm[2][idx].any():
             ev = ipm_eval(idx)
+        else:
+            valid = warm[2][idx]
+            ev_d = dual_eval(idx[valid])
+            ev = _Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
+            put(ev, valid, ev_d)
+            redo = ~valid | ~(ev.ok | ev.infeasible)
+            if redo.any():
+                put(ev, redo, ipm_eval(idx[redo]))
         results[ci] = ev
 
     if B == 0:
