@@ -609,9 +609,7 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
     done = [len(loaded) * len(passive)]
 
     def on_done(key, res):
-        from ..parallel import TaskFailure as _TF
-
-        if ckpt is not None and not isinstance(res, _TF):
+        if ckpt is not None and not isinstance(res, TaskFailure):
             _save_chunk(ckpt / f"chunk-{int(key.split('-')[1]):07d}.h5", run_key, res)
         done[0] += len(passive)
         if progress is not None:
