@@ -27,17 +27,27 @@ class InputError(HanddynError):
     def _format(self) -> str:
         where = []
         if self.file:
-            where.append(self.file)
+            where.append(_one_line(self.file, 200))
         if self.column is not None:
-            where.append(f"column '{self.column}'")
+            where.append(f"column '{_one_line(self.column)}'")
         if self.row is not None:
             where.append(f"row {self.row}")
         if self.time is not None:
             where.append(f"t = {self.time:.4g} s")
         text = (": ".join([", ".join(where), self.reason]) if where else self.reason)
         if self.hint:
-            text += f" ({self.hint})"
-        return text
+            text += f" ({_one_line(self.hint, 120)})"
+        # The contract is a one-line error: a damaged header can make a whole file body one "column name",
+        # and any text quoted from a user file may carry line breaks.
+        return _one_line(text, 1000)
+
+
+def _one_line(text: object, limit: int = 40) -> str:
+    """``text`` with control characters escaped (so it stays on one line) and cut to ``limit`` characters."""
+    s = str(text)
+    if any(ord(c) < 32 or ord(c) == 127 for c in s):
+        s = "".join(c if 32 <= ord(c) != 127 else repr(c)[1:-1] for c in s)
+    return s if len(s) <= limit else s[: limit - 1] + "…"
 
 
 class OutputError(HanddynError):

@@ -539,3 +539,16 @@ def test_damaged_csv_through_the_cli(cli, tmp_path_factory, data):
         assert (out / "summary.json").exists()
         return
     _check(res, out, "t.csv")
+
+
+@pytest.mark.parametrize("header", ['"time,index_mcp,index_pip,index_dip', 'time,"index_mcp,index_pip,index_dip',
+                                    "time,index_mcp,index_pip,index_dip\"", "time,ind\x00ex_mcp,index_pip,index_dip"])
+def test_damaged_header_gives_one_line(cli, tmp_path, header):
+    """Regression (found by the hypothesis test on a fresh clone): an unclosed quote in the header makes the
+    whole file body one "column name"; the error must still be one line, naming the file and the column."""
+    body = _csv_text().splitlines()[1:]
+    p = _trial(tmp_path, ("\n".join([header] + body)).encode())
+    out = tmp_path / "out"
+    res = cli("-q", "inverse", p, "-o", out)
+    _check(res, out, "t.csv")
+    assert len(res.err.strip()) < 1100
