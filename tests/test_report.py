@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -62,8 +63,9 @@ def test_report_renders_in_headless_chromium(demo_report, tmp_path):
                           "--virtual-time-budget=2000", f"--screenshot={shot}", url],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and shot.stat().st_size > 20_000
+    # the docs' screenshot is refreshed only on request: a test run must not modify the checkout
     keep = Path(__file__).resolve().parents[1] / "docs" / "report-screenshot.png"
-    if keep.parent.is_dir():
+    if os.environ.get("HANDDYN_UPDATE_DOCS") == "1" and keep.parent.is_dir():
         shutil.copyfile(shot, keep)
 
 

@@ -138,7 +138,10 @@ def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
     st = two_stroke[0]
     write_trial_csv(st.trial, tmp_path / "two.csv")
     out = tmp_path / "out"
-    run_fit(tmp_path / "two.csv", out, cut="none", strokes="2")
+    # few LM iterations: this test checks the summary's layout; the fit itself is tested above
+    (tmp_path / "fast.toml").write_text("[stage1.lm]\nn_starts = 1\niterations = 3\nequation_error_candidates = 1\n"
+                                        "closed_loop_start = false\n")
+    run_fit(tmp_path / "two.csv", out, cut="none", strokes="2", model_path=tmp_path / "fast.toml")
     import json
 
     import pandas as pd

@@ -19,6 +19,14 @@ def _sigint_default():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+FAST = """[stage1.lm]
+n_starts = 1
+iterations = 3
+equation_error_candidates = 1
+closed_loop_start = false
+"""
+
+
 def _records(folder):
     out = {}
     for p in sorted((folder / "trials").glob("*.json")):
@@ -36,14 +44,17 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
     data.mkdir()
     for i, st in enumerate(make_synthetic_trials(2, seed=5)):
         write_trial_csv(st.trial.with_(movement="grasp", subject=f"p{i}"), data / f"t{i}.csv")
-    cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data)]
+    # few LM iterations: this test is about interruption and resumption, not about the fit's accuracy
+    fast = tmp_path / "fast.toml"
+    fast.write_text(FAST)
+    cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data), "--model", str(fast)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     # the uninterrupted reference, in-process (same settings, so the same records)
     from handdyn.commands.study import run_study
 
     ref = tmp_path / "ref"
-    run_study(data, ref, mode="quiet")
+    run_study(data, ref, mode="quiet", model_path=fast)
 
     out = tmp_path / "out"
     proc = subprocess.Popen([*cmd, "-o", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
