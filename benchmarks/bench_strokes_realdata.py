@@ -59,9 +59,13 @@ def fit_chunk(files, base, work, model, max_strokes):
                 rm[k, i], nm[k, i], bic[k, i], aic[k, i] = fit.rmse_deg, fit.torque_nmse, fit.bic, fit.aic
         # N = 1 re-simulated from the stored parameters must give the stored RMSE
         check = float(np.nanmax(np.abs(rm[0][digits] - z["rmse_deg"][digits])))
-        np.savez(work / (f.stem + ".npz"), rmse=rm, nmse=nm, bic=bic, aic=aic, n_auto=idf.n_strokes_,
-                 qualifies=z["qualifies"], digits=np.asarray(digits), n1_check=check, wall_s=wall,
-                 strokes=idf.strokes_)
+        # written under a temporary name and renamed: a second process (--reverse) may be running
+        part = work / f".{f.stem}.part"
+        with open(part, "wb") as fh:
+            np.savez(fh, rmse=rm, nmse=nm, bic=bic, aic=aic, n_auto=idf.n_strokes_,
+                     qualifies=z["qualifies"], digits=np.asarray(digits), n1_check=check, wall_s=wall,
+                     strokes=idf.strokes_)
+        part.replace(work / (f.stem + ".npz"))
     return wall
 
 
@@ -149,6 +153,8 @@ def main(argv=None):
     ap.add_argument("--max-strokes", type=int, default=3)
     ap.add_argument("--time-limit-s", type=float, default=2400.0)
     ap.add_argument("--summarize-only", action="store_true")
+    ap.add_argument("--reverse", action="store_true",
+                    help="take the remaining recordings from the end (a second process on the same --work)")
     a = ap.parse_args(argv)
     folder, base, work = Path(a.data), Path(a.baseline), Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -165,6 +171,8 @@ def main(argv=None):
                     break
                 time.sleep(20)          # the N = 1 baseline is still being written
                 continue
+            if a.reverse:
+                todo = todo[::-1]
             w = fit_chunk(todo[:a.chunk], base, work, model, a.max_strokes)
             print(f"{len(list(work.glob('*.npz')))}/{len(files)} recordings ({w:.1f} s each, "
                   f"{time.perf_counter() - t_start:.0f} s)", flush=True)
