@@ -52,3 +52,13 @@ def example_csv() -> Path:
     from importlib import resources
 
     return Path(str(resources.files("handdyn").joinpath("data/example_grasp.csv")))
+
+
+# Few LM iterations and starts, for tests that check plumbing (outputs, resumption, layouts) rather than the
+# identification's accuracy, which has tests of its own.
+FAST_LM_TOML = """[stage1.lm]
+n_starts = 1
+iterations = 3
+equation_error_candidates = 1
+closed_loop_start = false
+"""

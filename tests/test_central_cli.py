@@ -8,24 +8,20 @@ import pandas as pd
 import pytest
 
 import handdyn  # noqa: F401
+from conftest import FAST_LM_TOML
+
 from handdyn.commands.fit import run_fit
 from handdyn.core.io import write_trial_csv
 from handdyn.stage1.synthetic import make_synthetic_trials
 
 
-# Few LM iterations and starts: this test checks the plumbing (maps, outputs, the single-trial path), the
-# identification itself is tested in test_stage1_central.py.
-FAST = """[stage1.lm]
-n_starts = 1
-iterations = 3
-equation_error_candidates = 1
-closed_loop_start = false
-"""
+# FAST_LM_TOML: this test checks the plumbing (maps, outputs, the single-trial path); the identification
+# itself is tested in test_stage1_central.py.
 
 
 @pytest.mark.slow
 def test_fit_central_folder_then_file(tmp_path):
-    (tmp_path / "fast.toml").write_text(FAST)
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     src = tmp_path / "trials"
     src.mkdir()
     for s in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):

@@ -139,8 +139,9 @@ def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
     write_trial_csv(st.trial, tmp_path / "two.csv")
     out = tmp_path / "out"
     # few LM iterations: this test checks the summary's layout; the fit itself is tested above
-    (tmp_path / "fast.toml").write_text("[stage1.lm]\nn_starts = 1\niterations = 3\nequation_error_candidates = 1\n"
-                                        "closed_loop_start = false\n")
+    from conftest import FAST_LM_TOML
+
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     run_fit(tmp_path / "two.csv", out, cut="none", strokes="2", model_path=tmp_path / "fast.toml")
     import json
 

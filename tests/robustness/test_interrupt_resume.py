@@ -11,20 +11,13 @@ import sys
 import time
 
 import pytest
+from conftest import FAST_LM_TOML
 
 
 def _sigint_default():
     # A child inherits an *ignored* SIGINT (a shell's background job, some CI runners and test-runner
     # workers ignore it), and Python then keeps ignoring it: restore the default so Ctrl-C is delivered.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-FAST = """[stage1.lm]
-n_starts = 1
-iterations = 3
-equation_error_candidates = 1
-closed_loop_start = false
-"""
 
 
 def _records(folder):
@@ -46,7 +39,7 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
         write_trial_csv(st.trial.with_(movement="grasp", subject=f"p{i}"), data / f"t{i}.csv")
     # few LM iterations: this test is about interruption and resumption, not about the fit's accuracy
     fast = tmp_path / "fast.toml"
-    fast.write_text(FAST)
+    fast.write_text(FAST_LM_TOML)
     cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data), "--model", str(fast)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
