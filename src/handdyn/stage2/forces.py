@@ -381,28 +381,41 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
 
 
 def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rtol: float = 1e-9):
-    """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid).
+    """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid): the grid
+    as the evaluated points of :func:`_refine_points`."""
+    ng, G = gv.obj.reshape(-1, len(grid_a)).shape
+    A0 = np.broadcast_to(grid_a, (ng, G))
+    J0 = gv.obj.reshape(ng, G)
+    D0 = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, G)
+    return _refine_points(sub, A0, J0, D0, gv.x.reshape(_N, ng, G), gv.lam.reshape(-1, ng, G), refine_iter, kw,
+                          rtol)
 
-    Around the best grid point J is bracketed by its neighbours; each round evaluates two points inside
+
+def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9):
+    """Minimise J(a_LE) of every frame of ``sub`` from points already evaluated: A0, J0, D0 (frames x G)
+    the a_LE values, J (inf where infeasible) and dJ/da (NaN where unknown), X0 (19, frames, G) and
+    LAM0 (12, frames, G) the scaled solutions and multipliers (warm starts).
+
+    Around the best point J is bracketed by its neighbours; each round evaluates three points inside
     the half-bracket the envelope derivative dJ/da points into: the secant root of dJ/da (exact for a
     smooth, locally quadratic minimum), the intersection of the two end tangents (exact for a kink,
-    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame stops when the tangent lower bound of its bracket
-    is within ``rtol`` of its best value (J convex near its minimum, which the grid brackets), when the
-    best point is a bound with the derivative pointing outward (the minimum is a = 0 or a = 1), or when
-    the bracket is below 1e-12.  Returns the best value, a, scaled solution per frame and the QP count.
+    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame
+    stops when the tangent lower bound of its bracket is within ``rtol`` of its best value (J convex near
+    its minimum, which the points bracket), when the best point is a bound with the derivative pointing
+    outward (the minimum is a = 0 or a = 1), or when the bracket is below 1e-12.  Returns the best value,
+    a, scaled solution per frame and the QP count.
     """
-    ng, G = gv.obj.reshape(-1, len(grid_a)).shape
+    ng, G = J0.shape
     K = G + 3 * refine_iter
     A = np.full((ng, K), np.nan)
     J = np.full((ng, K), np.inf)
     D = np.full((ng, K), np.nan)
-    A[:, :G] = grid_a
-    J[:, :G] = gv.obj.reshape(ng, G)
-    D[:, :G] = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, G)
-    X = gv.x.reshape(_N, ng, G)
+    A[:, :G] = A0
+    J[:, :G] = J0
+    D[:, :G] = D0
     kb = np.argmin(J[:, :G], axis=1)
-    best_x = X[:, np.arange(ng), kb]
-    best_lam = gv.lam.reshape(-1, ng, G)[:, np.arange(ng), kb]
+    best_x = X0[:, np.arange(ng), kb]
+    best_lam = LAM0[:, np.arange(ng), kb]
     n_qp = 0
     ar = np.arange(ng)
     active = np.isfinite(J[ar, kb])
@@ -419,6 +432,9 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
         o = np.where(go_r, ir, il)                 # the other end of the half-bracket
         has_o = np.where(go_r, has_r, has_l)
         ao, jo, do = A[ar, o], J[ar, o], D[ar, o]
+        # no point evaluated yet beyond the best one in the descent direction (a local search's start):
+        # expand towards the bound instead of stopping
+        expand = active & ~has_o & np.isfinite(db) & (db != 0) & np.where(go_r, ab < 1.0, ab > 0.0)
         # a bound with the derivative pointing out of [0, 1], or a stationary best point: done
         active &= has_o & np.isfinite(db) & (db != 0)
         u, w = np.where(go_r, ab, ao), np.where(go_r, ao, ab)
@@ -431,7 +447,7 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
             lb = ju + du * (a_tan - u)
             a_sec = u - du * width / (dw - du)
         gap_ok = both & (jb - lb <= rtol * np.abs(jb))
-        active &= ~gap_ok & (width > 1e-12)
+        active = (active & ~gap_ok & (width > 1e-12)) | expand
         if it == refine_iter or not active.any():
             break
         inner = lambda p: np.clip(np.where(np.isfinite(p), p, 0.5 * (u + w)), u + 1e-3 * width, w - 1e-3 * width)  # noqa: E731
@@ -441,6 +457,14 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
         # and the midpoint: at a kink both model points fall on the best point's side; halving moves the
         # far end, whose tangent then improves
         p3 = 0.5 * (u + w)
+        if expand.any():
+            # steps growing from the distance to the point behind (or 4e-3), and the bound itself
+            back = np.where(go_r, np.where(has_l, ab - left[ar, il], 0.0), np.where(has_r, right[ar, ir] - ab, 0.0))
+            hh = np.where(back > 0, back, 4e-3)
+            sg = np.where(go_r, 1.0, -1.0)
+            p1 = np.where(expand, np.clip(ab + sg * 2 * hh, 0.0, 1.0), p1)
+            p2 = np.where(expand, np.clip(ab + sg * 8 * hh, 0.0, 1.0), p2)
+            p3 = np.where(expand, np.where(go_r, 1.0, 0.0), p3)
         ids = np.where(active)[0]
         pa = np.concatenate([p1[ids], p2[ids], p3[ids]])
         rep = np.concatenate([ids, ids, ids])
@@ -463,9 +487,39 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
     return J[ar, b], A[ar, b], best_x, n_qp
 
 
+def _take_eval(ev: _Eval, idx) -> _Eval:
+    return _Eval(*[np.asarray(a)[..., idx] for a in ev])
+
+
+def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 4e-3):
+    """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
+    in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
+    optimum of many frames), then :func:`_refine_points`.  Returns (best J, (best a, best x), QP count)."""
+    ng = a_c.size
+    sgn = np.where(cand.dobj > 0, -1.0, 1.0)
+    probe = np.clip(a_c + sgn * step, 0.0, 1.0)
+    pts = [probe] + [np.full(ng, float(a)) for a in anchors]
+    P = len(pts)
+    rep = np.tile(np.arange(ng), P)
+    pa = np.concatenate(pts)
+    warm = tuple(w[..., rep] for w in _warm_of(cand))
+    ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
+    G = P + 1
+    A0 = np.concatenate([a_c[:, None], pa.reshape(P, ng).T], axis=1)
+    J0 = np.concatenate([cand.obj[:, None], ev.obj.reshape(P, ng).T], axis=1)
+    D0 = np.concatenate([np.where(cand.ok, cand.dobj, np.nan)[:, None],
+                         np.where(ev.ok, ev.dobj, np.nan).reshape(P, ng).T], axis=1)
+    X0 = np.concatenate([cand.x[:, :, None], ev.x.reshape(_N, P, ng).transpose(0, 2, 1)], axis=2)
+    L0 = np.concatenate([cand.lam[:, :, None], ev.lam.reshape(-1, P, ng).transpose(0, 2, 1)], axis=2)
+    assert A0.shape == (ng, G)
+    o, a, x, nq = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw)
+    return o, (a, x), nq + rep.size
+
+
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
-                        certify: bool = False, chunk: int = 1024, threads: int = 2) -> ForceResult:
+                        certify: bool = False, chunk: int = 1024, threads: int = 2, search: str = "local",
+                        anchors=(0.5,), step: float = 4e-3) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -480,6 +534,8 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
+    if search not in ("local", "grid"):
+        raise ValueError("search must be 'local' or 'grid'")
     if cost_mask is None:
         cost_mask = np.zeros(N_TENDONS, bool)
         cost_mask[[0, 1, 6, 7, 8, 10]] = True
@@ -538,20 +594,40 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             sub = _take(fr, todo)
             grid_a = np.linspace(0.0, 1.0, grid)
             ng = todo.size
-            # the grid as a chain: each point warm-starts from the frame's last solved one
-            warm = tuple(w[..., pos] for w in _warm_of(cand))
-            evs = []
-            for ak in grid_a:
-                ev = _run(sub, np.full(ng, ak), np.full(ng, ak), 0, cell=False, warm=warm, **kw)
-                evs.append(ev)
-                nw = _warm_of(ev)
-                warm = tuple(np.where(nw[2], a, b) for a, b in zip(nw, warm))
-            n_qp += ng * grid
-            # frames x grid, frame-major, as _refine_alpha expects
-            gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
-                         for f in _Eval._fields])
-            sub_best_obj, sub_best_a, sub_best_x, nq = _refine_alpha(sub, grid_a, gv, refine_iter, kw)
-            n_qp += nq
+            sub_best_obj = np.full(ng, np.inf)
+            sub_best_a = np.full(ng, np.nan)
+            sub_best_x = np.zeros((_N, ng))
+            cand_d = cand.dobj[pos]
+            if search == "local":
+                # the candidate a_c of the [0, 1] relaxation lies in the basin of the global minimum of
+                # J(a_LE) (measured, docs/stage2.md): search from it, not from a grid
+                loc = np.where(np.isfinite(cand.obj[pos]) & np.isfinite(cand_d))[0]
+            else:
+                loc = np.zeros(0, int)
+            glob = np.setdiff1d(np.arange(ng), loc)
+            if loc.size:
+                o, q, nq = _search_local(_take(sub, loc), a_c[todo[loc]], _take_eval(cand, pos[loc]), anchors,
+                                         refine_iter, kw, step)
+                n_qp += nq
+                sub_best_obj[loc], sub_best_a[loc], sub_best_x[:, loc] = o, q[0], q[1]
+            if glob.size:
+                gsub = _take(sub, glob)
+                # the grid as a chain: each point warm-starts from the frame's last solved one
+                warm = tuple(w[..., pos[glob]] for w in _warm_of(cand))
+                evs = []
+                ngg = glob.size
+                for ak in grid_a:
+                    ev = _run(gsub, np.full(ngg, ak), np.full(ngg, ak), 0, cell=False, warm=warm, **kw)
+                    evs.append(ev)
+                    nw = _warm_of(ev)
+                    warm = tuple(np.where(nw[2], a, b) for a, b in zip(nw, warm))
+                n_qp += ngg * grid
+                # frames x grid, frame-major, as _refine_alpha expects
+                gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
+                             for f in _Eval._fields])
+                o, q, xg, nq = _refine_alpha(gsub, grid_a, gv, refine_iter, kw)
+                n_qp += nq
+                sub_best_obj[glob], sub_best_a[glob], sub_best_x[:, glob] = o, q, xg
             imp = sub_best_obj < best_obj[todo]
             best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
             best_a[todo] = np.where(imp, sub_best_a, best_a[todo])
