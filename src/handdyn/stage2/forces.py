@@ -185,7 +185,8 @@ _eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
 
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
-    for b in (256, 1024):
+    # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
+    for b in (16, 64, 256, 1024):
         if n <= b and b < chunk:
             return b
     return chunk
@@ -196,7 +197,7 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 24, threads: int = 2, warm=None, dual_iter: int = 12):
+         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -240,12 +241,22 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
             put(ev, late, ipm_pass(idx[late], max_iter))
         return ev
 
-    def dual_eval(idx):
+    def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
+        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pw]),
+                                      jnp.asarray(wx[:15, pw]), jnp.int32(iters)), idx.size)
+
+    def dual_eval(idx):
+        # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
+        # its slowest problem), then the stragglers alone, continued from where they stopped
         wl, wx, _ = warm
-        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pad]),
-                                      jnp.asarray(wx[:15, pad]), jnp.int32(dual_iter)), idx.size)
+        ev = dual_pass(idx, wl[:, idx], wx[:, idx], dual_first)
+        late = np.where(~(ev.ok | ev.infeasible) & (ev.iterations >= dual_first))[0]
+        if late.size and dual_iter > dual_first:
+            put(ev, late, dual_pass(idx[late], ev.lam[:, late], ev.x[:, late], dual_iter - dual_first))
+        return ev
 
     def work(ci):
         idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
