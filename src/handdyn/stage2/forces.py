@@ -509,20 +509,34 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
     probe = np.clip(a_c + sgn * step, 0.0, 1.0)
-    pts = [probe] + [np.full(ng, float(a)) for a in anchors]
-    P = len(pts)
-    rep = np.tile(np.arange(ng), P)
+    # an anchor is evaluated only where it lies in the descent direction (beyond the probe): the other
+    # side of a_c is uphill, and J is unimodal around a_c (measured)
+    pts, rows = [probe], [np.arange(ng)]
+    for an in anchors:
+        beyond = np.where(sgn > 0, an > probe, an < probe)
+        rows.append(np.where(beyond)[0])
+        pts.append(np.full(rows[-1].size, float(an)))
+    rep = np.concatenate(rows)
     pa = np.concatenate(pts)
+    P = len(pts)
     warm = tuple(w[..., rep] for w in _warm_of(cand))
     ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
     G = P + 1
-    A0 = np.concatenate([a_c[:, None], pa.reshape(P, ng).T], axis=1)
-    J0 = np.concatenate([cand.obj[:, None], ev.obj.reshape(P, ng).T], axis=1)
-    D0 = np.concatenate([np.where(cand.ok, cand.dobj, np.nan)[:, None],
-                         np.where(ev.ok, ev.dobj, np.nan).reshape(P, ng).T], axis=1)
-    X0 = np.concatenate([cand.x[:, :, None], ev.x.reshape(_N, P, ng).transpose(0, 2, 1)], axis=2)
-    L0 = np.concatenate([cand.lam[:, :, None], ev.lam.reshape(-1, P, ng).transpose(0, 2, 1)], axis=2)
-    assert A0.shape == (ng, G)
+    # points per frame; an anchor not evaluated is a NaN point with J = inf (never a neighbour or best)
+    A0 = np.full((ng, G), np.nan)
+    J0 = np.full((ng, G), np.inf)
+    D0 = np.full((ng, G), np.nan)
+    X0 = np.zeros((_N, ng, G))
+    L0 = np.zeros((cand.lam.shape[0], ng, G))
+    A0[:, 0], J0[:, 0], D0[:, 0] = a_c, cand.obj, np.where(cand.ok, cand.dobj, np.nan)
+    X0[:, :, 0], L0[:, :, 0] = cand.x, cand.lam
+    off = 0
+    for k, r in enumerate(rows):
+        sl = slice(off, off + r.size)
+        off += r.size
+        A0[r, k + 1], J0[r, k + 1] = pa[sl], ev.obj[sl]
+        D0[r, k + 1] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
+        X0[:, r, k + 1], L0[:, r, k + 1] = ev.x[:, sl], ev.lam[:, sl]
     o, a, x, nq = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw)
     return o, (a, x), nq + rep.size
 
