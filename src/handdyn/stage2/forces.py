@@ -402,7 +402,8 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
                           rtol)
 
 
-def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9):
+def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9,
+                   return_unfinished: bool = False):
     """Minimise J(a_LE) of every frame of ``sub`` from points already evaluated: A0, J0, D0 (frames x G)
     the a_LE values, J (inf where infeasible) and dJ/da (NaN where unknown), X0 (19, frames, G) and
     LAM0 (12, frames, G) the scaled solutions and multipliers (warm starts).
@@ -475,7 +476,7 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
             sg = np.where(go_r, 1.0, -1.0)
             p1 = np.where(expand, np.clip(ab + sg * 2 * hh, 0.0, 1.0), p1)
             p2 = np.where(expand, np.clip(ab + sg * 8 * hh, 0.0, 1.0), p2)
-            p3 = np.where(expand, np.where(go_r, 1.0, 0.0), p3)
+            p3 = np.where(expand, np.clip(ab + sg * 32 * hh, 0.0, 1.0), p3)
         ids = np.where(active)[0]
         pa = np.concatenate([p1[ids], p2[ids], p3[ids]])
         rep = np.concatenate([ids, ids, ids])
@@ -495,6 +496,8 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
             best_lam[:, ids] = np.where(better[None], ev.lam[:, sl], best_lam[:, ids])
         # frames never improved keep the grid solution; inactive frames keep their best so far
     b = np.argmin(J, axis=1)
+    if return_unfinished:
+        return J[ar, b], A[ar, b], best_x, n_qp, active
     return J[ar, b], A[ar, b], best_x, n_qp
 
 
@@ -502,10 +505,11 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
     return _Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 4e-3):
+def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
     in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
-    optimum of many frames), then :func:`_refine_points`.  Returns (best J, (best a, best x), QP count)."""
+    optimum of many frames), then :func:`_refine_points`.  Returns (best J, (best a, best x), QP count,
+    unfinished: frames whose search did not meet its stopping test within ``refine_iter`` rounds)."""
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
     probe = np.clip(a_c + sgn * step, 0.0, 1.0)
@@ -537,14 +541,14 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
         A0[r, k + 1], J0[r, k + 1] = pa[sl], ev.obj[sl]
         D0[r, k + 1] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
         X0[:, r, k + 1], L0[:, r, k + 1] = ev.x[:, sl], ev.lam[:, sl]
-    o, a, x, nq = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw)
-    return o, (a, x), nq + rep.size
+    o, a, x, nq, unfinished = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw, return_unfinished=True)
+    return o, (a, x), nq + rep.size, unfinished
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
                         certify: bool = False, chunk: int = 1024, threads: int = 2, search: str = "local",
-                        anchors=(0.5,), step: float = 4e-3) -> ForceResult:
+                        anchors=(0.5,), step: float = 2e-3) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -631,10 +635,12 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                 loc = np.zeros(0, int)
             glob = np.setdiff1d(np.arange(ng), loc)
             if loc.size:
-                o, q, nq = _search_local(_take(sub, loc), a_c[todo[loc]], _take_eval(cand, pos[loc]), anchors,
-                                         refine_iter, kw, step)
+                o, q, nq, unf = _search_local(_take(sub, loc), a_c[todo[loc]], _take_eval(cand, pos[loc]),
+                                              anchors, refine_iter, kw, step)
                 n_qp += nq
                 sub_best_obj[loc], sub_best_a[loc], sub_best_x[:, loc] = o, q[0], q[1]
+                # a local search that did not settle: the grid scan decides (keeping the better result)
+                glob = np.union1d(glob, loc[unf])
             if glob.size:
                 gsub = _take(sub, glob)
                 # the grid as a chain: each point warm-starts from the frame's last solved one
@@ -652,7 +658,10 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                              for f in _Eval._fields])
                 o, q, xg, nq = _refine_alpha(gsub, grid_a, gv, refine_iter, kw)
                 n_qp += nq
-                sub_best_obj[glob], sub_best_a[glob], sub_best_x[:, glob] = o, q, xg
+                gb = o < sub_best_obj[glob]
+                sub_best_obj[glob] = np.where(gb, o, sub_best_obj[glob])
+                sub_best_a[glob] = np.where(gb, q, sub_best_a[glob])
+                sub_best_x[:, glob] = np.where(gb[None], xg, sub_best_x[:, glob])
             imp = sub_best_obj < best_obj[todo]
             best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
             best_a[todo] = np.where(imp, sub_best_a, best_a[todo])

@@ -312,28 +312,33 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
     def xof(lam, xbar):
         return jnp.maximum(0.0, (atl(lam) + d * xbar) / ht)
 
+    def xofg(g, xbar):
+        # x(lam) from g = A^T lam (A^T is linear: the line search below combines g + t A^T dl)
+        return jnp.maximum(0.0, (g + d * xbar) / ht)
+
     def dualval(lam, x):
         return jnp.sum(b * lam, axis=0) - 0.5 * jnp.sum(ht * x * x, axis=0)
 
-    def kkt(lam, x):
-        g = atl(lam)
+    def kkt(lam, x, g=None):
+        g = atl(lam) if g is None else g
         rp = jnp.max(jnp.abs(ax(x) - b), axis=0)
         scale = 1.0 + jnp.max(jnp.abs(h * x), axis=0)
         stat = jnp.max(jnp.where(x > 0, jnp.abs(h * x - g), jnp.maximum(g, 0.0)), axis=0)
         return rp, stat, scale
 
-    def farkas(lam):
-        return farkas_certificate(st, qp, lam)
+    def farkas(lam, g=None):
+        return farkas_certificate(st, qp, lam, g)
 
     def body(carry):
         lam, xbar, it, done = carry
-        x = xof(lam, xbar)
+        g = atl(lam)
+        x = xofg(g, xbar)
         r = b - ax(x)
         # a solved subproblem re-centres the proximal term (the proximal-point step), and the Newton step
         # below then works on the new subproblem at once
         sub_ok = (jnp.max(jnp.abs(r), axis=0) <= 10 * tol * bnorm) & ~done
         xbar = jnp.where(sub_ok, x, xbar)
-        x = jnp.where(sub_ok, xof(lam, xbar), x)
+        x = jnp.where(sub_ok, xofg(g, xbar), x)
         r = jnp.where(sub_ok, b - ax(x), r)
         # Newton direction on the current subproblem; a cold start's first step treats every variable as
         # positive (the least-norm solution of A x = b), which lands near the right active set
@@ -349,9 +354,11 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
         slope = jnp.sum(r * dl, axis=0)
         best_t = jnp.zeros_like(f0)
         found = jnp.zeros(f0.shape, bool)
+        gd = atl(dl)
+        bl, bd = jnp.sum(b * lam, axis=0), jnp.sum(b * dl, axis=0)
         for t in _STEPS:
-            lt = lam + t * dl
-            ft = dualval(lt, xof(lt, xbar))
+            xt = xofg(g + t * gd, xbar)
+            ft = bl + t * bd - 0.5 * jnp.sum(ht * xt * xt, axis=0)
             # the slack term: near the optimum the dual value changes below its rounding error
             okt = ~found & (ft >= f0 + 1e-4 * t * slope - 1e-13 * (1.0 + jnp.abs(f0))) & jnp.isfinite(ft)
             best_t = jnp.where(okt, t, best_t)
@@ -360,10 +367,11 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
         best_t = jnp.where(found, best_t, _STEPS[-1])
         lam_new = lam + best_t * dl
         xbar_new = xbar
-        xn = xof(lam_new, xbar_new)
-        rp, stat, scale = kkt(lam_new, xn)
+        gn = atl(lam_new)
+        xn = xofg(gn, xbar_new)
+        rp, stat, scale = kkt(lam_new, xn, gn)
         fin = jnp.all(jnp.isfinite(lam_new), axis=0)
-        done_new = done | (fin & (rp <= tol * bnorm) & (stat <= 10 * tol * scale)) | ~fin | farkas(lam_new)
+        done_new = done | (fin & (rp <= tol * bnorm) & (stat <= 10 * tol * scale)) | ~fin | farkas(lam_new, gn)
         lam_new = jnp.where(done, lam, lam_new)
         xbar_new = jnp.where(done, xbar, xbar_new)
         it_new = it + (~done).astype(it.dtype)
@@ -388,7 +396,7 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
     return sol, DualState(lam, x), farkas(lam) & ~conv
 
 
-def farkas_certificate(st: QPStructure, qp: QPBatch, lam):
+def farkas_certificate(st: QPStructure, qp: QPBatch, lam, g_lam=None):
     """True where ``lam`` (m, B) proves that A x = b has no solution 0 <= x <= u of practical size
     (Farkas' lemma): with y = lam / max|lam| and g = A^T y, b^T y - sum_{u finite} u max(0, g) > 1e-6 (1 + |b|)
     while g <= 1e-12 wherever u is infinite.  A feasible x would give b^T y = x^T g <= that sum + 1e-12 sum x,
@@ -398,7 +406,8 @@ def farkas_certificate(st: QPStructure, qp: QPBatch, lam):
     bnorm = 1.0 + jnp.max(jnp.abs(b), axis=0)
     big = jnp.max(jnp.abs(lam), axis=0)
     y = lam / jnp.maximum(big, 1e-300)
-    g = _atl(st, a, y)
+    # A^T y from A^T lam when the caller has it (A^T is linear)
+    g = _atl(st, a, y) if g_lam is None else g_lam / jnp.maximum(big, 1e-300)
     fin = jnp.isfinite(u)
     bound_part = jnp.sum(jnp.where(fin, jnp.where(fin, u, 0.0) * jnp.maximum(g, 0.0), 0.0), axis=0)
     free_ok = jnp.max(jnp.where(fin, -jnp.inf, g), axis=0) <= 1e-12
