@@ -3,9 +3,11 @@
 Prints (same run, same frames): frames/s of ``solve_tendon_forces`` (index finger, passive MCP torque on)
 and of SLSQP (one cold start per frame in the scaled problem, analytic gradients), their ratio, and the
 objective difference; then the wall time of 2,000 parameter samples x 150 frames (300,000 frames) with a
-10 % SD on the moment-arm parameters, PCSA and passive coefficients (certify=False, as issue 6 will call it).
+10 % SD on the moment-arm parameters, PCSA and passive coefficients (certify=False, as issue 6 will call it),
+and before it a same-run baseline: the first ``--baseline-samples`` samples solved with the previous
+a_LE search (``search="grid"``, the 11-point scan) and with the default one, CPU time and objectives.
 
-    python benchmarks/bench_stage2_forces.py [--compare 150] [--samples 2000] [--frames 150]
+    python benchmarks/bench_stage2_forces.py [--compare 150] [--samples 2000] [--frames 150] [--baseline-samples 200]
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ def main():
     ap.add_argument("--compare", type=int, default=150, help="frames in the SLSQP comparison")
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--baseline-samples", type=int, default=200,
+                    help="MC samples also solved with the previous search (11-point grid scan), same run")
     args = ap.parse_args()
     model = handdyn.load_model()
     p0 = TendonParams(*[np.asarray(f)[0] for f in tendon_params(model)])
@@ -108,6 +112,22 @@ def main():
     print(f"objective, ours - SLSQP(best of 8) relative: median {np.nanmedian(d8):.2e}, max {np.nanmax(d8):.2e}")
     # Monte-Carlo workload
     ps_mc = sample_params(p0, args.samples, seed=2)
+    if args.baseline_samples:
+        # same-run baseline: the previous search (11-point a_LE grid) on the first samples; CPU time, since
+        # the machine is shared and wall times are noisy
+        nb = min(args.baseline_samples, args.samples)
+        psb = TendonParams(*[np.asarray(f)[:nb] if np.ndim(f) and np.shape(f)[0] == args.samples else f for f in ps_mc])
+        timing = {}
+        for search in ("grid", "local", "grid", "local"):      # first pass of each compiles its shapes
+            c0 = time.process_time()
+            rb = solve_tendon_forces(th[None], tau[None], psb, certify=False, search=search)
+            timing[search] = (time.process_time() - c0, rb)
+        (cg, rg), (cl, rl) = timing["grid"], timing["local"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dd = (rl.objective - rg.objective) / rg.objective
+        print(f"BASELINE {nb} samples x {args.frames} frames, CPU time: grid scan {cg:.2f} s ({rg.n_qp / rg.objective.size:.2f}"
+              f" QPs/frame), local search {cl:.2f} s ({rl.n_qp / rl.objective.size:.2f} QPs/frame): {cg / cl:.2f}x less CPU;"
+              f" objective local - grid relative: max {np.nanmax(dd):.2e}, min {np.nanmin(dd):.2e}")
     t0 = time.perf_counter()
     mc = solve_tendon_forces(th[None], tau[None], ps_mc, certify=False)
     t_mc = time.perf_counter() - t0

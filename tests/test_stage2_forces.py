@@ -146,3 +146,18 @@ def test_estimator_interface(params):
     assert est.forces_.shape == (4, 4, 11) and est.success_ and est.score() == 1.0
     assert est.form_gap_.shape == (4, 4)
     assert np.all(np.isfinite(est.variant_objective_))
+
+
+def test_local_search_never_worse_than_grid_scan(params):
+    """The default search from the relaxation's candidate finds at least the grid scan's minimum."""
+    th, tau = random_frames(60, seed=21)                     # 240 digit-frames, ~half not settled by [0, 1]
+    loc = solve_tendon_forces(th, tau, params, passive=False)
+    grd = solve_tendon_forces(th, tau, params, passive=False, search="grid")
+    assert loc.success and grd.success
+    assert np.all(np.isfinite(loc.objective))
+    rel = (loc.objective - grd.objective) / grd.objective
+    assert np.max(rel) <= 1e-8, np.max(rel)
+    # and it needs far fewer convex QPs
+    assert loc.n_qp < 0.8 * grd.n_qp, (loc.n_qp, grd.n_qp)
+    with pytest.raises(ValueError, match="search"):
+        solve_tendon_forces(th, tau, params, passive=False, search="bisect")
