@@ -454,6 +454,12 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
         du, dw = np.where(go_r, db, do), np.where(go_r, do, db)
         width = w - u
         both = np.isfinite(jo) & np.isfinite(do) & (du < 0) & (dw > 0)
+        # the tangent model (and its lower bound) needs J convex on the bracket: each end must lie above
+        # the other end's tangent.  A far point across a non-convex stretch (J falling faster than the
+        # far end's slope says) fails this; the bracket is then shrunk like one without a usable far end
+        with np.errstate(invalid="ignore"):
+            tolc = 1e-12 * np.maximum(np.abs(ju), np.abs(jw))
+            both &= (jw >= ju + du * width - tolc) & (ju >= jw - dw * width - tolc)
         with np.errstate(invalid="ignore", divide="ignore"):
             a_tan = (jw - ju + du * u - dw * w) / (du - dw)
             lb = ju + du * (a_tan - u)
@@ -505,21 +511,33 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
     return _Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3):
+def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
+                  pred=None):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
     in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
-    optimum of many frames), then :func:`_refine_points`.  Returns (best J, (best a, best x), QP count,
-    unfinished: frames whose search did not meet its stopping test within ``refine_iter`` rounds)."""
+    optimum of many frames), then :func:`_refine_points`.  ``pred`` = (a_p, delta) (NaN where none): a
+    prediction of the minimum (from the time neighbours); where given, a_p - delta and a_p + delta are
+    evaluated instead of the probe and anchors, and the result is accepted only if it lies downhill of a_c
+    (else it counts as unfinished).  Returns (best J, (best a, best x), QP count, unfinished: frames whose
+    search did not meet its stopping test within ``refine_iter`` rounds)."""
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
     probe = np.clip(a_c + sgn * step, 0.0, 1.0)
-    # an anchor is evaluated only where it lies in the descent direction (beyond the probe): the other
-    # side of a_c is uphill, and J is unimodal around a_c (measured)
-    pts, rows = [probe], [np.arange(ng)]
+    has_p = np.zeros(ng, bool) if pred is None else np.isfinite(pred[0]) & np.isfinite(pred[1])
+    nop = np.where(~has_p)[0]
+    pts, rows = [probe[nop]], [nop]
+    # the anchors on every frame: the global safeguard (the minimum of J is at a bound on some frames
+    # whose a_c lies in another basin)
     for an in anchors:
-        beyond = np.where(sgn > 0, an > probe, an < probe)
-        rows.append(np.where(beyond)[0])
+        # not next to a_c: a near-duplicate point, whose J differs from a_c's by rounding only, could
+        # become the best point with a_c as its (too close) bracket end
+        rows.append(np.where(np.abs(a_c - an) > 1e-6)[0])
         pts.append(np.full(rows[-1].size, float(an)))
+    if has_p.any():
+        yp = np.where(has_p)[0]
+        for sg in (-1.0, 1.0):
+            rows.append(yp)
+            pts.append(np.clip(pred[0][yp] + sg * pred[1][yp], 0.0, 1.0))
     rep = np.concatenate(rows)
     pa = np.concatenate(pts)
     P = len(pts)
@@ -542,13 +560,17 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
         D0[r, k + 1] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
         X0[:, r, k + 1], L0[:, r, k + 1] = ev.x[:, sl], ev.lam[:, sl]
     o, a, x, nq, unfinished = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw, return_unfinished=True)
+    if has_p.any():
+        # a predicted start must end where the descent from a_c leads (the basin of a_c, see docs)
+        downhill = ((a - a_c) * -cand.dobj >= 0) | (np.abs(a - a_c) <= 1e-12) | (cand.dobj == 0)
+        unfinished = unfinished | (has_p & ~downhill)
     return o, (a, x), nq + rep.size, unfinished
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
                         certify: bool = False, chunk: int = 1024, threads: int = 2, search: str = "local",
-                        anchors=(0.5,), step: float = 2e-3) -> ForceResult:
+                        anchors=(0.0, 0.5, 1.0), step: float = 2e-3) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -634,13 +656,31 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             else:
                 loc = np.zeros(0, int)
             glob = np.setdiff1d(np.arange(ng), loc)
-            if loc.size:
-                o, q, nq, unf = _search_local(_take(sub, loc), a_c[todo[loc]], _take_eval(cand, pos[loc]),
-                                              anchors, refine_iter, kw, step)
+            T = lead[-1] if len(lead) else 1
+            if loc.size and T >= 5:
+                # the last leading axis as time (a movement): frames at odd t first search from a_c as
+                # below, the others start from the mean of their neighbours' minima (one bracket, few
+                # rounds).  Only the starting points depend on this; the stopping test is the same.
+                t_of = todo[loc] % T
+                second = (t_of % 2 == 1) & (t_of < T - 1)
+                phases = [loc[~second], loc[second]]
+            else:
+                phases = [loc]
+            a_known = best_a.copy()
+            for ph, lp in enumerate(phases):
+                if not lp.size:
+                    continue
+                pred = None
+                if ph == 1:
+                    ap, an_ = a_known[todo[lp] - 1], a_known[todo[lp] + 1]
+                    pred = (0.5 * (ap + an_), np.maximum(0.25 * np.abs(an_ - ap), 1e-5))
+                o, q, nq, unf = _search_local(_take(sub, lp), a_c[todo[lp]], _take_eval(cand, pos[lp]),
+                                              anchors, refine_iter, kw, step, pred)
                 n_qp += nq
-                sub_best_obj[loc], sub_best_a[loc], sub_best_x[:, loc] = o, q[0], q[1]
+                sub_best_obj[lp], sub_best_a[lp], sub_best_x[:, lp] = o, q[0], q[1]
+                a_known[todo[lp]] = np.where(unf, np.nan, q[0])
                 # a local search that did not settle: the grid scan decides (keeping the better result)
-                glob = np.union1d(glob, loc[unf])
+                glob = np.union1d(glob, lp[unf])
             if glob.size:
                 gsub = _take(sub, glob)
                 # the grid as a chain: each point warm-starts from the frame's last solved one
