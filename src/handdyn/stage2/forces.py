@@ -20,9 +20,10 @@ How it is solved exactly (SPEC section 6):
   LOWER bound of the printed problem on that interval (exact when lo = hi, and exact for the
   ``(1 - 2 a_LE)(F10 + F11)`` variant on [0, 1]).
 * ``form="printed"``: the [0, 1] relaxation gives a lower bound and a candidate a_LE; where the candidate
-  does not close the gap, a grid scan over a_LE of convex QPs plus a safeguarded secant search on
-  dJ/da_LE (envelope theorem, from the QP multipliers) finds the minimum, and interval relaxations on the
-  grid cells certify it (``certified_gap``).  ``form="variant"``: one convex QP, a certified optimum.
+  does not close the gap, a local search over a_LE from that candidate (plus the anchors 0, 0.5, 1) of
+  convex QPs with a safeguarded secant search on dJ/da_LE (envelope theorem, from the QP multipliers)
+  finds the minimum (frames it does not settle: a grid scan), and interval relaxations on the grid cells
+  certify it (``certified_gap``).  ``form="variant"``: one convex QP, a certified optimum.
 * Every frame is scaled first (the problem is positively homogeneous in (tau, K eps)); every returned
   frame is checked in physical units: equation residual, bounds, KKT signs.  A frame that is infeasible
   or did not converge gets NaN forces and its status, never a solution.
@@ -413,7 +414,7 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
     smooth, locally quadratic minimum), the intersection of the two end tangents (exact for a kink,
     where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame
     stops when the tangent lower bound of its bracket is within ``rtol`` of its best value (J convex near
-    its minimum, which the points bracket), when the best point is a bound with the derivative pointing
+    its minimum, which the points bracket; a bracket whose ends violate convexity is halved instead), when the best point is a bound with the derivative pointing
     outward (the minimum is a = 0 or a = 1), or when the bracket is below 1e-12.  Returns the best value,
     a, scaled solution per frame and the QP count.
     """
@@ -581,7 +582,11 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP); grid / refine_iter:
     the a_LE scan and its refinement; certify: also bound every grid cell by its relaxation (10 more QPs
     per frame the [0, 1] relaxation does not settle) so that ``certified_gap`` is tight — the forces do
-    not change; chunk, threads: problems per compiled call and host threads running them.
+    not change; chunk, threads: problems per compiled call and host threads running them; search:
+    ``"local"`` (from the relaxation's candidate, with ``anchors`` and a first probe ``step`` away; a frame
+    that does not settle falls back to the grid) or ``"grid"`` (the ``grid``-point scan).  When the last
+    leading axis has >= 5 entries it is treated as time: frames at odd positions along it start their
+    search from their neighbours' minima (the stopping test, and so the result's accuracy, is the same).
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
