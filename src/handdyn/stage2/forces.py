@@ -560,7 +560,32 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
         A0[r, k + 1], J0[r, k + 1] = pa[sl], ev.obj[sl]
         D0[r, k + 1] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
         X0[:, r, k + 1], L0[:, r, k + 1] = ev.x[:, sl], ev.lam[:, sl]
-    o, a, x, nq, unfinished = _refine_points(sub, A0, J0, D0, X0, L0, refine_iter, kw, return_unfinished=True)
+    # The search from a_c and the anchors are refined SEPARATELY: in one point set an anchor with a lower J
+    # than a_c's first points becomes the best point and can end the search at a bound while a_c's own
+    # descent leads to a deeper minimum (seen: J non-convex between 0 and a_c).
+    is_anchor = np.zeros(G, bool)
+    is_anchor[2:2 + len(anchors)] = True
+
+    def only(cols):
+        A1, J1 = A0.copy(), J0.copy()
+        A1[:, ~cols], J1[:, ~cols] = np.nan, np.inf
+        return A1, J1
+
+    A1, J1 = only(~is_anchor)
+    o, a, x, nq, unfinished = _refine_points(sub, A1, J1, D0, X0, L0, refine_iter, kw, return_unfinished=True)
+    if is_anchor.any():
+        A2, J2 = only(is_anchor)
+        # only where an anchor beats the search from a_c
+        idx = np.where(np.min(J2, axis=1) < o)[0]
+        if idx.size:
+            o2, a2, x2, nq2, unf2 = _refine_points(_take(sub, idx), A2[idx], J2[idx], D0[idx], X0[:, idx],
+                                                    L0[:, idx], refine_iter, kw, return_unfinished=True)
+            nq += nq2
+            bt = o2 < o[idx]
+            o[idx] = np.where(bt, o2, o[idx])
+            a[idx] = np.where(bt, a2, a[idx])
+            x[:, idx] = np.where(bt[None], x2, x[:, idx])
+            unfinished[idx] = np.where(bt, unf2, unfinished[idx])
     if has_p.any():
         # a predicted start must end where the descent from a_c leads (the basin of a_c, see docs)
         downhill = ((a - a_c) * -cand.dobj >= 0) | (np.abs(a - a_c) <= 1e-12) | (cand.dobj == 0)
