@@ -20,9 +20,10 @@ How it is solved exactly (SPEC section 6):
   LOWER bound of the printed problem on that interval (exact when lo = hi, and exact for the
   ``(1 - 2 a_LE)(F10 + F11)`` variant on [0, 1]).
 * ``form="printed"``: the [0, 1] relaxation gives a lower bound and a candidate a_LE; where the candidate
-  does not close the gap, a grid scan over a_LE of convex QPs plus a safeguarded secant search on
-  dJ/da_LE (envelope theorem, from the QP multipliers) finds the minimum, and interval relaxations on the
-  grid cells certify it (``certified_gap``).  ``form="variant"``: one convex QP, a certified optimum.
+  does not close the gap, a local search over a_LE from that candidate (plus the anchors 0, 0.5, 1) of
+  convex QPs with a safeguarded secant search on dJ/da_LE (envelope theorem, from the QP multipliers)
+  finds the minimum (frames it does not settle: a grid scan), and interval relaxations on the grid cells
+  certify it (``certified_gap``).  ``form="variant"``: one convex QP, a certified optimum.
 * Every frame is scaled first (the problem is positively homogeneous in (tau, K eps)); every returned
   frame is checked in physical units: equation residual, bounds, KKT signs.  A frame that is infeasible
   or did not converge gets NaN forces and its status, never a solution.
@@ -185,7 +186,8 @@ _eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
 
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
-    for b in (256, 1024):
+    # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
+    for b in (16, 64, 256, 1024):
         if n <= b and b < chunk:
             return b
     return chunk
@@ -196,7 +198,7 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 24, threads: int = 2, warm=None, dual_iter: int = 12):
+         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -240,12 +242,22 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
             put(ev, late, ipm_pass(idx[late], max_iter))
         return ev
 
-    def dual_eval(idx):
+    def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
         sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
+        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pw]),
+                                      jnp.asarray(wx[:15, pw]), jnp.int32(iters)), idx.size)
+
+    def dual_eval(idx):
+        # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
+        # its slowest problem), then the stragglers alone, continued from where they stopped
         wl, wx, _ = warm
-        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pad]),
-                                      jnp.asarray(wx[:15, pad]), jnp.int32(dual_iter)), idx.size)
+        ev = dual_pass(idx, wl[:, idx], wx[:, idx], dual_first)
+        late = np.where(~(ev.ok | ev.infeasible) & (ev.iterations >= dual_first))[0]
+        if late.size and dual_iter > dual_first:
+            put(ev, late, dual_pass(idx[late], ev.lam[:, late], ev.x[:, late], dual_iter - dual_first))
+        return ev
 
     def work(ci):
         idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
@@ -381,28 +393,42 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
 
 
 def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rtol: float = 1e-9):
-    """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid).
+    """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid): the grid
+    as the evaluated points of :func:`_refine_points`."""
+    ng, G = gv.obj.reshape(-1, len(grid_a)).shape
+    A0 = np.broadcast_to(grid_a, (ng, G))
+    J0 = gv.obj.reshape(ng, G)
+    D0 = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, G)
+    return _refine_points(sub, A0, J0, D0, gv.x.reshape(_N, ng, G), gv.lam.reshape(-1, ng, G), refine_iter, kw,
+                          rtol)
 
-    Around the best grid point J is bracketed by its neighbours; each round evaluates two points inside
+
+def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9,
+                   return_unfinished: bool = False):
+    """Minimise J(a_LE) of every frame of ``sub`` from points already evaluated: A0, J0, D0 (frames x G)
+    the a_LE values, J (inf where infeasible) and dJ/da (NaN where unknown), X0 (19, frames, G) and
+    LAM0 (12, frames, G) the scaled solutions and multipliers (warm starts).
+
+    Around the best point J is bracketed by its neighbours; each round evaluates three points inside
     the half-bracket the envelope derivative dJ/da points into: the secant root of dJ/da (exact for a
     smooth, locally quadratic minimum), the intersection of the two end tangents (exact for a kink,
-    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame stops when the tangent lower bound of its bracket
-    is within ``rtol`` of its best value (J convex near its minimum, which the grid brackets), when the
-    best point is a bound with the derivative pointing outward (the minimum is a = 0 or a = 1), or when
-    the bracket is below 1e-12.  Returns the best value, a, scaled solution per frame and the QP count.
+    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame
+    stops when the tangent lower bound of its bracket is within ``rtol`` of its best value (J convex near
+    its minimum, which the points bracket; a bracket whose ends violate convexity is halved instead), when the best point is a bound with the derivative pointing
+    outward (the minimum is a = 0 or a = 1), or when the bracket is below 1e-12.  Returns the best value,
+    a, scaled solution per frame and the QP count.
     """
-    ng, G = gv.obj.reshape(-1, len(grid_a)).shape
+    ng, G = J0.shape
     K = G + 3 * refine_iter
     A = np.full((ng, K), np.nan)
     J = np.full((ng, K), np.inf)
     D = np.full((ng, K), np.nan)
-    A[:, :G] = grid_a
-    J[:, :G] = gv.obj.reshape(ng, G)
-    D[:, :G] = np.where(gv.ok, gv.dobj, np.nan).reshape(ng, G)
-    X = gv.x.reshape(_N, ng, G)
+    A[:, :G] = A0
+    J[:, :G] = J0
+    D[:, :G] = D0
     kb = np.argmin(J[:, :G], axis=1)
-    best_x = X[:, np.arange(ng), kb]
-    best_lam = gv.lam.reshape(-1, ng, G)[:, np.arange(ng), kb]
+    best_x = X0[:, np.arange(ng), kb]
+    best_lam = LAM0[:, np.arange(ng), kb]
     n_qp = 0
     ar = np.arange(ng)
     active = np.isfinite(J[ar, kb])
@@ -419,6 +445,9 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
         o = np.where(go_r, ir, il)                 # the other end of the half-bracket
         has_o = np.where(go_r, has_r, has_l)
         ao, jo, do = A[ar, o], J[ar, o], D[ar, o]
+        # no point evaluated yet beyond the best one in the descent direction (a local search's start):
+        # expand towards the bound instead of stopping
+        expand = active & ~has_o & np.isfinite(db) & (db != 0) & np.where(go_r, ab < 1.0, ab > 0.0)
         # a bound with the derivative pointing out of [0, 1], or a stationary best point: done
         active &= has_o & np.isfinite(db) & (db != 0)
         u, w = np.where(go_r, ab, ao), np.where(go_r, ao, ab)
@@ -426,12 +455,18 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
         du, dw = np.where(go_r, db, do), np.where(go_r, do, db)
         width = w - u
         both = np.isfinite(jo) & np.isfinite(do) & (du < 0) & (dw > 0)
+        # the tangent model (and its lower bound) needs J convex on the bracket: each end must lie above
+        # the other end's tangent.  A far point across a non-convex stretch (J falling faster than the
+        # far end's slope says) fails this; the bracket is then shrunk like one without a usable far end
+        with np.errstate(invalid="ignore"):
+            tolc = 1e-12 * np.maximum(np.abs(ju), np.abs(jw))
+            both &= (jw >= ju + du * width - tolc) & (ju >= jw - dw * width - tolc)
         with np.errstate(invalid="ignore", divide="ignore"):
             a_tan = (jw - ju + du * u - dw * w) / (du - dw)
             lb = ju + du * (a_tan - u)
             a_sec = u - du * width / (dw - du)
         gap_ok = both & (jb - lb <= rtol * np.abs(jb))
-        active &= ~gap_ok & (width > 1e-12)
+        active = (active & ~gap_ok & (width > 1e-12)) | expand
         if it == refine_iter or not active.any():
             break
         inner = lambda p: np.clip(np.where(np.isfinite(p), p, 0.5 * (u + w)), u + 1e-3 * width, w - 1e-3 * width)  # noqa: E731
@@ -441,6 +476,14 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
         # and the midpoint: at a kink both model points fall on the best point's side; halving moves the
         # far end, whose tangent then improves
         p3 = 0.5 * (u + w)
+        if expand.any():
+            # steps growing from the distance to the point behind (or 4e-3), and the bound itself
+            back = np.where(go_r, np.where(has_l, ab - left[ar, il], 0.0), np.where(has_r, right[ar, ir] - ab, 0.0))
+            hh = np.where(back > 0, back, 4e-3)
+            sg = np.where(go_r, 1.0, -1.0)
+            p1 = np.where(expand, np.clip(ab + sg * 2 * hh, 0.0, 1.0), p1)
+            p2 = np.where(expand, np.clip(ab + sg * 8 * hh, 0.0, 1.0), p2)
+            p3 = np.where(expand, np.clip(ab + sg * 32 * hh, 0.0, 1.0), p3)
         ids = np.where(active)[0]
         pa = np.concatenate([p1[ids], p2[ids], p3[ids]])
         rep = np.concatenate([ids, ids, ids])
@@ -460,12 +503,100 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
             best_lam[:, ids] = np.where(better[None], ev.lam[:, sl], best_lam[:, ids])
         # frames never improved keep the grid solution; inactive frames keep their best so far
     b = np.argmin(J, axis=1)
+    if return_unfinished:
+        return J[ar, b], A[ar, b], best_x, n_qp, active
     return J[ar, b], A[ar, b], best_x, n_qp
+
+
+def _take_eval(ev: _Eval, idx) -> _Eval:
+    return _Eval(*[np.asarray(a)[..., idx] for a in ev])
+
+
+def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
+                  pred=None):
+    """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
+    in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
+    optimum of many frames), then :func:`_refine_points`.  ``pred`` = (a_p, delta) (NaN where none): a
+    prediction of the minimum (from the time neighbours); where given, a_p - delta and a_p + delta are
+    evaluated instead of the probe and anchors, and the result is accepted only if it lies downhill of a_c
+    (else it counts as unfinished).  Returns (best J, (best a, best x), QP count, unfinished: frames whose
+    search did not meet its stopping test within ``refine_iter`` rounds)."""
+    ng = a_c.size
+    sgn = np.where(cand.dobj > 0, -1.0, 1.0)
+    probe = np.clip(a_c + sgn * step, 0.0, 1.0)
+    has_p = np.zeros(ng, bool) if pred is None else np.isfinite(pred[0]) & np.isfinite(pred[1])
+    nop = np.where(~has_p)[0]
+    pts, rows = [probe[nop]], [nop]
+    # the anchors on every frame: the global safeguard (the minimum of J is at a bound on some frames
+    # whose a_c lies in another basin)
+    for an in anchors:
+        # not next to a_c: a near-duplicate point, whose J differs from a_c's by rounding only, could
+        # become the best point with a_c as its (too close) bracket end
+        rows.append(np.where(np.abs(a_c - an) > 1e-6)[0])
+        pts.append(np.full(rows[-1].size, float(an)))
+    if has_p.any():
+        yp = np.where(has_p)[0]
+        for sg in (-1.0, 1.0):
+            rows.append(yp)
+            pts.append(np.clip(pred[0][yp] + sg * pred[1][yp], 0.0, 1.0))
+    rep = np.concatenate(rows)
+    pa = np.concatenate(pts)
+    P = len(pts)
+    warm = tuple(w[..., rep] for w in _warm_of(cand))
+    ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
+    G = P + 1
+    # points per frame; an anchor not evaluated is a NaN point with J = inf (never a neighbour or best)
+    A0 = np.full((ng, G), np.nan)
+    J0 = np.full((ng, G), np.inf)
+    D0 = np.full((ng, G), np.nan)
+    X0 = np.zeros((_N, ng, G))
+    L0 = np.zeros((cand.lam.shape[0], ng, G))
+    A0[:, 0], J0[:, 0], D0[:, 0] = a_c, cand.obj, np.where(cand.ok, cand.dobj, np.nan)
+    X0[:, :, 0], L0[:, :, 0] = cand.x, cand.lam
+    off = 0
+    for k, r in enumerate(rows):
+        sl = slice(off, off + r.size)
+        off += r.size
+        A0[r, k + 1], J0[r, k + 1] = pa[sl], ev.obj[sl]
+        D0[r, k + 1] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
+        X0[:, r, k + 1], L0[:, r, k + 1] = ev.x[:, sl], ev.lam[:, sl]
+    # The search from a_c and the anchors are refined SEPARATELY: in one point set an anchor with a lower J
+    # than a_c's first points becomes the best point and can end the search at a bound while a_c's own
+    # descent leads to a deeper minimum (seen: J non-convex between 0 and a_c).
+    is_anchor = np.zeros(G, bool)
+    is_anchor[2:2 + len(anchors)] = True
+
+    def only(cols):
+        A1, J1 = A0.copy(), J0.copy()
+        A1[:, ~cols], J1[:, ~cols] = np.nan, np.inf
+        return A1, J1
+
+    A1, J1 = only(~is_anchor)
+    o, a, x, nq, unfinished = _refine_points(sub, A1, J1, D0, X0, L0, refine_iter, kw, return_unfinished=True)
+    if is_anchor.any():
+        A2, J2 = only(is_anchor)
+        # only where an anchor beats the search from a_c
+        idx = np.where(np.min(J2, axis=1) < o)[0]
+        if idx.size:
+            o2, a2, x2, nq2, unf2 = _refine_points(_take(sub, idx), A2[idx], J2[idx], D0[idx], X0[:, idx],
+                                                    L0[:, idx], refine_iter, kw, return_unfinished=True)
+            nq += nq2
+            bt = o2 < o[idx]
+            o[idx] = np.where(bt, o2, o[idx])
+            a[idx] = np.where(bt, a2, a[idx])
+            x[:, idx] = np.where(bt[None], x2, x[:, idx])
+            unfinished[idx] = np.where(bt, unf2, unfinished[idx])
+    if has_p.any():
+        # a predicted start must end where the descent from a_c leads (the basin of a_c, see docs)
+        downhill = ((a - a_c) * -cand.dobj >= 0) | (np.abs(a - a_c) <= 1e-12) | (cand.dobj == 0)
+        unfinished = unfinished | (has_p & ~downhill)
+    return o, (a, x), nq + rep.size, unfinished
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
-                        certify: bool = False, chunk: int = 1024, threads: int = 2) -> ForceResult:
+                        certify: bool = False, chunk: int = 1024, threads: int = 2, search: str = "local",
+                        anchors=(0.0, 0.5, 1.0), step: float = 2e-3) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -476,10 +607,16 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP); grid / refine_iter:
     the a_LE scan and its refinement; certify: also bound every grid cell by its relaxation (10 more QPs
     per frame the [0, 1] relaxation does not settle) so that ``certified_gap`` is tight — the forces do
-    not change; chunk, threads: problems per compiled call and host threads running them.
+    not change; chunk, threads: problems per compiled call and host threads running them; search:
+    ``"local"`` (from the relaxation's candidate, with ``anchors`` and a first probe ``step`` away; a frame
+    that does not settle falls back to the grid) or ``"grid"`` (the ``grid``-point scan).  When the last
+    leading axis has >= 5 entries it is treated as time: frames at odd positions along it start their
+    search from their neighbours' minima (the stopping test, and so the result's accuracy, is the same).
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
+    if search not in ("local", "grid"):
+        raise ValueError("search must be 'local' or 'grid'")
     if cost_mask is None:
         cost_mask = np.zeros(N_TENDONS, bool)
         cost_mask[[0, 1, 6, 7, 8, 10]] = True
@@ -538,20 +675,63 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             sub = _take(fr, todo)
             grid_a = np.linspace(0.0, 1.0, grid)
             ng = todo.size
-            # the grid as a chain: each point warm-starts from the frame's last solved one
-            warm = tuple(w[..., pos] for w in _warm_of(cand))
-            evs = []
-            for ak in grid_a:
-                ev = _run(sub, np.full(ng, ak), np.full(ng, ak), 0, cell=False, warm=warm, **kw)
-                evs.append(ev)
-                nw = _warm_of(ev)
-                warm = tuple(np.where(nw[2], a, b) for a, b in zip(nw, warm))
-            n_qp += ng * grid
-            # frames x grid, frame-major, as _refine_alpha expects
-            gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
-                         for f in _Eval._fields])
-            sub_best_obj, sub_best_a, sub_best_x, nq = _refine_alpha(sub, grid_a, gv, refine_iter, kw)
-            n_qp += nq
+            sub_best_obj = np.full(ng, np.inf)
+            sub_best_a = np.full(ng, np.nan)
+            sub_best_x = np.zeros((_N, ng))
+            cand_d = cand.dobj[pos]
+            if search == "local":
+                # the candidate a_c of the [0, 1] relaxation lies in the basin of the global minimum of
+                # J(a_LE) (measured, docs/stage2.md): search from it, not from a grid
+                loc = np.where(np.isfinite(cand.obj[pos]) & np.isfinite(cand_d))[0]
+            else:
+                loc = np.zeros(0, int)
+            glob = np.setdiff1d(np.arange(ng), loc)
+            T = lead[-1] if len(lead) else 1
+            if loc.size and T >= 5:
+                # the last leading axis as time (a movement): frames at odd t first search from a_c as
+                # below, the others start from the mean of their neighbours' minima (one bracket, few
+                # rounds).  Only the starting points depend on this; the stopping test is the same.
+                t_of = todo[loc] % T
+                second = (t_of % 2 == 1) & (t_of < T - 1)
+                phases = [loc[~second], loc[second]]
+            else:
+                phases = [loc]
+            a_known = best_a.copy()
+            for ph, lp in enumerate(phases):
+                if not lp.size:
+                    continue
+                pred = None
+                if ph == 1:
+                    ap, an_ = a_known[todo[lp] - 1], a_known[todo[lp] + 1]
+                    pred = (0.5 * (ap + an_), np.maximum(0.25 * np.abs(an_ - ap), 1e-5))
+                o, q, nq, unf = _search_local(_take(sub, lp), a_c[todo[lp]], _take_eval(cand, pos[lp]),
+                                              anchors, refine_iter, kw, step, pred)
+                n_qp += nq
+                sub_best_obj[lp], sub_best_a[lp], sub_best_x[:, lp] = o, q[0], q[1]
+                a_known[todo[lp]] = np.where(unf, np.nan, q[0])
+                # a local search that did not settle: the grid scan decides (keeping the better result)
+                glob = np.union1d(glob, lp[unf])
+            if glob.size:
+                gsub = _take(sub, glob)
+                # the grid as a chain: each point warm-starts from the frame's last solved one
+                warm = tuple(w[..., pos[glob]] for w in _warm_of(cand))
+                evs = []
+                ngg = glob.size
+                for ak in grid_a:
+                    ev = _run(gsub, np.full(ngg, ak), np.full(ngg, ak), 0, cell=False, warm=warm, **kw)
+                    evs.append(ev)
+                    nw = _warm_of(ev)
+                    warm = tuple(np.where(nw[2], a, b) for a, b in zip(nw, warm))
+                n_qp += ngg * grid
+                # frames x grid, frame-major, as _refine_alpha expects
+                gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
+                             for f in _Eval._fields])
+                o, q, xg, nq = _refine_alpha(gsub, grid_a, gv, refine_iter, kw)
+                n_qp += nq
+                gb = o < sub_best_obj[glob]
+                sub_best_obj[glob] = np.where(gb, o, sub_best_obj[glob])
+                sub_best_a[glob] = np.where(gb, q, sub_best_a[glob])
+                sub_best_x[:, glob] = np.where(gb[None], xg, sub_best_x[:, glob])
             imp = sub_best_obj < best_obj[todo]
             best_obj[todo] = np.where(imp, sub_best_obj, best_obj[todo])
             best_a[todo] = np.where(imp, sub_best_a, best_a[todo])
