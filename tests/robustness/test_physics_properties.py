@@ -79,3 +79,28 @@ def test_tendon_forces_do_not_depend_on_chunking_and_satisfy_equilibrium():
     m = np.asarray(a.moment_arms)[ok][..., :3, :]  # rows MCP, PIP, DIP flexion
     tp = np.asarray(a.tau_passive)[ok]
     np.testing.assert_allclose(np.einsum("...jk,...k->...j", m, F) + tp, tau[ok], atol=1e-9)
+
+
+def test_a_trial_fits_the_same_alone_and_beside_a_longer_one():
+    """A digit's identification must not depend on its batch-mates: a batch is padded to its longest
+    window, which changes the rounding of the time reductions, and the multi-start LM could then end in
+    another local minimum (found on real data: 5.6x parameter differences on one digit)."""
+    from conftest import FAST_LM_TOML
+
+    from handdyn.core.anthropometry import hand_segments
+    from handdyn.core.dynamics import ChainParams
+    from handdyn.core.parameters import load_model
+    from handdyn.stage1.identify import fit_many
+    from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics
+    import tomllib
+
+    model = load_model(overrides=tomllib.loads(FAST_LM_TOML))
+    chain = ChainParams.from_segments(hand_segments(model, 0.19))
+    a = make_synthetic_trials(1, seed=7, T_range=(0.8, 0.8), model=model)[0]
+    b = make_synthetic_trials(1, seed=8, T_range=(1.4, 1.4), model=model)[0]
+    ka, kb = synthetic_kinematics(a, model), synthetic_kinematics(b, model)
+    alone = fit_many([ka], [chain], model=model)[0]
+    pair = fit_many([ka, kb], [chain, chain], model=model)[0]
+    for d, f in alone.result_.digits.items():
+        assert np.array_equal(f.params, pair.result_.digits[d].params), d
+        assert np.array_equal(f.rmse_deg, pair.result_.digits[d].rmse_deg), d

@@ -584,13 +584,55 @@ def _fit_group(idents, kins, chains, digit_lists):
     P = _cat_prep([idf._prep for idf in idents])
     onset = np.concatenate(onsets)
     sim_kw = dict(family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    out = (_fit_lm if ident.method == "lm" else _fit_gps)(ident, P, cfg, onset, sim_kw)
+    method = _fit_lm if ident.method == "lm" else _fit_gps
+    out = _by_window_length(P, onset, cfg, lambda Ps, on, _: method(ident, Ps, cfg, on, sim_kw))
     wall = time.perf_counter() - t0
     k = 0
     for idf in idents:
         D = len(idf.digits_)
         idf._finish(cfg, tuple(o[k:k + D] for o in out), wall / len(idents))
         k += D
+
+
+def _sub_prep(P: dict, idx) -> dict:
+    """The prepared data ``P`` of the digits ``idx`` only."""
+    out = {k: [P[k][i] for i in idx] for k in ("theta", "dtheta", "tau_star")}
+    out["chain"] = ChainParams(*(jnp.asarray(np.asarray(getattr(P["chain"], f))[idx]) for f in ChainParams._fields))
+    out["end"] = np.asarray(P["end"])[idx]
+    out["dt"] = P["dt"]
+    return out
+
+
+def _by_window_length(P: dict, onset, cfg, fn):
+    """``fn(P_sub, onset_sub, idx)`` (a tuple of per-digit outputs) for each class of digits whose fit windows pad to the same length, merged
+    back into digit order.
+
+    Why: a batch is padded to its longest window, and XLA's reductions over the time axis (residual norms,
+    J^T J) round differently for another length; the multi-start LM is path-sensitive, so a digit fitted
+    beside a longer window could end in another local minimum.  Batching only equal padded lengths makes a
+    digit's fit independent of what it is fitted with."""
+    onset = np.asarray(onset)
+    pad = int(cfg["pad_frames"])
+    n_d = np.array([_pad_len(int(P["end"][d] - onset[d] + 1), pad) for d in range(len(onset))])
+    classes = np.unique(n_d)
+    if classes.size <= 1:
+        return fn(P, onset, np.arange(len(onset)))
+    parts = [(idx, fn(_sub_prep(P, idx), onset[idx], idx)) for idx in (np.flatnonzero(n_d == c) for c in classes)]
+    D = len(onset)
+    merged = []
+    for j, first in enumerate(parts[0][1]):
+        if isinstance(first, list):
+            m = [None] * D
+            for idx, o in parts:
+                for i, v in zip(idx, o[j]):
+                    m[i] = v
+        else:
+            first = np.asarray(first)
+            m = np.empty((D,) + first.shape[1:], dtype=np.result_type(*[np.asarray(o[j]).dtype for _, o in parts]))
+            for idx, o in parts:
+                m[idx] = np.asarray(o[j])
+        merged.append(m)
+    return tuple(merged)
 
 
 def fit_many(kins, chains, method: str = "lm", **kw) -> list[ActuatorIdentifier]:

@@ -57,7 +57,7 @@ from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import N_PARAMS, bounds_array, regressors
-from .identify import (ActuatorIdentifier, FitData, IdentificationResult, _cat_prep, _fit_group, _group_data,
+from .identify import (ActuatorIdentifier, FitData, IdentificationResult, _by_window_length, _cat_prep, _fit_group, _group_data,
                        _metrics, _residual_fn, box_lsq, lm_solve)
 from .simulate import Boundary, SimResult, _simulate_one
 
@@ -535,7 +535,9 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
     onset = np.concatenate([idf.onset_index_[idf.digits_] for idf in idents])
     params1 = np.concatenate([idf.params_[idf.digits_] for idf in idents])
     cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
-    fits = add_strokes(P, onset, params1, cfg, fam, n_fit, cutoff_hz=cutoff)
+    # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
+    fits = _by_window_length(P, onset, cfg, lambda Ps, on, idx: (
+        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff),))[0]
     wall = (time.perf_counter() - t0) / len(idents)
     k = 0
     for idf in idents:
