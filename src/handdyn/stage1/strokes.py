@@ -57,8 +57,8 @@ from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import N_PARAMS, bounds_array, regressors
-from .identify import (ActuatorIdentifier, FitData, IdentificationResult, _by_window_length, _cat_prep, _fit_group, _group_data,
-                       _metrics, _residual_fn, box_lsq, lm_solve)
+from .identify import (ActuatorIdentifier, FitData, IdentificationResult, _by_window_length, _cat_prep,
+                       _fit_group, _group_data, _metrics, _residual_fn, box_lsq, lm_solve)
 from .simulate import Boundary, SimResult, _simulate_one
 
 STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
