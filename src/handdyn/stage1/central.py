@@ -341,7 +341,21 @@ class CentralIdentifier:
         maps = list(maps) if maps is not None else [self.central_map] * len(kins)
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
-        data, dt, ons, _ = prepare_hands(kins, chains, self.model, onsets)
+        data, dt, ons, preps = prepare_hands(kins, chains, self.model, onsets)
+        # One batch per padded window length: a batch is padded to its longest hand, which changes the
+        # rounding of the time reductions, and the LM could then end elsewhere; so a hand's fit must not
+        # depend on the other hands it is fitted with (as in Stage I, identify._by_window_length).
+        pad = int(cfg["pad_frames"])
+        npad = [int(np.ceil((len(p["theta"][0]) - int(np.min(o))) / pad) * pad) for p, o in zip(preps, ons)]
+        if len(set(npad)) > 1:
+            out: list = [None] * len(kins)
+            for c in sorted(set(npad)):
+                idx = [i for i, v in enumerate(npad) if v == c]
+                sub = self.fit_many([kins[i] for i in idx], [chains[i] for i in idx], [maps[i] for i in idx],
+                                    None if starts is None else np.asarray(starts)[idx], [ons[i] for i in idx])
+                for i, fitted in zip(idx, sub):
+                    out[i] = fitted
+            return out
         R, k = len(kins), self.n_inputs
         W = np.stack([m.weights(k) for m in maps])
         mus = np.stack([m.mean_ for m in maps])
