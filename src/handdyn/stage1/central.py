@@ -278,11 +278,9 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
 
 
 # ------------------------------------------------------------------------------------ from kinematics
-def prepare_hands(kins, chains, model=None, onsets=None):
-    """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
-    as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
-    length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
-    from .identify import ActuatorIdentifier, _group_data, stage1_config
+def _prepare_each(kins, chains, model=None, onsets=None):
+    """Per-hand Stage I preparation (windows, onsets): returns (preps, onsets, stage-I config)."""
+    from .identify import ActuatorIdentifier, stage1_config
 
     cfg = stage1_config(model)
     preps, ons = [], []
@@ -295,13 +293,33 @@ def prepare_hands(kins, chains, model=None, onsets=None):
                                          if k not in idf.digits_))
         preps.append(idf._prep)
         ons.append(np.asarray(onsets[i]) if onsets is not None else on)
-    lens = [len(p["theta"][0]) - int(np.min(o)) for p, o in zip(preps, ons)]
-    n = int(np.ceil(max(lens) / int(cfg["pad_frames"])) * int(cfg["pad_frames"]))
+    return preps, ons, cfg
+
+
+def _window_len(prep, onset) -> int:
+    """Frames from a hand's earliest onset to its last frame (the hand's fit window)."""
+    return len(prep["theta"][0]) - int(np.min(onset))
+
+
+def _stack_prepared(preps, ons, cfg):
+    """FitData (R, 4) of prepared hands padded to one length, and their common sampling interval (s)."""
+    from .identify import _group_data, _pad_len
+
+    n = _pad_len(max(_window_len(p, o) for p, o in zip(preps, ons)), int(cfg["pad_frames"]))
     datas = [_group_data(p, o, dict(cfg, pad_frames=n)) for p, o in zip(preps, ons)]
     dts = {round(p["dt"], 12) for p in preps}
     if len(dts) != 1:
         raise InputError("hands fitted together must share one sampling interval")
-    return stack_hands(datas), preps[0]["dt"], np.stack(ons), preps
+    return stack_hands(datas), preps[0]["dt"]
+
+
+def prepare_hands(kins, chains, model=None, onsets=None):
+    """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
+    as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
+    length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
+    preps, ons, cfg = _prepare_each(kins, chains, model, onsets)
+    data, dt = _stack_prepared(preps, ons, cfg)
+    return data, dt, np.stack(ons), preps
 
 
 class CentralIdentifier:
@@ -334,29 +352,32 @@ class CentralIdentifier:
     def fit_many(self, kins, chains, maps=None, starts=None, onsets=None) -> list["CentralIdentifier"]:
         """Fit R hands in one batch; ``maps`` one CentralMap per hand (default ``central_map`` for all),
         ``starts`` (R, S, k) extra starts; returns one fitted CentralIdentifier per hand."""
-        from .identify import stage1_config
+        from .identify import _pad_len, stage1_config
 
         cfg = stage1_config(self.model)
         fam = self.family or cfg.get("family", "gamma")
         maps = list(maps) if maps is not None else [self.central_map] * len(kins)
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
-        data, dt, ons, preps = prepare_hands(kins, chains, self.model, onsets)
+        preps, ons, cfg = _prepare_each(kins, chains, self.model, onsets)
         # One batch per padded window length: a batch is padded to its longest hand, which changes the
         # rounding of the time reductions, and the LM could then end elsewhere; so a hand's fit must not
         # depend on the other hands it is fitted with (as in Stage I, identify._by_window_length).
         pad = int(cfg["pad_frames"])
-        npad = [int(np.ceil((len(p["theta"][0]) - int(np.min(o))) / pad) * pad) for p, o in zip(preps, ons)]
-        if len(set(npad)) > 1:
-            out: list = [None] * len(kins)
-            for c in sorted(set(npad)):
-                idx = [i for i, v in enumerate(npad) if v == c]
-                sub = self.fit_many([kins[i] for i in idx], [chains[i] for i in idx], [maps[i] for i in idx],
-                                    None if starts is None else np.asarray(starts)[idx], [ons[i] for i in idx])
-                for i, fitted in zip(idx, sub):
-                    out[i] = fitted
-            return out
-        R, k = len(kins), self.n_inputs
+        npad = np.array([_pad_len(_window_len(p, o), pad) for p, o in zip(preps, ons)])
+        out: list = [None] * len(kins)
+        for c in np.unique(npad):
+            idx = np.flatnonzero(npad == c)
+            data, dt = _stack_prepared([preps[i] for i in idx], [ons[i] for i in idx], cfg)
+            sub = self._fit_prepared(data, dt, [ons[i] for i in idx], [maps[i] for i in idx],
+                                     None if starts is None else np.asarray(starts)[idx], cfg, fam)
+            for i, fitted in zip(idx, sub):
+                out[i] = fitted
+        return out
+
+    def _fit_prepared(self, data, dt, ons, maps, starts, cfg, fam) -> list["CentralIdentifier"]:
+        """Fit the hands of one stacked batch (all of one padded window length)."""
+        R, k = len(ons), self.n_inputs
         W = np.stack([m.weights(k) for m in maps])
         mus = np.stack([m.mean_ for m in maps])
         base = [np.zeros((R, k))]

@@ -604,8 +604,9 @@ def _sub_prep(P: dict, idx) -> dict:
 
 
 def _by_window_length(P: dict, onset, cfg, fn):
-    """``fn(P_sub, onset_sub, idx)`` (a tuple of per-digit outputs) for each class of digits whose fit windows pad to the same length, merged
-    back into digit order.
+    """Apply ``fn`` per class of digits whose fit windows pad to the same length; merge into digit order.
+
+    ``fn(P_sub, onset_sub, idx)`` returns a tuple of per-digit outputs (lists or arrays over its digits).
 
     Why: a batch is padded to its longest window, and XLA's reductions over the time axis (residual norms,
     J^T J) round differently for another length; the multi-start LM is path-sensitive, so a digit fitted
