@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 from pathlib import Path
 
@@ -54,6 +56,75 @@ def example_csv() -> Path:
     return Path(str(resources.files("handdyn").joinpath("data/example_grasp.csv")))
 
 
+@contextlib.contextmanager
+def _file_lock(path: Path):
+    """An exclusive lock on ``path`` (POSIX flock); without fcntl (Windows) no lock, so each test process
+    then makes its own copy of a shared result."""
+    try:
+        import fcntl
+    except ImportError:
+        yield False
+        return
+    with open(path, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def run_once(tmp_path_factory, name: str, make):
+    """``make(folder)`` once per test run, its (picklable) result shared by every test process.
+
+    Under pytest-xdist the workers' base temporary folders share a parent; the first worker to get there
+    computes under a file lock, the others read its pickled result (or wait for it).  Without a lock
+    (no fcntl) or without a finished record, each process computes its own.  Used for the few slow,
+    read-only inputs that several test modules need (the demo's results, a generated two-stroke trial)."""
+    import pickle
+    import shutil
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    folder, record = root / f"shared-{name}", root / f"shared-{name}.pickle"
+    with _file_lock(root / f"shared-{name}.lock") as locked:
+        if not locked:
+            return make(tmp_path_factory.mktemp(name))
+        if record.exists():
+            return pickle.loads(record.read_bytes())
+        if folder.exists():
+            shutil.rmtree(folder)      # left by a process that died while making it
+        folder.mkdir()
+        value = make(folder)
+        record.write_bytes(pickle.dumps(value))
+        return value
+
+
+def _demo(folder: Path):
+    import io
+
+    from handdyn.cli import main
+
+    out = folder / "demo"
+    argv, err_stream = sys.argv, sys.stderr
+    sys.argv, sys.stderr = ["handdyn", "demo", "-o", str(out), "--quiet"], io.StringIO()
+    code = 0
+    try:
+        main()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        err = sys.stderr.getvalue()
+        sys.argv, sys.stderr = argv, err_stream
+    return code, err, out
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """``handdyn demo -o DIR --quiet`` through the real entry point, once per test run (the demo is one of
+    the longest jobs of the suite; the report tests read its folder).  Returns (exit code, stderr, DIR)."""
+    return run_once(tmp_path_factory, "demo", _demo)
+
+
 # Few LM iterations and starts, for tests that check plumbing (outputs, resumption, layouts) rather than the
 # identification's accuracy, which has tests of its own.
 FAST_LM_TOML = """[stage1.lm]
@@ -61,4 +132,15 @@ n_starts = 1
 iterations = 3
 equation_error_candidates = 1
 closed_loop_start = false
+
+[stage1.strokes]
+n_starts = 1
+iterations = 3
+"""
+
+# Appended to FAST_LM_TOML where trials of about 1 s are fitted whose digits' windows would pad to two
+# lengths (two compiled fits, each traced anew by every process): one padded length for all of them.
+ONE_WINDOW_CLASS_TOML = """
+[stage1]
+pad_frames = 240
 """

@@ -25,16 +25,10 @@ def _chromium() -> str:
 
 
 @pytest.fixture(scope="module")
-def demo_report(tmp_path_factory):
-    from handdyn.commands.demo import run_demo
-    from handdyn.commands.report import write_report
-
-    out = tmp_path_factory.mktemp("rep") / "demo"
-    run_demo(out, quiet=True)
-    path = out / "report.html"
-    if not path.exists():
-        write_report(out)
-    return path
+def demo_report(demo_run):
+    code, err, out = demo_run
+    assert code == 0, err
+    return out / "report.html"
 
 
 def test_report_is_self_contained(demo_report):

@@ -111,10 +111,10 @@ def test_inverse_command_summary(cli, tmp_path, example_csv):
     assert (out / "angles_torques.png").stat().st_size > 10_000
 
 
-def test_demo_runs(cli, tmp_path):
-    res = cli("demo", "-o", tmp_path / "demo", "--quiet")
-    assert res.code == 0, res
-    assert (tmp_path / "demo" / "inverse" / "torques.csv").exists()
+def test_demo_runs(demo_run):
+    code, err, out = demo_run       # `handdyn demo` through the CLI entry point, shared with the report tests
+    assert code == 0, err
+    assert (out / "inverse" / "torques.csv").exists() and (out / "report.html").exists()
 
 
 @pytest.mark.shared_data

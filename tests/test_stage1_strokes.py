@@ -91,11 +91,18 @@ def test_information_criterion_penalizes_inputs():
     assert ic["aic"][1] - ic["aic"][0] == pytest.approx(10.0)
 
 
+def _two_stroke_trial(_folder):
+    return make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0), model=load_model(), sub_movements=1)[0]
+
+
 @pytest.fixture(scope="module")
-def two_stroke(model):
+def two_stroke(model, tmp_path_factory):
     """One generated 4-digit trial with one extra stroke per digit, windowed from its true onset (the
-    onset detector looks back from the torque peak and can stop in the pause between the strokes)."""
-    st = make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0), model=model, sub_movements=1)[0]
+    onset detector looks back from the torque peak and can stop in the pause between the strokes).
+    Generated once per test run (rejection sampling of two-stroke movements takes about a minute)."""
+    from conftest import run_once
+
+    st = run_once(tmp_path_factory, "two-stroke-trial", _two_stroke_trial)
     kin = synthetic_kinematics(st, model)
     i0 = int(round(st.onset_s * kin.fs))
     kin = slice_kinematics(kin, i0, kin.time.size - 1)
@@ -139,9 +146,9 @@ def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
     write_trial_csv(st.trial, tmp_path / "two.csv")
     out = tmp_path / "out"
     # few LM iterations: this test checks the summary's layout; the fit itself is tested above
-    from conftest import FAST_LM_TOML
+    from conftest import FAST_LM_TOML, ONE_WINDOW_CLASS_TOML
 
-    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML + ONE_WINDOW_CLASS_TOML)
     run_fit(tmp_path / "two.csv", out, cut="none", strokes="2", model_path=tmp_path / "fast.toml")
     import json
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +15,8 @@ from handdyn.core.parameters import DIGITS, JOINTS
 from handdyn.stage2.tendons import moment_arm_columns, tendon_names
 
 
-def _cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "handdyn.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=600)
+# In-process through the real entry point (conftest ``cli``): the solver's JIT traces are then made once per
+# test process, not once per command (a fresh process spends most of a short run tracing).
 
 
 @pytest.fixture(scope="module")
@@ -49,10 +46,10 @@ def _fit_table(path: Path, n=40, digits=("index", "middle"), drop=None, rename=N
     return path
 
 
-def test_forces_from_inverse_dynamics(trial_file, tmp_path):
+def test_forces_from_inverse_dynamics(cli, trial_file, tmp_path):
     out = tmp_path / "f"
-    r = _cli("forces", trial_file, "-o", out, "-q")
-    assert r.returncode == 0, r.stderr
+    r = cli("forces", trial_file, "-o", out, "-q")
+    assert r.code == 0, r.err
     df = pd.read_csv(out / "forces.csv")
     names = [f"{d}_{t}" for d in DIGITS for t in tendon_names(d)]
     assert list(df.columns) == ["time", "status"] + names
@@ -72,15 +69,15 @@ def test_forces_from_inverse_dynamics(trial_file, tmp_path):
     assert "printed_vs_variant_relative_gap" in s and s["objective_Pa2"]["per_frame"]["max"] > 0
     assert (out / "forces_index.png").stat().st_size > 0 and (out / "forces_digits.png").stat().st_size > 0
     # an existing folder is refused without --force
-    r2 = _cli("forces", trial_file, "-o", out, "-q")
-    assert r2.returncode == 2 and "force" in r2.stderr
+    r2 = cli("forces", trial_file, "-o", out, "-q")
+    assert r2.code == 2 and "force" in r2.err
 
 
-def test_forces_from_fit_and_no_passive(trial_file, tmp_path):
+def test_forces_from_fit_and_no_passive(cli, trial_file, tmp_path):
     fit = _fit_table(tmp_path / "fit")
     out = tmp_path / "g"
-    r = _cli("forces", trial_file, "-o", out, "--from-fit", fit, "--no-passive", "-q")
-    assert r.returncode == 0, r.stderr
+    r = cli("forces", trial_file, "-o", out, "--from-fit", fit, "--no-passive", "-q")
+    assert r.code == 0, r.err
     df = pd.read_csv(out / "forces.csv")
     assert len(df) == 40 and "index_fdp" in df and "ring_fdp" not in df
     s = json.loads((out / "summary.json").read_text())
@@ -90,13 +87,13 @@ def test_forces_from_fit_and_no_passive(trial_file, tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["drop", "rename"])
-def test_torque_file_with_wrong_columns(trial_file, tmp_path, kind):
+def test_torque_file_with_wrong_columns(cli, trial_file, tmp_path, kind):
     kw = {"drop": "tau_middle_pip"} if kind == "drop" else {"rename": {"tau_index_dip": "torque_index_dip"}}
     fit = _fit_table(tmp_path / "fit", **kw)
-    r = _cli("forces", trial_file, "-o", tmp_path / "h", "--from-fit", fit, "-q")
-    assert r.returncode == 2
-    line = r.stderr.strip()
-    assert "simulated.csv" in line and "Traceback" not in r.stderr
+    r = cli("forces", trial_file, "-o", tmp_path / "h", "--from-fit", fit, "-q")
+    assert r.code == 2
+    line = r.err.strip()
+    assert "simulated.csv" in line and "Traceback" not in r.err
     if kind == "drop":
         assert "tau_middle_pip" in line
     else:
@@ -104,14 +101,14 @@ def test_torque_file_with_wrong_columns(trial_file, tmp_path, kind):
     assert not (tmp_path / "h").exists()
 
 
-def test_infeasible_frame_is_reported_in_the_results(trial_file, tmp_path):
+def test_infeasible_frame_is_reported_in_the_results(cli, trial_file, tmp_path):
     fit = _fit_table(tmp_path / "fit", n=12, digits=("index",))
     df = pd.read_csv(fit / "simulated.csv")
     df.loc[5, "tau_index_mcp"] = 800.0          # no force within F_max can balance this
     df.to_csv(fit / "simulated.csv", index=False)
     out = tmp_path / "i"
-    r = _cli("forces", trial_file, "-o", out, "--from-fit", fit, "-q")
-    assert r.returncode == 0, r.stderr
+    r = cli("forces", trial_file, "-o", out, "--from-fit", fit, "-q")
+    assert r.code == 0, r.err
     f = pd.read_csv(out / "forces.csv")
     assert f.loc[5, "status"] == "index:infeasible"
     assert f.loc[5, ["index_fdp", "index_edc"]].isna().all()     # empty cells, never a fake solution

@@ -11,7 +11,7 @@ import sys
 import time
 
 import pytest
-from conftest import FAST_LM_TOML
+from conftest import FAST_LM_TOML, ONE_WINDOW_CLASS_TOML
 
 
 def _sigint_default():
@@ -35,11 +35,12 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
 
     data = tmp_path / "data"
     data.mkdir()
-    for i, st in enumerate(make_synthetic_trials(2, seed=5)):
+    for i, st in enumerate(make_synthetic_trials(2, seed=5, T_range=(1.0, 1.0))):
         write_trial_csv(st.trial.with_(movement="grasp", subject=f"p{i}"), data / f"t{i}.csv")
-    # few LM iterations: this test is about interruption and resumption, not about the fit's accuracy
+    # one movement time (one compiled fit for both trials) and few LM iterations: this test is about
+    # interruption and resumption, not about the fit's accuracy
     fast = tmp_path / "fast.toml"
-    fast.write_text(FAST_LM_TOML)
+    fast.write_text(FAST_LM_TOML + ONE_WINDOW_CLASS_TOML)
     cmd = [sys.executable, "-m", "handdyn.cli", "--quiet", "study", str(data), "--model", str(fast)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 

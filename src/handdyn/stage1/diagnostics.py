@@ -15,7 +15,9 @@ the parameters identified on all other subjects.
 from __future__ import annotations
 
 from collections import defaultdict
+from functools import partial
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -31,22 +33,37 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
     the same window (each digit's onset to the end).  ``ident`` is a fitted ActuatorIdentifier."""
     P = ident._prep
     dt = P["dt"]
+    ks = list(range(len(ident.digits_)))
+    i0 = [int(ident.onset_index_[di]) for di in ident.digits_]
+    lens = [len(P["tau_star"][k]) - i0[k] for k in ks]
+    # all digits in one call, padded (with the last torque) to a multiple of 48 frames: two traces per
+    # process instead of two per digit, and trials of similar length share them.  Padding after the end
+    # cannot change the replay before it (the integration runs forward in time).
+    n = int(np.ceil(max(lens) / 48) * 48)
+    pad = lambda a, L: np.concatenate([a, np.repeat(a[-1:], n - L, axis=0)], axis=0)
+    ts = np.stack([pad(np.asarray(P["tau_star"][k])[i0[k]:], lens[k]) for k in ks])
+    th = [np.asarray(P["theta"][k])[i0[k]:] for k in ks]
+    th0 = np.stack([t[0] for t in th])
+    dth0 = np.stack([np.asarray(P["dtheta"][k])[i0[k]] for k in ks])
+    ch = ChainParams(*(jnp.asarray(np.asarray(a)) for a in P["chain"]))
+    reps = {ns: np.asarray(_replay_digits(jnp.asarray(ts), ch, jnp.asarray(th0), jnp.asarray(dth0), dt, ns))
+            for ns in (1, n_sub_fine)}
     out = {}
     for k, di in enumerate(ident.digits_):
-        i0 = int(ident.onset_index_[di])
-        th = np.asarray(P["theta"][k])[i0:]
-        dth = np.asarray(P["dtheta"][k])[i0:]
-        ts = np.asarray(P["tau_star"][k])[i0:]
-        ch = ChainParams(*(jnp.asarray(np.asarray(a)[k]) for a in P["chain"]))
         row = {}
         for label, ns in (("rk4_1step", 1), (f"rk4_{n_sub_fine}steps", n_sub_fine)):
-            rep = np.asarray(rk4_replay(jnp.asarray(ts), ch, jnp.asarray(th[0]), jnp.asarray(dth[0]), dt, n_sub=ns))
-            err = np.degrees(rep - th)
+            err = np.degrees(reps[ns][k, :lens[k]] - th[k])
             err = np.where(np.isfinite(err), err, 1e6)
             row[label] = {j: float(np.sqrt(np.mean(err[:, c] ** 2))) for c, j in enumerate(JOINTS)}
         row["fitted_model"] = {j: float(v) for j, v in zip(JOINTS, ident.result_.digits[DIGITS[di]].rmse_deg)}
         out[DIGITS[di]] = row
     return out
+
+
+@partial(jax.jit, static_argnames=("n_sub",))
+def _replay_digits(tau_star, chain, theta0, dtheta0, dt, n_sub):
+    """:func:`rk4_replay` of D digits at once: tau_star (D, n, 3), chain fields (D, 3), theta0/dtheta0 (D, 3)."""
+    return jax.vmap(lambda t, c, a, b: rk4_replay(t, c, a, b, dt, n_sub=n_sub))(tau_star, chain, theta0, dtheta0)
 
 
 def predict_rmse(params, ident_target, model=None) -> dict:

@@ -7,9 +7,9 @@ give at the end of the movement (natural frequency and damping ratio per joint, 
 to the source's bounds), because gains drawn log-uniformly over the bounds almost never bring all three
 joints to their target (about 1 % of draws); a draw is kept when the simulated movement
 
-* flexes every joint by 10-90 deg net, in the right direction, and ends within 2 deg of its target at T
-  with a velocity below 20 deg/s (the actuator's theta_end is then the measured end posture, as in the
-  identification),
+* flexes every joint by 10-90 deg net, in the right direction, and ends within ``END_TOL_DEG`` (0.25 deg)
+  of its target at T with a velocity below ``END_VEL_DEG_S`` (3 deg/s) (the actuator's theta_end is then
+  the measured end posture, as in the identification),
 * never goes more than 10 deg against the flexion direction or overshoots the target by more than 10 deg.
 
 The trial starts ``pre_s`` before the onset at rest (so the onset detection has something to find) and
