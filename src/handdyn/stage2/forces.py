@@ -187,7 +187,7 @@ _eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
     # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
-    for b in (16, 64, 256, 1024):
+    for b in (16, 64, 128, 256, 512, 1024):
         if n <= b and b < chunk:
             return b
     return chunk

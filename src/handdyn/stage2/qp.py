@@ -269,7 +269,35 @@ class DualState(NamedTuple):
     xbar: jnp.ndarray
 
 
-_STEPS = (1.0, 0.5, 0.25, 0.1, 0.02)
+def _exact_step(c, e, ht, bd, t_max: float = 1.0):
+    """Exact maximiser in [0, t_max] of the concave, piecewise quadratic dual along a direction (per problem).
+
+    Along lam + t dl the dual is phi(t) = b^T lam + t b^T dl - 1/2 sum_k ht_k x_k(t)^2 with
+    x_k(t) = max(0, (c_k + t e_k) / ht_k) (c = A^T lam + d xbar, e = A^T dl), so
+    phi'(t) = b^T dl - sum_k e_k x_k(t) is piecewise linear and non-increasing, with kinks at
+    t_k = -c_k / e_k.  phi' is evaluated at every kink in (0, t_max) and at t_max; its root lies between
+    the last kink where phi' >= 0 and the next one, where phi' is linear.  Why not backtracking: a Newton
+    step that ignores a variable about to turn positive overshoots, Armijo then accepts a short step that
+    stops before that variable's kink, and the next direction is the same one again; the exact step reaches
+    the kink (or the maximum beyond it) at once, so the next Newton system has the right active set.
+    Uses derivatives only (no comparison of dual values, which near the optimum differ by rounding)."""
+    tk = jnp.where(e != 0, -c / jnp.where(e != 0, e, 1.0), -1.0)
+    tk = jnp.where((tk > 0) & (tk < t_max), tk, t_max)              # (n, B); t_max stands for "none"
+    ts = jnp.concatenate([tk, jnp.full_like(tk[:1], t_max)], axis=0)      # (n + 1, B)
+    # phi'(t_j) for every candidate t_j: (n + 1, n, B) -> (n + 1, B)
+    xs = jnp.maximum(0.0, (c[None] + ts[:, None] * e[None]) / ht[None])
+    dphi = bd[None] - jnp.sum(e[None] * xs, axis=1)
+    pos = dphi >= 0
+    t_lo = jnp.maximum(jnp.max(jnp.where(pos, ts, 0.0), axis=0), 0.0)
+    d0 = bd - jnp.sum(e * jnp.maximum(0.0, c / ht), axis=0)
+    d_lo = jnp.where(t_lo > 0, jnp.max(jnp.where(pos & (ts == t_lo[None]), dphi, -jnp.inf), axis=0), d0)
+    t_hi = jnp.min(jnp.where(pos, jnp.inf, ts), axis=0)
+    d_hi = jnp.max(jnp.where(~pos & (ts == t_hi[None]), dphi, -jnp.inf), axis=0)
+    lin = (t_hi < jnp.inf) & (d_lo - d_hi > 0)
+    t = jnp.where(lin, t_lo + d_lo * (t_hi - t_lo) / jnp.where(lin, d_lo - d_hi, 1.0), t_max)
+    # not an ascent direction (rounding at the optimum): the full step, the residual decides
+    t = jnp.where(d0 > 0, t, t_max)
+    return jnp.clip(jnp.where(jnp.isfinite(t), t, t_max), 0.0, t_max)
 
 
 def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None, *, max_iter: int = 40,
@@ -282,8 +310,8 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
         maximise_lam  b^T lam - 1/2 sum_k (h_k + d) x_k(lam)^2,   x_k(lam) = max(0, (A^T lam + d xbar)_k / (h_k + d))
 
     which is concave, piecewise quadratic and once differentiable: semismooth Newton steps (Hessian
-    A diag(1[x > 0] / (h + d)) A^T) with a vectorised Armijo backtracking find its maximum, typically in
-    2-3 steps from a neighbour's multipliers.  The proximal term d/2 |x - xbar|^2 (d = ``prox`` times the
+    A diag(1[x > 0] / (h + d)) A^T) with an exact line search (:func:`_exact_step`) find its maximum, typically in
+    2-4 steps from a neighbour's multipliers.  The proximal term d/2 |x - xbar|^2 (d = ``prox`` times the
     smallest positive h) makes every subproblem strictly convex, so costless variables (h = 0) cause no
     singularity; re-centring xbar at the subproblem's solution (the proximal-point method) removes its
     effect, so the converged point solves the original problem exactly.  Upper bounds are NOT imposed:
@@ -316,9 +344,6 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
         # x(lam) from g = A^T lam (A^T is linear: the line search below combines g + t A^T dl)
         return jnp.maximum(0.0, (g + d * xbar) / ht)
 
-    def dualval(lam, x):
-        return jnp.sum(b * lam, axis=0) - 0.5 * jnp.sum(ht * x * x, axis=0)
-
     def kkt(lam, x, g=None):
         g = atl(lam) if g is None else g
         rp = jnp.max(jnp.abs(ax(x) - b), axis=0)
@@ -350,21 +375,8 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
             S[(i, i)] = S[(i, i)] + 1e-13 * diag_max + 1e-300
         L = _cholesky(S, st.m)
         dl = _chol_solve(L, st.m, r)
-        f0 = dualval(lam, x)
-        slope = jnp.sum(r * dl, axis=0)
-        best_t = jnp.zeros_like(f0)
-        found = jnp.zeros(f0.shape, bool)
         gd = atl(dl)
-        bl, bd = jnp.sum(b * lam, axis=0), jnp.sum(b * dl, axis=0)
-        for t in _STEPS:
-            xt = xofg(g + t * gd, xbar)
-            ft = bl + t * bd - 0.5 * jnp.sum(ht * xt * xt, axis=0)
-            # the slack term: near the optimum the dual value changes below its rounding error
-            okt = ~found & (ft >= f0 + 1e-4 * t * slope - 1e-13 * (1.0 + jnp.abs(f0))) & jnp.isfinite(ft)
-            best_t = jnp.where(okt, t, best_t)
-            found = found | okt
-        # no acceptable step (rounding at the optimum): take the smallest one, the residual decides
-        best_t = jnp.where(found, best_t, _STEPS[-1])
+        best_t = _exact_step(g + d * xbar, gd, ht, jnp.sum(b * dl, axis=0))
         lam_new = lam + best_t * dl
         xbar_new = xbar
         gn = atl(lam_new)
