@@ -513,13 +513,15 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
 
 
 def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
-                  pred=None):
+                  pred=None, anchor_warm=None):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
     in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
     optimum of many frames), then :func:`_refine_points`.  ``pred`` = (a_p, delta) (NaN where none): a
     prediction of the minimum (from the time neighbours); where given, a_p - delta and a_p + delta are
     evaluated instead of the probe and anchors, and the result is accepted only if it lies downhill of a_c
-    (else it counts as unfinished).  Returns (best J, (best a, best x), QP count, unfinished: frames whose
+    (else it counts as unfinished).  ``anchor_warm``: per anchor (lam, x, valid) warm starts for its QP (a
+    neighbouring frame's solution at that anchor), instead of the candidate's.  Returns (best J, (best a, best
+    x), QP count, unfinished: frames whose
     search did not meet its stopping test within ``refine_iter`` rounds)."""
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
@@ -542,7 +544,17 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     rep = np.concatenate(rows)
     pa = np.concatenate(pts)
     P = len(pts)
-    warm = tuple(w[..., rep] for w in _warm_of(cand))
+    warm = tuple(np.array(w[..., rep]) for w in _warm_of(cand))
+    if anchor_warm is not None:
+        off = rows[0].size
+        for k in range(len(anchors)):
+            r = rows[k + 1]
+            sl = slice(off, off + r.size)
+            off += r.size
+            wl, wx, wv = (np.asarray(v)[..., r] for v in anchor_warm[k])
+            for dst, src in ((warm[0], wl), (warm[1], wx)):
+                dst[..., sl] = np.where(wv, src, dst[..., sl])
+            warm[2][sl] |= wv
     ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
     G = P + 1
     # points per frame; an anchor not evaluated is a NaN point with J = inf (never a neighbour or best)
@@ -590,7 +602,12 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
         # a predicted start must end where the descent from a_c leads (the basin of a_c, see docs)
         downhill = ((a - a_c) * -cand.dobj >= 0) | (np.abs(a - a_c) <= 1e-12) | (cand.dobj == 0)
         unfinished = unfinished | (has_p & ~downhill)
-    return o, (a, x), nq + rep.size, unfinished
+    # the anchors' solutions (warm starts for the neighbouring frames)
+    # (also the infeasible ones: their multipliers are a Farkas direction, which usually proves the
+    # neighbour's QP at that anchor infeasible too, before any Newton step)
+    asol = [(L0[:, :, k], X0[:, :, k], np.isfinite(A0[:, k]) & np.all(np.isfinite(L0[:, :, k]), axis=0)
+             & np.all(np.isfinite(X0[:, :, k]), axis=0)) for k in range(2, 2 + len(anchors))]
+    return o, (a, x), nq + rep.size, unfinished, asol
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
@@ -697,15 +714,32 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             else:
                 phases = [loc]
             a_known = best_a.copy()
+            # the anchors' solutions of the first phase, per frame: the second phase warm-starts its
+            # anchor QPs (same a_LE, the neighbouring frame) from them, a Newton step or two instead of
+            # the several a start from the candidate (far from the anchor) needs
+            anc_l = np.zeros((len(anchors), rel.lam.shape[0], B))
+            anc_x = np.zeros((len(anchors), _N, B))
+            anc_ok = np.zeros((len(anchors), B), bool)
             for ph, lp in enumerate(phases):
                 if not lp.size:
                     continue
                 pred = None
+                anchor_warm = None
+                fi = todo[lp]
                 if ph == 1:
-                    ap, an_ = a_known[todo[lp] - 1], a_known[todo[lp] + 1]
+                    ap, an_ = a_known[fi - 1], a_known[fi + 1]
                     pred = (0.5 * (ap + an_), np.maximum(0.25 * np.abs(an_ - ap), 1e-5))
-                o, q, nq, unf = _search_local(_take(sub, lp), a_c[todo[lp]], _take_eval(cand, pos[lp]),
-                                              anchors, refine_iter, kw, step, pred)
+                    # the neighbour before, else the one after; solutions scale as 1 / s (scaled problem)
+                    nb = np.where(anc_ok[:, fi - 1], fi - 1, fi + 1)
+                    anchor_warm = []
+                    for k in range(len(anchors)):
+                        r = scale[nb[k]] / scale[fi]
+                        anchor_warm.append((anc_l[k][:, nb[k]] * r, anc_x[k][:, nb[k]] * r, anc_ok[k, nb[k]]))
+                o, q, nq, unf, asol = _search_local(_take(sub, lp), a_c[fi], _take_eval(cand, pos[lp]),
+                                                    anchors, refine_iter, kw, step, pred, anchor_warm)
+                if ph == 0:
+                    for k, (lk, xk, okk) in enumerate(asol):
+                        anc_l[k][:, fi], anc_x[k][:, fi], anc_ok[k, fi] = lk, xk, okk
                 n_qp += nq
                 sub_best_obj[lp], sub_best_a[lp], sub_best_x[:, lp] = o, q[0], q[1]
                 a_known[todo[lp]] = np.where(unf, np.nan, q[0])

@@ -396,6 +396,9 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
     x0 = xof(lam0, xbar0)
     rp0, stat0, sc0 = kkt(lam0, x0)
     done0 = (rp0 <= tol * bnorm) & (stat0 <= 10 * tol * sc0)
+    if not cold:
+        # a warm start from an infeasible neighbour carries its Farkas direction: checked before any step
+        done0 = done0 | (jnp.all(jnp.isfinite(lam0), axis=0) & farkas(lam0))
     lam, xbar, it, _ = jax.lax.while_loop(cond, body, (lam0, xbar0, it0, done0))
     x = xof(lam, xbar)
     rp, stat, scale = kkt(lam, x)
