@@ -198,7 +198,8 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4):
+         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4,
+         ipm: bool = True):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -206,6 +207,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     are first solved by the dual method (at most ``dual_iter`` steps); the rest, and every frame the dual
     method neither solved nor proved infeasible, by the interior point.  Every frame's result depends on
     that frame's inputs only (problems in a batch never interact), so chunking does not change it.
+    ``ipm=False``: no interior-point fall-back (the caller only wants what the dual pass proves).
     """
     B = fr.M.shape[0]
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
@@ -269,7 +271,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
             ev = _Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
             put(ev, valid, ev_d)
             redo = ~valid | ~(ev.ok | ev.infeasible)
-            if redo.any():
+            if redo.any() and ipm:
                 put(ev, redo, ipm_eval(idx[redo]))
         results[ci] = ev
 
@@ -512,6 +514,28 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
     return _Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
+def _run_precheck(sub: Frames, a, warm, check, kw: dict) -> _Eval:
+    """Point problems at a_LE = ``a`` like ``_run(..., warm=warm)``, except that those marked ``check``
+    (warm-started from an infeasible neighbour) are first tested with the Farkas certificate of the warm
+    multipliers alone: the ones it proves infeasible are reported so without entering the solver's
+    batches (where they would cost as many Newton steps as the slowest problem of the batch)."""
+    idx = np.where(check)[0]
+    if not idx.size:
+        return _run(sub, a, a, 0, cell=False, warm=warm, **kw)
+    pre = _run(_take(sub, idx), a[idx], a[idx], 0, cell=False, warm=tuple(w[..., idx] for w in warm),
+               dual_first=0, dual_iter=0, ipm=False, **kw)
+    proven = np.zeros(check.size, bool)
+    proven[idx] = pre.infeasible
+    rest = np.where(~proven)[0]
+    ev_r = _run(_take(sub, rest), a[rest], a[rest], 0, cell=False, warm=tuple(w[..., rest] for w in warm), **kw)
+    out = _Eval(*[np.zeros(np.shape(f)[:-1] + (check.size,), np.asarray(f).dtype) for f in pre])
+    for name in _Eval._fields:
+        getattr(out, name)[..., idx] = getattr(pre, name)
+        if rest.size:
+            getattr(out, name)[..., rest] = getattr(ev_r, name)
+    return out
+
+
 def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
                   pred=None, anchor_warm=None):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
@@ -545,17 +569,19 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     pa = np.concatenate(pts)
     P = len(pts)
     warm = tuple(np.array(w[..., rep]) for w in _warm_of(cand))
+    from_infeasible = np.zeros(rep.size, bool)
     if anchor_warm is not None:
         off = rows[0].size
         for k in range(len(anchors)):
             r = rows[k + 1]
             sl = slice(off, off + r.size)
             off += r.size
-            wl, wx, wv = (np.asarray(v)[..., r] for v in anchor_warm[k])
+            wl, wx, wv, winf = (np.asarray(v)[..., r] for v in anchor_warm[k])
             for dst, src in ((warm[0], wl), (warm[1], wx)):
                 dst[..., sl] = np.where(wv, src, dst[..., sl])
             warm[2][sl] |= wv
-    ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
+            from_infeasible[sl] = wv & winf
+    ev = _run_precheck(_take(sub, rep), pa, warm, from_infeasible, kw)
     G = P + 1
     # points per frame; an anchor not evaluated is a NaN point with J = inf (never a neighbour or best)
     A0 = np.full((ng, G), np.nan)
@@ -606,7 +632,8 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     # (also the infeasible ones: their multipliers are a Farkas direction, which usually proves the
     # neighbour's QP at that anchor infeasible too, before any Newton step)
     asol = [(L0[:, :, k], X0[:, :, k], np.isfinite(A0[:, k]) & np.all(np.isfinite(L0[:, :, k]), axis=0)
-             & np.all(np.isfinite(X0[:, :, k]), axis=0)) for k in range(2, 2 + len(anchors))]
+             & np.all(np.isfinite(X0[:, :, k]), axis=0), np.isfinite(A0[:, k]) & ~np.isfinite(J0[:, k]))
+            for k in range(2, 2 + len(anchors))]
     return o, (a, x), nq + rep.size, unfinished, asol
 
 
@@ -720,6 +747,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             anc_l = np.zeros((len(anchors), rel.lam.shape[0], B))
             anc_x = np.zeros((len(anchors), _N, B))
             anc_ok = np.zeros((len(anchors), B), bool)
+            anc_inf = np.zeros((len(anchors), B), bool)
             for ph, lp in enumerate(phases):
                 if not lp.size:
                     continue
@@ -734,12 +762,13 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                     anchor_warm = []
                     for k in range(len(anchors)):
                         r = scale[nb[k]] / scale[fi]
-                        anchor_warm.append((anc_l[k][:, nb[k]] * r, anc_x[k][:, nb[k]] * r, anc_ok[k, nb[k]]))
+                        anchor_warm.append((anc_l[k][:, nb[k]] * r, anc_x[k][:, nb[k]] * r, anc_ok[k, nb[k]],
+                                            anc_inf[k, nb[k]]))
                 o, q, nq, unf, asol = _search_local(_take(sub, lp), a_c[fi], _take_eval(cand, pos[lp]),
                                                     anchors, refine_iter, kw, step, pred, anchor_warm)
                 if ph == 0:
-                    for k, (lk, xk, okk) in enumerate(asol):
-                        anc_l[k][:, fi], anc_x[k][:, fi], anc_ok[k, fi] = lk, xk, okk
+                    for k, (lk, xk, okk, ik) in enumerate(asol):
+                        anc_l[k][:, fi], anc_x[k][:, fi], anc_ok[k, fi], anc_inf[k, fi] = lk, xk, okk, ik
                 n_qp += nq
                 sub_best_obj[lp], sub_best_a[lp], sub_best_x[:, lp] = o, q[0], q[1]
                 a_known[todo[lp]] = np.where(unf, np.nan, q[0])
