@@ -220,7 +220,8 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
         return np.concatenate([idx, np.full(size - idx.size, idx[0])])
 
     def to_host(ev, n):
-        return _Eval(*[np.array(a)[..., :n] for a in ev])
+        # one transfer of the whole result (per-array conversions each wait on the device separately)
+        return _Eval(*[np.array(a[..., :n]) for a in jax.device_get(ev)])
 
     def put(ev, where, part):
         # results of a sub-batch ``part`` into the columns ``where`` of ``ev``
@@ -229,8 +230,9 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def ipm_pass(idx, iters):
         pad = padded(idx)
-        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
-        return to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+        # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
+        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
+        return to_host(_eval_jit(sub, lo[pad], hi[pad], kappa=kappa, cell=cell,
                                  max_iter=jnp.int32(iters)), idx.size)
 
     def ipm_eval(idx):
@@ -246,10 +248,10 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
-        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
         pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
-        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pw]),
-                                      jnp.asarray(wx[:15, pw]), jnp.int32(iters)), idx.size)
+        return to_host(_eval_dual_jit(sub, lo[pad], kappa, np.ascontiguousarray(wl[:10, pw]),
+                                      np.ascontiguousarray(wx[:15, pw]), np.int32(iters)), idx.size)
 
     def dual_eval(idx):
         # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
