@@ -187,7 +187,7 @@ _eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
     # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
-    for b in (16, 64, 256, 1024):
+    for b in (16, 64, 128, 256, 512, 1024):
         if n <= b and b < chunk:
             return b
     return chunk
@@ -198,7 +198,8 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4):
+         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4,
+         ipm: bool = True):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -206,6 +207,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     are first solved by the dual method (at most ``dual_iter`` steps); the rest, and every frame the dual
     method neither solved nor proved infeasible, by the interior point.  Every frame's result depends on
     that frame's inputs only (problems in a batch never interact), so chunking does not change it.
+    ``ipm=False``: no interior-point fall-back (the caller only wants what the dual pass proves).
     """
     B = fr.M.shape[0]
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
@@ -218,7 +220,8 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
         return np.concatenate([idx, np.full(size - idx.size, idx[0])])
 
     def to_host(ev, n):
-        return _Eval(*[np.array(a)[..., :n] for a in ev])
+        # one transfer of the whole result (per-array conversions each wait on the device separately)
+        return _Eval(*[np.array(a[..., :n]) for a in jax.device_get(ev)])
 
     def put(ev, where, part):
         # results of a sub-batch ``part`` into the columns ``where`` of ``ev``
@@ -227,8 +230,9 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def ipm_pass(idx, iters):
         pad = padded(idx)
-        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
-        return to_host(_eval_jit(sub, jnp.asarray(lo[pad]), jnp.asarray(hi[pad]), kappa=kappa, cell=cell,
+        # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
+        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
+        return to_host(_eval_jit(sub, lo[pad], hi[pad], kappa=kappa, cell=cell,
                                  max_iter=jnp.int32(iters)), idx.size)
 
     def ipm_eval(idx):
@@ -244,10 +248,10 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
-        sub = Frames(*[jnp.asarray(f[pad]) for f in fr])
+        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
         pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
-        return to_host(_eval_dual_jit(sub, jnp.asarray(lo[pad]), kappa, jnp.asarray(wl[:10, pw]),
-                                      jnp.asarray(wx[:15, pw]), jnp.int32(iters)), idx.size)
+        return to_host(_eval_dual_jit(sub, lo[pad], kappa, np.ascontiguousarray(wl[:10, pw]),
+                                      np.ascontiguousarray(wx[:15, pw]), np.int32(iters)), idx.size)
 
     def dual_eval(idx):
         # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
@@ -269,7 +273,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
             ev = _Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
             put(ev, valid, ev_d)
             redo = ~valid | ~(ev.ok | ev.infeasible)
-            if redo.any():
+            if redo.any() and ipm:
                 put(ev, redo, ipm_eval(idx[redo]))
         results[ci] = ev
 
@@ -512,14 +516,38 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
     return _Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
+def _run_precheck(sub: Frames, a, warm, check, kw: dict) -> _Eval:
+    """Point problems at a_LE = ``a`` like ``_run(..., warm=warm)``, except that those marked ``check``
+    (warm-started from an infeasible neighbour) are first tested with the Farkas certificate of the warm
+    multipliers alone: the ones it proves infeasible are reported so without entering the solver's
+    batches (where they would cost as many Newton steps as the slowest problem of the batch)."""
+    idx = np.where(check)[0]
+    if not idx.size:
+        return _run(sub, a, a, 0, cell=False, warm=warm, **kw)
+    pre = _run(_take(sub, idx), a[idx], a[idx], 0, cell=False, warm=tuple(w[..., idx] for w in warm),
+               dual_first=0, dual_iter=0, ipm=False, **kw)
+    proven = np.zeros(check.size, bool)
+    proven[idx] = pre.infeasible
+    rest = np.where(~proven)[0]
+    ev_r = _run(_take(sub, rest), a[rest], a[rest], 0, cell=False, warm=tuple(w[..., rest] for w in warm), **kw)
+    out = _Eval(*[np.zeros(np.shape(f)[:-1] + (check.size,), np.asarray(f).dtype) for f in pre])
+    for name in _Eval._fields:
+        getattr(out, name)[..., idx] = getattr(pre, name)
+        if rest.size:
+            getattr(out, name)[..., rest] = getattr(ev_r, name)
+    return out
+
+
 def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
-                  pred=None):
+                  pred=None, anchor_warm=None):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
     in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
     optimum of many frames), then :func:`_refine_points`.  ``pred`` = (a_p, delta) (NaN where none): a
     prediction of the minimum (from the time neighbours); where given, a_p - delta and a_p + delta are
     evaluated instead of the probe and anchors, and the result is accepted only if it lies downhill of a_c
-    (else it counts as unfinished).  Returns (best J, (best a, best x), QP count, unfinished: frames whose
+    (else it counts as unfinished).  ``anchor_warm``: per anchor (lam, x, valid) warm starts for its QP (a
+    neighbouring frame's solution at that anchor), instead of the candidate's.  Returns (best J, (best a, best
+    x), QP count, unfinished: frames whose
     search did not meet its stopping test within ``refine_iter`` rounds)."""
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
@@ -542,8 +570,20 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     rep = np.concatenate(rows)
     pa = np.concatenate(pts)
     P = len(pts)
-    warm = tuple(w[..., rep] for w in _warm_of(cand))
-    ev = _run(_take(sub, rep), pa, pa, 0, cell=False, warm=warm, **kw)
+    warm = tuple(np.array(w[..., rep]) for w in _warm_of(cand))
+    from_infeasible = np.zeros(rep.size, bool)
+    if anchor_warm is not None:
+        off = rows[0].size
+        for k in range(len(anchors)):
+            r = rows[k + 1]
+            sl = slice(off, off + r.size)
+            off += r.size
+            wl, wx, wv, winf = (np.asarray(v)[..., r] for v in anchor_warm[k])
+            for dst, src in ((warm[0], wl), (warm[1], wx)):
+                dst[..., sl] = np.where(wv, src, dst[..., sl])
+            warm[2][sl] |= wv
+            from_infeasible[sl] = wv & winf
+    ev = _run_precheck(_take(sub, rep), pa, warm, from_infeasible, kw)
     G = P + 1
     # points per frame; an anchor not evaluated is a NaN point with J = inf (never a neighbour or best)
     A0 = np.full((ng, G), np.nan)
@@ -590,7 +630,13 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
         # a predicted start must end where the descent from a_c leads (the basin of a_c, see docs)
         downhill = ((a - a_c) * -cand.dobj >= 0) | (np.abs(a - a_c) <= 1e-12) | (cand.dobj == 0)
         unfinished = unfinished | (has_p & ~downhill)
-    return o, (a, x), nq + rep.size, unfinished
+    # the anchors' solutions (warm starts for the neighbouring frames)
+    # (also the infeasible ones: their multipliers are a Farkas direction, which usually proves the
+    # neighbour's QP at that anchor infeasible too, before any Newton step)
+    asol = [(L0[:, :, k], X0[:, :, k], np.isfinite(A0[:, k]) & np.all(np.isfinite(L0[:, :, k]), axis=0)
+             & np.all(np.isfinite(X0[:, :, k]), axis=0), np.isfinite(A0[:, k]) & ~np.isfinite(J0[:, k]))
+            for k in range(2, 2 + len(anchors))]
+    return o, (a, x), nq + rep.size, unfinished, asol
 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
@@ -697,15 +743,34 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
             else:
                 phases = [loc]
             a_known = best_a.copy()
+            # the anchors' solutions of the first phase, per frame: the second phase warm-starts its
+            # anchor QPs (same a_LE, the neighbouring frame) from them, a Newton step or two instead of
+            # the several a start from the candidate (far from the anchor) needs
+            anc_l = np.zeros((len(anchors), rel.lam.shape[0], B))
+            anc_x = np.zeros((len(anchors), _N, B))
+            anc_ok = np.zeros((len(anchors), B), bool)
+            anc_inf = np.zeros((len(anchors), B), bool)
             for ph, lp in enumerate(phases):
                 if not lp.size:
                     continue
                 pred = None
+                anchor_warm = None
+                fi = todo[lp]
                 if ph == 1:
-                    ap, an_ = a_known[todo[lp] - 1], a_known[todo[lp] + 1]
+                    ap, an_ = a_known[fi - 1], a_known[fi + 1]
                     pred = (0.5 * (ap + an_), np.maximum(0.25 * np.abs(an_ - ap), 1e-5))
-                o, q, nq, unf = _search_local(_take(sub, lp), a_c[todo[lp]], _take_eval(cand, pos[lp]),
-                                              anchors, refine_iter, kw, step, pred)
+                    # the neighbour before, else the one after; solutions scale as 1 / s (scaled problem)
+                    nb = np.where(anc_ok[:, fi - 1], fi - 1, fi + 1)
+                    anchor_warm = []
+                    for k in range(len(anchors)):
+                        r = scale[nb[k]] / scale[fi]
+                        anchor_warm.append((anc_l[k][:, nb[k]] * r, anc_x[k][:, nb[k]] * r, anc_ok[k, nb[k]],
+                                            anc_inf[k, nb[k]]))
+                o, q, nq, unf, asol = _search_local(_take(sub, lp), a_c[fi], _take_eval(cand, pos[lp]),
+                                                    anchors, refine_iter, kw, step, pred, anchor_warm)
+                if ph == 0:
+                    for k, (lk, xk, okk, ik) in enumerate(asol):
+                        anc_l[k][:, fi], anc_x[k][:, fi], anc_ok[k, fi], anc_inf[k, fi] = lk, xk, okk, ik
                 n_qp += nq
                 sub_best_obj[lp], sub_best_a[lp], sub_best_x[:, lp] = o, q[0], q[1]
                 a_known[todo[lp]] = np.where(unf, np.nan, q[0])
