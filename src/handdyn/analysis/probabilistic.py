@@ -46,7 +46,7 @@ from ..core.anthropometry import segments_from_fractions
 from ..core.dynamics import ChainParams, inverse_dynamics
 from ..core.parameters import DIGITS, ModelParameters
 from ..errors import ModelFileError, NumericalError
-from ..stage2.forces import OPTIMAL, solve_tendon_forces
+from ..stage2.forces import DEFAULT_THREADS, OPTIMAL, solve_tendon_forces
 from ..stage2.tendons import TENDONS, TendonParams, excursion_g, tendon_params
 
 MOMENT_ARM_PARAMETERS: tuple[str, ...] = (
@@ -564,7 +564,7 @@ def _load_chunk(path: Path, key: str, passive, n: int, T: int):
 
 def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: ParameterDistribution, *,
                    n_samples: int = 2000, seed=0, passive: Sequence[str] = ("with_passive", "without_passive"),
-                   digit: str = "index", chunk: int = 100, form: str = "printed", threads: int = 2,
+                   digit: str = "index", chunk: int = 100, form: str = "printed", threads: int = DEFAULT_THREADS,
                    progress: Callable[[int, int], None] | None = None, workers: int | None = None,
                    scheduler: str | None = None, checkpoint: str | Path | None = None) -> MonteCarloResult:
     """Monte-Carlo tendon forces of one digit's measured movement.
@@ -763,7 +763,7 @@ class MonteCarloTendonForces:
 
     def __init__(self, model: ModelParameters, *, n_samples: int | None = None, seed=0,
                  passive: Sequence[str] = ("with_passive", "without_passive"), digit: str = "index",
-                 chunk: int | None = None, form: str = "printed", threads: int = 2,
+                 chunk: int | None = None, form: str = "printed", threads: int = DEFAULT_THREADS,
                  distribution: ParameterDistribution | None = None, workers: int | None = None,
                  scheduler: str | None = None, checkpoint: str | Path | None = None):
         pr = model.raw.get("probabilistic", {})

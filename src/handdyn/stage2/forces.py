@@ -31,6 +31,7 @@ How it is solved exactly (SPEC section 6):
 
 from __future__ import annotations
 
+import os
 import threading
 from typing import NamedTuple
 
@@ -44,6 +45,11 @@ from .tendons import N_TENDONS, TENDONS, TendonParams, moment_arms, passive_torq
 # status codes of a frame
 OPTIMAL, INFEASIBLE, MAX_ITER, INACCURATE = 0, 1, 2, 3
 STATUS_NAMES = {OPTIMAL: "optimal", INFEASIBLE: "infeasible", MAX_ITER: "max_iter", INACCURATE: "inaccurate"}
+
+# Host threads running the chunks of a solve: one more than the cores, so that a core keeps doing compiled
+# work while a thread runs its Python between the small compiled calls (on this project's 2-core machine,
+# 30,000 Monte-Carlo frames: 3 threads 3.7 s wall against 4.0 s with 2 and 6.4 s with 1; same results).
+DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
 
 _MREF = 0.01      # m: row scale of the moment equations (moment arms become O(1))
 
@@ -198,8 +204,8 @@ def _take(fr: Frames, idx) -> Frames:
 
 
 def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
-         first_pass_iter: int = 12, threads: int = 2, warm=None, dual_iter: int = 12, dual_first: int = 4,
-         ipm: bool = True):
+         first_pass_iter: int = 12, threads: int = DEFAULT_THREADS, warm=None, dual_iter: int = 12,
+         dual_first: int = 4, ipm: bool = True):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -641,8 +647,8 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
 
 def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, passive: bool = True,
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
-                        certify: bool = False, chunk: int = 1024, threads: int = 2, search: str = "local",
-                        anchors=(0.0, 0.5, 1.0), step: float = 2e-3) -> ForceResult:
+                        certify: bool = False, chunk: int = 1024, threads: int = DEFAULT_THREADS,
+                        search: str = "local", anchors=(0.0, 0.5, 1.0), step: float = 2e-3) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -880,7 +886,7 @@ class TendonForceSolver:
     """
 
     def __init__(self, params: TendonParams, *, form: str = "printed", passive: bool = True, cost_mask=None,
-                 compare_variant: bool = False, grid: int = 11, certify: bool = True, threads: int = 2):
+                 compare_variant: bool = False, grid: int = 11, certify: bool = True, threads: int = DEFAULT_THREADS):
         self.params = params
         self.form = form
         self.passive = passive
