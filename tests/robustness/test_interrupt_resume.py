@@ -29,7 +29,7 @@ def _records(folder):
 
 
 @pytest.mark.slow
-def test_sigint_then_resume_equals_uninterrupted(tmp_path):
+def test_sigint_then_resume_equals_uninterrupted(tmp_path, cli):
     from handdyn.core.io import write_trial_csv
     from handdyn.stage1.synthetic import make_synthetic_trials
 
@@ -69,7 +69,9 @@ def test_sigint_then_resume_equals_uninterrupted(tmp_path):
         assert len(done) == 1
         assert not (out / "summary.json").exists()
         assert not list(out.glob(".*tmp*")) and not list((out / "trials").glob(".*"))
-    r = subprocess.run([*cmd, "-o", str(out)], env=env, capture_output=True, text=True, timeout=900)
-    assert r.returncode == 0, r.stderr[-2000:]
+    # the re-run through the CLI entry point in this process (its traces are made already): what is resumed
+    # is the folder the interrupted process left
+    r = cli("--quiet", "study", str(data), "--model", str(fast), "-o", str(out))
+    assert r.code == 0, r.err[-2000:]
     assert _records(out) == _records(ref)
     assert json.loads((out / "summary.json").read_text())["n_ok"] == 2

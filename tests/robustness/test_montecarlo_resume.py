@@ -20,7 +20,7 @@ def _sigint_default():
 
 
 @pytest.mark.slow
-def test_montecarlo_sigint_then_resume_equals_uninterrupted(tmp_path, example_csv):
+def test_montecarlo_sigint_then_resume_equals_uninterrupted(tmp_path, example_csv, cli):
     import xarray as xr
 
     from handdyn.commands.montecarlo import run_montecarlo_command
@@ -50,8 +50,10 @@ def test_montecarlo_sigint_then_resume_equals_uninterrupted(tmp_path, example_cs
     assert 2 <= len(kept) < 6, kept           # some, not all, of the 6 chunks were finished
     assert not out.exists()                   # no partial results folder
 
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    # the re-run through the CLI entry point in this process (its traces are made already): it resumes from
+    # the checkpoint the interrupted process left
+    r = cli(*cmd[3:])
+    assert r.code == 0, r.err
     assert not ckpt.exists()                  # removed once the results are written
     a, b = xr.open_dataset(out / "forces.nc"), xr.open_dataset(ref / "forces.nc")
     try:
