@@ -31,18 +31,26 @@ class CliResult:
         return f"CliResult(code={self.code}, err={self.err!r})"
 
 
-@pytest.fixture
-def cli(capsys, monkeypatch):
-    """Run ``handdyn ARGS`` in-process through the real entry point (error handling included)."""
+def run_main(*args) -> int:
+    """``handdyn ARGS`` in-process through the real entry point (error handling included); its exit code."""
     from handdyn.cli import main
 
+    argv, sys.argv = sys.argv, ["handdyn", *map(str, args)]
+    try:
+        main()
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    finally:
+        sys.argv = argv
+    return 0
+
+
+@pytest.fixture
+def cli(capsys):
+    """Run ``handdyn ARGS`` in-process (:func:`run_main`), with its stdout and stderr captured."""
+
     def run(*args: str) -> CliResult:
-        monkeypatch.setattr(sys, "argv", ["handdyn", *map(str, args)])
-        code = 0
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        code = run_main(*args)
         cap = capsys.readouterr()
         return CliResult(code, cap.out, cap.err)
 
@@ -77,8 +85,8 @@ def run_once(tmp_path_factory, name: str, make):
     """``make(folder)`` once per test run, its (picklable) result shared by every test process.
 
     Under pytest-xdist the workers' base temporary folders share a parent; the first worker to get there
-    computes under a file lock, the others read its pickled result (or wait for it).  Without a lock
-    (no fcntl) or without a finished record, each process computes its own.  Used for the few slow,
+    computes under a file lock, the others wait for it and read its pickled result.  Without a lock
+    (no fcntl) each process computes its own.  Used for the few slow,
     read-only inputs that several test modules need (the demo's results, a generated two-stroke trial)."""
     import pickle
     import shutil
@@ -102,20 +110,10 @@ def run_once(tmp_path_factory, name: str, make):
 def _demo(folder: Path):
     import io
 
-    from handdyn.cli import main
-
-    out = folder / "demo"
-    argv, err_stream = sys.argv, sys.stderr
-    sys.argv, sys.stderr = ["handdyn", "demo", "-o", str(out), "--quiet"], io.StringIO()
-    code = 0
-    try:
-        main()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-    finally:
-        err = sys.stderr.getvalue()
-        sys.argv, sys.stderr = argv, err_stream
-    return code, err, out
+    out, err = folder / "demo", io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = run_main("demo", "-o", out, "--quiet")
+    return code, err.getvalue(), out
 
 
 @pytest.fixture(scope="session")
