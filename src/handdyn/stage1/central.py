@@ -352,14 +352,13 @@ class CentralIdentifier:
     def fit_many(self, kins, chains, maps=None, starts=None, onsets=None) -> list["CentralIdentifier"]:
         """Fit R hands in one batch; ``maps`` one CentralMap per hand (default ``central_map`` for all),
         ``starts`` (R, S, k) extra starts; returns one fitted CentralIdentifier per hand."""
-        from .identify import _pad_len, stage1_config
+        from .identify import _pad_len
 
-        cfg = stage1_config(self.model)
-        fam = self.family or cfg.get("family", "gamma")
         maps = list(maps) if maps is not None else [self.central_map] * len(kins)
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
         preps, ons, cfg = _prepare_each(kins, chains, self.model, onsets)
+        fam = self.family or cfg.get("family", "gamma")
         # One batch per padded window length: a batch is padded to its longest hand, which changes the
         # rounding of the time reductions, and the LM could then end elsewhere; so a hand's fit must not
         # depend on the other hands it is fitted with (as in Stage I, identify._by_window_length).

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, load_model
-from .identify import _group_data, _metrics, simulate_fit
+from .identify import _group_data, _metrics, _pad_len, simulate_fit
 from .simulate import rk4_replay
 
 
@@ -36,10 +36,10 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
     ks = list(range(len(ident.digits_)))
     i0 = [int(ident.onset_index_[di]) for di in ident.digits_]
     lens = [len(P["tau_star"][k]) - i0[k] for k in ks]
-    # all digits in one call, padded (with the last torque) to a multiple of 48 frames: two traces per
-    # process instead of two per digit, and trials of similar length share them.  Padding after the end
-    # cannot change the replay before it (the integration runs forward in time).
-    n = int(np.ceil(max(lens) / 48) * 48)
+    # all digits in one call, padded (with the last torque) like the fit windows: two traces per process
+    # instead of two per digit, and trials of similar length share them.  Padding after the end cannot
+    # change the replay before it (the integration runs forward in time).
+    n = _pad_len(max(lens), int(ident._cfg()[0]["pad_frames"]))
     pad = lambda a, L: np.concatenate([a, np.repeat(a[-1:], n - L, axis=0)], axis=0)
     ts = np.stack([pad(np.asarray(P["tau_star"][k])[i0[k]:], lens[k]) for k in ks])
     th = [np.asarray(P["theta"][k])[i0[k]:] for k in ks]
