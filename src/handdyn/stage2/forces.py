@@ -211,8 +211,10 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     ``warm`` = (lam (12, B), x (19, B), valid (B,)) for point problems: frames with a valid warm start
     are first solved by the dual method (at most ``dual_iter`` steps); the rest, and every frame the dual
-    method neither solved nor proved infeasible, by the interior point.  Every frame's result depends on
-    that frame's inputs only (problems in a batch never interact), so chunking does not change it.
+    method neither solved nor proved infeasible, by the interior point.  Problems in a batch never interact,
+    but a frame's solution can differ in the last bits with the padded batch size (XLA's vectorised code
+    depends on it); at a near-tie between two local minima of J(a_LE) that can decide which one the search
+    returns (docs/stage2.md, "Speed").
     ``ipm=False``: no interior-point fall-back (the caller only wants what the dual pass proves).
     """
     B = fr.M.shape[0]
@@ -553,8 +555,8 @@ def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: 
     evaluated instead of the probe and anchors, and the result is accepted only if it lies downhill of a_c
     (else it counts as unfinished).  ``anchor_warm``: per anchor (lam, x, valid) warm starts for its QP (a
     neighbouring frame's solution at that anchor), instead of the candidate's.  Returns (best J, (best a, best
-    x), QP count, unfinished: frames whose
-    search did not meet its stopping test within ``refine_iter`` rounds)."""
+    x), QP count, unfinished: frames whose search did not meet its stopping test within ``refine_iter``
+    rounds)."""
     ng = a_c.size
     sgn = np.where(cand.dobj > 0, -1.0, 1.0)
     probe = np.clip(a_c + sgn * step, 0.0, 1.0)
