@@ -161,3 +161,30 @@ def test_local_search_never_worse_than_grid_scan(params):
     assert loc.n_qp < 0.8 * grd.n_qp, (loc.n_qp, grd.n_qp)
     with pytest.raises(ValueError, match="search"):
         solve_tendon_forces(th, tau, params, passive=False, search="bisect")
+
+
+def test_time_neighbour_phases_give_the_same_minima(params, monkeypatch):
+    """The two-phase search along time (used from ``_PHASED_MIN`` searched frames on) only changes where
+    the a_LE search starts: forced on for a small movement it finds the single-phase minima."""
+    rng = np.random.default_rng(7)
+    T, S = 40, 3
+    u = np.linspace(0, 1, T)[:, None]
+    th = np.radians([60.0, 80.0, 50.0]) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
+    tau = np.array([4e-3, 2e-3, 6e-4]) * (0.3 + np.sin(np.pi * u)) + rng.normal(0, 1e-5, (T, 3))
+    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
+    fac = rng.uniform(0.85, 1.15, (S, 1))
+    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None], pcsa=np.asarray(p0.pcsa) * fac[..., None],
+                     fmax=np.asarray(p0.fmax) * fac[..., None], chi_rb=np.full((S, 1), p0.chi_rb),
+                     chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
+                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    calls = []
+    orig = fz._search_local
+    monkeypatch.setattr(fz, "_search_local", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    one = solve_tendon_forces(th[None], tau[None], ps)
+    n_one = len(calls)
+    monkeypatch.setattr(fz, "_PHASED_MIN", 0)
+    two = solve_tendon_forces(th[None], tau[None], ps)
+    assert (n_one, len(calls) - n_one) == (1, 2)          # one phase by default here, two when forced
+    assert one.success and two.success
+    rel = (two.objective - one.objective) / one.objective
+    assert np.max(np.abs(rel)) <= 1e-8, np.max(np.abs(rel))

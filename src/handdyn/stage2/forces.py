@@ -58,6 +58,13 @@ _MREF = 0.01      # m: row scale of the moment equations (moment arms become O(1
 # with a_LE F10 -> lo F10 + (hi - lo) p, a_LE F11 -> lo F11 + (hi - lo) q.  Mode "point" (lo = hi) drops them.
 _MCP_COLS = (0, 1, 6, 7, 8, 9, 10)
 
+# Fewest frames to search for which the time-neighbour scheme (two phases, see solve_tendon_forces) is used.
+# It saves QPs (7.1 instead of 7.8 per frame) but runs the search's rounds twice in sequence; below a few
+# thousand frames the rounds' fixed costs dominate and one phase is faster (this machine, index flexion:
+# 150 frames 48 instead of 62 ms, 3,000 frames 0.39 instead of 0.45 s; even at ~2,500 searched frames,
+# 1.0x at 6,000-10,500 frames, and 0.94x, i.e. two phases faster, at 30,000 frames).
+_PHASED_MIN = 2048
+
 
 def _pairs(cell: bool) -> list[tuple[int, int]]:
     pr: list[tuple[int, int]] = []
@@ -171,7 +178,46 @@ def _evaluate_dual(fr, a_le, kappa, lam0, x0, max_iter):
     return _Eval(x, obj, _dobj(x, lam, kappa), ok, feas, s, sol.polished, sol.iterations, lam, infeas)
 
 
-_eval_dual_jit = jax.jit(_evaluate_dual, static_argnames=("kappa",))
+def _pack(ev: _Eval) -> jnp.ndarray:
+    """All fields of an evaluation as the rows of one float array (n_rows, B): the host then fetches one
+    array per compiled call instead of ten (each fetch has a fixed cost, ~30 us here, which dominates the
+    solves of small batches)."""
+    return jnp.concatenate([jnp.atleast_2d(f).astype(float) for f in ev], axis=0)
+
+
+def _unpack(a: np.ndarray) -> _Eval:
+    """Inverse of :func:`_pack` on the host (19 x rows, 12 lam rows, the rest one row each)."""
+    x, rest, lam, inf = a[:_N], a[_N:_N + 7], a[_N + 7:_N + 19], a[_N + 19]
+    obj, dobj, ok, feas, scale, pol, its = rest
+    return _Eval(x, obj, dobj, ok > 0.5, feas, scale, pol > 0.5, its.astype(np.int32), lam, inf > 0.5)
+
+
+_FRAME_COLS = (44, 3, 11, 11, 1, 1, 1, 1)      # columns of the Frames fields in one (B, 73) host array
+
+
+def _pack_frames(fr: Frames) -> np.ndarray:
+    """The frames as one (B, 73) array: a pass then gathers its rows with one fancy index, and the compiled
+    call takes one argument instead of eight."""
+    B = fr.M.shape[0]
+    return np.concatenate([np.asarray(f, float).reshape(B, -1) for f in fr], axis=1)
+
+
+def _unpack_frames(a) -> Frames:
+    ends = np.cumsum(_FRAME_COLS)
+    parts = [a[:, e - w:e] for e, w in zip(ends, _FRAME_COLS)]
+    M, tau, fmax, wgt = parts[0].reshape(-1, 4, N_TENDONS), parts[1], parts[2], parts[3]
+    return Frames(M, tau, fmax, wgt, *(q[:, 0] for q in parts[4:]))
+
+
+def _packed(fun):
+    """``fun`` over packed frames in (:func:`_pack_frames`) and a packed evaluation out (:func:`_pack`)."""
+    def run(frp, *args, **kw):
+        return _pack(fun(_unpack_frames(frp), *args, **kw))
+    run.__name__ = run.__qualname__ = fun.__name__ + "_packed"
+    return run
+
+
+_eval_dual_jit = jax.jit(_packed(_evaluate_dual), static_argnames=("kappa",))
 
 
 def _evaluate(fr, lo, hi, kappa, cell, max_iter):
@@ -187,13 +233,16 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
 
 
 # max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
-_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
+_eval_jit = jax.jit(_packed(_evaluate), static_argnames=("kappa", "cell"))
+
+
+_BUCKETS = (16, 64, 128, 256, 512, 1024)
 
 
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
     # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
-    for b in (16, 64, 128, 256, 512, 1024):
+    for b in _BUCKETS:
         if n <= b and b < chunk:
             return b
     return chunk
@@ -220,6 +269,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     B = fr.M.shape[0]
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
     hi = np.broadcast_to(np.asarray(hi, float), (B,))
+    frp = _pack_frames(fr)
     starts = list(range(0, B, chunk)) or [0]
     results: list = [None] * len(starts)
 
@@ -227,9 +277,9 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
         size = _bucket(idx.size, chunk)
         return np.concatenate([idx, np.full(size - idx.size, idx[0])])
 
-    def to_host(ev, n):
-        # one transfer of the whole result (per-array conversions each wait on the device separately)
-        return _Eval(*[np.array(a[..., :n]) for a in jax.device_get(ev)])
+    def to_host(packed, n):
+        # one transfer of the whole result (a packed array: see _pack)
+        return _unpack(np.array(jax.device_get(packed)[:, :n]))
 
     def put(ev, where, part):
         # results of a sub-batch ``part`` into the columns ``where`` of ``ev``
@@ -239,7 +289,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     def ipm_pass(idx, iters):
         pad = padded(idx)
         # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
-        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
+        sub = frp[pad]
         return to_host(_eval_jit(sub, lo[pad], hi[pad], kappa=kappa, cell=cell,
                                  max_iter=jnp.int32(iters)), idx.size)
 
@@ -256,7 +306,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
-        sub = Frames(*[np.ascontiguousarray(f[pad]) for f in fr])
+        sub = frp[pad]
         pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
         return to_host(_eval_dual_jit(sub, lo[pad], kappa, np.ascontiguousarray(wl[:10, pw]),
                                       np.ascontiguousarray(wx[:15, pw]), np.int32(iters)), idx.size)
@@ -378,11 +428,20 @@ def _residuals(fr: Frames, F, lifts, alpha_le, kappa):
     return r_mom, np.max(np.stack(r), axis=0)
 
 
+def _arms_passive(theta, params: TendonParams):
+    return moment_arms(theta, params), passive_torque(theta, params)
+
+
+# one compiled call instead of ~60 eagerly dispatched operations (~10 ms per solve of a short movement)
+_arms_passive_jit = jax.jit(_arms_passive)
+
+
 def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
     th = jnp.asarray(theta, dtype=float)
     tq = jnp.asarray(tau, dtype=float)
-    M = moment_arms(th, params)
-    tp = passive_torque(th, params) if passive else jnp.zeros_like(th)
+    M, tp = _arms_passive_jit(th, params)
+    if not passive:
+        tp = jnp.zeros_like(th)
     lead = jnp.broadcast_shapes(M.shape[:-2], tq.shape[:-1], tp.shape[:-1], jnp.shape(params.fmax)[:-1],
                                 jnp.shape(params.chi_rb))
     M = np.asarray(jnp.broadcast_to(M, lead + (4, N_TENDONS)))
@@ -741,7 +800,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                 loc = np.zeros(0, int)
             glob = np.setdiff1d(np.arange(ng), loc)
             T = lead[-1] if len(lead) else 1
-            if loc.size and T >= 5:
+            if loc.size >= _PHASED_MIN and T >= 5:
                 # the last leading axis as time (a movement): frames at odd t first search from a_c as
                 # below, the others start from the mean of their neighbours' minima (one bracket, few
                 # rounds).  Only the starting points depend on this; the stopping test is the same.
