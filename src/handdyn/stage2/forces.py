@@ -59,10 +59,10 @@ _MREF = 0.01      # m: row scale of the moment equations (moment arms become O(1
 _MCP_COLS = (0, 1, 6, 7, 8, 9, 10)
 
 # Fewest frames to search for which the time-neighbour scheme (two phases, see solve_tendon_forces) is used.
-# It saves QPs (7.1 instead of 7.8 per frame) but runs the search's rounds twice in sequence; below a few
-# thousand frames the rounds' fixed costs dominate and one phase is faster (this machine, index flexion:
-# 150 frames 48 instead of 62 ms, 3,000 frames 0.39 instead of 0.45 s; even at ~2,500 searched frames,
-# 1.0x at 6,000-10,500 frames, and 0.94x, i.e. two phases faster, at 30,000 frames).
+# It saves QPs (7.1 instead of 7.8 per frame) but runs the search's rounds twice in sequence, and for small
+# batches the rounds' fixed costs dominate.  Measured on the index flexion of bench_stage2_forces (about 40 %
+# of the frames are searched), one phase against two: 150 frames 48 against 62 ms, 3,000 frames 0.39 against
+# 0.45 s, even at 6,000-10,500 frames (2,400-4,300 searched), 2.11 against 1.98 s at 30,000 frames.
 _PHASED_MIN = 2048
 
 
@@ -186,7 +186,7 @@ def _pack(ev: _Eval) -> jnp.ndarray:
 
 
 def _unpack(a: np.ndarray) -> _Eval:
-    """Inverse of :func:`_pack` on the host (19 x rows, 12 lam rows, the rest one row each)."""
+    """Inverse of :func:`_pack` on the host (the 19 rows of x, one row per scalar field, the 12 of lam)."""
     x, rest, lam, inf = a[:_N], a[_N:_N + 7], a[_N + 7:_N + 19], a[_N + 19]
     obj, dobj, ok, feas, scale, pol, its = rest
     return _Eval(x, obj, dobj, ok > 0.5, feas, scale, pol > 0.5, its.astype(np.int32), lam, inf > 0.5)
@@ -236,13 +236,10 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
 _eval_jit = jax.jit(_packed(_evaluate), static_argnames=("kappa", "cell"))
 
 
-_BUCKETS = (16, 64, 128, 256, 512, 1024)
-
-
 def _bucket(n: int, chunk: int) -> int:
     """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
     # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
-    for b in _BUCKETS:
+    for b in (16, 64, 128, 256, 512, 1024):
         if n <= b and b < chunk:
             return b
     return chunk
@@ -723,8 +720,9 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     not change; chunk, threads: problems per compiled call and host threads running them; search:
     ``"local"`` (from the relaxation's candidate, with ``anchors`` and a first probe ``step`` away; a frame
     that does not settle falls back to the grid) or ``"grid"`` (the ``grid``-point scan).  When the last
-    leading axis has >= 5 entries it is treated as time: frames at odd positions along it start their
-    search from their neighbours' minima (the stopping test, and so the result's accuracy, is the same).
+    leading axis has >= 5 entries and at least ``_PHASED_MIN`` frames need the search, it is treated as
+    time: frames at odd positions along it start their search from their neighbours' minima (the stopping
+    test, and so the result's accuracy, is the same).
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
