@@ -564,14 +564,15 @@ def _load_chunk(path: Path, key: str, passive, n: int, T: int):
 
 def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: ParameterDistribution, *,
                    n_samples: int = 2000, seed=0, passive: Sequence[str] = ("with_passive", "without_passive"),
-                   digit: str = "index", chunk: int = 100, form: str = "printed", threads: int = DEFAULT_THREADS,
+                   digit: str = "index", chunk: int = 500, form: str = "printed", threads: int = DEFAULT_THREADS,
                    progress: Callable[[int, int], None] | None = None, workers: int | None = None,
                    scheduler: str | None = None, checkpoint: str | Path | None = None) -> MonteCarloResult:
     """Monte-Carlo tendon forces of one digit's measured movement.
 
     theta, dtheta, ddtheta: (T, 3) rad, rad/s, rad/s^2 (mcp, pip, dip), the same in every sample; time (T,)
     s.  Per sample: inverse-dynamics torque with the sampled segments, then the Stage II solver on every
-    frame, ``chunk`` samples at a time (memory ~ chunk x T frames; results do not depend on it).
+    frame, ``chunk`` samples at a time (memory ~ chunk x T frames; the samples do not depend on it, the
+    forces only in the last bits).
     ``progress(done, total)`` is called after each chunk.  ``workers`` / ``scheduler``: run the chunks on a
     local Dask cluster / an existing one (:func:`handdyn.parallel.map_tasks`); the samples are drawn here
     first, so every executor solves the same chunks and returns the same numbers.  ``checkpoint``: a folder
@@ -775,7 +776,7 @@ class MonteCarloTendonForces:
         self.seed = seed
         self.passive = tuple(passive)
         self.digit = digit
-        self.chunk = int(chunk if chunk is not None else pr.get("chunk_samples", 100))
+        self.chunk = int(chunk if chunk is not None else pr.get("chunk_samples", 500))
         self.form = form
         self.threads = threads
         self.distribution = distribution

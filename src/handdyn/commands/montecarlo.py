@@ -263,7 +263,7 @@ def register(app: typer.Typer) -> None:
             None, "--with-passive/--without-passive", help="Only with / only without the passive MCP torque."),
         both: bool = typer.Option(False, "--both", help="Both with and without passive torque (the default)."),
         digit: str = typer.Option("index", "--digit", help="Digit to model (index, middle, ring, little)."),
-        chunk: Optional[int] = typer.Option(None, "--chunk", help="Samples solved together (memory; default 100)."),
+        chunk: Optional[int] = typer.Option(None, "--chunk", help="Samples solved together (memory; default 500)."),
         model: Optional[Path] = O.ModelOpt,
         hand_length: Optional[float] = O.HandLengthOpt,
         hand_breadth: Optional[float] = O.HandBreadthOpt,
