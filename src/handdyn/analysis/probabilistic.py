@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
@@ -42,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import special, stats
 
+from .._jitcache import cached_jit
 from ..core.anthropometry import segments_from_fractions
 from ..core.dynamics import ChainParams, inverse_dynamics
 from ..core.parameters import DIGITS, ModelParameters
@@ -317,7 +317,7 @@ def _key_of(seed) -> tuple[jax.Array, Any]:
     return jnp.asarray(seed), None       # a JAX key
 
 
-@partial(jax.jit, static_argnames=("p",))
+@cached_jit(static_argnames=("p",))
 def _normals_jit(key, idx, rnd, p: int):
     return jax.vmap(lambda i: jax.random.normal(jax.random.fold_in(jax.random.fold_in(key, i), rnd), (p,)))(idx)
 

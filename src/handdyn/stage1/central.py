@@ -29,13 +29,13 @@ Units: ``z`` is dimensionless (log-parameter units along unit principal directio
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from ..errors import InputError
 from .actuator import bounds_array
 from .identify import FitData, _metrics, _residual_fn, lm_solve, simulate_fit
@@ -152,7 +152,7 @@ def _hand_residual(data4: FitData, dt, n, family, n_sub, n_grade, angle_scale, t
     return res
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
 def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scale, torque_w, lam0, *, n: int,
                      family: str, n_sub: int, n_grade: int, iterations: int):
     """Bounded Levenberg-Marquardt over the inputs of R hands.

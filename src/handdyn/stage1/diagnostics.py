@@ -15,12 +15,12 @@ the parameters identified on all other subjects.
 from __future__ import annotations
 
 from collections import defaultdict
-from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, load_model
 from .identify import _group_data, _metrics, _pad_len, simulate_fit
@@ -60,7 +60,7 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
     return out
 
 
-@partial(jax.jit, static_argnames=("n_sub",))
+@cached_jit(static_argnames=("n_sub",))
 def _replay_digits(tau_star, chain, theta0, dtheta0, dt, n_sub):
     """:func:`rk4_replay` of D digits at once: tau_star (D, n, 3), chain fields (D, 3), theta0/dtheta0 (D, 3)."""
     return jax.vmap(lambda t, c, a, b: rk4_replay(t, c, a, b, dt, n_sub=n_sub))(tau_star, chain, theta0, dtheta0)

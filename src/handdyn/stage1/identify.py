@@ -35,13 +35,13 @@ are lower bounds.  Parameters with CV above ``weak_cv`` or at a bound are flagge
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from ..core.dynamics import ChainParams, inverse_dynamics
 from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
 from ..errors import InputError
@@ -110,7 +110,7 @@ def _sim_one(p, d, dt, n, family, n_sub, n_grade):
     return _simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate parameter sets (D, P, 6, 3) on the D digits of ``data``; returns rmse, nmse (D, P, 3)."""
     def one_digit(ps, d):
@@ -121,7 +121,7 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
     return jax.vmap(one_digit)(params, data)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate one parameter set per digit (D, 6, 3); returns the SimResult (D, n, 3) fields."""
     return jax.vmap(lambda p, d: _sim_one(p, d, dt, n, family, n_sub, n_grade))(params, data)
@@ -160,7 +160,7 @@ def box_lsq(G, c, e, lo, hi):
     return jnp.take_along_axis(x, k[..., None, None], axis=-2)[..., 0, :], jnp.take_along_axis(cost, k[..., None], -1)[..., 0]
 
 
-@partial(jax.jit, static_argnames=("family",))
+@cached_jit(static_argnames=("family",))
 def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family: str):
     """Equation-error fit of each joint's 4 gains to tau* for every (alpha, beta) of the grid.
 
@@ -240,7 +240,7 @@ def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9
     return np.stack(out, axis=1)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
     """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 18): one simulation each."""
     def one_digit(zs, d):
@@ -274,7 +274,7 @@ def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extr
 FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
 def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n: int, family: str, n_sub: int,
              n_grade: int, iterations: int):
     """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, 18)

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from ..core.dynamics import ChainParams, bias, mass_matrix, solve3
 from .actuator import actuator_stiffness, actuator_torque
 
@@ -147,7 +148,7 @@ def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
     return np.asarray(t), np.asarray(h), np.asarray(ends, int)
 
 
-@partial(jax.jit, static_argnames=("n_frames", "family", "n_sub", "n_grade"))
+@cached_jit(static_argnames=("n_frames", "family", "n_sub", "n_grade"))
 def _simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_grade: int, strokes=None):
     y0 = (bd.theta0, bd.dtheta0)
     ts, hs, ends = _step_schedule(n_frames, n_sub, n_grade)

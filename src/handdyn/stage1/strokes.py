@@ -46,13 +46,13 @@ exp(5 ln(n_eff) / n_eff) (about 2.8 at n_eff = 12) to be chosen.
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from ..core.dynamics import ChainParams
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import InputError
@@ -154,7 +154,7 @@ def information_criteria(mse_rad2, n_eff, k) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- fitting
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
 def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w, *, n, family, n_sub, n_grade,
                 n_extra):
     """For each digit's current solution x (D, P) with its last stroke's shift 0, and candidate (onset,
@@ -177,7 +177,7 @@ def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w
     return jax.vmap(one_digit)(x, onsets, durs, data)
 
 
-@partial(jax.jit, static_argnames=("family",))
+@cached_jit(static_argnames=("family",))
 def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, *, family: str):
     """Equation-error initialization (SPEC 5.3) under sub-movements: for candidate strokes ``cands``
     (D, C, K, 5) the target reference is fixed, so the actuator torque along the measured trajectory is
@@ -216,7 +216,7 @@ def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, 
                                bd.T, cands)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
 def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *, n, family, n_sub, n_grade,
                 n_extra, iterations):
     """Levenberg-Marquardt (:func:`lm_solve`) for starts x0 (D, S, P) with per-digit bounds (D, P)."""
@@ -226,7 +226,7 @@ def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *,
     return jax.vmap(one_digit)(x0, xlo, xhi, data)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
 def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade, n_extra):
     """LM cost 0.5 |r|^2 of parameter vectors x (D, P) or (D, C, P) (one or C candidates per digit)."""
     def one(xd, d):
@@ -237,7 +237,7 @@ def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_gr
     return jax.vmap(one)(x, data)
 
 
-@partial(jax.jit, static_argnames=("n", "family", "n_sub", "n_grade"))
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def _simulate_digits(params, strokes, data: FitData, dt, *, n, family, n_sub, n_grade):
     K = strokes.shape[1]
     return jax.vmap(lambda p, st, d: _simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family,

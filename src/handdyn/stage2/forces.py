@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from .qp import DualState, QPBatch, QPStructure, farkas_certificate, solve_batch, solve_batch_dual, structure
 from .tendons import N_TENDONS, TENDONS, TendonParams, moment_arms, passive_torque
 
@@ -171,7 +172,7 @@ def _evaluate_dual(fr, a_le, kappa, lam0, x0, max_iter):
     return _Eval(x, obj, _dobj(x, lam, kappa), ok, feas, s, sol.polished, sol.iterations, lam, infeas)
 
 
-_eval_dual_jit = jax.jit(_evaluate_dual, static_argnames=("kappa",))
+_eval_dual_jit = cached_jit(_evaluate_dual, static_argnames=("kappa",))
 
 
 def _evaluate(fr, lo, hi, kappa, cell, max_iter):
@@ -187,7 +188,7 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
 
 
 # max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
-_eval_jit = jax.jit(_evaluate, static_argnames=("kappa", "cell"))
+_eval_jit = cached_jit(_evaluate, static_argnames=("kappa", "cell"))
 
 
 def _bucket(n: int, chunk: int) -> int:

@@ -1,0 +1,353 @@
+"""A cross-process cache of traced and lowered jitted functions (``jax.export``).
+
+A fresh handdyn process spends most of a short run tracing and lowering its JAX kernels: the persistent
+compilation cache (``_jaxconfig``) serves the XLA compiles, but JAX keeps no cache of traces.
+:func:`cached_jit` is a drop-in for ``partial(jax.jit, static_argnames=...)`` that, per call signature,
+exports the traced and lowered function once (StableHLO, ``jax.export``), keeps it on disk under the
+compilation cache folder (``handdyn-export/``) and, in later processes, calls the stored module instead of
+tracing the Python function again: what is left is a trivial trace of the call and a compile, which the
+compilation cache serves.
+
+A stale kernel giving wrong numbers would be the worst failure, so the key is conservative: the function's
+module and qualified name, the static arguments (type and repr), the pytree structure and abstract values
+(shape, dtype, weak type) of the dynamic arguments, the JAX and jaxlib versions, the backend, the devices,
+JAX's configuration flags (x64 among them), and a hash of every file of the installed handdyn package
+(any code change invalidates every entry).  Anything unexpected - no cache folder, a read-only disk, an
+argument that is not an array, a static argument without a meaningful repr, an export JAX refuses, a
+corrupt or foreign file - falls back to plain ``jax.jit`` and never raises because of the cache.  Called
+while tracing (inside another jit, vmap, grad), it is plain ``jax.jit``.
+
+``HANDDYN_TRACE_CACHE=off`` (or ``HANDDYN_JAX_CACHE=off``, which disables the compilation cache) turns it
+off.
+
+The stored file is this module's own format (a checksummed pickle of the :class:`jax.export.Exported`
+fields), not ``Exported.serialize``: that needs the ``flatbuffers`` package, which is no dependency of
+handdyn, and it drops the weak types of the outputs, which plain ``jax.jit`` keeps (they steer later dtype
+promotion, so dropping them could change results).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import pickle
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax import export as jax_export
+
+FORMAT = 1                      # bump on any change of the key or of the file layout
+SUBDIR = "handdyn-export"
+_MAGIC = b"handdyn-export\x00"
+_OFF = ("", "0", "off", "none", "false", "no")
+
+# Configuration flags that cannot change a trace (caches, logging, debugging output); every other flag of
+# jax.config is part of the key.
+_IGNORED_FLAG_PREFIXES = ("jax_compilation_cache", "jax_persistent_cache", "jax_log", "jax_explain_cache",
+                          "jax_raise_persistent_cache", "jax_logging_level", "jax_debug_log_modules",
+                          "jax_pprint", "jax_traceback", "jax_tracer_error", "jax_dump_ir",
+                          "jax_include_debug_info_in_dumps", "jax_include_full_tracebacks",
+                          "jax_hlo_source_file", "jax_source_url")
+
+_state_lock = threading.Lock()
+_process_key: str | None = None     # the per-process part of every key (versions, flags, source hash)
+_MISSING = object()
+
+# Counters of this process (tests and diagnostics): entries exported, loaded from disk, plain-jit fallbacks.
+stats = {"exported": 0, "loaded": 0, "fallback": 0, "written": 0}
+
+
+def cache_dir() -> Path | None:
+    """The folder of the stored exports, or None when the cache is off."""
+    if os.environ.get("HANDDYN_TRACE_CACHE", "on").strip().lower() in _OFF:
+        return None
+    if os.environ.get("HANDDYN_JAX_CACHE", "on").strip().lower() in _OFF:
+        return None
+    base = jax.config.jax_compilation_cache_dir
+    if not base:
+        return None
+    return Path(base) / SUBDIR
+
+
+def source_hash() -> str:
+    """SHA-256 over the relative path and bytes of every file of the handdyn package (not __pycache__)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if not p.is_file() or "__pycache__" in p.parts or p.suffix in (".pyc", ".pyo"):
+            continue
+        h.update(p.relative_to(root).as_posix().encode())
+        h.update(b"\x00")
+        h.update(p.read_bytes())
+        h.update(b"\x00")
+    return h.hexdigest()
+
+
+def _flags() -> str:
+    vals = jax.config.values
+    return ";".join(f"{k}={vals[k]!r}" for k in sorted(vals)
+                    if not k.startswith(_IGNORED_FLAG_PREFIXES))
+
+
+def process_key() -> str:
+    """Versions, backend, devices, flags and source hash: computed once per process."""
+    global _process_key
+    with _state_lock:
+        if _process_key is None:
+            import jaxlib
+            devs = jax.devices()
+            _process_key = "\n".join([
+                f"format={FORMAT}", f"jax={jax.__version__}", f"jaxlib={jaxlib.__version__}",
+                f"numpy={np.__version__}", f"python={sys.version_info[:3]}",
+                f"backend={jax.default_backend()}",
+                f"devices={[(d.platform, d.device_kind) for d in devs]}",
+                f"x64={jax.config.jax_enable_x64}", f"flags={_flags()}", f"source={source_hash()}"])
+        return _process_key
+
+
+def _static_repr(v) -> str | None:
+    r = repr(v)
+    if " at 0x" in r:      # default object repr: says nothing about the value
+        return None
+    return f"{type(v).__module__}.{type(v).__qualname__}:{r}"
+
+
+def _aval(leaf):
+    a = jax.typeof(leaf)
+    if not isinstance(a, jax.core.ShapedArray) or jax.dtypes.issubdtype(a.dtype, jax.dtypes.extended):
+        raise TypeError("not a plain array")
+    return a
+
+
+def _tracing(leaves) -> bool:
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return True
+    try:
+        from jax._src import core as _core
+        return not _core.trace_state_clean()
+    except Exception:   # private API gone: the tracer check above still holds
+        return False
+
+
+class _Entry:
+    """A callable over the flat dynamic leaves built from an :class:`~jax.export.Exported`."""
+
+    def __init__(self, exp: jax_export.Exported, out_tree, name: str):
+        def call(*flat):
+            return exp.call(*flat)
+        call.__name__ = call.__qualname__ = name
+        self.jitted = jax.jit(call)
+        self.out_tree = out_tree
+
+    def __call__(self, leaves):
+        return self.out_tree.unflatten(self.jitted(*leaves))
+
+
+def _serialize(key: str, exp: jax_export.Exported, out_tree) -> bytes:
+    def avals(av):
+        return [(tuple(int(d) for d in a.shape), np.dtype(a.dtype).str, bool(a.weak_type)) for a in av]
+    payload = pickle.dumps({
+        "key": key, "fun_name": exp.fun_name, "in_avals": avals(exp.in_avals), "out_avals": avals(exp.out_avals),
+        "platforms": tuple(exp.platforms), "nr_devices": int(exp.nr_devices),
+        "mlir": bytes(exp.mlir_module_serialized), "ccv": int(exp.calling_convention_version),
+        "kept": tuple(int(i) for i in exp.module_kept_var_idx), "has_named": bool(exp._has_named_shardings),
+        "out_tree": out_tree}, protocol=4)
+    return _MAGIC + hashlib.sha256(payload).digest() + payload
+
+
+def _deserialize(blob: bytes, key: str):
+    if not blob.startswith(_MAGIC):
+        raise ValueError("not a handdyn export")
+    digest, payload = blob[len(_MAGIC):len(_MAGIC) + 32], blob[len(_MAGIC) + 32:]
+    if hashlib.sha256(payload).digest() != digest:
+        raise ValueError("checksum mismatch")
+    d = pickle.loads(payload)
+    if d["key"] != key:
+        raise ValueError("key mismatch")
+
+    def avals(av):
+        return tuple(jax.core.ShapedArray(s, np.dtype(t), weak_type=w) for s, t, w in av)
+    ins, outs = avals(d["in_avals"]), avals(d["out_avals"])
+    tu = jax.tree_util
+    exp = jax_export.Exported(
+        fun_name=d["fun_name"], in_tree=tu.tree_structure((tuple(range(len(ins))), {})), in_avals=ins,
+        out_tree=tu.tree_structure(list(range(len(outs)))), out_avals=outs, _has_named_shardings=d["has_named"],
+        _in_named_shardings=(None,) * len(ins), _out_named_shardings=(None,) * len(outs),
+        in_shardings_hlo=(None,) * len(ins), out_shardings_hlo=(None,) * len(outs), nr_devices=d["nr_devices"],
+        platforms=d["platforms"], ordered_effects=(), unordered_effects=(), disabled_safety_checks=(),
+        mlir_module_serialized=d["mlir"], calling_convention_version=d["ccv"], module_kept_var_idx=d["kept"],
+        uses_global_constants=False, _get_vjp=None)
+    return exp, d["out_tree"]
+
+
+def _storable(exp: jax_export.Exported) -> bool:
+    # only what _serialize writes: one device, no shardings, no effects, no shape polymorphism
+    return (exp.nr_devices == 1 and not exp.ordered_effects and not exp.unordered_effects
+            and not exp.disabled_safety_checks and not exp.uses_global_constants
+            and all(s is None for s in exp.in_shardings_hlo + exp.out_shardings_hlo)
+            and all(s is None for s in exp._in_named_shardings + exp._out_named_shardings))
+
+
+def _write_atomic(path: Path, blob: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, path)      # atomic: concurrent writers of the same key each write a whole file
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+class CachedJit:
+    """``jax.jit(fun, static_argnames=..., static_argnums=...)`` with the cross-process trace cache.
+
+    Attributes other than the call (``lower``, ``trace``, ``eval_shape``, ...) are those of the plain
+    jitted function.
+    """
+
+    def __init__(self, fun, *, static_argnames=(), static_argnums=()):
+        if isinstance(static_argnames, str):
+            static_argnames = (static_argnames,)
+        if isinstance(static_argnums, int):
+            static_argnums = (static_argnums,)
+        self._fun = fun
+        self._jit = jax.jit(fun, static_argnames=static_argnames, static_argnums=static_argnums)
+        functools.update_wrapper(self, fun)
+        # names <-> positions as jax.jit resolves them, so f(x, 3) and f(x, kappa=3) are both static
+        params = list(inspect.signature(fun).parameters.values())
+        positional = [p.name for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        nums = {i % len(positional) if positional else i for i in static_argnums}
+        self._static_nums = frozenset(nums | {i for i, n in enumerate(positional) if n in static_argnames})
+        self._static_names = frozenset(set(static_argnames) | {positional[i] for i in nums if i < len(positional)})
+        self._has_varargs = any(p.kind == p.VAR_POSITIONAL for p in params)
+        self._name = f"{fun.__module__}.{fun.__qualname__}"
+        self._entries: dict = {}
+        self._lock = threading.Lock()
+
+    def __getattr__(self, name):
+        return getattr(self._jit, name)
+
+    def __call__(self, *args, **kwargs):
+        folder = cache_dir()
+        if folder is None or self._has_varargs or jax.config.jax_disable_jit:
+            return self._jit(*args, **kwargs)
+        try:
+            statics, dyn_args, dyn_kwargs = [], [], {}
+            for i, a in enumerate(args):
+                if i in self._static_nums:
+                    statics.append((i, a))
+                else:
+                    dyn_args.append(a)
+            for k, v in kwargs.items():
+                if k in self._static_names:
+                    statics.append((k, v))
+                else:
+                    dyn_kwargs[k] = v
+            leaves, tree = jax.tree_util.tree_flatten((tuple(dyn_args), dyn_kwargs))
+            if _tracing(leaves):
+                return self._jit(*args, **kwargs)
+            avals = tuple(_aval(x) for x in leaves)
+            mem_key = (tuple(statics), tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals))
+            hash(mem_key)
+        except Exception:
+            stats["fallback"] += 1
+            return self._jit(*args, **kwargs)
+        entry = self._entries.get(mem_key, _MISSING)
+        if entry is _MISSING:
+            with self._lock:
+                entry = self._entries.get(mem_key, _MISSING)
+                if entry is _MISSING:
+                    entry = self._make(folder, args, kwargs, statics, tree, avals)
+                    self._entries[mem_key] = entry
+        if entry is None:
+            stats["fallback"] += 1
+            return self._jit(*args, **kwargs)
+        try:
+            return entry(leaves)
+        except Exception:
+            # a stored module the runtime does not accept: forget it for this process, use plain jit
+            self._entries[mem_key] = None
+            stats["fallback"] += 1
+            return self._jit(*args, **kwargs)
+
+    def _key(self, statics, tree, avals) -> str | None:
+        reprs = []
+        for k, v in sorted(statics, key=lambda kv: str(kv[0])):
+            r = _static_repr(v)
+            if r is None:
+                return None
+            reprs.append(f"{k}={r}")
+        return "\n".join([process_key(), f"fun={self._name}", f"static={reprs}", f"tree={tree}",
+                          f"avals={[(a.shape, str(a.dtype), a.weak_type) for a in avals]}"])
+
+    def _make(self, folder: Path, args, kwargs, statics, tree, avals) -> _Entry | None:
+        """The entry of one call signature: loaded from disk, else exported (and written); None: plain jit."""
+        try:
+            key = self._key(statics, tree, avals)
+            if key is None:
+                return None
+            digest = hashlib.sha256(key.encode()).hexdigest()[:40]
+            path = folder / f"{self._fun.__qualname__}-{digest}.hdx"
+            name = f"{self._fun.__name__}_exported"
+        except Exception:
+            return None
+        try:
+            exp, out_tree = _deserialize(path.read_bytes(), key)
+            entry = _Entry(exp, out_tree, name)
+            stats["loaded"] += 1
+            return entry
+        except Exception:   # absent, unreadable, corrupt, foreign: export again
+            pass
+        try:
+            exp, out_tree = self._export(args, kwargs, statics, tree, avals)
+        except Exception:
+            return None
+        stats["exported"] += 1
+        entry = _Entry(exp, out_tree, name)
+        if _storable(exp):
+            try:
+                _write_atomic(path, _serialize(key, exp, out_tree))
+                stats["written"] += 1
+            except Exception:  # read-only or full disk, a treedef that does not pickle: this process only
+                pass
+        return entry
+
+    def _export(self, args, kwargs, statics, tree, avals):
+        static_pos = {k: v for k, v in statics if isinstance(k, int)}
+        static_kw = {k: v for k, v in statics if isinstance(k, str)}
+        n_pos = len(args)
+        fun = self._fun
+        out_box = []
+
+        def flat(*leaves):
+            dyn_args, dyn_kwargs = jax.tree_util.tree_unflatten(tree, leaves)
+            it = iter(dyn_args)
+            full = [static_pos[i] if i in static_pos else next(it) for i in range(n_pos)]
+            out = fun(*full, **dyn_kwargs, **static_kw)
+            out_leaves, out_tree = jax.tree_util.tree_flatten(out)
+            out_box.append(out_tree)
+            return out_leaves
+
+        flat.__name__ = flat.__qualname__ = fun.__name__
+        specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
+        exp = jax_export.export(jax.jit(flat))(*specs)
+        return exp, out_box[-1]
+
+
+def cached_jit(fun=None, *, static_argnames=(), static_argnums=()):
+    """``jax.jit`` with the cross-process trace cache; usable as ``cached_jit(f, static_argnames=...)``,
+    ``@cached_jit`` or ``@cached_jit(static_argnames=...)``."""
+    if fun is None:
+        return functools.partial(cached_jit, static_argnames=static_argnames, static_argnums=static_argnums)
+    return CachedJit(fun, static_argnames=static_argnames, static_argnums=static_argnums)
