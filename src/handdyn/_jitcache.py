@@ -58,6 +58,8 @@ _IGNORED_FLAG_PREFIXES = ("jax_compilation_cache", "jax_persistent_cache", "jax_
 _state_lock = threading.Lock()
 _process_key: str | None = None     # the per-process part of every key (versions, flags, source hash)
 _MISSING = object()
+_UMASK = os.umask(0o022)   # read once at import (os.umask sets it; threads must not race on it)
+os.umask(_UMASK)
 
 # Counters of this process (tests and diagnostics): entries exported, loaded from disk, plain-jit fallbacks.
 stats = {"exported": 0, "loaded": 0, "fallback": 0, "written": 0}
@@ -135,6 +137,17 @@ def _tracing(leaves) -> bool:
         return False
 
 
+def _trace_context() -> tuple:
+    """The thread-local configuration jax.jit keys its own caches on (context managers such as
+    ``jax.numpy_rank_promotion`` included), less the axis environment (empty outside transformations)."""
+    try:
+        from jax._src import config as _config
+        from jax._src import core as _core
+        return tuple(v for v in _config.trace_context() if not isinstance(v, _core.AxisEnv))
+    except Exception:   # private API gone: the global flags in process_key() still hold
+        return ()
+
+
 class _Entry:
     """A callable over the flat dynamic leaves built from an :class:`~jax.export.Exported`."""
 
@@ -200,6 +213,7 @@ def _write_atomic(path: Path, blob: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(blob)
+        os.chmod(tmp, 0o666 & ~_UMASK)    # mkstemp makes it 0600; readable like any other cache file
         os.replace(tmp, path)      # atomic: concurrent writers of the same key each write a whole file
     except BaseException:
         try:
@@ -233,6 +247,7 @@ class CachedJit:
         self._has_varargs = any(p.kind == p.VAR_POSITIONAL for p in params)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
         self._entries: dict = {}
+        self._modhash: str | None = None
         self._lock = threading.Lock()
 
     def __getattr__(self, name):
@@ -258,7 +273,8 @@ class CachedJit:
             if _tracing(leaves):
                 return self._jit(*args, **kwargs)
             avals = tuple(_aval(x) for x in leaves)
-            mem_key = (tuple(statics), tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals))
+            mem_key = (tuple(statics), tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals),
+                       _trace_context())
             hash(mem_key)
         except Exception:
             stats["fallback"] += 1
@@ -268,7 +284,7 @@ class CachedJit:
             with self._lock:
                 entry = self._entries.get(mem_key, _MISSING)
                 if entry is _MISSING:
-                    entry = self._make(folder, args, kwargs, statics, tree, avals)
+                    entry = self._make(folder, args, kwargs, statics, tree, avals, mem_key[-1])
                     self._entries[mem_key] = entry
         if entry is None:
             stats["fallback"] += 1
@@ -281,20 +297,33 @@ class CachedJit:
             stats["fallback"] += 1
             return self._jit(*args, **kwargs)
 
-    def _key(self, statics, tree, avals) -> str | None:
+    def _key(self, statics, tree, avals, context=()) -> str | None:
         reprs = []
         for k, v in sorted(statics, key=lambda kv: str(kv[0])):
             r = _static_repr(v)
             if r is None:
                 return None
             reprs.append(f"{k}={r}")
-        return "\n".join([process_key(), f"fun={self._name}", f"static={reprs}", f"tree={tree}",
+        ctx = repr(context)
+        if " at 0x" in ctx:
+            return None
+        return "\n".join([process_key(), f"context={ctx}", f"fun={self._name}", f"module={self._module_hash()}",
+                          f"static={reprs}", f"tree={tree}",
                           f"avals={[(a.shape, str(a.dtype), a.weak_type) for a in avals]}"])
 
-    def _make(self, folder: Path, args, kwargs, statics, tree, avals) -> _Entry | None:
+    def _module_hash(self) -> str:
+        # the defining file too: the package hash does not cover a function defined outside handdyn
+        if self._modhash is None:
+            f = getattr(sys.modules.get(self._fun.__module__), "__file__", None)
+            if not f:
+                raise ValueError("no source file")
+            self._modhash = hashlib.sha256(Path(f).read_bytes()).hexdigest()
+        return self._modhash
+
+    def _make(self, folder: Path, args, kwargs, statics, tree, avals, context) -> _Entry | None:
         """The entry of one call signature: loaded from disk, else exported (and written); None: plain jit."""
         try:
-            key = self._key(statics, tree, avals)
+            key = self._key(statics, tree, avals, context)
             if key is None:
                 return None
             digest = hashlib.sha256(key.encode()).hexdigest()[:40]

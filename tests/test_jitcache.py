@@ -1,0 +1,235 @@
+"""The cross-process trace cache (handdyn._jitcache): same results as plain jit, loads instead of tracing
+in a fresh process, conservative keys, safe fall-backs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from handdyn import _jitcache as jc
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Inp(NamedTuple):
+    a: object
+    b: object
+
+
+class Out(NamedTuple):
+    s: object
+    loop: object
+    n: object
+
+
+TRACES = []
+
+
+def kernel(inp: Inp, scale, max_iter, *, mode: str, cell: bool):
+    """A NamedTuple in, a NamedTuple out, a while_loop with a traced bound, float64 and a weak scalar."""
+    TRACES.append(mode)     # Python side effect: runs only when the function is traced
+    x = jnp.sin(inp.a) @ inp.b * scale
+    if cell:
+        x = x + 1.0
+
+    def body(c):
+        i, v = c
+        return i + 1, v * 1.000001 + jnp.cos(v) * 1e-3
+    n, v = jax.lax.while_loop(lambda c: c[0] < max_iter, body, (jnp.int32(0), x))
+    return Out(v if mode == "a" else -v, v.sum(), n)
+
+
+def _args(seed=0):
+    rng = np.random.default_rng(seed)
+    return Inp(rng.normal(size=(5, 4)), rng.normal(size=(4, 3))), 0.7, np.int32(9)
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """Stored exports go to a fresh temporary folder."""
+    folder = tmp_path / "export"
+    monkeypatch.delenv("HANDDYN_TRACE_CACHE", raising=False)
+    monkeypatch.setattr(jc, "cache_dir", lambda: folder)
+    return folder
+
+
+def _same(x, y):
+    lx, tx = jax.tree_util.tree_flatten(x)
+    ly, ty = jax.tree_util.tree_flatten(y)
+    assert tx == ty
+    for u, v in zip(lx, ly):
+        assert u.dtype == v.dtype and u.shape == v.shape and u.weak_type == v.weak_type
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))   # bit for bit (NaN-free values)
+
+
+def test_identical_to_plain_jit_and_loaded_from_disk(cache):
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=True)
+    n0 = len(TRACES)
+    first = jc.cached_jit(kernel, static_argnames=("mode", "cell"))
+    r1 = first(*_args(), mode="a", cell=True)
+    assert isinstance(r1, Out) and len(TRACES) == n0 + 1
+    _same(r1, plain)
+    assert len(list(cache.glob("*.hdx"))) == 1
+    first(*_args(1), mode="a", cell=True)        # same signature: no new trace, no new file
+    assert len(TRACES) == n0 + 1 and len(list(cache.glob("*.hdx"))) == 1
+    # a new wrapper (empty memory) reads the stored export: no trace of the Python function
+    loaded = jc.stats["loaded"]
+    r2 = jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=True)
+    assert len(TRACES) == n0 + 1 and jc.stats["loaded"] == loaded + 1
+    _same(r2, plain)
+
+
+def test_positional_static_and_decorator_form(cache):
+    @jc.cached_jit(static_argnames=("k",))
+    def f(x, k):
+        return x * k
+    x = np.arange(4.0)
+    np.testing.assert_array_equal(f(x, 3), x * 3)            # k static although passed positionally
+    np.testing.assert_array_equal(f(x, k=4), x * 4)
+    assert len(list(cache.glob("*.hdx"))) == 2
+
+
+def test_weak_types_survive_the_disk(cache):
+    def g(s, x):
+        return s * 2.0, x + s      # weak scalar out, strong array out
+    plain = jax.jit(g)(1.5, np.ones(3, np.float32))
+    jc.cached_jit(g)(1.5, np.ones(3, np.float32))
+    loaded = jc.cached_jit(g)(1.5, np.ones(3, np.float32))
+    assert plain[0].weak_type and loaded[0].weak_type
+    assert loaded[1].dtype == np.float32
+    _same(loaded, plain)
+
+
+def test_keys_change_with_static_args_and_source(cache, monkeypatch):
+    f = jc.cached_jit(kernel, static_argnames=("mode", "cell"))
+    leaves, tree = jax.tree_util.tree_flatten((_args(), {}))
+    avals = tuple(jax.typeof(x) for x in leaves)
+    k_a = f._key([("mode", "a"), ("cell", True)], tree, avals)
+    assert k_a == f._key([("cell", True), ("mode", "a")], tree, avals)       # order of keywords is no part
+    assert k_a != f._key([("mode", "b"), ("cell", True)], tree, avals)
+    assert k_a != f._key([("mode", "a"), ("cell", 1)], tree, avals)          # True and 1: other types
+    other = tuple(jax.typeof(x) for x in jax.tree_util.tree_leaves(_args()[0]._replace(a=np.ones((6, 4)))))
+    assert k_a != f._key([("mode", "a"), ("cell", True)], tree, other + avals[2:])
+    assert f._key([("mode", object()), ("cell", True)], tree, avals) is None  # no meaningful repr: no cache
+    # any change of a handdyn file changes every key
+    monkeypatch.setattr(jc, "_process_key", None)
+    monkeypatch.setattr(jc, "source_hash", lambda: "0" * 64)
+    assert k_a != f._key([("mode", "a"), ("cell", True)], tree, avals)
+    n0 = len(TRACES)
+    f(*_args(), mode="a", cell=True)
+    monkeypatch.setattr(jc, "_process_key", None)
+    monkeypatch.setattr(jc, "source_hash", lambda: "1" * 64)
+    jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=True)
+    assert len(TRACES) == n0 + 2 and len(list(cache.glob("*.hdx"))) == 2   # traced again, a second entry
+
+
+def test_source_hash_covers_the_package():
+    assert jc.source_hash() == jc.source_hash() and len(jc.source_hash()) == 64
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "garbage"])
+def test_corrupt_file_falls_back(cache, damage):
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="b", cell=False)
+    jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="b", cell=False)
+    (path,) = cache.glob("*.hdx")
+    blob = bytearray(path.read_bytes())
+    if damage == "flip":
+        blob[len(blob) // 2] ^= 0xFF
+    elif damage == "truncate":
+        blob = blob[: len(blob) // 3]
+    else:
+        blob = bytearray(b"not an export at all")
+    path.write_bytes(bytes(blob))
+    n0, loaded = len(TRACES), jc.stats["loaded"]
+    r = jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="b", cell=False)
+    _same(r, plain)
+    assert jc.stats["loaded"] == loaded and len(TRACES) == n0 + 1      # traced again, not loaded
+    jc._deserialize(path.read_bytes(), _stored_key(path))      # and rewritten whole
+
+
+def _stored_key(path):
+    import pickle
+    return pickle.loads(path.read_bytes()[len(jc._MAGIC) + 32:])["key"]
+
+
+@pytest.mark.parametrize("var", ["HANDDYN_TRACE_CACHE", "HANDDYN_JAX_CACHE"])
+def test_disabled_by_env(tmp_path, monkeypatch, var):
+    monkeypatch.setenv(var, "off")
+    assert jc.cache_dir() is None
+    x = _args()
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*x, mode="a", cell=False)
+    _same(jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*x, mode="a", cell=False), plain)
+
+
+def test_read_only_folder_falls_back(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file where the cache folder should be")
+    monkeypatch.setattr(jc, "cache_dir", lambda: blocker / "export")
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=False)
+    _same(jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=False), plain)
+
+
+def test_non_array_argument_falls_back(cache):
+    f = jc.cached_jit(lambda x, n: x * len(n), static_argnames=())
+    with pytest.raises(TypeError):      # the error plain jit gives for a string argument
+        f(np.ones(2), "abc")
+    assert not list(cache.glob("*.hdx"))
+
+
+def test_inside_outer_transformations(cache):
+    f = jc.cached_jit(kernel, static_argnames=("mode", "cell"))
+    inp, scale, it = _args()
+    outer = jax.jit(lambda i: f(i, scale, it, mode="a", cell=True).loop)(inp)
+    np.testing.assert_array_equal(outer, jax.jit(kernel, static_argnames=("mode", "cell"))(
+        inp, scale, it, mode="a", cell=True).loop)
+    batched = jax.vmap(lambda a: f(Inp(a, inp.b), scale, it, mode="a", cell=True).loop)(np.stack([inp.a] * 2))
+    assert batched.shape == (2,)
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))
+    _, t = jax.jvp(lambda s: f(inp, s, it, mode="a", cell=False).loop, (scale,), (1.0,))
+    _, t_plain = jax.jvp(lambda s: plain(inp, s, it, mode="a", cell=False).loop, (scale,), (1.0,))
+    np.testing.assert_array_equal(t, t_plain)
+    lin = jc.cached_jit(lambda x, s: jnp.sum(jnp.sin(x) * s))
+    np.testing.assert_allclose(jax.grad(lambda s: lin(inp.a, s))(scale), np.sum(np.sin(inp.a)))  # reverse mode
+    assert not list(cache.glob("*.hdx"))       # every call was under a trace: nothing exported
+
+
+_CHILD = textwrap.dedent("""
+    import json, sys
+    import jax, jax.numpy as jnp, numpy as np
+    from handdyn import _jitcache as jc
+    traces = []
+    def f(x, n, *, k):
+        traces.append(1)
+        return {"y": jax.lax.fori_loop(0, n, lambda i, c: c * 1.5 + jnp.sin(c), x) * k}
+    g = jc.cached_jit(f, static_argnames=("k",))
+    y = g(np.linspace(0.0, 1.0, 7), np.int32(5), k=2)["y"]
+    print(json.dumps({"traces": len(traces), "stats": jc.stats, "y": [float(v).hex() for v in np.asarray(y)]}))
+""")
+
+
+def test_fresh_process_loads_instead_of_tracing(tmp_path):
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD)
+    env = dict(os.environ, HANDDYN_JAX_CACHE=str(tmp_path / "jax"),
+               PYTHONPATH=os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
+    env.pop("HANDDYN_TRACE_CACHE", None)
+
+    def child():
+        r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    one, two = child(), child()
+    assert one["traces"] == 1 and one["stats"]["written"] == 1
+    assert two["traces"] == 0 and two["stats"]["loaded"] == 1 and two["stats"]["exported"] == 0
+    assert one["y"] == two["y"]
+    assert len(list((tmp_path / "jax" / jc.SUBDIR).glob("*.hdx"))) == 1
