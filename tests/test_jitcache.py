@@ -79,9 +79,9 @@ def test_identical_to_plain_jit_and_loaded_from_disk(cache):
     r1 = first(*_args(), mode="a", cell=True)
     assert isinstance(r1, Out) and len(TRACES) == n0 + 1
     _same(r1, plain)
-    assert len(list(cache.glob("*.hdx"))) == 1
+    assert len(list(cache.rglob("*.hdx"))) == 1
     first(*_args(1), mode="a", cell=True)        # same signature: no new trace, no new file
-    assert len(TRACES) == n0 + 1 and len(list(cache.glob("*.hdx"))) == 1
+    assert len(TRACES) == n0 + 1 and len(list(cache.rglob("*.hdx"))) == 1
     # a new wrapper (empty memory) reads the stored export: no trace of the Python function
     loaded = jc.stats["loaded"]
     r2 = jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=True)
@@ -96,7 +96,7 @@ def test_positional_static_and_decorator_form(cache):
     x = np.arange(4.0)
     np.testing.assert_array_equal(f(x, 3), x * 3)            # k static although passed positionally
     np.testing.assert_array_equal(f(x, k=4), x * 4)
-    assert len(list(cache.glob("*.hdx"))) == 2
+    assert len(list(cache.rglob("*.hdx"))) == 2
 
 
 def test_weak_types_survive_the_disk(cache):
@@ -130,7 +130,7 @@ def test_keys_change_with_static_args_and_source(cache, monkeypatch):
     monkeypatch.setattr(jc, "_process_key", None)
     monkeypatch.setattr(jc, "source_hash", lambda: "1" * 64)
     jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=True)
-    assert len(TRACES) == n0 + 2 and len(list(cache.glob("*.hdx"))) == 2   # traced again, a second entry
+    assert len(TRACES) == n0 + 2 and len(list(cache.rglob("*.hdx"))) == 2   # traced again, a second entry
 
 
 def test_source_hash_covers_the_package():
@@ -141,7 +141,7 @@ def test_source_hash_covers_the_package():
 def test_corrupt_file_falls_back(cache, damage):
     plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="b", cell=False)
     jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="b", cell=False)
-    (path,) = cache.glob("*.hdx")
+    (path,) = cache.rglob("*.hdx")
     blob = bytearray(path.read_bytes())
     if damage == "flip":
         blob[len(blob) // 2] ^= 0xFF
@@ -183,7 +183,7 @@ def test_non_array_argument_falls_back(cache):
     f = jc.cached_jit(lambda x, n: x * len(n), static_argnames=())
     with pytest.raises(TypeError):      # the error plain jit gives for a string argument
         f(np.ones(2), "abc")
-    assert not list(cache.glob("*.hdx"))
+    assert not list(cache.rglob("*.hdx"))
 
 
 def test_inside_outer_transformations(cache):
@@ -200,7 +200,7 @@ def test_inside_outer_transformations(cache):
     np.testing.assert_array_equal(t, t_plain)
     lin = jc.cached_jit(lambda x, s: jnp.sum(jnp.sin(x) * s))
     np.testing.assert_allclose(jax.grad(lambda s: lin(inp.a, s))(scale), np.sum(np.sin(inp.a)))  # reverse mode
-    assert not list(cache.glob("*.hdx"))       # every call was under a trace: nothing exported
+    assert not list(cache.rglob("*.hdx"))       # every call was under a trace: nothing exported
 
 
 _CHILD = textwrap.dedent("""
@@ -232,4 +232,16 @@ def test_fresh_process_loads_instead_of_tracing(tmp_path):
     assert one["traces"] == 1 and one["stats"]["written"] == 1
     assert two["traces"] == 0 and two["stats"]["loaded"] == 1 and two["stats"]["exported"] == 0
     assert one["y"] == two["y"]
-    assert len(list((tmp_path / "jax" / jc.SUBDIR).glob("*.hdx"))) == 1
+    assert len(list((tmp_path / "jax" / jc.SUBDIR).rglob("*.hdx"))) == 1
+
+
+def test_old_generations_are_pruned(cache):
+    old, recent = cache / ("0" * 16), cache / ("1" * 16)
+    for d in (old, recent):
+        d.mkdir(parents=True)
+        (d / "x.hdx").write_bytes(b"stale")
+    month = 30 * 86400
+    os.utime(old, (old.stat().st_atime - month, old.stat().st_mtime - month))
+    jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=False)
+    assert not old.exists() and recent.exists()
+    assert len(list(cache.rglob("*.hdx"))) == 2

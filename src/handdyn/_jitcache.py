@@ -33,9 +33,11 @@ import hashlib
 import inspect
 import os
 import pickle
+import shutil
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -223,6 +225,33 @@ def _write_atomic(path: Path, blob: bytes) -> None:
         raise
 
 
+_generation_dir: Path | None = None
+KEEP_DAYS = 14     # folders of other code versions unused this long are removed
+
+
+def _generation(folder: Path) -> Path:
+    """The subfolder of this process's code version (``process_key``); on first use it is marked as used
+    (mtime) and folders of other versions unused for KEEP_DAYS are removed: every code change makes a new
+    generation, and without pruning the folder would only grow."""
+    global _generation_dir
+    gen = folder / hashlib.sha256(process_key().encode()).hexdigest()[:16]
+    with _state_lock:
+        if _generation_dir == gen:
+            return gen
+    try:
+        gen.mkdir(parents=True, exist_ok=True)
+        os.utime(gen)
+        cutoff = time.time() - KEEP_DAYS * 86400
+        for old in folder.iterdir():
+            if old != gen and old.is_dir() and old.stat().st_mtime < cutoff:
+                shutil.rmtree(old, ignore_errors=True)  # another process may still read it: it re-exports
+    except OSError:
+        pass
+    with _state_lock:
+        _generation_dir = gen
+    return gen
+
+
 class CachedJit:
     """``jax.jit(fun, static_argnames=..., static_argnums=...)`` with the cross-process trace cache.
 
@@ -327,7 +356,7 @@ class CachedJit:
             if key is None:
                 return None
             digest = hashlib.sha256(key.encode()).hexdigest()[:40]
-            path = folder / f"{self._fun.__qualname__}-{digest}.hdx"
+            path = _generation(folder) / f"{self._fun.__qualname__}-{digest}.hdx"
             name = f"{self._fun.__name__}_exported"
         except Exception:
             return None
