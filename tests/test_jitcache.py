@@ -240,8 +240,11 @@ def test_old_generations_are_pruned(cache):
     for d in (old, recent):
         d.mkdir(parents=True)
         (d / "x.hdx").write_bytes(b"stale")
+    stale = cache / "kernel-0.hdx"        # a file of an older layout
+    stale.write_bytes(b"stale")
     month = 30 * 86400
-    os.utime(old, (old.stat().st_atime - month, old.stat().st_mtime - month))
+    for p in (old, stale):
+        os.utime(p, (p.stat().st_atime - month, p.stat().st_mtime - month))
     jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=False)
-    assert not old.exists() and recent.exists()
+    assert not old.exists() and not stale.exists() and recent.exists()
     assert len(list(cache.rglob("*.hdx"))) == 2

@@ -243,8 +243,12 @@ def _generation(folder: Path) -> Path:
         os.utime(gen)
         cutoff = time.time() - KEEP_DAYS * 86400
         for old in folder.iterdir():
-            if old != gen and old.is_dir() and old.stat().st_mtime < cutoff:
+            if old == gen or old.stat().st_mtime >= cutoff:
+                continue
+            if old.is_dir():
                 shutil.rmtree(old, ignore_errors=True)  # another process may still read it: it re-exports
+            else:
+                old.unlink()
     except OSError:
         pass
     with _state_lock:
