@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jitcache import cached_jit
 from .qp import DualState, QPBatch, QPStructure, farkas_certificate, solve_batch, solve_batch_dual, structure
 from .tendons import N_TENDONS, TENDONS, TendonParams, moment_arms, passive_torque
 
@@ -217,7 +218,7 @@ def _packed(fun):
     return run
 
 
-_eval_dual_jit = jax.jit(_packed(_evaluate_dual), static_argnames=("kappa",))
+_eval_dual_jit = cached_jit(_packed(_evaluate_dual), static_argnames=("kappa",))
 
 
 def _evaluate(fr, lo, hi, kappa, cell, max_iter):
@@ -233,7 +234,7 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
 
 
 # max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
-_eval_jit = jax.jit(_packed(_evaluate), static_argnames=("kappa", "cell"))
+_eval_jit = cached_jit(_packed(_evaluate), static_argnames=("kappa", "cell"))
 
 
 def _bucket(n: int, chunk: int) -> int:
@@ -430,7 +431,7 @@ def _arms_passive(theta, params: TendonParams):
 
 
 # one compiled call instead of ~60 eagerly dispatched operations (~10 ms per solve of a short movement)
-_arms_passive_jit = jax.jit(_arms_passive)
+_arms_passive_jit = cached_jit(_arms_passive)
 
 
 def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
