@@ -210,15 +210,12 @@ def _unpack_frames(a) -> Frames:
     return Frames(M, tau, fmax, wgt, *(q[:, 0] for q in parts[4:]))
 
 
-def _packed(fun):
-    """``fun`` over packed frames in (:func:`_pack_frames`) and a packed evaluation out (:func:`_pack`)."""
-    def run(frp, *args, **kw):
-        return _pack(fun(_unpack_frames(frp), *args, **kw))
-    run.__name__ = run.__qualname__ = fun.__name__ + "_packed"
-    return run
+def _evaluate_dual_packed(frp, a_le, kappa, lam0, x0, max_iter):
+    """:func:`_evaluate_dual` over packed frames in (:func:`_pack_frames`), a packed evaluation out."""
+    return _pack(_evaluate_dual(_unpack_frames(frp), a_le, kappa, lam0, x0, max_iter))
 
 
-_eval_dual_jit = cached_jit(_packed(_evaluate_dual), static_argnames=("kappa",))
+_eval_dual_jit = cached_jit(_evaluate_dual_packed, static_argnames=("kappa",))
 
 
 def _evaluate(fr, lo, hi, kappa, cell, max_iter):
@@ -233,8 +230,13 @@ def _evaluate(fr, lo, hi, kappa, cell, max_iter):
                  farkas_certificate(STRUCT_CELL if cell else STRUCT_POINT, qp, sol.lam) & ~ok)
 
 
+def _evaluate_packed(frp, lo, hi, kappa, cell, max_iter):
+    """:func:`_evaluate` over packed frames in (:func:`_pack_frames`), a packed evaluation out."""
+    return _pack(_evaluate(_unpack_frames(frp), lo, hi, kappa, cell, max_iter))
+
+
 # max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
-_eval_jit = cached_jit(_packed(_evaluate), static_argnames=("kappa", "cell"))
+_eval_jit = cached_jit(_evaluate_packed, static_argnames=("kappa", "cell"))
 
 
 def _bucket(n: int, chunk: int) -> int:
