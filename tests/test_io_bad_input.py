@@ -92,6 +92,17 @@ def test_time_not_increasing(cli, tmp_path, bad, msg):
     _check(cli("inverse", p, "-o", tmp_path / "o"), "column 'time'", "row 11", msg)
 
 
+@pytest.mark.parametrize("last", ["1e300", "120.0"])
+def test_time_jump(cli, tmp_path, last):
+    """A damaged last time cell (1e300) or a pause of minutes: named, not a resampling grid of that size."""
+    rows = _rows()
+    parts = rows[-1].split(",")
+    parts[0] = last
+    rows[-1] = ",".join(parts)
+    p = _write(tmp_path, [HEADER, *rows])
+    _check(cli("inverse", p, "-o", tmp_path / "o"), "column 'time'", f"row {len(rows)}", "time jumps by")
+
+
 def test_too_few_samples(cli, tmp_path):
     p = _write(tmp_path, [HEADER, *_rows(n=5)])
     _check(cli("inverse", p, "-o", tmp_path / "o"), "only 5 samples")

@@ -158,8 +158,9 @@ def test_corrupt_file_falls_back(cache, damage):
 
 
 def _stored_key(path):
-    import pickle
-    return pickle.loads(path.read_bytes()[len(jc._MAGIC) + 32:])["key"]
+    payload = path.read_bytes()[len(jc._MAGIC) + 32:]
+    n = int.from_bytes(payload[:8], "little")
+    return json.loads(payload[8:8 + n].decode())["key"]
 
 
 @pytest.mark.parametrize("var", ["HANDDYN_TRACE_CACHE", "HANDDYN_JAX_CACHE"])
@@ -248,3 +249,18 @@ def test_old_generations_are_pruned(cache):
     jc.cached_jit(kernel, static_argnames=("mode", "cell"))(*_args(), mode="a", cell=False)
     assert not old.exists() and not stale.exists() and recent.exists()
     assert len(list(cache.rglob("*.hdx"))) == 2
+
+
+def test_output_structure_round_trips_without_pickle():
+    """The stored output structure: tuples, lists, dicts, None and NamedTuples come back equal; a NamedTuple
+    whose module is not imported, or an unknown node, is refused (nothing is imported because of a file)."""
+    from handdyn.stage2.forces import _Eval
+    tree = jax.tree_util.tree_structure(((1, [2, None]), {"x": 3, "a": 4}, _Eval(*range(10)), None))
+    enc = jc._encode_tree(tree)
+    assert json.loads(json.dumps(enc)) == enc
+    assert jc._decode_tree(enc) == tree
+    bad = {"t": "namedtuple", "m": "no_such_module_xyz", "n": "C", "c": []}
+    with pytest.raises(KeyError):
+        jc._decode_tree(bad)
+    with pytest.raises(ValueError):
+        jc._decode_tree({"t": "function", "c": []})

@@ -20,10 +20,11 @@ while tracing (inside another jit, vmap, grad), it is plain ``jax.jit``.
 ``HANDDYN_TRACE_CACHE=off`` (or ``HANDDYN_JAX_CACHE=off``, which disables the compilation cache) turns it
 off.
 
-The stored file is this module's own format (a checksummed pickle of the :class:`jax.export.Exported`
-fields), not ``Exported.serialize``: that needs the ``flatbuffers`` package, which is no dependency of
-handdyn, and it drops the weak types of the outputs, which plain ``jax.jit`` keeps (they steer later dtype
-promotion, so dropping them could change results).
+The stored file is this module's own format: a checksummed JSON header with the
+:class:`jax.export.Exported` fields and the output structure, then the StableHLO bytes (no pickle:
+reading a file never runs code).  Not ``Exported.serialize``: that needs the ``flatbuffers`` package,
+which is no dependency of handdyn, and it drops the weak types of the outputs, which plain ``jax.jit``
+keeps (they steer later dtype promotion, so dropping them could change results).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ import functools
 import hashlib
 import inspect
 import os
-import pickle
+import json
 import shutil
 import sys
 import tempfile
@@ -44,7 +45,7 @@ import jax
 import numpy as np
 from jax import export as jax_export
 
-FORMAT = 1                      # bump on any change of the key or of the file layout
+FORMAT = 2                      # bump on any change of the key or of the file layout
 SUBDIR = "handdyn-export"
 _MAGIC = b"handdyn-export\x00"
 _OFF = ("", "0", "off", "none", "false", "no")
@@ -164,15 +165,62 @@ class _Entry:
         return self.out_tree.unflatten(self.jitted(*leaves))
 
 
+def _encode_tree(td) -> dict:
+    """A pytree structure as plain JSON data: tuples, lists, dicts, None, leaves and NamedTuple classes (by
+    module and name).  Anything else raises (that entry is then not stored)."""
+    tu = jax.tree_util
+    if tu.treedef_is_leaf(td):
+        return {"t": "none"} if td.num_leaves == 0 else {"t": "leaf"}
+    kind, aux = td.node_data()
+    kids = [_encode_tree(c) for c in td.children()]
+    if kind is tuple:
+        return {"t": "tuple", "c": kids}
+    if kind is list:
+        return {"t": "list", "c": kids}
+    if kind is dict:
+        return {"t": "dict", "k": [str(k) for k in aux], "c": kids}
+    if isinstance(kind, type) and issubclass(kind, tuple) and hasattr(kind, "_fields") and aux is None:
+        return {"t": "namedtuple", "m": kind.__module__, "n": kind.__qualname__, "c": kids}
+    raise TypeError(f"pytree node {kind!r} is not stored")
+
+
+def _decode_tree(d: dict):
+    """Inverse of :func:`_encode_tree`.  A NamedTuple class is looked up among the modules already imported
+    (nothing is imported or executed because of a file's content)."""
+    def skeleton(e):
+        t = e["t"]
+        if t == "leaf":
+            return 0
+        if t == "none":
+            return None
+        kids = [skeleton(c) for c in e["c"]]
+        if t == "tuple":
+            return tuple(kids)
+        if t == "list":
+            return kids
+        if t == "dict":
+            return dict(zip(e["k"], kids))
+        if t == "namedtuple":
+            obj = sys.modules[e["m"]]
+            for part in e["n"].split("."):
+                obj = getattr(obj, part)
+            if not (isinstance(obj, type) and issubclass(obj, tuple) and hasattr(obj, "_fields")):
+                raise TypeError("not a NamedTuple")
+            return obj(*kids)
+        raise ValueError(f"unknown node {t!r}")
+    return jax.tree_util.tree_structure(skeleton(d))
+
+
 def _serialize(key: str, exp: jax_export.Exported, out_tree) -> bytes:
+    """MAGIC, SHA-256 of the rest, 8-byte length of a JSON header, the header, the StableHLO bytes."""
     def avals(av):
-        return [(tuple(int(d) for d in a.shape), np.dtype(a.dtype).str, bool(a.weak_type)) for a in av]
-    payload = pickle.dumps({
+        return [[[int(d) for d in a.shape], np.dtype(a.dtype).str, bool(a.weak_type)] for a in av]
+    head = json.dumps({
         "key": key, "fun_name": exp.fun_name, "in_avals": avals(exp.in_avals), "out_avals": avals(exp.out_avals),
-        "platforms": tuple(exp.platforms), "nr_devices": int(exp.nr_devices),
-        "mlir": bytes(exp.mlir_module_serialized), "ccv": int(exp.calling_convention_version),
-        "kept": tuple(int(i) for i in exp.module_kept_var_idx), "has_named": bool(exp._has_named_shardings),
-        "out_tree": out_tree}, protocol=4)
+        "platforms": list(exp.platforms), "nr_devices": int(exp.nr_devices),
+        "ccv": int(exp.calling_convention_version), "kept": [int(i) for i in exp.module_kept_var_idx],
+        "has_named": bool(exp._has_named_shardings), "out_tree": _encode_tree(out_tree)}).encode()
+    payload = len(head).to_bytes(8, "little") + head + bytes(exp.mlir_module_serialized)
     return _MAGIC + hashlib.sha256(payload).digest() + payload
 
 
@@ -182,12 +230,16 @@ def _deserialize(blob: bytes, key: str):
     digest, payload = blob[len(_MAGIC):len(_MAGIC) + 32], blob[len(_MAGIC) + 32:]
     if hashlib.sha256(payload).digest() != digest:
         raise ValueError("checksum mismatch")
-    d = pickle.loads(payload)
+    n = int.from_bytes(payload[:8], "little")
+    d = json.loads(payload[8:8 + n].decode())
+    d["mlir"] = payload[8 + n:]
+    d["platforms"], d["kept"] = tuple(d["platforms"]), tuple(d["kept"])
+    d["out_tree"] = _decode_tree(d["out_tree"])
     if d["key"] != key:
         raise ValueError("key mismatch")
 
     def avals(av):
-        return tuple(jax.core.ShapedArray(s, np.dtype(t), weak_type=w) for s, t, w in av)
+        return tuple(jax.core.ShapedArray(tuple(s), np.dtype(t), weak_type=w) for s, t, w in av)
     ins, outs = avals(d["in_avals"]), avals(d["out_avals"])
     tu = jax.tree_util
     exp = jax_export.Exported(
@@ -381,7 +433,7 @@ class CachedJit:
             try:
                 _write_atomic(path, _serialize(key, exp, out_tree))
                 stats["written"] += 1
-            except Exception:  # read-only or full disk, a treedef that does not pickle: this process only
+            except Exception:  # read-only or full disk, an output structure that is not stored: this process only
                 pass
         return entry
 

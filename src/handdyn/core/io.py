@@ -33,6 +33,9 @@ HAND_BREADTH_RANGE_MM = (40.0, 150.0)
 ANGLE_RANGE_DEG = (-90.0, 150.0)
 #: Longest gap (s) that ``fill_gaps`` interpolates.
 MAX_FILL_GAP_S = 0.1
+# Longest time step between two samples: a recording with a longer pause is not one movement (its
+# derivatives would be meaningless), and a damaged time cell (1e300) would size the resampling grid.
+MAX_TIME_STEP_S = 1.0
 MIN_SAMPLES = 10
 
 META_KEYS = ("hand_length_mm", "hand_breadth_mm", "subject", "movement", "side", "source", "name")
@@ -185,6 +188,11 @@ def _validate_time(t: np.ndarray, file) -> None:
         what = "duplicated time" if d[k] == 0 else "time goes backwards"
         raise InputError(f"{what} ({t[k]:.6g} s then {t[k + 1]:.6g} s)", file=file, column="time", row=k + 2,
                          hint="time must be strictly increasing, in seconds")
+    if (d > MAX_TIME_STEP_S).any():
+        k = int(np.flatnonzero(d > MAX_TIME_STEP_S)[0])
+        raise InputError(f"time jumps by {d[k]:.6g} s ({t[k]:.6g} s then {t[k + 1]:.6g} s), more than "
+                         f"{MAX_TIME_STEP_S:g} s between two samples", file=file, column="time", row=k + 2,
+                         hint="time must be in seconds; split a recording with pauses into trials")
 
 
 def _validate_angles(t, cols: dict[str, np.ndarray], file, angle_range) -> None:
