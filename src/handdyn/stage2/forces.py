@@ -179,21 +179,32 @@ def _evaluate_dual(fr, a_le, kappa, lam0, x0, max_iter):
     return _Eval(x, obj, _dobj(x, lam, kappa), ok, feas, s, sol.polished, sol.iterations, lam, infeas)
 
 
+# Rows of the _Eval fields in a packed evaluation (x in the cell layout, lam with the cell rows), and columns
+# of the Frames fields in one (B, 73) host array.
+_EVAL_ROWS = (_N, 1, 1, 1, 1, 1, 1, 1, 12, 1)
+_FRAME_COLS = (44, 3, 11, 11, 1, 1, 1, 1)
+
+
+def _split(a, sizes, axis: int):
+    """Consecutive slices of ``a`` along ``axis`` of the given sizes (numpy or traced arrays alike)."""
+    ends = np.cumsum(sizes)
+    return [a[(slice(None),) * axis + (slice(e - w, e),)] for e, w in zip(ends, sizes)]
+
+
 def _pack(ev: _Eval) -> jnp.ndarray:
     """All fields of an evaluation as the rows of one float array (n_rows, B): the host then fetches one
     array per compiled call instead of ten (each fetch has a fixed cost, ~30 us here, which dominates the
     solves of small batches)."""
-    return jnp.concatenate([jnp.atleast_2d(f).astype(float) for f in ev], axis=0)
+    rows = [jnp.atleast_2d(f).astype(float) for f in ev]
+    assert tuple(r.shape[0] for r in rows) == _EVAL_ROWS, [r.shape for r in rows]
+    return jnp.concatenate(rows, axis=0)
 
 
 def _unpack(a: np.ndarray) -> _Eval:
-    """Inverse of :func:`_pack` on the host (the 19 rows of x, one row per scalar field, the 12 of lam)."""
-    x, rest, lam, inf = a[:_N], a[_N:_N + 7], a[_N + 7:_N + 19], a[_N + 19]
-    obj, dobj, ok, feas, scale, pol, its = rest
-    return _Eval(x, obj, dobj, ok > 0.5, feas, scale, pol > 0.5, its.astype(np.int32), lam, inf > 0.5)
-
-
-_FRAME_COLS = (44, 3, 11, 11, 1, 1, 1, 1)      # columns of the Frames fields in one (B, 73) host array
+    """Inverse of :func:`_pack` on the host (flags back to bool, the iteration count to int)."""
+    x, obj, dobj, ok, feas, scale, pol, its, lam, inf = _split(a, _EVAL_ROWS, 0)
+    return _Eval(x, obj[0], dobj[0], ok[0] > 0.5, feas[0], scale[0], pol[0] > 0.5, its[0].astype(np.int32), lam,
+                 inf[0] > 0.5)
 
 
 def _pack_frames(fr: Frames) -> np.ndarray:
@@ -204,10 +215,8 @@ def _pack_frames(fr: Frames) -> np.ndarray:
 
 
 def _unpack_frames(a) -> Frames:
-    ends = np.cumsum(_FRAME_COLS)
-    parts = [a[:, e - w:e] for e, w in zip(ends, _FRAME_COLS)]
-    M, tau, fmax, wgt = parts[0].reshape(-1, 4, N_TENDONS), parts[1], parts[2], parts[3]
-    return Frames(M, tau, fmax, wgt, *(q[:, 0] for q in parts[4:]))
+    M, tau, fmax, wgt, *scalars = _split(a, _FRAME_COLS, 1)
+    return Frames(M.reshape(-1, 4, N_TENDONS), tau, fmax, wgt, *(q[:, 0] for q in scalars))
 
 
 def _evaluate_dual_packed(frp, a_le, kappa, lam0, x0, max_iter):
