@@ -17,8 +17,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 import handdyn  # noqa: F401  (JAX configuration)
-from handdyn.analysis.probabilistic import (PASSIVE_SETTINGS, distribution_from_model, run_montecarlo,
-                                            tendon_params_from_samples)
+from handdyn.analysis.probabilistic import (CHUNK_SAMPLES, PASSIVE_SETTINGS, distribution_from_model,
+                                            run_montecarlo, tendon_params_from_samples)
 from handdyn.core.parameters import load_model
 from handdyn.stage2.tendons import moment_arms, passive_torque, tendon_params
 
@@ -76,7 +76,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--passive", default="with", choices=("with", "without", "both"))
     ap.add_argument("--slsqp-frames", type=int, default=60)
-    ap.add_argument("--chunk", type=int, default=500)
+    ap.add_argument("--chunk", type=int, default=CHUNK_SAMPLES)
     ap.add_argument("--trial", default=None, help="measured trial CSV (index flexion phase cut out, first "
                     "--frames frames; needs a hand length in its sidecar or --hand-length) instead of the synthetic one")
     ap.add_argument("--hand-length", type=float, default=181.36, help="mm, for --trial")

@@ -158,9 +158,7 @@ def test_corrupt_file_falls_back(cache, damage):
 
 
 def _stored_key(path):
-    payload = path.read_bytes()[len(jc._MAGIC) + 32:]
-    n = int.from_bytes(payload[:8], "little")
-    return json.loads(payload[8:8 + n].decode())["key"]
+    return jc._read(path.read_bytes())[0]["key"]
 
 
 @pytest.mark.parametrize("var", ["HANDDYN_TRACE_CACHE", "HANDDYN_JAX_CACHE"])

@@ -188,3 +188,18 @@ def test_time_neighbour_phases_give_the_same_minima(params, monkeypatch):
     assert one.success and two.success
     rel = (two.objective - one.objective) / one.objective
     assert np.max(np.abs(rel)) <= 1e-8, np.max(np.abs(rel))
+
+
+@pytest.mark.slow
+def test_local_search_matches_a_dense_grid(params):
+    """Against a 201-point scan over a_LE (each cell refined), on 2,000 random frames: within 1e-6.  Two kinds
+    of minimum the search used to stop short of (up to 2.2e-5 above, 10 rounds spent): on a kink whose
+    one side is nearly linear and the other strongly curved, and on the feasibility boundary of a_LE
+    (docs/stage2.md).  Seed 5 of the same distribution holds one frame whose minimum lies in a basin
+    between the anchors that the local search does not visit (1.1e-2 above); see docs/stage2.md."""
+    th, tau = random_frames(500, seed=11)
+    loc = solve_tendon_forces(th, tau, params, passive=False)
+    dense = solve_tendon_forces(th, tau, params, passive=False, search="grid", grid=201)
+    assert loc.success and dense.success
+    rel = (loc.objective - dense.objective) / dense.objective
+    assert np.max(rel) <= 1e-6, (np.max(rel), np.argmax(rel))

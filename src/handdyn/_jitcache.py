@@ -224,15 +224,20 @@ def _serialize(key: str, exp: jax_export.Exported, out_tree) -> bytes:
     return _MAGIC + hashlib.sha256(payload).digest() + payload
 
 
-def _deserialize(blob: bytes, key: str):
+def _read(blob: bytes) -> tuple[dict, bytes]:
+    """The JSON header and the StableHLO bytes of a stored file (:func:`_serialize`), checksum verified."""
     if not blob.startswith(_MAGIC):
         raise ValueError("not a handdyn export")
     digest, payload = blob[len(_MAGIC):len(_MAGIC) + 32], blob[len(_MAGIC) + 32:]
     if hashlib.sha256(payload).digest() != digest:
         raise ValueError("checksum mismatch")
     n = int.from_bytes(payload[:8], "little")
-    d = json.loads(payload[8:8 + n].decode())
-    d["mlir"] = payload[8 + n:]
+    return json.loads(payload[8:8 + n].decode()), payload[8 + n:]
+
+
+def _deserialize(blob: bytes, key: str):
+    d, mlir = _read(blob)
+    d["mlir"] = mlir
     d["platforms"], d["kept"] = tuple(d["platforms"]), tuple(d["kept"])
     d["out_tree"] = _decode_tree(d["out_tree"])
     if d["key"] != key:

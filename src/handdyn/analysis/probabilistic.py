@@ -49,6 +49,10 @@ from ..errors import ModelFileError, NumericalError
 from ..stage2.forces import DEFAULT_THREADS, OPTIMAL, solve_tendon_forces
 from ..stage2.tendons import TENDONS, TendonParams, excursion_g, tendon_params
 
+# Samples solved together when neither the caller nor the model file (``[probabilistic] chunk_samples``)
+# says otherwise (memory ~ chunk x frames; the samples do not depend on it, the forces only in the last bits).
+CHUNK_SAMPLES = 500
+
 MOMENT_ARM_PARAMETERS: tuple[str, ...] = (
     "fdp_d_mcp", "fdp_d_pip", "fdp_d_dip", "fdp_y_mcp", "fdp_y_pip", "fdp_y_dip",
     "fds_d_mcp", "fds_d_pip", "fds_y_mcp", "fds_y_pip", "te_r", "es_r")
@@ -564,7 +568,7 @@ def _load_chunk(path: Path, key: str, passive, n: int, T: int):
 
 def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: ParameterDistribution, *,
                    n_samples: int = 2000, seed=0, passive: Sequence[str] = ("with_passive", "without_passive"),
-                   digit: str = "index", chunk: int = 500, form: str = "printed", threads: int = DEFAULT_THREADS,
+                   digit: str = "index", chunk: int = CHUNK_SAMPLES, form: str = "printed", threads: int = DEFAULT_THREADS,
                    progress: Callable[[int, int], None] | None = None, workers: int | None = None,
                    scheduler: str | None = None, checkpoint: str | Path | None = None) -> MonteCarloResult:
     """Monte-Carlo tendon forces of one digit's measured movement.
@@ -776,7 +780,7 @@ class MonteCarloTendonForces:
         self.seed = seed
         self.passive = tuple(passive)
         self.digit = digit
-        self.chunk = int(chunk if chunk is not None else pr.get("chunk_samples", 500))
+        self.chunk = int(chunk if chunk is not None else pr.get("chunk_samples", CHUNK_SAMPLES))
         self.form = form
         self.threads = threads
         self.distribution = distribution

@@ -66,6 +66,13 @@ _MCP_COLS = (0, 1, 6, 7, 8, 9, 10)
 # 0.45 s, even at 6,000-10,500 frames (2,400-4,300 searched), 2.11 against 1.98 s at 30,000 frames.
 _PHASED_MIN = 2048
 
+# Extra interior-point iterations of the first pass in batches of <= 256 problems (see _run.ipm_eval;
+# 150 frames: 31.0 instead of 32.2 ms median, measured side by side).
+_SMALL_EXTRA_ITER = 4
+
+# Round cap of the grid scan's refinement, in units of ``refine_iter`` (see solve_tendon_forces).
+_FALLBACK_ROUNDS = 3
+
 
 def _pairs(cell: bool) -> list[tuple[int, int]]:
     pr: list[tuple[int, int]] = []
@@ -257,11 +264,26 @@ def _bucket(n: int, chunk: int) -> int:
     return chunk
 
 
-def _take(fr: Frames, idx) -> Frames:
-    return Frames(*[f[idx] for f in fr])
+class _FrameView(NamedTuple):
+    """Rows ``idx`` of packed frames ``base`` (:func:`_pack_frames`), as the solver passes subsets around:
+    a subset of a subset only composes the indices, and the rows are gathered once, per compiled call's
+    chunk (before: one copy per subset, then the chunk's gather; ~3 % of a 300,000-frame solve)."""
+
+    base: np.ndarray
+    idx: np.ndarray
 
 
-def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
+def _take(fr: _FrameView, idx) -> _FrameView:
+    """The frames ``idx`` of the view ``fr``."""
+    return _FrameView(fr.base, fr.idx[idx])
+
+
+def _view(fr: Frames) -> _FrameView:
+    """All frames of ``fr`` as a view (packed once)."""
+    return _FrameView(_pack_frames(fr), np.arange(fr.M.shape[0]))
+
+
+def _run(fr: _FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
          first_pass_iter: int = 12, threads: int = DEFAULT_THREADS, warm=None, dual_iter: int = 12,
          dual_first: int = 4, ipm: bool = True):
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
@@ -274,11 +296,12 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     depends on it); at a near-tie between two local minima of J(a_LE) that can decide which one the search
     returns (docs/stage2.md, "Speed").
     ``ipm=False``: no interior-point fall-back (the caller only wants what the dual pass proves).
+    ``fr``: the frames as a :class:`_FrameView`.
     """
-    B = fr.M.shape[0]
+    frp, rows = fr
+    B = rows.size
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
     hi = np.broadcast_to(np.asarray(hi, float), (B,))
-    frp = _pack_frames(fr)
     starts = list(range(0, B, chunk)) or [0]
     results: list = [None] * len(starts)
 
@@ -298,14 +321,17 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
     def ipm_pass(idx, iters):
         pad = padded(idx)
         # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
-        sub = frp[pad]
+        sub = frp[rows[pad]]
         return to_host(_eval_jit(sub, lo[pad], hi[pad], kappa=kappa, cell=cell,
                                  max_iter=jnp.int32(iters)), idx.size)
 
     def ipm_eval(idx):
         # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
         # few stragglers again, alone, with the full cap.
-        ev = ipm_pass(idx, first_pass_iter)
+        # In a small batch the pass's iterations are cheap against a second call (~0.5 ms fixed cost, and
+        # the stragglers restart from scratch): there the first pass may run a few iterations longer
+        # (150 frames: 99 % of the relaxations need <= 12 iterations, all <= 14).
+        ev = ipm_pass(idx, first_pass_iter + (_SMALL_EXTRA_ITER if idx.size <= 256 else 0))
         # Stragglers that are provably infeasible (a Farkas certificate from the multipliers, which grow
         # without bound there) are not worth the long pass: scans over a_LE meet many of them.
         late = np.where(~ev.ok & (ev.iterations >= first_pass_iter) & ~ev.infeasible)[0]
@@ -315,7 +341,7 @@ def _run(fr: Frames, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024
 
     def dual_pass(idx, wl, wx, iters):
         pad = padded(idx)
-        sub = frp[pad]
+        sub = frp[rows[pad]]
         pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
         return to_host(_eval_dual_jit(sub, lo[pad], kappa, np.ascontiguousarray(wl[:10, pw]),
                                       np.ascontiguousarray(wx[:15, pw]), np.int32(iters)), idx.size)
@@ -472,7 +498,7 @@ def _flatten(theta, tau, params: TendonParams, passive: bool, cost_mask):
     return fr, lead, M, tp
 
 
-def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rtol: float = 1e-9):
+def _refine_alpha(sub: _FrameView, grid_a, gv: _Eval, refine_iter: int, kw: dict, rtol: float = 1e-9):
     """Minimise J(a_LE) of every frame of ``sub`` from its grid evaluation ``gv`` (frames x grid): the grid
     as the evaluated points of :func:`_refine_points`."""
     ng, G = gv.obj.reshape(-1, len(grid_a)).shape
@@ -483,7 +509,7 @@ def _refine_alpha(sub: Frames, grid_a, gv: _Eval, refine_iter: int, kw: dict, rt
                           rtol)
 
 
-def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9,
+def _refine_points(sub: _FrameView, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict, rtol: float = 1e-9,
                    return_unfinished: bool = False):
     """Minimise J(a_LE) of every frame of ``sub`` from points already evaluated: A0, J0, D0 (frames x G)
     the a_LE values, J (inf where infeasible) and dJ/da (NaN where unknown), X0 (19, frames, G) and
@@ -492,11 +518,16 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
     Around the best point J is bracketed by its neighbours; each round evaluates three points inside
     the half-bracket the envelope derivative dJ/da points into: the secant root of dJ/da (exact for a
     smooth, locally quadratic minimum), the intersection of the two end tangents (exact for a kink,
-    where the active set of the QP changes) and the midpoint (so the bracket at least halves).  A frame
-    stops when the tangent lower bound of its bracket is within ``rtol`` of its best value (J convex near
-    its minimum, which the points bracket; a bracket whose ends violate convexity is halved instead), when the best point is a bound with the derivative pointing
-    outward (the minimum is a = 0 or a = 1), or when the bracket is below 1e-12.  Returns the best value,
-    a, scaled solution per frame and the QP count.
+    where the active set of the QP changes) and the midpoint (so the bracket at least halves), or instead
+    of the midpoint the secant root of dJ/da through a bracket end and the next point beyond it (the
+    minimum of a curved piece next to a kink whose other side is nearly linear).  Without a usable far
+    end (infeasible, or the bracket fails the convexity test) the points lie 0.1, 0.4 and 0.7 of the way
+    to it.  A frame stops when the tangent lower bound of its bracket is within ``rtol`` of its best value
+    (J convex near its minimum, which the points bracket; a bracket whose ends violate convexity is
+    shrunk instead), when the far end is infeasible and the best point's tangent drops less than ``rtol``
+    over the bracket (a minimum on the feasibility boundary), when the best point is a bound with the
+    derivative pointing outward (the minimum is a = 0 or a = 1), or when the bracket is below 1e-12.
+    Returns the best value, a, scaled solution per frame and the QP count.
     """
     ng, G = J0.shape
     K = G + 3 * refine_iter
@@ -514,22 +545,29 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
     active = np.isfinite(J[ar, kb])
     for it in range(refine_iter + 1):
         n = G + 3 * it
-        b = np.argmin(J[:, :n], axis=1)
-        ab, jb, db = A[ar, b], J[ar, b], D[ar, b]
+        # the round's work on the frames still active only (an inactive frame never becomes active again;
+        # with ~10^5 frames the host work on all of them was ~10 % of a Monte-Carlo solve)
+        R = np.where(active)[0]
+        if not R.size:
+            break
+        AR, JR, DR = A[R, :n], J[R, :n], D[R, :n]
+        r_ = np.arange(R.size)
+        b = np.argmin(JR, axis=1)
+        ab, jb, db = AR[r_, b], JR[r_, b], DR[r_, b]
         # neighbours of the best point among the points evaluated so far
-        left = np.where(A[:, :n] < ab[:, None], A[:, :n], -np.inf)
-        right = np.where(A[:, :n] > ab[:, None], A[:, :n], np.inf)
+        left = np.where(AR < ab[:, None], AR, -np.inf)
+        right = np.where(AR > ab[:, None], AR, np.inf)
         il, ir = np.argmax(left, axis=1), np.argmin(right, axis=1)
-        has_l, has_r = np.isfinite(left[ar, il]), np.isfinite(right[ar, ir])
+        has_l, has_r = np.isfinite(left[r_, il]), np.isfinite(right[r_, ir])
         go_r = db < 0
         o = np.where(go_r, ir, il)                 # the other end of the half-bracket
         has_o = np.where(go_r, has_r, has_l)
-        ao, jo, do = A[ar, o], J[ar, o], D[ar, o]
+        ao, jo, do = AR[r_, o], JR[r_, o], DR[r_, o]
         # no point evaluated yet beyond the best one in the descent direction (a local search's start):
         # expand towards the bound instead of stopping
-        expand = active & ~has_o & np.isfinite(db) & (db != 0) & np.where(go_r, ab < 1.0, ab > 0.0)
+        expand = ~has_o & np.isfinite(db) & (db != 0) & np.where(go_r, ab < 1.0, ab > 0.0)
         # a bound with the derivative pointing out of [0, 1], or a stationary best point: done
-        active &= has_o & np.isfinite(db) & (db != 0)
+        act = has_o & np.isfinite(db) & (db != 0)
         u, w = np.where(go_r, ab, ao), np.where(go_r, ao, ab)
         ju, jw = np.where(go_r, jb, jo), np.where(go_r, jo, jb)
         du, dw = np.where(go_r, db, do), np.where(go_r, do, db)
@@ -546,8 +584,15 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
             lb = ju + du * (a_tan - u)
             a_sec = u - du * width / (dw - du)
         gap_ok = both & (jb - lb <= rtol * np.abs(jb))
-        active = (active & ~gap_ok & (width > 1e-12)) | expand
-        if it == refine_iter or not active.any():
+        # The far end infeasible (J = inf): the minimum may sit on the feasibility boundary in between,
+        # with dJ/da still pointing at it.  With J convex on the feasible part, J >= J_best - |dJ/da| width
+        # there: close enough to the boundary, that is the stopping test (the tangent test needs a
+        # derivative at the far end, which an infeasible point has not).
+        far_inf = has_o & ~np.isfinite(jo)
+        gap_ok |= far_inf & np.isfinite(db) & (np.abs(db) * width <= rtol * np.abs(jb))
+        act = (act & ~gap_ok & (width > 1e-12)) | expand
+        active[R] = act
+        if it == refine_iter or not act.any():
             break
         inner = lambda p: np.clip(np.where(np.isfinite(p), p, 0.5 * (u + w)), u + 1e-3 * width, w - 1e-3 * width)  # noqa: E731
         # without a usable far end (infeasible there): halve towards it, and probe near the best point
@@ -556,20 +601,50 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
         # and the midpoint: at a kink both model points fall on the best point's side; halving moves the
         # far end, whose tangent then improves
         p3 = 0.5 * (u + w)
+        # without a usable far end, three distinct points (the midpoint came twice): 0.1, 0.4 and 0.7 of
+        # the way to it, so the bracket shrinks at least 3.3x per round (a feasibility boundary, which
+        # only this splitting locates, is then found to 1e-6 of the bracket in 12 rounds, not 20)
+        sg = np.where(go_r, 1.0, -1.0)
+        p1 = np.where(both, p1, ab + sg * 0.4 * width)
+        p3 = np.where(both, p3, ab + sg * 0.7 * width)
+        # Most minima of J lie at or next to a kink (the QP's active set changes there), and often one
+        # side of the kink is nearly linear while the other is strongly curved: the secant of dJ/da
+        # between the two bracket ends (one on each piece) and the tangent intersection then both land
+        # next to the flat end, and the midpoint only halves the bracket (seen: 10 rounds, still 7e-7
+        # above the minimum).  The secant through an end and the next point beyond it (same piece)
+        # finds the curved piece's own minimum, or the kink, in one step.
+        with np.errstate(invalid="ignore"):
+            beyond_w = np.where(AR > w[:, None], AR, np.inf)
+            beyond_u = np.where(AR < u[:, None], AR, -np.inf)
+        iw2, iu2 = np.argmin(beyond_w, axis=1), np.argmax(beyond_u, axis=1)
+        w2, dw2 = beyond_w[r_, iw2], DR[r_, iw2]           # +-inf where no point lies beyond
+        u2, du2 = beyond_u[r_, iu2], DR[r_, iu2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a_r = w - dw * (w2 - w) / (dw2 - dw)
+            a_l = u - du * (u - u2) / (du - du2)
+            ok_r = both & np.isfinite(w2) & np.isfinite(dw2) & (dw2 > dw) & (a_r > u) & (a_r < w)
+            ok_l = both & np.isfinite(u2) & np.isfinite(du2) & (du2 < du) & (a_l > u) & (a_l < w)
+            # only where it beats the midpoint's promise (on the best point's half): on a far piece whose
+            # dJ/da is far from linear the secant root creeps along next to the far end instead
+            ok_r &= np.abs(a_r - ab) <= 0.5 * width
+            ok_l &= np.abs(a_l - ab) <= 0.5 * width
+        p3 = np.where(ok_r, inner(a_r), np.where(ok_l, inner(a_l), p3))
         if expand.any():
             # steps growing from the distance to the point behind (or 4e-3), and the bound itself
-            back = np.where(go_r, np.where(has_l, ab - left[ar, il], 0.0), np.where(has_r, right[ar, ir] - ab, 0.0))
+            back = np.where(go_r, np.where(has_l, ab - left[r_, il], 0.0),
+                            np.where(has_r, right[r_, ir] - ab, 0.0))
             hh = np.where(back > 0, back, 4e-3)
-            sg = np.where(go_r, 1.0, -1.0)
             p1 = np.where(expand, np.clip(ab + sg * 2 * hh, 0.0, 1.0), p1)
             p2 = np.where(expand, np.clip(ab + sg * 8 * hh, 0.0, 1.0), p2)
             p3 = np.where(expand, np.clip(ab + sg * 32 * hh, 0.0, 1.0), p3)
-        ids = np.where(active)[0]
-        pa = np.concatenate([p1[ids], p2[ids], p3[ids]])
+        loc = np.where(act)[0]
+        ids = R[loc]
+        pa = np.concatenate([p1[loc], p2[loc], p3[loc]])
         rep = np.concatenate([ids, ids, ids])
+        jbi = jb[loc]
         # every trial point warm-starts from its frame's best point (a few dual Newton steps away)
         ev = _run(_take(sub, rep), pa, pa, 0, cell=False,
-                  warm=(best_lam[:, rep], best_x[:, rep], np.isfinite(jb[rep])), **kw)
+                  warm=(best_lam[:, rep], best_x[:, rep], np.isfinite(np.tile(jbi, 3))), **kw)
         n_qp += rep.size
         m = ids.size
         for s, sl in ((0, slice(0, m)), (1, slice(m, 2 * m)), (2, slice(2 * m, 3 * m))):
@@ -577,8 +652,8 @@ def _refine_points(sub: Frames, A0, J0, D0, X0, LAM0, refine_iter: int, kw: dict
             A[ids, col] = pa[sl]
             J[ids, col] = ev.obj[sl]
             D[ids, col] = np.where(ev.ok[sl], ev.dobj[sl], np.nan)
-            better = ev.obj[sl] < jb[ids]
-            jb[ids] = np.where(better, ev.obj[sl], jb[ids])
+            better = ev.obj[sl] < jbi
+            jbi = np.where(better, ev.obj[sl], jbi)
             best_x[:, ids] = np.where(better[None], ev.x[:, sl], best_x[:, ids])
             best_lam[:, ids] = np.where(better[None], ev.lam[:, sl], best_lam[:, ids])
         # frames never improved keep the grid solution; inactive frames keep their best so far
@@ -592,7 +667,7 @@ def _take_eval(ev: _Eval, idx) -> _Eval:
     return _Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-def _run_precheck(sub: Frames, a, warm, check, kw: dict) -> _Eval:
+def _run_precheck(sub: _FrameView, a, warm, check, kw: dict) -> _Eval:
     """Point problems at a_LE = ``a`` like ``_run(..., warm=warm)``, except that those marked ``check``
     (warm-started from an infeasible neighbour) are first tested with the Farkas certificate of the warm
     multipliers alone: the ones it proves infeasible are reported so without entering the solver's
@@ -614,7 +689,7 @@ def _run_precheck(sub: Frames, a, warm, check, kw: dict) -> _Eval:
     return out
 
 
-def _search_local(sub: Frames, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
+def _search_local(sub: _FrameView, a_c, cand: _Eval, anchors, refine_iter: int, kw: dict, step: float = 2e-3,
                   pred=None, anchor_warm=None):
     """Minimise J(a_LE) from the relaxation's candidate a_c (evaluated in ``cand``): one probe a_c + step
     in the descent direction, the ``anchors`` (a = 0.5, where EDC's term in eq. 2.13 changes sign, is the
@@ -727,14 +802,15 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     or (S, 1) samples against (1, T) frames); cost_mask: (11,) bool objective set (default eq. 2.16);
     passive: subtract the MCP passive torque of eq. 4.3; form: ``"printed"`` (eq. 2.13 as printed, exact
     1-D treatment of a_LE) or ``"variant"`` ((1 - 2 a_LE)(F10 + F11), one convex QP); grid / refine_iter:
-    the a_LE scan and its refinement; certify: also bound every grid cell by its relaxation (10 more QPs
-    per frame the [0, 1] relaxation does not settle) so that ``certified_gap`` is tight — the forces do
-    not change; chunk, threads: problems per compiled call and host threads running them; search:
-    ``"local"`` (from the relaxation's candidate, with ``anchors`` and a first probe ``step`` away; a frame
-    that does not settle falls back to the grid) or ``"grid"`` (the ``grid``-point scan).  When the last
-    leading axis has >= 5 entries and at least ``_PHASED_MIN`` frames need the search, it is treated as
-    time: frames at odd positions along it start their search from their neighbours' minima (the stopping
-    test, and so the result's accuracy, is the same).
+    the a_LE scan and the round cap of the refinement (the scan's own refinement, the last resort of frames
+    the local search does not settle, gets ``_FALLBACK_ROUNDS`` times as many); certify: also bound every
+    grid cell by its relaxation (10 more QPs per frame the [0, 1] relaxation does not settle) so that
+    ``certified_gap`` is tight — the forces do not change; chunk, threads: problems per compiled call and
+    host threads running them; search: ``"local"`` (from the relaxation's candidate, with ``anchors`` and
+    a first probe ``step`` away; a frame that does not settle falls back to the grid) or ``"grid"`` (the
+    ``grid``-point scan).  When the last leading axis has >= 5 entries and at least ``_PHASED_MIN`` frames
+    need the search, it is treated as time: frames at odd positions along it start their search from their
+    neighbours' minima (the stopping test, and so the result's accuracy, is the same).
     """
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
@@ -750,10 +826,12 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     fr = fr._replace(tau_net=np.where(finite_in[:, None], fr.tau_net, 0.0),
                      M=np.where(finite_in[:, None, None], fr.M, 0.0 if B == 0 else fr.M[0:1] * 0 + 1e-3))
     kw = dict(chunk=chunk, threads=threads)
+    # the solver works on a view of the packed frames (see _FrameView); ``fr`` stays for the checks
+    frv = _view(fr)
     n_qp = 0
     zeros, ones = np.zeros(B), np.ones(B)
     if form == "variant":
-        ev = _run(fr, zeros, ones, 1, **kw)
+        ev = _run(frv, zeros, ones, 1, **kw)
         n_qp += B
         best_x, best_obj, best_ok = ev.x, ev.obj, ev.ok
         alpha_le = _alpha_from(ev.x, zeros, ones)
@@ -768,7 +846,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         relax_ok = ev.ok
     else:
         kappa = 0
-        rel = _run(fr, zeros, ones, 0, **kw)
+        rel = _run(frv, zeros, ones, 0, **kw)
         n_qp += B
         scale = rel.scale
         relax_ok = rel.ok
@@ -785,7 +863,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         tol_gap = 1e-7
         need = np.where(rel.ok & ~consistent)[0]
         if need.size:
-            cand = _run(_take(fr, need), a_c[need], a_c[need], 0, cell=False,
+            cand = _run(_take(frv, need), a_c[need], a_c[need], 0, cell=False,
                         warm=tuple(w[..., need] for w in _warm_of(rel)), **kw)
             n_qp += need.size
             best_x[:, need] = cand.x
@@ -795,7 +873,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
         todo = need[~settled]
         pos = np.where(~settled)[0]
         if todo.size:
-            sub = _take(fr, todo)
+            sub = _take(frv, todo)
             grid_a = np.linspace(0.0, 1.0, grid)
             ng = todo.size
             sub_best_obj = np.full(ng, np.inf)
@@ -868,7 +946,10 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                 # frames x grid, frame-major, as _refine_alpha expects
                 gv = _Eval(*[np.stack([getattr(e, f) for e in evs], axis=-1).reshape(getattr(evs[0], f).shape[:-1] + (-1,))
                              for f in _Eval._fields])
-                o, q, xg, nq = _refine_alpha(gsub, grid_a, gv, refine_iter, kw)
+                # more rounds than the local search: this is the last resort for its frames, and few
+                # frames get here (8 of 30,000 MC frames; on random frames 5-9 of 2,000, of which 3-6 had
+                # not met the stopping test within 10 rounds; all do within 30)
+                o, q, xg, nq = _refine_alpha(gsub, grid_a, gv, _FALLBACK_ROUNDS * refine_iter, kw)
                 n_qp += nq
                 gb = o < sub_best_obj[glob]
                 sub_best_obj[glob] = np.where(gb, o, sub_best_obj[glob])
