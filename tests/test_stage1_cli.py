@@ -33,6 +33,15 @@ def test_fit_cli_outputs(tmp_path):
     for c in ("time", "index_mcp", "tau_index_mcp", "tau_flex_index_mcp", "tau_ext_index_mcp", "tau_star_little_dip"):
         assert c in df.columns
     np.testing.assert_allclose(df["tau_index_pip"], df["tau_flex_index_pip"] + df["tau_ext_index_pip"], atol=1e-15)
+    # issue 18: the reported RMSE is the RMSE of every row of simulated.csv (before a digit's onset the
+    # model holds its posture), to the CSV's precision; nothing of the window is left out of it
+    for d, rec in summ["rmse_deg"].items():
+        for j, v in rec.items():
+            err = df[f"{d}_{j}"].to_numpy() - df[f"measured_{d}_{j}"].to_numpy()
+            assert v == pytest.approx(np.sqrt(np.mean(err**2)), abs=1e-6)
+        dig = summ["digits"][d]
+        assert dig["window_frames"] == len(df) and dig["pre_onset_frames"] == int(df[f"active_{d}"].eq(0).sum())
+        assert dig["pre_onset_motion_deg"] <= 2.0
     for fig in ("trajectories.png", "angles.png", "torque_components.png"):
         assert (out / fig).stat().st_size > 1000
     with pytest.raises(OutputError):

@@ -104,7 +104,7 @@ def two_stroke(model, tmp_path_factory):
 
     st = run_once(tmp_path_factory, "two-stroke-trial", _two_stroke_trial)
     kin = synthetic_kinematics(st, model)
-    i0 = int(round(st.onset_s * kin.fs))
+    i0 = int(round((st.onset_s - kin.t_offset) * kin.fs))      # the window starts after the filter's edge
     kin = slice_kinematics(kin, i0, kin.time.size - 1)
     n = min(kin.time.size, st.theta_true.shape[0])
     # RMSE (deg) of the smoothed measurement against the noise-free truth, (4 digits, 3 joints)
@@ -169,3 +169,36 @@ def test_fit_cli_strokes_summary(tmp_path, model, two_stroke):
 def test_fit_cli_rejects_bad_strokes(cli, tmp_path):
     r = cli("fit", "missing.csv", "-o", str(tmp_path / "o"), "--strokes", "two")
     assert r.code == 2 and "--strokes" in r.err
+
+
+@pytest.mark.slow
+def test_onset_keeps_the_first_stroke_and_metrics_cover_the_whole_window(model, chain, tmp_path_factory):
+    """Issue 18: on a generated two-stroke movement whose larger torque is in the second stroke, the torque
+    rule (SPEC 5.4) alone puts the onset after the first stroke (16-33 deg of motion skipped on this
+    trial); the onset used must keep every joint within the stated tolerance before it, and the reported
+    RMSE must be the whole-window one (the frames before the onset against the posture the model holds)."""
+    from conftest import run_once
+
+    from handdyn.core.dynamics import inverse_dynamics
+    from handdyn.stage1.identify import ActuatorIdentifier, hand_fit_from
+    from handdyn.stage1.onset import detect_onset, pre_onset_motion
+
+    st = run_once(tmp_path_factory, "two-stroke-trial", _two_stroke_trial)
+    kin = synthetic_kinematics(st, model)
+    tol = float(model.section("stage1")["onset"]["motion_tolerance_deg"])
+    ts = np.asarray(inverse_dynamics(kin.theta, kin.dtheta, kin.ddtheta, chain))
+    skipped = [np.degrees(pre_onset_motion(kin.theta[:, d], detect_onset(ts[:, d], 1 / 120))) for d in range(4)]
+    assert min(skipped) > 10.0, skipped          # the case of the issue: the torque rule skips stroke 1
+
+    ident = ActuatorIdentifier("lm", model=model).fit(kin, chain)
+    hf = hand_fit_from(ident, kin)
+    for d, (name, f) in enumerate(ident.result_.digits.items()):
+        on = int(ident.onset_index_[d])
+        assert f.pre_onset_motion_deg <= tol + 1e-9
+        assert np.degrees(pre_onset_motion(kin.theta[:, d], on)) <= tol + 1e-9
+        assert f.window_frames == kin.time.size and f.pre_onset_frames == on
+        # the reported RMSE is over every frame of the window: the model holds its onset posture before it
+        sim = hf.theta_sim_[:, d].copy()
+        sim[:on] = sim[on]
+        whole = np.degrees(np.sqrt(np.mean((sim - kin.theta[:, d]) ** 2, axis=0)))
+        np.testing.assert_allclose(f.rmse_deg, whole, rtol=1e-9, atol=1e-9)

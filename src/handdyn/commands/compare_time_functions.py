@@ -49,7 +49,7 @@ def prepare_folder(folder: Path, model, *, hand_length=None, hand_breadth=None, 
 
 def compare_families(prepared, model, families, *, chunk: int = 4, progress=None) -> "pd.DataFrame":
     """Fit every prepared trial with every family; one row per (family, trial, digit) with rmse_<joint> (deg),
-    nmse_<joint>, duration_s (fit window from the onset), aic, bic (18 parameters per digit) and success."""
+    nmse_<joint>, duration_s (the whole analysis window), aic, bic (18 parameters per digit) and success."""
     import numpy as np
     import pandas as pd
 
@@ -70,7 +70,8 @@ def compare_families(prepared, model, families, *, chunk: int = 4, progress=None
                 cut = float(kin.info["lowpass_hz"])
                 for di in idf.digits_:
                     fit = idf.result_.digits[DIGITS[di]]
-                    dur = (idf._prep["N"] - 1 - int(idf.onset_index_[di])) * dt
+                    # the RMSE covers the whole analysis window (pre-onset frames included), so does n_eff
+                    dur = (idf._prep["N"] - 1) * dt
                     ic = information_criteria(fit.rmse_deg[None], [dur], cut, 18)
                     rows.append({"family": fam, "trial": trial.name, "subject": trial.subject, "digit": fit.digit,
                                  **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},

@@ -14,7 +14,7 @@ from . import _options as O
 def _prepare(trial, model, cut: str, lowpass):
     """Smoothed kinematics of the fit window, the selection per digit and the window info."""
     from ..core.signal import prepare_kinematics
-    from ..stage1.selection import flexion_window, select_trial, slice_kinematics
+    from ..stage1.selection import flexion_window, select_trial, slice_kinematics, window_motion
 
     kin = prepare_kinematics(trial, model, cut="none", cutoff_hz=lowpass)
     if cut == "auto":
@@ -23,6 +23,8 @@ def _prepare(trial, model, cut: str, lowpass):
             i_fit, i0, i1 = 0, 0, kin.time.size - 1
     else:
         i_fit, i0, i1, info = 0, 0, kin.time.size - 1, {"status": "none"}
+    # the window is the movement the fit claims: say what it leaves out on either side
+    info = dict(info, left_out=window_motion(kin, i_fit, i1, model))
     sel = select_trial(slice_kinematics(kin, i0, i1), model)
     return slice_kinematics(kin, i_fit, i1), sel, info
 

@@ -88,6 +88,15 @@ def lowpass(x: np.ndarray, fs: float, cutoff_hz: float, order: int = 4) -> np.nd
     return sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=padlen)
 
 
+def filter_edge_frames(fs: float, cutoff_hz: float) -> int:
+    """Frames at each end of a record that carry the zero-phase filter's edge transient: half a period of
+    the cut-off, 0.5 fs / f_c (12 frames at 120 Hz and 5 Hz).  There the smoothed angle is pinned to the
+    first (noisy) sample by the odd extension, and its second derivative gives a spurious torque of the
+    order of 10 % of a small finger flexion's torque energy (generated trials with 0.5 deg noise); an
+    analysis window cut from inside a longer record does not have it."""
+    return int(round(0.5 * float(fs) / float(cutoff_hz)))
+
+
 def smooth_channels(t: np.ndarray, y: np.ndarray, *, fs: float, cutoff_hz: float, order: int = 4,
                     max_hold_s: float | None = 0.06):
     """Resample the columns of ``y`` (n, k) sampled at ``t`` (s) to a uniform grid at ``fs`` Hz, low-pass them

@@ -241,8 +241,7 @@ def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "g
     n = int(flat.theta.shape[1])
     sim = simulate_fit(jnp.asarray(np.asarray(params).reshape(R * 4, 6, 3)), flat, dt, n=n, family=family,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rm, nm = (np.asarray(a).reshape(R, 4, 3) for a in _metrics(sim.theta, sim.tau, flat.theta, flat.tau_star,
-                                                                 flat.mask))
+    rm, nm = (np.asarray(a).reshape(R, 4, 3) for a in _metrics(sim.theta, sim.tau, flat))
     return rm, nm
 
 

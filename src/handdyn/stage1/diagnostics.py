@@ -30,7 +30,8 @@ from .simulate import rk4_replay
 def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
     """Per digit and joint: RMSE (deg) of the open-loop RK4 replay of tau* (1 step per frame and
     ``n_sub_fine`` steps per frame) against the smoothed measurement, beside the fitted model's RMSE, over
-    the same window (each digit's onset to the end).  ``ident`` is a fitted ActuatorIdentifier."""
+    the same window (the whole analysis window: before a digit's onset the replay, like the model, holds the
+    onset posture).  ``ident`` is a fitted ActuatorIdentifier."""
     P = ident._prep
     dt = P["dt"]
     ks = list(range(len(ident.digits_)))
@@ -54,6 +55,8 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
         for label, ns in (("rk4_1step", 1), (f"rk4_{n_sub_fine}steps", n_sub_fine)):
             err = np.degrees(reps[ns][k, :lens[k]] - th[k])
             err = np.where(np.isfinite(err), err, 1e6)
+            pre = np.degrees(np.asarray(P["theta"][k])[:i0[k]] - th[k][0])
+            err = np.concatenate([pre, err], axis=0)
             row[label] = {j: float(np.sqrt(np.mean(err[:, c] ** 2))) for c, j in enumerate(JOINTS)}
         row["fitted_model"] = {j: float(v) for j, v in zip(JOINTS, ident.result_.digits[DIGITS[di]].rmse_deg)}
         out[DIGITS[di]] = row
@@ -83,7 +86,7 @@ def predict_rmse(params, ident_target, model=None) -> dict:
     n = int(data.theta.shape[1])
     p = jnp.asarray(np.stack([np.asarray(params[DIGITS[di]]) for di in digits]))
     sim = simulate_fit(p, data, P["dt"], n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rm, nm = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+    rm, nm = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data))
     return {DIGITS[di]: {"rmse_deg": rm[k], "torque_nmse": nm[k]} for k, di in enumerate(digits)}
 
 

@@ -46,7 +46,7 @@ from ..core.dynamics import ChainParams, inverse_dynamics
 from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
 from ..errors import InputError
 from .actuator import PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, regressors
-from .onset import detect_onset
+from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .simulate import Boundary, _simulate_one
 
 # ------------------------------------------------------------------------------------------- data
@@ -54,7 +54,14 @@ class FitData(NamedTuple):
     """Per-digit data for fitting, stacked over D digits and padded to n frames from each digit's onset.
 
     theta (D, n, 3) rad smoothed measurement; dtheta (D, n, 3) rad/s; tau_star (D, n, 3) N m; mask (D, n)
-    1.0 on frames inside the movement; boundary fields (D, 3) / T (D,); chain fields (D, 3)."""
+    1.0 on frames inside the movement; boundary fields (D, 3) / T (D,); chain fields (D, 3).
+
+    The frames of the analysis window *before* a digit's onset are not simulated (the model holds its
+    initial posture there and its torque is zero) but they are part of the movement it claims to model,
+    so every metric and the identification objective include them through three constants:
+    pre_sse (D, 3) rad^2, the squared distance of the measurement from the held posture summed over those
+    frames; pre_tau2 (D, 3) N^2 m^2, the summed tau*^2 there (the model's torque is 0); pre_n (D,) their
+    count."""
 
     theta: jnp.ndarray
     dtheta: jnp.ndarray
@@ -62,6 +69,9 @@ class FitData(NamedTuple):
     mask: jnp.ndarray
     boundary: Boundary
     chain: ChainParams
+    pre_sse: jnp.ndarray
+    pre_tau2: jnp.ndarray
+    pre_n: jnp.ndarray
 
 
 def stage1_config(model: ModelParameters | None = None) -> dict:
@@ -82,6 +92,7 @@ def build_fit_data(theta, dtheta, tau_star, chain: ChainParams, onset_idx, end_i
     n = _pad_len(max(lens), pad)
     th = np.zeros((D, n, 3)); dth = np.zeros((D, n, 3)); ts = np.zeros((D, n, 3)); mk = np.zeros((D, n))
     the = np.zeros((D, 3)); dthe = np.zeros((D, 3))
+    pre_sse = np.zeros((D, 3)); pre_tau2 = np.zeros((D, 3)); pre_n = np.zeros(D)
     for d in range(D):
         i0, i1 = int(onset_idx[d]), int(end_idx[d])
         L = lens[d]
@@ -90,18 +101,27 @@ def build_fit_data(theta, dtheta, tau_star, chain: ChainParams, onset_idx, end_i
         th[d, L:] = a[i1]
         mk[d, :L] = 1.0
         the[d], dthe[d] = a[i1], b[i1]
+        # before the onset the model holds the onset posture with zero torque (see FitData)
+        pre_sse[d] = ((a[:i0] - a[i0]) ** 2).sum(axis=0)
+        pre_tau2[d] = (c[:i0] ** 2).sum(axis=0)
+        pre_n[d] = i0
     T = np.array([(lens[d] - 1) * dt for d in range(D)])
     bd = Boundary(jnp.asarray(th[:, 0]), jnp.asarray(dth[:, 0]), jnp.asarray(the), jnp.asarray(dthe), jnp.asarray(T))
-    return FitData(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ts), jnp.asarray(mk), bd, chain)
+    return FitData(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ts), jnp.asarray(mk), bd, chain,
+                   jnp.asarray(pre_sse), jnp.asarray(pre_tau2), jnp.asarray(pre_n))
 
 
 # ---------------------------------------------------------------------------------------- metrics
-def _metrics(theta_sim, tau_sim, data_theta, data_tau, mask):
-    """Per-joint RMSE (deg) and torque NMSE over the masked frames; arrays (..., n, 3)."""
-    w = mask[..., None]
-    cnt = jnp.maximum(w.sum(axis=-2), 1.0)
-    rmse = jnp.degrees(jnp.sqrt(((theta_sim - data_theta) ** 2 * w).sum(axis=-2) / cnt))
-    nmse = ((tau_sim - data_tau) ** 2 * w).sum(axis=-2) / jnp.maximum((data_tau**2 * w).sum(axis=-2), 1e-300)
+def _metrics(theta_sim, tau_sim, data: FitData):
+    """Per-joint RMSE (deg) and torque NMSE over the whole analysis window: the simulated frames (from the
+    onset, ``theta_sim``/``tau_sim`` (..., n, 3) against ``data``) and the frames before the onset, where the
+    model holds its initial posture with zero torque (``data.pre_*``).  Returns (rmse, nmse) (..., 3)."""
+    w = data.mask[..., None]
+    cnt = jnp.maximum(w.sum(axis=-2) + data.pre_n[..., None], 1.0)
+    sse = ((theta_sim - data.theta) ** 2 * w).sum(axis=-2) + data.pre_sse
+    rmse = jnp.degrees(jnp.sqrt(sse / cnt))
+    tss = ((tau_sim - data.tau_star) ** 2 * w).sum(axis=-2) + data.pre_tau2
+    nmse = tss / jnp.maximum((data.tau_star**2 * w).sum(axis=-2) + data.pre_tau2, 1e-300)
     return rmse, nmse
 
 
@@ -116,7 +136,7 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
     def one_digit(ps, d):
         def one(p):
             s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
-            return _metrics(s.theta, s.tau, d.theta, d.tau_star, d.mask)
+            return _metrics(s.theta, s.tau, d)
         return jax.vmap(one)(ps)
     return jax.vmap(one_digit)(params, data)
 
@@ -254,9 +274,14 @@ def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: 
 def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
     """Residual vector of one digit as a function of its parameter vector: 18 log-parameters of the
     actuator, followed by ``n_extra`` x 5 sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear
-    units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals."""
-    tau_rms = jnp.sqrt((d.tau_star**2 * d.mask[:, None]).sum(0) / jnp.maximum(d.mask.sum(), 1.0))
+    units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals,
+    then the frames before the onset (one residual per joint and kind, the root of its summed squares: they
+    do not depend on the parameters, but they make the cost that of the whole analysis window, so that no
+    comparison of costs across onsets or strokes can gain by leaving motion out)."""
+    cnt = jnp.maximum(d.mask.sum() + d.pre_n, 1.0)
+    tau_rms = jnp.sqrt(((d.tau_star**2 * d.mask[:, None]).sum(0) + d.pre_tau2) / cnt)
     tau_rms = jnp.maximum(tau_rms, 1e-12)
+    r_pre = jnp.concatenate([jnp.sqrt(d.pre_sse) / angle_scale, jnp.sqrt(torque_w * d.pre_tau2) / tau_rms])
 
     def res(z):
         p = jnp.exp(z[:18]).reshape(6, 3)
@@ -267,7 +292,7 @@ def _residual_fn(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extr
             s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
         rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
         rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
-        return jnp.concatenate([rk.ravel(), rt.ravel()])
+        return jnp.concatenate([rk.ravel(), rt.ravel(), r_pre])
     return res
 
 
@@ -409,7 +434,14 @@ class DigitFit(NamedTuple):
     rmse_deg (3,) per joint; torque_nmse (3,); param_cv (6, 3) coefficient of variation (Gauss-Newton,
     NaN where not estimated); weak (6, 3) bool; onset_s (s from the start of the kinematics);
     n_simulations; n_jacobians (forward-mode Jacobians, each ~19 simulations of work); n_iterations;
-    wall_time_s (this digit's share of a batched fit is the whole batch's time); success; status; message."""
+    wall_time_s (this digit's share of a batched fit is the whole batch's time); success; status; message;
+    window_frames (frames of the analysis window the metrics cover, onset or not); pre_onset_frames (those
+    before the onset, where the model holds its initial posture); pre_onset_motion_deg (largest excursion of
+    a joint from its window-start posture up to the onset, on the smoothed angles); torque_onset_s (the
+    torque rule's onset, before the kinematic bound).
+
+    Every error here (``rmse_deg``, ``torque_nmse``) is over the whole analysis window: the frames before
+    the onset are compared with the posture the model holds there (with zero torque)."""
 
     digit: str
     params: np.ndarray
@@ -425,6 +457,10 @@ class DigitFit(NamedTuple):
     success: bool
     status: str
     message: str
+    window_frames: int = 0
+    pre_onset_frames: int = 0
+    pre_onset_motion_deg: float = 0.0
+    torque_onset_s: float = 0.0
 
     def as_dict(self) -> dict:
         from .actuator import params_table
@@ -436,7 +472,11 @@ class DigitFit(NamedTuple):
                                       if self.weak[i, k]],
                 "rmse_deg": {j: float(v) for j, v in zip(JOINTS, self.rmse_deg)},
                 "torque_nmse": {j: float(v) for j, v in zip(JOINTS, self.torque_nmse)},
-                "onset_s": self.onset_s, "n_simulations": int(self.n_simulations),
+                "onset_s": self.onset_s, "torque_onset_s": self.torque_onset_s,
+                "window_frames": int(self.window_frames), "pre_onset_frames": int(self.pre_onset_frames),
+                "pre_onset_motion_deg": float(self.pre_onset_motion_deg),
+                "metrics_cover": "whole analysis window (frames before the onset against the held posture)",
+                "n_simulations": int(self.n_simulations),
                 "n_jacobians": int(self.n_jacobians), "n_iterations": int(self.n_iterations),
                 "wall_time_s": self.wall_time_s, "success": bool(self.success), "status": self.status,
                 "message": self.message}
@@ -504,6 +544,13 @@ class ActuatorIdentifier:
         _fit_group([self], [kin], [chain], [digits])
         return self
 
+    def detect_onsets(self, kin, chain: ChainParams, digits=None) -> dict:
+        """The onsets :meth:`fit` would start from, without fitting: digit name ->
+        :class:`~handdyn.stage1.onset.Onset` (frame indices into ``kin``)."""
+        cfg, _ = self._cfg()
+        self._prepare(kin, chain, digits, cfg)
+        return dict(self.onsets_)
+
     # -- internals shared with fit_many
     def _prepare(self, kin, chain, digits, cfg):
         dt = float(kin.time[1] - kin.time[0])
@@ -520,14 +567,18 @@ class ActuatorIdentifier:
                                                ChainParams(*(jnp.asarray(a)[:, None] for a in ch))))
         N = th.shape[1]
         oc = cfg["onset"]
+        tol = np.radians(float(oc.get("motion_tolerance_deg", 2.0)))
         if self.detect_onset:
-            onset = np.array([detect_onset(tau_star[k], dt, torque_fraction=float(oc["torque_fraction"]),
-                                           slope_fraction=float(oc["slope_fraction"])) for k in range(len(digits))])
+            ons = [movement_onset(tau_star[k], th[k], dt, tol_rad=tol, torque_fraction=float(oc["torque_fraction"]),
+                                  slope_fraction=float(oc["slope_fraction"])) for k in range(len(digits))]
         else:
-            onset = np.zeros(len(digits), int)
-        onset = np.minimum(onset, N - 10)
+            ons = [Onset(0, 0, motion_limit(th[k], tol), 0.0, False) for k in range(len(digits))]
+        # a window needs a few frames to simulate; the kinematic limit (no motion skipped) wins over that
+        onset = np.array([min(o.index, N - 10) for o in ons])
+        limit = np.array([o.limit for o in ons])
         self._prep = dict(theta=list(th), dtheta=list(dth), tau_star=list(tau_star), chain=ch, dt=dt,
-                          end=np.full(len(digits), N - 1), N=N)
+                          end=np.full(len(digits), N - 1), N=N, onset_limit=limit)
+        self.onsets_ = {DIGITS[di]: o for di, o in zip(digits, ons)}
         self.digits_ = digits
         return onset
 
@@ -544,8 +595,19 @@ class ActuatorIdentifier:
             ok = bool(np.isfinite(rmse[k]).all() and (nmse[k] < tol).all())
             st = status[k] if ok else f"{status[k]}; torque-nmse-above-tol"
             ms = msg[k] if ok else f"{msg[k]}; torque NMSE {np.max(nmse[k]):.3f} above tolerance {tol}"
+            th = self._prep["theta"][k]
+            motion = float(np.degrees(pre_onset_motion(th, int(onset[k]))))
+            tol_deg = float(cfg["onset"].get("motion_tolerance_deg", 2.0))
+            if motion > tol_deg + 1e-9:
+                # cannot happen with the kinematic bound; kept as a check on onsets given from outside
+                ok = False
+                st = f"{st}; motion-before-onset"
+                ms = f"{ms}; {motion:.1f} deg of motion before the onset (tolerance {tol_deg} deg)"
+            o = self.onsets_.get(DIGITS[di]) if hasattr(self, "onsets_") else None
             fits[DIGITS[di]] = DigitFit(DIGITS[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
-                                        int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms)
+                                        int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
+                                        int(len(th)), int(onset[k]), motion,
+                                        float((o.torque_index if o is not None else onset[k]) * dt))
         success = all(f.success for f in fits.values())
         self.result_ = IdentificationResult(fits, self.method, wall, success,
                                             "all digits within the torque tolerance" if success else
@@ -563,6 +625,7 @@ def _cat_prep(preps):
     out["chain"] = ChainParams(*(jnp.asarray(np.concatenate([np.asarray(getattr(p["chain"], f)) for p in preps]))
                                  for f in ChainParams._fields))
     out["end"] = np.concatenate([p["end"] for p in preps])
+    out["onset_limit"] = np.concatenate([p["onset_limit"] for p in preps])
     dts = {round(p["dt"], 12) for p in preps}
     if len(dts) != 1:
         raise InputError("trials fitted together must share one sampling interval")
@@ -599,6 +662,7 @@ def _sub_prep(P: dict, idx) -> dict:
     out = {k: [P[k][i] for i in idx] for k in ("theta", "dtheta", "tau_star")}
     out["chain"] = ChainParams(*(jnp.asarray(np.asarray(getattr(P["chain"], f))[idx]) for f in ChainParams._fields))
     out["end"] = np.asarray(P["end"])[idx]
+    out["onset_limit"] = np.asarray(P["onset_limit"])[idx]
     out["dt"] = P["dt"]
     return out
 
@@ -677,23 +741,106 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     z, cost, H = np.asarray(z), np.asarray(cost), np.asarray(H)
     best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
     D = z.shape[0]
-    zb = z[np.arange(D), best]
+    ar = np.arange(D)
+    zb, cb, Hb = z[ar, best], cost[ar, best], H[ar, best]
+    lm_args = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
+               float(lmc["initial_damping"]))
+    rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, 3), cfg, sim_kw)
+    # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
+    onset, zb, cb, Hb, n_moves = _move_onsets(P, cfg, onset, zb, cb, Hb, ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
+                                              lm_args, iters, fit_kw)
     params = np.exp(zb).reshape(D, 6, 3)
-    sim = simulate_fit(jnp.asarray(params), data, dt, n=n, **sim_kw)
-    rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
-    # Gauss-Newton covariance of log-parameters: s^2 (J^T J)^-1, s^2 = ||r||^2 / (m - p)
-    m = 6 * np.asarray(data.mask).sum(axis=1)
+    if n_moves.any():
+        rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
+    # Gauss-Newton covariance of log-parameters: s^2 (J^T J)^-1, s^2 = ||r||^2 / (m - p), m the residuals of
+    # the whole analysis window (6 per frame: the pre-onset frames enter the cost too)
+    m = 6 * np.array([len(P["theta"][d]) for d in range(D)])
     cv = np.zeros((D, 6, 3))
     for d in range(D):
-        s2 = 2 * cost[d, best[d]] / max(m[d] - 18, 1)
-        cov = s2 * np.linalg.pinv(H[d, best[d]], rcond=1e-12)
+        s2 = 2 * cb[d] / max(m[d] - 18, 1)
+        cov = s2 * np.linalg.pinv(Hb[d], rcond=1e-12)
         cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, 3)
-    nsim = np.full(D, K + S * (19 * (iters + 1) + iters + 1) + 1)
-    njac = np.full(D, S * (iters + 1))
-    nit = np.full(D, iters)
-    status = ["lm-done"] * D
-    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {iters} Levenberg-Marquardt iterations"] * D
+    nsim = np.full(D, K + S * (19 * (iters + 1) + iters + 1) + 1) + n_moves * (19 * (iters + 1) + iters + 1)
+    njac = np.full(D, S * (iters + 1)) + n_moves * (iters + 1)
+    nit = np.full(D, iters) + n_moves * iters
+    status = [f"lm-done; onset moved {k}x" if k else "lm-done" for k in n_moves]
+    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {iters} Levenberg-Marquardt iterations"
+           + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for k in n_moves]
     return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
+
+
+def _final_metrics(P, onset, params, cfg, sim_kw):
+    """Whole-window RMSE (deg) and torque NMSE (D, 3) of ``params`` (D, 6, 3) simulated on the digits of
+    ``P`` from ``onset`` (D,), batched by padded window length (see :func:`_by_window_length`)."""
+    def run(Ps, on, idx):
+        data = _group_data(Ps, on, cfg)
+        sim = simulate_fit(jnp.asarray(params[idx]), data, Ps["dt"], n=int(data.theta.shape[1]), **sim_kw)
+        return tuple(np.asarray(a) for a in _metrics(sim.theta, sim.tau, data))
+    return _by_window_length(P, onset, cfg, run)
+
+
+def _screen_one(Ps, on, z, cfg, lm_args, fit_kw):
+    """LM cost of one log-parameter set per digit (D, 18) on prepared data ``Ps`` from onsets ``on``."""
+    data = _group_data(Ps, on, cfg)
+    return np.asarray(start_costs(jnp.asarray(z[:, None]), data, Ps["dt"], lm_args[0], lm_args[1],
+                                  n=int(data.theta.shape[1]), **fit_kw))[:, 0]
+
+
+def _lm_one(Ps, on, z, cfg, zlo, zhi, lm_args, iters, fit_kw):
+    """One Levenberg-Marquardt run per digit from ``z`` (D, 18) on ``Ps`` from onsets ``on``; returns
+    (z (D, 18), cost (D,), J^T J (D, 18, 18))."""
+    data = _group_data(Ps, on, cfg)
+    zz, cc, _, HH = lm_batch(jnp.asarray(z[:, None]), data, Ps["dt"], zlo, zhi, *lm_args,
+                             n=int(data.theta.shape[1]), iterations=iters, **fit_kw)
+    return np.asarray(zz)[:, 0], np.asarray(cc)[:, 0], np.asarray(HH)[:, 0]
+
+
+def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
+    """The onset search of SPEC 5.4 for the LM method: digits ``need`` (D,) whose torque NMSE exceeds the
+    tolerance try onsets up to ``[stage1.gps] max_onset_moves`` steps of ``onset_step_s`` either way, never
+    past their first motion (``P["onset_limit"]``).  The candidates are screened with one simulation of the
+    current solution each; the Levenberg-Marquardt restarts from it at the cheapest one, and the move is
+    kept when the whole-window cost falls (the cost includes the frames before the onset, so moving the
+    onset later cannot gain by leaving motion out).  Repeated from a kept move, at most max_onset_moves
+    times.  Returns (onset, z, cost, J^T J, accepted moves per digit)."""
+    g = cfg["gps"]
+    dt = P["dt"]
+    M = int(g["max_onset_moves"])
+    step = max(1, int(round(float(g["onset_step_s"]) / dt)))
+    lens = np.array([len(a) for a in P["theta"]])
+    latest = np.maximum(np.minimum(lens - 10, np.asarray(P["onset_limit"])), 0)
+    lo, hi = bounds_array(cfg)
+    zlo, zhi = jnp.asarray(np.log(lo).ravel()), jnp.asarray(np.log(hi).ravel())
+    onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
+    moves = np.zeros(len(onset), int)
+    active = np.asarray(need, bool).copy()
+    for _ in range(M):
+        if not active.any():
+            break
+        pairs = [(d, int(c)) for d in np.flatnonzero(active)
+                 for c in np.unique(np.clip(onset[d] + step * np.r_[-M:0, 1:M + 1], 0, latest[d])) if c != onset[d]]
+        if not pairs:
+            break
+        ds = np.array([d for d, _ in pairs]); cs = np.array([c for _, c in pairs])
+        screen = _by_window_length(_sub_prep(P, ds), cs, cfg, lambda Ps, on, idx: (
+            _screen_one(Ps, on, z[ds[idx]], cfg, lm_args, fit_kw),))[0]
+        cand = {}
+        for d, c, v in zip(ds, cs, screen):
+            if np.isfinite(v) and (d not in cand or v < cand[d][1]):
+                cand[d] = (c, v)
+        if not cand:
+            break
+        dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
+        zn, cn, Hn = _by_window_length(_sub_prep(P, dd), cc, cfg, lambda Ps, on, idx: _lm_one(
+            Ps, on, z[dd[idx]], cfg, zlo, zhi, lm_args, iters, fit_kw))
+        better = np.isfinite(cn) & (cn < cost[dd])
+        active[:] = False
+        for k, d in enumerate(dd):
+            if better[k]:
+                onset[d], z[d], cost[d], H[d] = cc[k], zn[k], cn[k], Hn[k]
+                moves[d] += 1
+                active[d] = True
+    return onset, z, cost, H, moves
 
 
 def _fit_gps(ident, P, cfg, onset, sim_kw):
@@ -709,13 +856,16 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     tol = float(cfg["torque_nmse_tol"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     lens = np.array([len(a) for a in P["theta"]])
+    # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
+    # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
+    latest = np.minimum(lens - 10, np.asarray(P["onset_limit"]))
     for _ in range(int(g["max_onset_moves"])):
         need = r["nmse"].max(axis=1) >= tol
         if not need.any():
             break
         improved = np.zeros(D, bool)
         for direction in (+1, -1):
-            new_on = np.where(need & ~improved, np.clip(onset + direction * step, 0, lens - 10), onset)
+            new_on = np.where(need & ~improved, np.clip(onset + direction * step, 0, np.maximum(latest, 0)), onset)
             moved = new_on != onset
             if not moved.any():
                 continue

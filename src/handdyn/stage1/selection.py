@@ -76,7 +76,7 @@ def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int,
     (:func:`handdyn.core.signal.cut_flexion_phase`; the selection is judged on it) and the start of the fit
     window i_fit, ``[stage1.onset] pre_onset_s`` before i0 so that the onset detection can find the quiet
     start (the 5 % point is already moving)."""
-    from ..core.signal import cut_flexion_phase
+    from ..core.signal import cut_flexion_phase, filter_edge_frames
 
     model = model or load_model()
     pc = model.phase_cut
@@ -85,8 +85,43 @@ def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int,
                                      lower_fraction=float(pc["lower_fraction"]),
                                      upper_fraction=float(pc["upper_fraction"]))
     pre = int(round(float(model.section("stage1")["onset"]["pre_onset_s"]) * kin.fs))
-    info = dict(info, fit_start_index=max(0, i0 - pre), cut_start_index=i0, end_index=i1)
-    return max(0, i0 - pre), i0, i1, info
+    # not inside the filter's edge transient at the record start (spurious torque), but never after the cut
+    edge = filter_edge_frames(kin.fs, float(kin.info.get("lowpass_hz", 5.0)))
+    i_fit = min(i0, max(edge, i0 - pre))
+    info = dict(info, fit_start_index=i_fit, cut_start_index=i0, end_index=i1)
+    return i_fit, i0, i1, info
+
+
+def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None = None) -> dict:
+    """What the analysis window ``i_start``..``i_end`` of full-record kinematics ``kin`` leaves out, per
+    complete digit: the last frame at rest (joint speed, norm over the digit's joints, below
+    ``[stage1.onset] rest_speed_deg_s``) at or before the window start and the largest excursion of a joint
+    (deg) between it and the start; likewise from the window end to the next frame at rest.  A large
+    ``before`` excursion means the movement the model claims started before the window (the cut starts at
+    5 % of the summed MCP + PIP rise; ``pre_onset_s`` before it the fit window opens): the fit cannot see
+    that motion, and the report says how much.  Times are s in the kinematics' own clock; None when no frame
+    of the record is at rest on that side."""
+    cfg = (model or load_model()).section("stage1")["onset"]
+    vmax = np.radians(float(cfg.get("rest_speed_deg_s", 10.0)))
+    th, dth = np.asarray(kin.theta), np.asarray(kin.dtheta)
+    t = np.asarray(kin.time)
+    out = {}
+    for i in kin.complete_digits():
+        rest = np.linalg.norm(dth[:, i], axis=-1) < vmax
+        before = np.flatnonzero(rest[: i_start + 1])
+        after = np.flatnonzero(rest[i_end:]) + i_end
+        rec = {}
+        for side, idx, ref in (("before", before[-1] if before.size else None, i_start),
+                               ("after", after[0] if after.size else None, i_end)):
+            if idx is None:
+                rec[side] = {"rest_time_s": None, "motion_deg": None}
+                continue
+            a, b = sorted((int(idx), int(ref)))
+            seg = th[a:b + 1, i]
+            rec[side] = {"rest_time_s": float(t[idx]),
+                         "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i])))) if seg.size else 0.0}
+        out[DIGITS[i]] = rec
+    return out
 
 
 def slice_kinematics(kin, i0: int, i1: int):

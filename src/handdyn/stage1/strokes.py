@@ -314,7 +314,8 @@ def add_strokes(P: dict, onset, params1, cfg: dict, family: str, n_max: int, *, 
     n = int(data.theta.shape[1])
     D = int(data.theta.shape[0])
     T = np.asarray(data.boundary.T)
-    frames = np.asarray(data.mask).sum(axis=1)
+    # the criterion sees the whole analysis window, the frames before the onset (held posture) included
+    frames = np.asarray(data.mask).sum(axis=1) + np.asarray(data.pre_n)
     n_eff = effective_samples(frames, dt, cutoff_hz)
     fit_sub = int(cfg.get("fit_substeps", cfg["substeps"]))
     kw_fit = dict(n=n, family=family, n_sub=fit_sub, n_grade=int(cfg["grade_steps"]))
@@ -334,9 +335,10 @@ def add_strokes(P: dict, onset, params1, cfg: dict, family: str, n_max: int, *, 
         params = np.exp(x[:, :18]).reshape(D, 6, 3)
         st = x[:, 18:].reshape(D, K, 5)
         sim = _simulate_digits(jnp.asarray(params), jnp.asarray(st), data, dt, **kw_sim)
-        rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+        rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data))
         w = np.asarray(data.mask)[..., None]
-        mse = ((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2)) / (3 * frames)
+        mse = (((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2))
+               + np.asarray(data.pre_sse).sum(axis=1)) / (3 * frames)
         ic = information_criteria(mse, n_eff, n_inputs(K + 1))
         cost = np.asarray(_cost(jnp.asarray(x), data, dt, ascale, tw, n_extra=K, **kw_fit))
         for d in range(D):
@@ -560,7 +562,7 @@ def _init_from(ident, kin, chain, digits, init, cfg, fam):
     n = int(data.theta.shape[1])
     sim = simulate_fit(jnp.asarray(params), data, ident._prep["dt"], n=n, family=fam,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data.theta, data.tau_star, data.mask))
+    rmse, nmse = (np.asarray(a) for a in _metrics(sim.theta, sim.tau, data))
     cv = np.full((len(onset), 6, 3), np.nan)
     nz = np.zeros(len(onset), int)
     ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),

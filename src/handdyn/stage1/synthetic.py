@@ -189,15 +189,18 @@ def _to_trial(k, theta, tau, params, T, dt, noise_deg, fs, pre_s, post_s, hand_l
 
 def synthetic_kinematics(st: SyntheticTrial, model: ModelParameters | None = None):
     """Smoothed kinematics of a synthetic trial through the real-data path
-    (:func:`handdyn.core.signal.prepare_kinematics`), windowed from the trial start (``pre_s`` before the
-    onset) to the end of the movement T: the recording continues after T, as real recordings do, so the
-    window end is free of filter edge effects."""
-    from ..core.signal import prepare_kinematics
+    (:func:`handdyn.core.signal.prepare_kinematics`), windowed from the end of the filter's edge transient
+    at the trial start (:func:`handdyn.core.signal.filter_edge_frames`, 0.1 s at 5 Hz; the trial starts
+    ``pre_s`` before the onset) to the end of the movement T: the recording continues after T, as real
+    recordings do, so neither end of the window carries filter edge effects (as a window cut from inside a
+    real recording by :func:`handdyn.stage1.selection.flexion_window`)."""
+    from ..core.signal import filter_edge_frames, prepare_kinematics
     from .selection import slice_kinematics
 
     kin = prepare_kinematics(st.trial, model or load_model())
     i1 = int(round((st.onset_s + st.T) * kin.fs))
-    return slice_kinematics(kin, 0, min(i1, kin.time.size - 1))
+    i0 = min(filter_edge_frames(kin.fs, float(kin.info["lowpass_hz"])), int(round(st.onset_s * kin.fs)))
+    return slice_kinematics(kin, i0, min(i1, kin.time.size - 1))
 
 
 # ------------------------------------------------------------------------- latent (centralized) hands
@@ -240,7 +243,7 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
     the = th0 + np.radians(np.array([45.0, 45.0, 27.0]))[None]
     z3 = np.zeros((4, 3))
     bd = Boundary(jnp.asarray(th0), jnp.asarray(z3), jnp.asarray(the), jnp.asarray(z3), jnp.full(4, T))
-    nominal = FitData(None, None, None, None, bd, chain)
+    nominal = FitData(None, None, None, None, bd, chain, None, None, None)
     mu = np.log(closed_loop_starts(nominal, omegas=(10.0,), zetas=(1.4,), alphas=(12.0,))[:, 0]).ravel()
     lo, hi = bounds_array(model.section("stage1"))
     llo, lhi = np.tile(np.log(lo).ravel(), 4), np.tile(np.log(hi).ravel(), 4)
@@ -264,5 +267,7 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
 
     mask = np.zeros((n_test, 4, npad)); mask[..., :n] = 1.0
     data = FitData(padded(theta, True), padded(np.asarray(sim.dtheta), False), padded(np.asarray(sim.tau), False),
-                   jnp.asarray(mask), bdb, chb)
+                   jnp.asarray(mask), bdb, chb,
+                   # the hands start at their onset: no frames before it
+                   jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4)))
     return LatentHands(pop, data, params, zt, mu, W, dt)
