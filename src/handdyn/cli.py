@@ -12,7 +12,7 @@ import sys
 
 import typer
 
-from .errors import HanddynError
+from .errors import HanddynError, InternalError
 
 app = typer.Typer(
     name="handdyn",
@@ -63,7 +63,8 @@ def main() -> None:
                 typer.echo("handdyn: interrupted (finished work is kept; re-run to resume)", err=True)
             sys.exit(rc)
     except HanddynError as e:
-        typer.echo(f"handdyn: error: {e}", err=True)
+        kind = "internal error" if isinstance(e, InternalError) else "error"
+        typer.echo(f"handdyn: {kind}: {e}", err=True)
         sys.exit(e.exit_code)
     except (typer.Exit, SystemExit) as e:  # normal exits
         code = getattr(e, "exit_code", getattr(e, "code", 0))

@@ -58,6 +58,18 @@ class ModelFileError(InputError):
     """A model-parameter file that is unreadable, incomplete or non-physical."""
 
 
+class InternalError(HanddynError):
+    """An internal invariant that failed (e.g. a writer handed values its caller should have declared or
+    handled): a bug in handdyn, not a fault of the user's input, hence exit code 1 and a message saying so."""
+
+    exit_code = 1
+
+    def __init__(self, message: str):
+        self.reason = message
+        super().__init__(_one_line(f"{message} (an internal check failed: this is a bug in handdyn, not a fault "
+                                   "of the input; please report it)", 1000))
+
+
 class NumericalError(HanddynError):
     """A computation that failed numerically (diverged, infeasible) where no partial answer is acceptable."""
 

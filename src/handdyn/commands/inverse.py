@@ -19,7 +19,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     from ..core.anthropometry import segments_table
     from ..core.inverse import trial_inverse_dynamics
     from ..core.parameters import DIGITS, JOINTS
-    from ..core.results import OutputDir, provenance
+    from ..core.results import NETCDF_FILL_VALUE, OutputDir, provenance
     from ..errors import InputError
     from ..plots import angles_and_torques
 
@@ -60,7 +60,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     with OutputDir(out, force=force) as od:
         od.write_csv("torques.csv", df)
         od.write_csv("angles.csv", pd.DataFrame(ang))
-        od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=-9999.0)
+        od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=NETCDF_FILL_VALUE)
         od.write_json("summary.json", summary)
         fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
                                  theta_raw=trial.angles, time_raw=trial.time,
@@ -75,6 +75,7 @@ def kinematics_dataset(kin, tau, digits):
     import xarray as xr
 
     from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import NETCDF_FILL_VALUE
 
     coords = {"time": kin.time + kin.t_offset, "digit": list(DIGITS), "joint": list(JOINTS)}
     dims = ("time", "digit", "joint")
@@ -85,7 +86,8 @@ def kinematics_dataset(kin, tau, digits):
          "tau": (dims, tau, {"units": "N m", "long_name": "inverse-dynamics joint torque"})},
         coords=coords, attrs={"software": "handdyn", "modelled_digits": ",".join(DIGITS[i] for i in digits)})
     ds["time"].attrs["units"] = "s"
-    ds.attrs["missing_values"] = "joint not recorded or digit not modelled (netCDF _FillValue -9999)"
+    ds.attrs["missing_values"] = ("joint not recorded or digit not modelled (netCDF _FillValue "
+                                  f"{NETCDF_FILL_VALUE:g})")
     return ds
 
 

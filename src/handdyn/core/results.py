@@ -2,6 +2,10 @@
 
 ``OutputDir`` writes everything into a hidden temporary sibling folder and renames it into place only when
 the whole job succeeded, so an interrupted or failed run leaves no partial results folder behind.
+
+An absent value (a failed frame, a missing fit) is an empty CSV cell (:func:`blank_missing`), a JSON null,
+or the declared netCDF ``_FillValue`` (:data:`NETCDF_FILL_VALUE`); a writer handed a NaN its caller did not
+declare raises :class:`~handdyn.errors.InternalError` (a bug, exit code 1), never a user-input error.
 """
 
 from __future__ import annotations
@@ -18,7 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import OutputError
+from ..errors import InternalError, OutputError
+
+# netCDF ``_FillValue`` of every float variable that can hold absent values (failed frames): far outside any
+# angle (rad), torque (N m) or force (N) handdyn writes, and exactly representable.
+NETCDF_FILL_VALUE = -9999.0
 
 
 def _jsonable(obj: Any) -> Any:
@@ -55,6 +63,16 @@ def provenance(**extra) -> dict:
     return {"handdyn_version": __version__, "python": platform.python_version(), "numpy": np.__version__,
             "scipy": scipy.__version__, "jax": jax.__version__,
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+
+
+def blank_missing(df):
+    """A copy of the DataFrame ``df`` whose NaN cells (a failed frame, a missing fit) are empty strings, the
+    form :meth:`OutputDir.write_csv` accepts for absent values (it refuses NaN)."""
+    out = df.copy()
+    for c in out.columns:
+        if out[c].isna().any():
+            out[c] = out[c].astype(object).where(out[c].notna(), "")
+    return out
 
 
 def check_output(path: str | Path, force: bool = False) -> None:
@@ -134,11 +152,12 @@ class OutputDir:
             raise OutputError(f"{self.final / name}: cannot write: {e.strerror}") from None
 
     def write_csv(self, name: str, df) -> None:
-        """Write a DataFrame; refuses NaN/inf in numeric columns (an output never carries a silent NaN)."""
+        """Write a DataFrame; refuses NaN/inf in numeric columns (an output never carries a silent NaN:
+        absent values must be blanked by the caller, :func:`blank_missing`)."""
         num = df.select_dtypes(include=[np.number])
         if num.size and not np.isfinite(num.to_numpy(dtype=float)).all():
             bad = num.columns[~np.isfinite(num.to_numpy(dtype=float)).all(axis=0)][0]
-            raise OutputError(f"{name}: column '{bad}' has non-finite values; refusing to write them")
+            raise InternalError(f"{name}: column '{bad}' has non-finite values; refusing to write them")
         self._guard(name, lambda p: df.to_csv(p, index=False, float_format="%.10g"))
 
     def write_json(self, name: str, obj: Any) -> None:
@@ -156,14 +175,15 @@ class OutputDir:
 
     def write_netcdf(self, name: str, ds, fill_value: float | None = None) -> None:
         """Write an xarray Dataset.  Absent values must be NaN in memory; they are stored as the netCDF
-        ``_FillValue`` (``fill_value``), so readers see them masked, not as numbers."""
+        ``_FillValue`` (``fill_value``, normally :data:`NETCDF_FILL_VALUE`), so readers see them masked,
+        not as numbers.  Infinite values, or NaN without a declared fill value, are a caller's bug."""
         enc = {}
         for v in ds.data_vars:
             if np.issubdtype(ds[v].dtype, np.floating):
                 if np.isinf(ds[v].values).any():
-                    raise OutputError(f"{name}: variable '{v}' has infinite values; refusing to write them")
+                    raise InternalError(f"{name}: variable '{v}' has infinite values; refusing to write them")
                 if fill_value is None and np.isnan(ds[v].values).any():
-                    raise OutputError(f"{name}: variable '{v}' has NaN values and no fill value was set")
+                    raise InternalError(f"{name}: variable '{v}' has NaN values and no fill value was set")
                 if fill_value is not None:
                     enc[v] = {"_FillValue": fill_value}
         self._guard(name, lambda p: ds.to_netcdf(p, engine="h5netcdf", encoding=enc))
