@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from handdyn.analysis.probabilistic import (PARAMETER_NAMES, ParameterDistribution, distribution_from_model,
-                                            force_statistics, run_montecarlo, sample_parameters, switch_time,
+from handdyn.analysis.probabilistic import (PARAMETER_NAMES, MonteCarloTendonForces, ParameterDistribution,
+                                            distribution_from_model, flexor_moment_arms, force_statistics,
+                                            run_montecarlo, sample_parameters, switch_time,
                                             tendon_params_from_samples)
 from handdyn.core.anthropometry import hand_segments
 from handdyn.core.dynamics import ChainParams, inverse_dynamics
 from handdyn.core.parameters import load_model
 from handdyn.errors import ModelFileError, NumericalError
 from handdyn.stage2 import solve_tendon_forces, tendon_params
+from handdyn.stage2.forces import INFEASIBLE, OPTIMAL
 
 HL_MM = 185.0
 
@@ -231,3 +233,177 @@ def test_montecarlo_command_writes_every_output(cli, example_csv, tmp_path):
     assert again.code != 0 and "exists" in again.err
     bad = cli("montecarlo", example_csv, "-o", tmp_path / "x", "--digit", "thumb")
     assert bad.code != 0 and "digit" in bad.err and not (tmp_path / "x").exists()
+
+
+# --------------------------------------------------------------------------------------- failed frames (issue 24)
+# SD of the passive MCP offset d (N m), about 16 times its mean: hands whose passive torque at the MCP
+# exceeds what the extensors can balance within F_max exist in every sample of a few dozen, at some or all
+# frames of a generated flexion (infeasible frames, and frames the solver does not settle).
+WIDE_PASSIVE_D_SD = 0.25
+
+
+@pytest.fixture(scope="module")
+def wide_model():
+    return load_model(overrides={"probabilistic": {"parameters": {"passive_d_sd": WIDE_PASSIVE_D_SD}}})
+
+
+def _generated_index_flexion(seed, model, stride=4):
+    """The index finger of a trial of the project's generator through the real-data smoothing path, every
+    ``stride``-th frame (time s, angles rad, rad/s, rad/s^2; hand length mm)."""
+    from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics
+
+    st = make_synthetic_trials(1, seed=seed)[0]
+    kin = synthetic_kinematics(st, model)
+    sl = slice(None, None, stride)
+    return kin.time[sl], kin.theta[sl, 0], kin.dtheta[sl, 0], kin.ddtheta[sl, 0], st.trial.hand_length_m * 1e3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_failed_frames_are_results_and_statistics_use_the_complete_samples(wide_model, seed):
+    t, th, dth, ddth, hl = _generated_index_flexion(seed, wide_model)
+    S, thr = 40, 0.01
+    est = MonteCarloTendonForces(wide_model, n_samples=S, seed=seed, chunk=S, passive=("with_passive",)).fit(
+        t, th, dth, ddth, hand_length_mm=hl)
+    res = est.result_
+    st, F = res.status["with_passive"], res.forces["with_passive"]
+    ok = np.all(st == OPTIMAL, axis=1)                       # the samples solved over the whole movement
+    assert (st == INFEASIBLE).any() and ok.sum() >= 10 and not ok.all(), np.bincount(st.ravel())
+    # failed frames are results: NaN forces exactly there, counted, and the run reports them
+    np.testing.assert_array_equal(np.isfinite(F).all(axis=-1), st == OPTIMAL)
+    fa = est.failures_["with_passive"]
+    np.testing.assert_array_equal(fa.complete, ok)
+    assert fa.n_complete == ok.sum() and fa.n_failed_samples == S - ok.sum()
+    np.testing.assert_array_equal(fa.failed_per_frame, np.sum(st != OPTIMAL, axis=0))
+    assert fa.status_counts == {"optimal": int(np.sum(st == 0)), "infeasible": int(np.sum(st == 1)),
+                                "max_iter": int(np.sum(st == 2)), "inaccurate": int(np.sum(st == 3))}
+    assert not res.success and f"{S - ok.sum()} of {S} samples have failed frames" in res.message
+    assert est.score() == pytest.approx(ok.mean())
+
+    # every statistic over the complete samples, against a direct computation
+    Fc = F[ok][..., :2]
+    sts = est.statistics_["with_passive"]
+    assert sts.n_samples == ok.sum() and np.all(sts.n_valid == ok.sum())
+    np.testing.assert_allclose(sts.mean, Fc.mean(axis=0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(sts.sd, Fc.std(axis=0, ddof=1), rtol=1e-10, atol=1e-15)
+    np.testing.assert_array_equal(sts.p_fds_active, np.mean(Fc[..., 1] > thr, axis=0))
+    assert sts.force_range["FDP"] == (Fc[..., 0].min(), Fc[..., 0].max())
+    assert sts.fdp_dominant_throughout == np.mean(np.all(Fc[..., 0] >= Fc[..., 1], axis=1))
+    direct_switch = switch_time(t, Fc[..., 0].mean(axis=0), Fc[..., 1].mean(axis=0))
+    assert (sts.switch_time_s is None) == (direct_switch is None)
+    if direct_switch is not None:
+        assert sts.switch_time_s == pytest.approx(direct_switch, rel=1e-9)
+    arms = flexor_moment_arms(th, res.samples.values[ok], res.samples.names)
+    for k, (m, s) in est.table41_["with_passive"].items():
+        assert m == pytest.approx(arms[k].mean(), rel=1e-12) and s == pytest.approx(arms[k].std(ddof=1), rel=1e-10)
+    # the per-frame variant: each frame over the samples solved there
+    spf = est.statistics_per_frame_["with_passive"]
+    np.testing.assert_array_equal(spf.n_valid, S - fa.failed_per_frame)
+    i = int(np.argmax(fa.failed_per_frame))
+    np.testing.assert_allclose(spf.mean[i], F[st[:, i] == OPTIMAL, i, :2].mean(axis=0), rtol=1e-12)
+
+    # for which parameters: the offset d (a large positive passive torque) separates the failed hands
+    d = fa.as_dict(t)
+    assert list(d["parameters_failed_vs_complete"])[0] == "passive_d"
+    a, b = res.samples.column("passive_d")[~ok], res.samples.column("passive_d")[ok]
+    auc = np.mean(a[:, None] > b[None, :]) + 0.5 * np.mean(a[:, None] == b[None, :])
+    assert fa.parameters["passive_d"].auc == pytest.approx(auc, rel=1e-12) and auc > 0.8
+    # when: the frames with failures, their times and counts
+    rows = d["failed_samples_per_frame"]
+    assert [r["frame"] for r in rows] == list(np.flatnonzero(fa.failed_per_frame))
+    assert d["failure_time_s"]["first"] == t[rows[0]["frame"]] and d["failed_samples"] == list(np.flatnonzero(~ok))
+
+
+def test_a_chunk_breaking_the_solver_contract_is_a_bug_and_the_other_chunks_are_kept(model, dist, movement,
+                                                                                      tmp_path, monkeypatch):
+    from handdyn.analysis import probabilistic as P
+    from handdyn.errors import InternalError
+
+    t, th, dth, ddth = movement
+    kw = dict(n_samples=4, seed=2, chunk=2, passive=("with_passive",), checkpoint=tmp_path / "ck")
+    orig, calls = P._chunk_forces, []
+
+    def second_chunk_broken(task):
+        tau, forces, status = orig(task)
+        calls.append(1)
+        if len(calls) == 2:                       # an 'infeasible' frame that still has forces
+            status = {k: np.where(np.arange(status[k].shape[1]) == 3, INFEASIBLE, status[k]) for k in status}
+        return tau, forces, status
+
+    monkeypatch.setattr(P, "_chunk_forces", second_chunk_broken)
+    with pytest.raises(InternalError) as e:
+        run_montecarlo(th, dth, ddth, t, model, dist, **kw)
+    assert e.value.exit_code == 1 and "bug" in str(e.value) and "samples 2-3" in str(e.value)
+    assert "frame 3 has status infeasible but finite forces" in str(e.value) and str(tmp_path / "ck") in str(e.value)
+    assert [f.name for f in sorted((tmp_path / "ck").glob("chunk-*.h5"))] == ["chunk-0000000.h5"]
+    monkeypatch.setattr(P, "_chunk_forces", lambda task: calls.append(1) or orig(task))
+    r = run_montecarlo(th, dth, ddth, t, model, dist, **kw)
+    assert len(calls) == 3 and r.success          # only the broken chunk was solved again
+
+
+@pytest.mark.slow
+def test_montecarlo_command_writes_failed_frames_with_fill_value_and_counts(cli, tmp_path, monkeypatch):
+    """A generated trial file and a model file with a wide passive offset.  With the writer's fill value
+    taken away (the bug of issue 24) the run stops with exit 1 saying it is a bug, keeping its solved
+    chunks; the re-run resumes from them and writes the results: forces.nc masks the failed frames (declared
+    _FillValue) and carries their status, summary.json counts them, and the written statistics are those of
+    the complete samples."""
+    import json
+
+    import pandas as pd
+    import xarray as xr
+
+    from handdyn.analysis import probabilistic as P
+    from handdyn.analysis.probabilistic import fit_gamma
+    from handdyn.core import results
+    from handdyn.core.io import write_trial_csv
+    from handdyn.core.results import NETCDF_FILL_VALUE
+    from handdyn.stage1.synthetic import make_synthetic_trials
+
+    trial = tmp_path / "flex.csv"
+    write_trial_csv(make_synthetic_trials(1, seed=1)[0].trial, trial)
+    model = tmp_path / "wide.toml"
+    model.write_text(f"[probabilistic.parameters]\npassive_d_sd = {WIDE_PASSIVE_D_SD}\n")
+    out, ckpt = tmp_path / "mc", tmp_path / ".mc.montecarlo-checkpoint"
+    args = ("montecarlo", trial, "-o", out, "--model", model, "--samples", "24", "--chunk", "12", "--seed", "1",
+            "--with-passive", "-q")
+    write_netcdf = results.OutputDir.write_netcdf
+    with monkeypatch.context() as mp:       # the writer called without its fill value, as before the fix
+        mp.setattr(results.OutputDir, "write_netcdf", lambda od, name, ds, fill_value=None: write_netcdf(od, name, ds))
+        r = cli(*args)
+    assert r.code == 1 and "internal error" in r.err and "bug" in r.err and str(ckpt) in r.err, r
+    assert "forces_with_passive" in r.err and len(r.err.strip().splitlines()) == 1
+    assert not out.exists() and len(list(ckpt.glob("chunk-*.h5"))) == 2
+    calls = []
+    orig = P._chunk_forces
+    monkeypatch.setattr(P, "_chunk_forces", lambda task: calls.append(1) or orig(task))
+    r = cli(*args)
+    assert r.code == 0, r.err
+    assert calls == [] and not ckpt.exists()          # resumed from the kept chunks, then tidied up
+    s = json.loads((out / "summary.json").read_text())
+    with xr.open_dataset(out / "forces.nc", engine="h5netcdf", mask_and_scale=False) as raw:
+        st = raw["status_with_passive"].values
+        assert raw["forces_with_passive"].attrs["_FillValue"] == NETCDF_FILL_VALUE
+        np.testing.assert_array_equal(np.all(raw["forces_with_passive"].values == NETCDF_FILL_VALUE, axis=-1),
+                                      st != OPTIMAL)
+    with xr.open_dataset(out / "forces.nc", engine="h5netcdf") as ds:
+        F = ds["forces_with_passive"].values
+        complete = ds["complete_with_passive"].values.astype(bool)
+    ok = np.all(st == OPTIMAL, axis=1)
+    np.testing.assert_array_equal(complete, ok)
+    assert (st == INFEASIBLE).any() and ok.sum() >= 5 and not ok.all()
+    fj = s["results"]["with_passive"]["failures"]
+    assert fj["samples_with_failed_frames"] == int((~ok).sum()) and fj["samples_used_by_statistics"] == ok.sum()
+    assert fj["failed_sample_frames"] == int(np.sum(st != OPTIMAL))
+    assert fj["failed_sample_frames_by_status"]["infeasible"] == int(np.sum(st == INFEASIBLE))
+    assert s["results"]["with_passive"]["n_samples_used"] == ok.sum() and s["success"] is False
+    assert s["table41_moment_arms_mm"]["with_passive"]["n_samples"] == ok.sum()
+    # the written statistics are those of the complete samples (to the CSV's 10 digits)
+    fs = pd.read_csv(out / "force_statistics.csv")
+    np.testing.assert_allclose(fs["fdp_mean_with_passive"], F[ok, :, 0].mean(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fs["p_fds_active_with_passive"], np.mean(F[ok, :, 1] > 0.01, axis=0), rtol=1e-9)
+    np.testing.assert_array_equal(fs["n_failed_with_passive"], np.sum(st != OPTIMAL, axis=0))
+    np.testing.assert_array_equal(fs["n_valid_per_frame_with_passive"], np.sum(st == OPTIMAL, axis=0))
+    gd = pd.read_csv(out / "force_distributions.csv")
+    row = gd[gd["tendon"] == "FDP"].iloc[0]
+    g = fit_gamma(F[ok, int(row["frame"]), 0])
+    assert row["n_samples"] == ok.sum() and row["gamma_shape"] == pytest.approx(g.shape, rel=1e-8)

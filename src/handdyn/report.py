@@ -77,6 +77,14 @@ def _status_rows(summary: dict) -> list[tuple[str, str, str, bool]]:
             bad = {a: b for a, b in counts.items() if a != "optimal" and b}
             rows.append((f"{k} sample-frames", "optimal" if not bad else "; ".join(f"{a}: {b}" for a, b in bad.items()),
                          f"{counts.get('optimal', 0)} optimal", not bad))
+        fail = _d(_d(res).get("failures"))
+        if fail:                                             # montecarlo: samples (hands) the statistics use
+            n_bad = fail.get("samples_with_failed_frames") or 0
+            times = fail.get("failure_time_s") or {}
+            when = f"; failures at t = {times.get('first')}-{times.get('last')} s" if times else ""
+            rows.append((f"{k} samples", "complete" if not n_bad else f"{n_bad} with failed frames",
+                         f"statistics over {fail.get('samples_used_by_statistics')} of {fail.get('n_samples')} "
+                         f"samples{when}", not n_bad))
     for name, msg in _d(summary.get("failed")).items():      # study: failed trials
         rows.append((f"trial {name}", "failed", str(msg), False))
     for name, msg in _d(summary.get("skipped")).items():     # folder fit: skipped trials

@@ -204,6 +204,11 @@ def test_status_rows_for_every_summary_kind():
     rows = {w: (st, ok) for w, st, _, ok in _status_rows(mc)}
     assert rows["with_passive sample-frames"] == ("optimal", True)
     assert rows["without_passive sample-frames"] == ("max_iter: 3", False)
+    mc["results"]["without_passive"]["failures"] = {"n_samples": 5, "samples_used_by_statistics": 4,
+                                                    "samples_with_failed_frames": 1,
+                                                    "failure_time_s": {"first": 0.1, "last": 0.2}}
+    detail = {w: (st, det, ok) for w, st, det, ok in _status_rows(mc)}["without_passive samples"]
+    assert detail == ("1 with failed frames", "statistics over 4 of 5 samples; failures at t = 0.1-0.2 s", False)
     study = {"failed": {"t3": "only 4 frames with feasible tendon forces"}}
     assert _status_rows(study) == [("trial t3", "failed", "only 4 frames with feasible tendon forces", False)]
     folder_fit = {"skipped": {"bad.csv": "bad.csv: not UTF-8"}}

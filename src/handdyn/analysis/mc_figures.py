@@ -46,20 +46,30 @@ def force_profiles(time, statistics: dict, deterministic: dict):
 
 
 def moment_arm_histograms(arms: dict, title: str, bins: int = 40):
-    """Fig. 4.3 / 4.4: histograms of the moment arms (mm; each entry a flat array) with fitted normals."""
-    names = [n for n in _MA_ORDER if n in arms]
+    """Fig. 4.3 / 4.4: histograms of the moment arms (mm) with fitted normals.
+
+    arms: {group label: {moment arm: flat array}}, e.g. one group per passive setting (its complete
+    samples); each group is one outline (density) with its normal, labelled with its mean (SD) and N."""
+    groups = list(arms)
+    first = arms[groups[0]] if groups else {}
+    names = [n for n in _MA_ORDER if n in first]
     fig, axes = plt.subplots(3, 3, figsize=(10, 8))
     for ax in axes.ravel()[len(names):]:
         ax.axis("off")
     for ax, nm in zip(axes.ravel(), names):
-        v = np.asarray(arms[nm]).ravel()
-        ax.hist(v, bins=bins, density=True, color="0.75", edgecolor="0.5", lw=0.3)
-        mu, sd = float(v.mean()), float(v.std(ddof=1))
-        if sd > 0:
-            x = np.linspace(v.min(), v.max(), 200)
-            ax.plot(x, stats.norm.pdf(x, mu, sd), "r-", lw=1.2)
-        ax.set_title(f"{nm.replace('_', ' at ')}: {mu:.2f} ({sd:.2f}) mm", fontsize=9)
+        for g, color in zip(groups, ("0.3", "tab:blue", "tab:orange", "tab:green")):
+            v = np.asarray(arms[g][nm]).ravel()
+            if v.size == 0:
+                continue
+            mu, sd = float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+            ax.hist(v, bins=bins, density=True, histtype="step", color=color, lw=0.9,
+                    label=f"{g}: {mu:.2f} ({sd:.2f}) mm")
+            if sd > 0:
+                x = np.linspace(v.min(), v.max(), 200)
+                ax.plot(x, stats.norm.pdf(x, mu, sd), "--", color=color, lw=0.8)
+        ax.set_title(nm.replace("_", " at "), fontsize=9)
         ax.set_xlabel("moment arm (mm)", fontsize=8)
+        ax.legend(fontsize=6)
     fig.suptitle(title)
     fig.tight_layout()
     return fig

@@ -26,6 +26,14 @@ rejected (the whole parameter vector of that sample is redrawn) or truncated (th
 its bound), and counted.  Randomness is counter-based: sample i's draw in redraw round r uses the JAX key
 ``fold_in(fold_in(key, i), r)``, so sample i is the same bit for bit whatever the number of samples and the
 chunk size.
+
+A sample is a parameter set, i.e. a hand.  Stage II may find no forces for some of its frames (no
+non-negative forces within F_max balance the torque: ``infeasible``; or the solver did not settle:
+``max_iter`` / ``inaccurate``); such frames are results, not errors: their forces are NaN and their status
+says why.  A sample with a failed frame is a hand this model cannot move through the movement, so every
+statistic (:class:`MonteCarloTendonForces`) is taken over the *complete* samples (:func:`complete_samples`,
+optimal at every frame), and where and for which parameters the failures occur is reported
+(:func:`failure_analysis`).
 """
 
 from __future__ import annotations
@@ -45,8 +53,8 @@ from .._jitcache import cached_jit
 from ..core.anthropometry import segments_from_fractions
 from ..core.dynamics import ChainParams, inverse_dynamics
 from ..core.parameters import DIGITS, ModelParameters
-from ..errors import ModelFileError, NumericalError
-from ..stage2.forces import DEFAULT_THREADS, OPTIMAL, solve_tendon_forces
+from ..errors import InternalError, ModelFileError, NumericalError
+from ..stage2.forces import DEFAULT_THREADS, OPTIMAL, STATUS_NAMES, solve_tendon_forces
 from ..stage2.tendons import TENDONS, TendonParams, excursion_g, tendon_params
 
 # Samples solved together when neither the caller nor the model file (``[probabilistic] chunk_samples``)
@@ -477,7 +485,8 @@ class MonteCarloResult(NamedTuple):
     per sample (mcp, pip, dip); forces {"with_passive"/"without_passive": (S, T, 11) N, NaN where a frame
     failed}; status {...: (S, T) int, Stage II codes}; deterministic {...: (T, 11) N} (mean parameters);
     deterministic_tau (T, 3); deterministic_status {...: (T,)}; digit; chunk (samples per solve);
-    success: every frame optimal; message."""
+    success: every frame of every sample optimal; message: per setting, the samples with failed frames
+    (by status) and how many samples the statistics use (:func:`complete_samples`)."""
 
     time: np.ndarray
     theta: np.ndarray
@@ -497,6 +506,55 @@ class MonteCarloResult(NamedTuple):
 
 
 PASSIVE_SETTINGS = {"with_passive": True, "without_passive": False}
+
+
+def complete_samples(status: np.ndarray) -> np.ndarray:
+    """(S,) bool: the samples solved optimally at every frame; status (S, T) Stage II codes
+    (``STATUS_NAMES``).  The statistics of the probabilistic model are taken over these samples: a sample
+    with a failed frame is a hand this model cannot move through the whole movement."""
+    return np.all(np.asarray(status) == OPTIMAL, axis=-1)
+
+
+def _frame_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) frame indices of each run of consecutive True frames of ``mask`` (T,)."""
+    idx = np.flatnonzero(mask)
+    return [(int(r[0]), int(r[-1])) for r in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)] if idx.size else []
+
+
+def _failure_message(time: np.ndarray, status: Mapping[str, np.ndarray]) -> str:
+    """Per passive setting with failures: how many samples and sample-frames failed (by status), when in the
+    movement (up to three intervals, s) and how many samples the statistics use; one line."""
+    parts = []
+    for k, st in status.items():
+        ok = complete_samples(st)
+        if ok.all():
+            continue
+        by = ", ".join(f"{int(np.sum(st == c))} {n}" for c, n in STATUS_NAMES.items()
+                       if c != OPTIMAL and np.any(st == c))
+        runs = _frame_runs(np.any(st != OPTIMAL, axis=0))
+        when = ", ".join(f"{time[a]:.3g} s" if a == b else f"{time[a]:.3g}-{time[b]:.3g} s" for a, b in runs[:3])
+        parts.append(f"{k}: {int((~ok).sum())} of {ok.size} samples have failed frames ({int(np.sum(st != OPTIMAL))} "
+                     f"sample-frames: {by}; at t = {when}{', ...' if len(runs) > 3 else ''}); statistics over "
+                     f"the {int(ok.sum())} samples solved at every frame")
+    return "; ".join(parts) if parts else "all frames optimal"
+
+
+def _contract_error(tau: np.ndarray, forces: Mapping[str, np.ndarray], status: Mapping[str, np.ndarray]) -> str | None:
+    """What breaks the engine's contract in one chunk's results, or None: torques finite, every status a
+    Stage II code, forces finite (all 11) exactly at the optimal frames.  Everything downstream (the
+    complete samples, the statistics, the netCDF fill values) relies on it, so a violation is a bug."""
+    if not np.isfinite(tau).all():
+        return "non-finite inverse-dynamics torques"
+    for k, st in status.items():
+        unknown = ~np.isin(st, list(STATUS_NAMES))
+        if unknown.any():
+            return f"{k}: unknown Stage II status {int(st[unknown][0])}"
+        solved = np.all(np.isfinite(forces[k]), axis=-1)
+        if not np.array_equal(solved, st == OPTIMAL):
+            s_, t_ = np.argwhere(solved != (st == OPTIMAL))[0]
+            return (f"{k}: chunk sample {s_}, frame {t_} has status {STATUS_NAMES.get(int(st[s_, t_]), st[s_, t_])} "
+                    f"but {'finite' if solved[s_, t_] else 'NaN'} forces")
+    return None
 
 
 def _solve(theta, tau, tp: TendonParams, passive: bool, form: str, threads: int):
@@ -605,31 +663,41 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
         ckpt.mkdir(parents=True, exist_ok=True)
         for st in starts:
             got = _load_chunk(ckpt / f"chunk-{st:07d}.h5", run_key, passive, min(n_samples, st + chunk) - st, T)
-            if got is not None:
+            if got is not None and _contract_error(*got) is None:   # a chunk breaking the contract is redone
                 loaded[st] = got
     todo = [st for st in starts if st not in loaded]
     tasks = [dict(vals=samples.values[st:min(n_samples, st + chunk)], names=samples.names, model=model, di=di,
                   th=th, dth=dth, ddth=ddth, base=base, passive=tuple(passive), form=form, threads=threads)
              for st in todo]
     done = [len(loaded) * len(passive)]
+    broken: list[str] = []
 
     def on_done(key, res):
-        if ckpt is not None and not isinstance(res, TaskFailure):
-            _save_chunk(ckpt / f"chunk-{int(key.split('-')[1]):07d}.h5", run_key, res)
+        if not isinstance(res, TaskFailure):
+            st = int(key.split("-")[1])
+            err = _contract_error(*res)
+            if err is not None:        # not checkpointed (a re-run redoes it); the other chunks go on
+                broken.append(f"samples {st}-{st + len(res[0]) - 1}: {err}")
+            elif ckpt is not None:
+                _save_chunk(ckpt / f"chunk-{st:07d}.h5", run_key, res)
         done[0] += len(passive)
         if progress is not None:
             progress(done[0], total)
 
-    from ..errors import NumericalError
     from ..parallel import TaskFailure, map_tasks
 
     results = map_tasks(_chunk_forces, tasks, keys=[f"samples-{st}" for st in todo], workers=workers,
                         scheduler=scheduler, on_done=on_done)
     results = dict(zip(todo, results)) | loaded
+    kept = ("" if ckpt is None else
+            f"; the finished chunks are kept in {ckpt}: re-running with the same inputs resumes from them")
+    if broken:
+        raise InternalError(f"Monte-Carlo: the Stage II results broke their contract ({broken[0]}"
+                            f"{f'; {len(broken) - 1} more chunks' if len(broken) > 1 else ''}){kept}")
     for st in starts:
         res = results[st]
         if isinstance(res, TaskFailure):
-            raise NumericalError(f"Monte-Carlo chunk {res.key} failed: {res.error}")
+            raise NumericalError(f"Monte-Carlo chunk {res.key} failed: {res.error}{kept}")
         sl = slice(st, min(n_samples, st + chunk))
         tau[sl] = res[0]
         for k in passive:
@@ -645,24 +713,22 @@ def run_montecarlo(theta, dtheta, ddtheta, time, model: ModelParameters, dist: P
         res = solve_tendon_forces(th, dtau, TendonParams(*(np.asarray(f)[0] for f in tp)),
                                   passive=PASSIVE_SETTINGS[k], form=form, threads=threads)
         det[k], dstat[k] = res.forces, res.status
-    nbad = {k: int(np.sum(status[k] != OPTIMAL)) for k in passive}
-    success = not any(nbad.values())
-    msg = "all frames optimal" if success else "; ".join(
-        f"{k}: {v} of {status[k].size} sample-frames not optimal (NaN, excluded from statistics)"
-        for k, v in nbad.items() if v)
+    success = all(complete_samples(status[k]).all() for k in passive)
     return MonteCarloResult(np.asarray(time, float), th, dth, ddth, samples, tau, forces, status, det, dtau,
-                            dstat, digit, int(chunk), success, msg)
+                            dstat, digit, int(chunk), success,
+                            _failure_message(np.asarray(time, float), status))
 
 
 # ------------------------------------------------------------------------------------------------------
 # statistics of the results
 class ForceStatistics(NamedTuple):
-    """Per passive setting.  mean, sd: (T, 2) FDP, FDS N over valid samples; p_fds_active (T,) fraction of
-    samples with FDS > threshold; n_valid (T,); force_range {"FDP": (min, max), "FDS": ...} N; switch_time_s
-    (time after which the mean FDP stays >= the mean FDS, having been below it; None if FDS never leads or
-    never gives way); fds_dominant_start: mean FDS > mean FDP at the first frame; max_before/after_switch
-    {"FDP"/"FDS": (mean, sd)} of per-sample maxima before/after the switch; fdp_dominant_throughout: fraction
-    of samples whose FDP >= FDS at every frame; p_fds_active_range (min, max)."""
+    """Per passive setting, over the samples given to :func:`force_statistics`.  mean, sd: (T, 2) FDP, FDS N
+    over the samples solved at that frame; p_fds_active (T,) fraction of them with FDS > threshold; n_valid
+    (T,) how many they are; force_range {"FDP": (min, max), "FDS": ...} N; switch_time_s (time after which
+    the mean FDP stays >= the mean FDS, having been below it; None if FDS never leads or never gives way);
+    fds_dominant_start: mean FDS > mean FDP at the first frame; max_before/after_switch {"FDP"/"FDS": (mean,
+    sd)} of per-sample maxima before/after the switch; fdp_dominant_throughout: fraction of samples whose
+    FDP >= FDS at every frame; p_fds_active_range (min, max); n_samples: samples given (S)."""
 
     mean: np.ndarray
     sd: np.ndarray
@@ -675,6 +741,7 @@ class ForceStatistics(NamedTuple):
     max_after_switch: dict
     fdp_dominant_throughout: float
     p_fds_active_range: tuple
+    n_samples: int
 
 
 def switch_time(time: np.ndarray, fdp: np.ndarray, fds: np.ndarray) -> float | None:
@@ -693,13 +760,20 @@ def switch_time(time: np.ndarray, fdp: np.ndarray, fds: np.ndarray) -> float | N
 
 
 def force_statistics(time: np.ndarray, forces: np.ndarray, *, threshold: float = 0.01) -> ForceStatistics:
-    """Statistics of the FDP/FDS forces (S, T, 11) N of one passive setting (NaN frames excluded)."""
+    """Statistics of the FDP/FDS forces (S, T, 11) N of the samples of one passive setting.
+
+    The probabilistic model's statistics take the complete samples (``forces[complete_samples(status)]``),
+    all solved at every frame.  Given samples with failed (NaN) frames, each frame's statistics are over
+    the samples solved at that frame: the per-frame variant, whose sample subsets differ between frames."""
     f = np.asarray(forces)[..., :2]
     valid = np.all(np.isfinite(f), axis=-1)
-    with np.errstate(invalid="ignore"):
-        n_valid = valid.sum(axis=0)
-        mean = np.nanmean(np.where(valid[..., None], f, np.nan), axis=0) if valid.any() else np.full(f.shape[1:], np.nan)
-        sd = np.nanstd(np.where(valid[..., None], f, np.nan), axis=0, ddof=1) if valid.any() else mean * np.nan
+    n_valid = valid.sum(axis=0)
+    n = n_valid[:, None]
+    w = valid[..., None]
+    # sums over the solved samples only: NaN (not a warning) where a frame has none (SD: fewer than two)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(n > 0, np.sum(np.where(w, f, 0.0), axis=0) / n, np.nan)
+        sd = np.where(n > 1, np.sqrt(np.sum(np.where(w, (f - mean) ** 2, 0.0), axis=0) / (n - 1)), np.nan)
         p = np.where(n_valid > 0, np.sum(valid & (f[..., 1] > threshold), axis=0) / np.maximum(n_valid, 1), np.nan)
     rng = {nm: (float(np.nanmin(f[..., k])), float(np.nanmax(f[..., k]))) if valid.any() else (None, None)
            for k, nm in enumerate(("FDP", "FDS"))}
@@ -713,7 +787,8 @@ def force_statistics(time: np.ndarray, forces: np.ndarray, *, threshold: float =
             if not mask.any():
                 out[nm] = (None, None)
                 continue
-            m = np.nanmax(np.where(valid[:, mask], f[:, mask, k], np.nan), axis=1)
+            # -inf for unsolved frames: a sample with none solved in the window drops out (no all-NaN max)
+            m = np.max(np.where(valid[:, mask], f[:, mask, k], -np.inf), axis=1)
             m = m[np.isfinite(m)]
             out[nm] = (float(m.mean()), float(m.std(ddof=1)) if m.size > 1 else 0.0) if m.size else (None, None)
         return out
@@ -722,13 +797,111 @@ def force_statistics(time: np.ndarray, forces: np.ndarray, *, threshold: float =
         lead = np.all(~valid | (f[..., 0] >= f[..., 1]), axis=1)
     pr = (float(np.nanmin(p)), float(np.nanmax(p))) if np.isfinite(p).any() else (None, None)
     return ForceStatistics(mean, sd, p, n_valid, rng, ts, bool(mean[0, 1] > mean[0, 0]), maxstat(before),
-                           maxstat(after), float(lead.mean()), pr)
+                           maxstat(after), float(lead.mean()) if lead.size else float("nan"), pr, int(f.shape[0]))
 
 
-def moment_arm_table(theta: np.ndarray, samples: ParameterSamples) -> dict[str, tuple[float, float]]:
-    """Table 4.1: mean and SD (mm) of each moment arm over all samples x frames of the movement."""
-    ma = flexor_moment_arms(theta, samples.values, samples.names)
-    return {k: (float(v.mean()), float(v.std(ddof=1))) for k, v in ma.items()}
+def moment_arm_table(theta: np.ndarray, samples: ParameterSamples,
+                     used: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
+    """Table 4.1: mean and SD (mm) of each moment arm over the samples x frames of the movement; ``used``
+    (S,) bool selects the samples (the complete ones of a passive setting), default all.  NaN where no
+    sample (SD: fewer than two values) is left."""
+    vals = samples.values if used is None else samples.values[np.asarray(used, bool)]
+    ma = flexor_moment_arms(theta, vals, samples.names)
+    return {k: (float(v.mean()) if v.size else float("nan"), float(v.std(ddof=1)) if v.size > 1 else float("nan"))
+            for k, v in ma.items()}
+
+
+class ParameterShift(NamedTuple):
+    """One sampled parameter (``PARAMETER_UNITS``) in the samples with failed frames against the complete
+    samples: failed_quartiles / complete_quartiles (25 %, median, 75 %); auc: the Mann-Whitney rank
+    statistic U / (n_failed n_complete), i.e. P(a failed sample's value > a complete sample's value), ties
+    counted half: 0.5 where failures do not depend on the parameter, towards 1 (0) where they come with
+    high (low) values; p_value: the two-sided Mann-Whitney test of no shift (one of 20 parameters tested:
+    compare it with 0.05 / 20)."""
+
+    failed_quartiles: tuple[float, float, float]
+    complete_quartiles: tuple[float, float, float]
+    auc: float
+    p_value: float
+
+
+class FailureAnalysis(NamedTuple):
+    """Where in the movement and for which parameters Stage II failed, in one passive setting.
+
+    complete (S,) bool: samples solved at every frame (:func:`complete_samples`; the statistics use them);
+    status_counts {status name: sample-frames} (``STATUS_NAMES``); failed_per_frame (T,) int: samples not
+    optimal at each frame; parameters {name: :class:`ParameterShift`}, empty unless both groups have
+    samples."""
+
+    complete: np.ndarray
+    status_counts: dict
+    failed_per_frame: np.ndarray
+    parameters: dict
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.complete.size)
+
+    @property
+    def n_complete(self) -> int:
+        return int(self.complete.sum())
+
+    @property
+    def n_failed_samples(self) -> int:
+        return self.n_samples - self.n_complete
+
+    @property
+    def n_failed_frames(self) -> int:
+        return int(self.failed_per_frame.sum())
+
+    def as_dict(self, time: np.ndarray, units: Mapping[str, str] = PARAMETER_UNITS) -> dict:
+        """JSON-ready report: counts, when the failures occur (time s of the frames with failures, first,
+        last, most; the intervals of consecutive such frames) and the parameter comparison, parameters
+        ordered by how far their rank statistic is from 0.5."""
+        t = np.asarray(time, float)
+        frames = np.flatnonzero(self.failed_per_frame)
+        order = sorted(self.parameters, key=lambda n: -abs(self.parameters[n].auc - 0.5))
+        return {
+            "n_samples": self.n_samples,
+            "samples_used_by_statistics": self.n_complete,
+            "samples_with_failed_frames": self.n_failed_samples,
+            "failed_sample_frames": self.n_failed_frames,
+            "failed_sample_frames_by_status": {k: v for k, v in self.status_counts.items()
+                                               if k != STATUS_NAMES[OPTIMAL]},
+            # indices into forces.nc's ``sample`` axis (the first 100), to look the failed hands up there
+            "failed_samples": [int(i) for i in np.flatnonzero(~self.complete)[:100]],
+            "frames_with_failures": int(frames.size),
+            "failure_time_s": None if not frames.size else {
+                "first": float(t[frames[0]]), "last": float(t[frames[-1]]),
+                "most_failures": float(t[int(np.argmax(self.failed_per_frame))])},
+            "failure_intervals_s": [[float(t[a]), float(t[b])] for a, b in _frame_runs(self.failed_per_frame > 0)],
+            "failed_samples_per_frame": [{"frame": int(i), "time_s": float(t[i]),
+                                          "n_failed": int(self.failed_per_frame[i])} for i in frames],
+            "parameters_failed_vs_complete": {
+                n: {"unit": units.get(n), "failed_q25_median_q75": list(self.parameters[n].failed_quartiles),
+                    "complete_q25_median_q75": list(self.parameters[n].complete_quartiles),
+                    "rank_auc": self.parameters[n].auc, "mann_whitney_p": self.parameters[n].p_value}
+                for n in order},
+        }
+
+
+def failure_analysis(status: np.ndarray, samples: ParameterSamples) -> FailureAnalysis:
+    """:class:`FailureAnalysis` of one passive setting's statuses (S, T) and the samples drawn."""
+    st = np.asarray(status)
+    ok = complete_samples(st)
+    counts = {n: int(np.sum(st == c)) for c, n in STATUS_NAMES.items()}
+    params = {}
+    if ok.any() and not ok.all():
+        for i, n in enumerate(samples.names):
+            a, b = samples.values[~ok, i], samples.values[ok, i]
+            if np.ptp(np.concatenate([a, b])) == 0:     # a fixed parameter cannot separate the groups
+                auc, pv = 0.5, 1.0
+            else:
+                u = stats.mannwhitneyu(a, b, alternative="two-sided")
+                auc, pv = float(u.statistic) / (a.size * b.size), float(u.pvalue)
+            params[n] = ParameterShift(tuple(float(q) for q in np.quantile(a, (0.25, 0.5, 0.75))),
+                                       tuple(float(q) for q in np.quantile(b, (0.25, 0.5, 0.75))), auc, pv)
+    return FailureAnalysis(ok, counts, np.sum(st != OPTIMAL, axis=0).astype(int), params)
 
 
 class GammaFit(NamedTuple):
@@ -762,8 +935,12 @@ class MonteCarloTendonForces:
 
     ``MonteCarloTendonForces(model, n_samples=2000, seed=0).fit(time, theta, dtheta, ddtheta,
     hand_length_mm=...)`` stores ``result_`` (:class:`MonteCarloResult`), ``distribution_``, ``samples_``,
-    ``statistics_`` ({setting: :class:`ForceStatistics`}), ``table41_`` (moment arms, mm),
-    ``success_`` / ``message_``; ``score()`` is the fraction of optimal sample-frames.
+    and per passive setting: ``failures_`` ({setting: :class:`FailureAnalysis`}: which samples are
+    complete, where and for which parameters frames failed), ``statistics_`` ({setting:
+    :class:`ForceStatistics`} over that setting's complete samples), ``statistics_per_frame_`` (the
+    per-frame variant: every sample, each frame over the samples solved there), ``table41_`` ({setting:
+    moment arms mm over the complete samples}); ``success_`` / ``message_``; ``score()`` is the fraction
+    of complete samples over the settings.
     """
 
     def __init__(self, model: ModelParameters, *, n_samples: int | None = None, seed=0,
@@ -798,19 +975,24 @@ class MonteCarloTendonForces:
         self.distribution_ = dist
         self.result_ = res
         self.samples_ = res.samples
-        self.statistics_ = {k: force_statistics(res.time, res.forces[k], threshold=self.threshold)
-                            for k in res.forces}
-        self.table41_ = moment_arm_table(res.theta, res.samples)
+        self.failures_ = {k: failure_analysis(res.status[k], res.samples) for k in res.forces}
+        self.statistics_ = {k: force_statistics(res.time, res.forces[k][self.failures_[k].complete],
+                                                threshold=self.threshold) for k in res.forces}
+        self.statistics_per_frame_ = {k: force_statistics(res.time, res.forces[k], threshold=self.threshold)
+                                      for k in res.forces}
+        self.table41_ = {k: moment_arm_table(res.theta, res.samples, self.failures_[k].complete)
+                         for k in res.forces}
         self.success_, self.message_ = res.success, res.message
         return self
 
     def score(self) -> float:
-        st = np.concatenate([s.ravel() for s in self.result_.status.values()])
-        return float(np.mean(st == OPTIMAL))
+        """Fraction of samples solved at every frame, over the passive settings (1.0: no failed frame)."""
+        return float(np.mean([f.complete.mean() for f in self.failures_.values()]))
 
 
 __all__ = ["PARAMETER_NAMES", "PARAMETER_UNITS", "MOMENT_ARM_PARAMETERS", "PHYSICAL_BOUNDS", "DISTRIBUTIONS",
            "ParameterDistribution", "ParameterSamples", "distribution_from_model", "sample_parameters",
            "tendon_params_from_samples", "chain_params_from_samples", "flexor_moment_arms", "run_montecarlo",
            "MonteCarloResult", "ForceStatistics", "force_statistics", "switch_time", "moment_arm_table",
-           "GammaFit", "fit_gamma", "MonteCarloTendonForces", "PASSIVE_SETTINGS"]
+           "GammaFit", "fit_gamma", "MonteCarloTendonForces", "PASSIVE_SETTINGS", "complete_samples",
+           "FailureAnalysis", "ParameterShift", "failure_analysis"]

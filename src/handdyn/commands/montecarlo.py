@@ -30,8 +30,6 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
                            cut: str = "auto", lowpass=None, force: bool = False, quiet: bool = True,
                            form: str = "printed", workers: int | None = None, scheduler: str | None = None) -> Path:
     """Library entry point of the command: sample, solve, write OUT; returns OUT."""
-    import numpy as np
-
     from ..analysis.probabilistic import MonteCarloTendonForces
     from ..core.parameters import DIGITS
     from ..core.signal import prepare_kinematics
@@ -73,20 +71,20 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
             est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
                     hand_length_mm=trial.hand_length_m * 1e3, hand_breadth_mm=hb,
                     progress=lambda d, t: bar.update(task, completed=d, total=t))
-    with O_dir(out, force) as od:
-        write_results(od, est, kin, trial, trial_path=trial_path, model=model, seed=seed, cut=cut)
+    from ..errors import InternalError
+
+    try:
+        with O_dir(out, force) as od:
+            write_results(od, est, kin, trial, trial_path=trial_path, model=model, seed=seed, cut=cut)
+    except InternalError as e:
+        # the solved chunks are not lost to a bug in the writing: the checkpoint stays for the re-run
+        raise InternalError(f"{e.reason}; the solved chunks are kept in {ckpt} and a re-run resumes from "
+                            "them") from e
     import shutil
 
     shutil.rmtree(ckpt, ignore_errors=True)
-    return out
-
-
-def _blank_nan(df):
-    """Columns holding NaN (a failed frame, a missing fit) are written with empty cells, never as NaN."""
-    out = df.copy()
-    for c in out.columns:
-        if out[c].isna().any():
-            out[c] = out[c].astype(object).where(out[c].notna(), "")
+    if not quiet and not est.success_:
+        typer.echo(est.message_)     # failed frames: how many, when, and the samples the statistics use
     return out
 
 
@@ -98,14 +96,19 @@ def O_dir(out, force):
 
 def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
     """Write every output of a fitted :class:`MonteCarloTendonForces` into the open OutputDir ``od``;
-    returns the summary dict."""
+    returns the summary dict.
+
+    Failed sample-frames are results: NaN forces stored as the netCDF fill value with their status; every
+    statistic is over each setting's complete samples (``est.failures_[k].complete``), the per-frame
+    variant (columns ``*_per_frame_*``) over the samples solved at each frame."""
     import numpy as np
     import pandas as pd
     import xarray as xr
 
     from ..analysis import mc_figures as F
     from ..analysis.probabilistic import PARAMETER_UNITS, fit_gamma, flexor_moment_arms
-    from ..core.results import provenance
+    from ..core.results import NETCDF_FILL_VALUE, blank_missing, provenance
+    from ..stage2.forces import STATUS_NAMES
     from ..stage2.tendons import TENDONS
 
     res = est.result_
@@ -115,11 +118,24 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
     T = time.size
     thr = est.threshold
     settings = list(res.forces)
+    fail = est.failures_
+    used = {k: fail[k].complete for k in settings}
+    codes = ", ".join(f"{c} {n}" for c, n in STATUS_NAMES.items())
 
-    # ---- netCDF: every sample's forces, torques and parameters
-    data = {f"forces_{k}": (("sample", "time", "tendon"), res.forces[k]) for k in settings}
-    data.update({f"status_{k}": (("sample", "time"), res.status[k].astype(np.int8)) for k in settings})
+    # ---- netCDF: every sample's forces, torques and parameters; failed frames hold the fill value
+    data = {f"forces_{k}": (("sample", "time", "tendon"), res.forces[k],
+                            {"units": "N", "long_name": f"tendon forces, {k} (absent where status != 0)"})
+            for k in settings}
+    data.update({f"status_{k}": (("sample", "time"), res.status[k].astype(np.int8),
+                                 {"long_name": f"Stage II status per sample and frame, {k}",
+                                  "flag_values": np.array(list(STATUS_NAMES), np.int8),
+                                  "flag_meanings": " ".join(STATUS_NAMES.values())}) for k in settings})
+    data.update({f"complete_{k}": (("sample",), used[k].astype(np.int8),
+                                   {"long_name": f"1: solved at every frame, {k} (the samples the statistics "
+                                                 "use)"}) for k in settings})
     data.update({f"deterministic_forces_{k}": (("time", "tendon"), res.deterministic[k]) for k in settings})
+    data.update({f"deterministic_status_{k}": (("time",), np.asarray(res.deterministic_status[k]).astype(np.int8))
+                 for k in settings})
     data["tau"] = (("sample", "time", "joint"), res.tau)
     data["deterministic_tau"] = (("time", "joint"), res.deterministic_tau)
     data["theta"] = (("time", "joint"), res.theta)
@@ -129,85 +145,106 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
                                   "parameter": list(res.samples.names)},
                     attrs={"units_forces": "N", "units_tau": "N m", "units_theta": "rad", "units_time": "s",
                            "parameter_units": ", ".join(f"{n}: {u}" for n, u in PARAMETER_UNITS.items()),
-                           "status_codes": "0 optimal, 1 infeasible, 2 max_iter, 3 inaccurate (forces NaN)",
+                           "status_codes": f"{codes} (forces absent unless optimal)",
+                           "missing_values": f"failed frames: netCDF _FillValue {NETCDF_FILL_VALUE:g}",
                            "digit": res.digit, "seed": int(seed), "source": "handdyn montecarlo (source Ch. IV)"})
     for v in ds.data_vars:       # zlib: silent tendons (exact zeros) and int8 status compress well
         if ds[v].ndim >= 2:
             ds[v].encoding.update(zlib=True, complevel=4)
-    od.write_netcdf("forces.nc", ds)
+    od.write_netcdf("forces.nc", ds, fill_value=NETCDF_FILL_VALUE)
 
-    # ---- force statistics over time
+    # ---- force statistics over time: over the complete samples, and the per-frame variant beside them
     cols = {"time": time}
     for k in settings:
-        st = est.statistics_[k]
+        st, sf = est.statistics_[k], est.statistics_per_frame_[k]
         for c, nm in enumerate(("fdp", "fds")):
             cols[f"{nm}_mean_{k}"] = st.mean[:, c]
             cols[f"{nm}_sd_{k}"] = st.sd[:, c]
             cols[f"{nm}_deterministic_{k}"] = res.deterministic[k][:, c]
         cols[f"p_fds_active_{k}"] = st.p_fds_active
         cols[f"n_valid_{k}"] = st.n_valid
-    stat_df = pd.DataFrame(cols)
-    od.write_csv("force_statistics.csv", _blank_nan(stat_df))
+        cols[f"n_failed_{k}"] = fail[k].failed_per_frame
+        for c, nm in enumerate(("fdp", "fds")):
+            cols[f"{nm}_mean_per_frame_{k}"] = sf.mean[:, c]
+            cols[f"{nm}_sd_per_frame_{k}"] = sf.sd[:, c]
+        cols[f"p_fds_active_per_frame_{k}"] = sf.p_fds_active
+        cols[f"n_valid_per_frame_{k}"] = sf.n_valid
+    od.write_csv("force_statistics.csv", blank_missing(pd.DataFrame(cols)))
 
-    # ---- Table 4.1
+    # ---- Table 4.1, per setting over its complete samples
     rows = []
-    for key, (m, s) in est.table41_.items():
-        tendon, joint = key.split("_")
-        src = _SOURCE_TABLE41.get(key, (None, None))
-        rows.append({"joint": joint, "tendon": tendon, "mean_mm": m, "sd_mm": s,
-                     "source_mean_mm": src[0], "source_sd_mm": src[1]})
-    od.write_csv("table41_moment_arms.csv", pd.DataFrame(rows))
+    for k in settings:
+        for key, (m, s) in est.table41_[k].items():
+            tendon, joint = key.split("_")
+            src = _SOURCE_TABLE41.get(key, (None, None))
+            rows.append({"setting": k, "n_samples": fail[k].n_complete, "joint": joint, "tendon": tendon,
+                         "mean_mm": m, "sd_mm": s, "source_mean_mm": src[0], "source_sd_mm": src[1]})
+    od.write_csv("table41_moment_arms.csv", blank_missing(pd.DataFrame(rows)))
 
-    # ---- postures: moment arms at one posture, force distributions with gamma fits
+    # ---- postures: moment arms at one posture, force distributions with gamma fits (complete samples)
     frac = [float(f) for f in pr.get("posture_fractions", [0.25, 0.5, 0.75])]
     frames = sorted({min(T - 1, max(0, int(round(f * (T - 1))))) for f in frac})
     hist_frame = min(T - 1, max(0, int(round(float(pr.get("histogram_posture_fraction", 0.5)) * (T - 1)))))
     arms = flexor_moment_arms(res.theta, res.samples.values, res.samples.names)
-    at_posture = {k: v[:, hist_frame] for k, v in arms.items()}
+    forces_used = {k: res.forces[k][used[k]] for k in settings}
     gam = []
     for k in settings:
         for fi in frames:
             for c, nm in enumerate(("FDP", "FDS")):
-                g = fit_gamma(res.forces[k][:, fi, c])
-                v = res.forces[k][:, fi, c]
-                v = v[np.isfinite(v)]
+                v = forces_used[k][:, fi, c]
+                g = fit_gamma(v)
                 gam.append({"setting": k, "time_s": float(time[fi]), "frame": int(fi), "tendon": nm,
-                            "mean_N": float(np.nanmean(v)), "sd_N": float(np.nanstd(v, ddof=1)),
+                            "n_samples": int(v.size),
+                            "mean_N": float(np.mean(v)) if v.size else None,
+                            "sd_N": float(np.std(v, ddof=1)) if v.size > 1 else None,
                             "p_above_threshold": float(np.mean(v > thr)) if v.size else None,
                             "gamma_shape": None if g is None else g.shape,
                             "gamma_scale_N": None if g is None else g.scale,
                             "zero_fraction": None if g is None else g.zero_fraction,
                             "ks_statistic": None if g is None else g.ks_statistic,
                             "ks_pvalue": None if g is None else g.ks_pvalue})
-    gdf = pd.DataFrame(gam)
-    od.write_csv("force_distributions.csv", _blank_nan(gdf))
+    od.write_csv("force_distributions.csv", blank_missing(pd.DataFrame(gam)))
 
     # ---- figures
+    groups = {f"{k} (N = {fail[k].n_complete})": used[k] for k in settings}
     od.savefig("forces_mean_sd.png", F.force_profiles(time, est.statistics_, res.deterministic))
     od.savefig("moment_arms_posture.png", F.moment_arm_histograms(
-        at_posture, f"moment arms at t = {time[hist_frame]:.2f} s (N = {res.samples.values.shape[0]})"))
+        {g: {a: v[u, hist_frame] for a, v in arms.items()} for g, u in groups.items()},
+        f"moment arms at t = {time[hist_frame]:.2f} s, samples solved at every frame"))
     od.savefig("moment_arms_movement.png", F.moment_arm_histograms(
-        {k: v.ravel() for k, v in arms.items()}, "moment arms over the whole movement"))
-    od.savefig("force_distributions.png", F.force_distributions(res.forces, time, frames))
+        {g: {a: v[u].ravel() for a, v in arms.items()} for g, u in groups.items()},
+        "moment arms over the whole movement, samples solved at every frame"))
+    od.savefig("force_distributions.png", F.force_distributions(forces_used, time, frames))
     od.savefig("p_fds_active.png", F.fds_active_probability(time, est.statistics_, thr))
 
     # ---- summary.json
     def st_json(k):
-        st = est.statistics_[k]
+        st, sf = est.statistics_[k], est.statistics_per_frame_[k]
         det = res.deterministic[k]
-        return {"force_range_N": {n: list(v) for n, v in st.force_range.items()},
+        peak = {n: float(np.nanmax(st.mean[:, c])) if np.isfinite(st.mean[:, c]).any() else None
+                for c, n in enumerate(("FDP", "FDS"))}
+        return {"statistics_over": f"the {fail[k].n_complete} of {fail[k].n_samples} samples solved at every frame",
+                "n_samples_used": fail[k].n_complete,
+                "force_range_N": {n: list(v) for n, v in st.force_range.items()},
                 "p_fds_active_range": list(st.p_fds_active_range),
                 "switch_time_s": st.switch_time_s,
                 "fds_dominant_at_start": st.fds_dominant_start,
                 "max_before_switch_mean_sd_N": {n: list(v) for n, v in st.max_before_switch.items()},
                 "max_after_switch_mean_sd_N": {n: list(v) for n, v in st.max_after_switch.items()},
                 "fraction_samples_fdp_dominant_throughout": st.fdp_dominant_throughout,
-                "peak_mean_N": {"FDP": float(np.nanmax(st.mean[:, 0])), "FDS": float(np.nanmax(st.mean[:, 1]))},
-                "deterministic": {"peak_N": {"FDP": float(np.nanmax(det[:, 0])), "FDS": float(np.nanmax(det[:, 1]))},
+                "peak_mean_N": peak,
+                "per_frame_variant": {
+                    "note": "each frame over the samples solved at that frame (subsets differ between frames)",
+                    "p_fds_active_range": list(sf.p_fds_active_range), "switch_time_s": sf.switch_time_s,
+                    "n_valid_range": [int(sf.n_valid.min()), int(sf.n_valid.max())]},
+                "deterministic": {"peak_N": {"FDP": float(np.nanmax(det[:, 0])) if np.isfinite(det[:, 0]).any() else None,
+                                             "FDS": float(np.nanmax(det[:, 1])) if np.isfinite(det[:, 1]).any() else None},
                                   "fds_silent_frames": int(np.sum(det[:, 1] <= thr)),
-                                  "switch_time_s": _switch(time, det)},
-                "status_counts": {n: int(np.sum(res.status[k] == c)) for c, n in
-                                  ((0, "optimal"), (1, "infeasible"), (2, "max_iter"), (3, "inaccurate"))}}
+                                  "switch_time_s": _switch(time, det),
+                                  "status_counts": {n: int(np.sum(res.deterministic_status[k] == c))
+                                                    for c, n in STATUS_NAMES.items()}},
+                "status_counts": fail[k].status_counts,
+                "failures": fail[k].as_dict(time)}
 
     summary = {
         "command": "montecarlo", **provenance(),
@@ -226,8 +263,9 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
                              "sample_sd": float(res.samples.values[:, i].std(ddof=1))}
                          for i, n in enumerate(dist.names)},
         "nonphysical_draws": res.samples.counts(),
-        "table41_moment_arms_mm": {k: {"mean": m, "sd": s, "source": _SOURCE_TABLE41.get(k)}
-                                   for k, (m, s) in est.table41_.items()},
+        "table41_moment_arms_mm": {k: {"n_samples": fail[k].n_complete,
+                                       **{a: {"mean": m, "sd": s, "source": _SOURCE_TABLE41.get(a)}
+                                          for a, (m, s) in est.table41_[k].items()}} for k in settings},
         "torque_peak_abs_mean_Nm": {j: float(np.mean(np.max(np.abs(res.tau[..., i]), axis=1)))
                                     for i, j in enumerate(("mcp", "pip", "dip"))},
         "results": {k: st_json(k) for k in settings},
