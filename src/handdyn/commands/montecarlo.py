@@ -319,6 +319,9 @@ def register(app: typer.Typer) -> None:
         Writes OUT/forces.nc (every sample's forces N, sample x time x tendon; torques; parameters),
         force_statistics.csv (mean, SD, deterministic FDP/FDS N, P(FDS > 0.01 N) over time),
         table41_moment_arms.csv (mm), force_distributions.csv (gamma fits), figures and summary.json.
+        Frames a sample cannot be solved at are kept as results (netCDF fill value, status per sample and
+        frame); the statistics use the samples solved at every frame, and summary.json counts the others:
+        when in the movement they fail and how their parameters differ.
         """
         mode = "both" if (both or with_passive is None) else ("with" if with_passive else "without")
         run_montecarlo_command(trial, out, samples=samples, seed=seed, passive=mode, digit=digit, chunk=chunk,
