@@ -87,6 +87,8 @@ def _status_rows(summary: dict) -> list[tuple[str, str, str, bool]]:
                          f"samples{when}", not n_bad))
     for name, msg in _d(summary.get("failed")).items():      # study: failed trials
         rows.append((f"trial {name}", "failed", str(msg), False))
+    for name, msg in _d(summary.get("extra_failed")).items():  # study: opt-in analyses that could not be made
+        rows.append((f"analysis {name}", "failed", str(msg), False))
     for name, msg in _d(summary.get("skipped")).items():     # folder fit: skipped trials
         rows.append((f"trial {name}", "skipped", str(msg), False))
     return rows

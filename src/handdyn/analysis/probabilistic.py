@@ -533,9 +533,10 @@ def _failure_message(time: np.ndarray, status: Mapping[str, np.ndarray]) -> str:
                        if c != OPTIMAL and np.any(st == c))
         runs = _frame_runs(np.any(st != OPTIMAL, axis=0))
         when = ", ".join(f"{time[a]:.3g} s" if a == b else f"{time[a]:.3g}-{time[b]:.3g} s" for a, b in runs[:3])
-        parts.append(f"{k}: {int((~ok).sum())} of {ok.size} samples have failed frames ({int(np.sum(st != OPTIMAL))} "
-                     f"sample-frames: {by}; at t = {when}{', ...' if len(runs) > 3 else ''}); statistics over "
-                     f"the {int(ok.sum())} samples solved at every frame")
+        nf = int(np.sum(st != OPTIMAL))
+        parts.append(f"{k}: {int((~ok).sum())} of {ok.size} samples have failed frames ({nf} sample-frame"
+                     f"{'s' if nf != 1 else ''}: {by}; at t = {when}{', ...' if len(runs) > 3 else ''}); "
+                     f"statistics over the {int(ok.sum())} samples solved at every frame")
     return "; ".join(parts) if parts else "all frames optimal"
 
 

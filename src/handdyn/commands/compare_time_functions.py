@@ -86,13 +86,17 @@ def compare_families(prepared, model, families, *, chunk: int = 4, progress=None
 def family_table(df, tol: float) -> "pd.DataFrame":
     """Per family: digit-trials, mean (SD) RMSE (deg), median torque NMSE, share within the torque tolerance,
     summed AIC and BIC and their differences from the first family, and how often each family has the
-    lowest BIC of a digit-trial (only digit-trials fitted by every family are compared)."""
+    lowest BIC of a digit-trial.  Only digit-trials fitted, with finite errors, by every family are compared
+    (sums over different sets would not compare); ``n_not_finite`` counts the family's digit-trials left
+    out because its own fit diverged (non-finite RMSE, NMSE or criterion)."""
     import numpy as np
     import pandas as pd
 
     fams = list(dict.fromkeys(df["family"]))
     key = ["trial", "digit"]
-    common = df.groupby(key)["family"].nunique()
+    num = [c for c in df.columns if c.startswith(("rmse_", "nmse_")) or c in ("aic", "bic")]
+    finite = pd.Series(np.isfinite(df[num].to_numpy(float)).all(axis=1), index=df.index)
+    common = df[finite].groupby(key)["family"].nunique()
     common = common[common == len(fams)].index
     d = df.set_index(key).loc[common].reset_index()
     best = d.loc[d.groupby(key)["bic"].idxmin(), "family"].value_counts()
@@ -111,7 +115,8 @@ def family_table(df, tol: float) -> "pd.DataFrame":
                      "torque_nmse_median": float(np.median(nm)), "torque_nmse_mean": float(np.mean(nm)),
                      "within_torque_tol": float(np.mean(g["nmse_max"] < tol)),
                      "aic_sum": aic, "bic_sum": bic, "delta_aic": aic - ref[0], "delta_bic": bic - ref[1],
-                     "best_bic_count": int(best.get(f, 0))})
+                     "best_bic_count": int(best.get(f, 0)),
+                     "n_not_finite": int((~finite[df["family"] == f]).sum())})
     return pd.DataFrame(rows)
 
 
@@ -128,7 +133,8 @@ def family_figure(df, families):
     from ..stage1.actuator import get_family
 
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
-    data = [df.loc[df["family"] == f, "rmse_mean"].to_numpy() for f in families]
+    # diverged fits (non-finite errors) are counted in the table, not drawn
+    data = [v[np.isfinite(v)] for v in (df.loc[df["family"] == f, "rmse_mean"].to_numpy(float) for f in families)]
     ax[0].boxplot(data, showfliers=False)
     ax[0].set_xticks(range(1, len(families) + 1), families)
     ax[0].set_ylabel("RMSE per digit-trial (deg, mean of joints)")
@@ -136,7 +142,8 @@ def family_figure(df, families):
     piv = df.pivot_table(index=["trial", "digit"], columns="family", values="bic").dropna()
     for i, f in enumerate(families[1:], start=1):
         if f in piv:
-            v = (piv[f] - piv[families[0]]).to_numpy()
+            v = (piv[f] - piv[families[0]]).to_numpy(float)
+            v = v[np.isfinite(v)]
             ax[1].hist(v, bins=30, alpha=0.5, label=f"{f} - {families[0]}")
     ax[1].axvline(0, color="k", lw=0.8)
     ax[1].set_xlabel("BIC difference per digit-trial (< 0: better than " + families[0] + ")")
@@ -162,7 +169,7 @@ def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_pat
     """Library entry point of ``handdyn compare-time-functions``; returns the summary."""
     import time
 
-    from ..core.results import OutputDir, provenance
+    from ..core.results import OutputDir, blank_missing, provenance
     from ..errors import InputError
     from ..stage1.actuator import get_family
 
@@ -184,8 +191,8 @@ def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_pat
         df = compare_families(prepared, model, families, progress=say)
         tol = float(model.section("stage1")["torque_nmse_tol"])
         tab = family_table(df, tol)
-        od.write_csv("fits.csv", df)
-        od.write_csv("table_time_functions.csv", tab)
+        od.write_csv("fits.csv", blank_missing(df))          # a diverged fit: empty cells
+        od.write_csv("table_time_functions.csv", blank_missing(tab))
         od.savefig("time_functions.png", family_figure(df, families))
         summary = {"command": "compare-time-functions", **provenance(),
                    "input": {"folder": str(folder), "n_trials": len(prepared), "glob": glob, "limit": limit,

@@ -233,7 +233,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
 
     from ..core.io import file_sha256, find_trials
     from ..core.parameters import DIGITS, JOINTS
-    from ..core.results import OutputDir, provenance
+    from ..core.results import OutputDir, blank_missing, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
     from ..stage1.identify import _fit_group
@@ -280,7 +280,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
         df = pd.DataFrame(rows)
         table = table_2_2(df)
         if len(df):
-            od.write_csv("fits.csv", df.astype(object).where(df.notna(), ""))  # a diverged fit: empty cells
+            od.write_csv("fits.csv", blank_missing(df))  # a diverged fit: empty cells
             od.write_csv("table_rmse.csv", table["frame"])
         n_dt = 4 * (len(selection))
         od.write_json("summary.json", {
@@ -321,6 +321,7 @@ def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
     import pandas as pd
 
     from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import blank_missing
     from ..errors import InputError
     from ..stage1.central import CentralIdentifier, CentralMap
 
@@ -353,13 +354,17 @@ def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
                              **{f"rmse_{j}": float(ci.rmse_deg_[i, m]) for m, j in enumerate(JOINTS)},
                              **{f"nmse_{j}": float(ci.torque_nmse_[i, m]) for m, j in enumerate(JOINTS)}})
     df = pd.DataFrame(rows)
-    od.write_csv("central/fits.csv", df)
+    od.write_csv("central/fits.csv", blank_missing(df))      # a diverged k-input fit: empty cells
     full_map = given if given is not None else CentralMap(k).fit(P)
     od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names})
-    cols = [f"rmse_{j}" for j in JOINTS]
+    rm = df[[f"rmse_{j}" for j in JOINTS]].to_numpy(float)
+    nm = df[[f"nmse_{j}" for j in JOINTS]].to_numpy(float)
+    fin = np.isfinite(rm).all(axis=1) & np.isfinite(nm).all(axis=1)
+    # over the digit-trials whose k-input fit is finite: one diverged fit does not void the others' numbers
     return {"inputs": k, "cross_validation": scheme, "n_trials": len(hands),
-            "grand_mean_rmse_deg": float(df[cols].to_numpy().mean()),
-            "torque_nmse_median": float(np.median(df[[f"nmse_{j}" for j in JOINTS]].to_numpy())),
+            "grand_mean_rmse_deg": float(rm[fin].mean()) if fin.any() else None,
+            "torque_nmse_median": float(np.median(nm[fin])) if fin.any() else None,
+            "digit_trials_not_finite": int((~fin).sum()),
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
@@ -411,24 +416,30 @@ def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, forc
 
 
 def table_2_2(df) -> dict:
-    """Mean and SD of RMSE (deg) per digit and joint over fitted digit-trials, and the grand mean."""
+    """Mean and SD of RMSE (deg) per digit and joint over the fitted digit-trials whose RMSE is finite, and
+    the grand mean over them; a diverged fit (non-finite RMSE) is counted (``n_not_finite``), never averaged
+    in, so it cannot take the other trials' cell with it.  Cells without a value are left empty."""
     import numpy as np
     import pandas as pd
 
     from ..core.parameters import DIGITS, JOINTS
+    from ..core.results import blank_missing
 
     rows, js = [], {}
     for j in JOINTS[::-1]:
         row = {"joint": j.upper()}
         for d in DIGITS:
-            v = df.loc[df["digit"] == d, f"rmse_{j}"].to_numpy() if len(df) else np.zeros(0)
+            v = df.loc[df["digit"] == d, f"rmse_{j}"].to_numpy(float) if len(df) else np.zeros(0)
+            bad = int(np.sum(~np.isfinite(v)))
+            v = v[np.isfinite(v)]
             m, s = (float(np.mean(v)), float(np.std(v, ddof=1)) if v.size > 1 else float("nan")) if v.size else (float("nan"),) * 2
             row[f"{d}_mean"], row[f"{d}_sd"], row[f"{d}_n"] = m, s, int(v.size)
             js.setdefault(d, {})[j] = {"mean": m if np.isfinite(m) else None, "sd": s if np.isfinite(s) else None,
-                                       "n": int(v.size)}
+                                       "n": int(v.size), "n_not_finite": bad}
         rows.append(row)
-    allv = df[[f"rmse_{j}" for j in JOINTS]].to_numpy().ravel() if len(df) else np.zeros(0)
-    frame = pd.DataFrame(rows).fillna(-1.0)
+    allv = df[[f"rmse_{j}" for j in JOINTS]].to_numpy(float).ravel() if len(df) else np.zeros(0)
+    allv = allv[np.isfinite(allv)]
+    frame = blank_missing(pd.DataFrame(rows))
     return {"frame": frame, "json": js, "grand_mean": float(np.mean(allv)) if allv.size else None}
 
 

@@ -118,6 +118,8 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
         raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
+    if central_inputs is not None and int(central_inputs) < 0:   # bad input fails now, not as a failed extra
+        raise InputError(f"--central-inputs must be a whole number >= 0, not {central_inputs!r}")
     O.load(model_path)  # a bad model file is one error now, not one failed record per trial
     settings = {"method": method, "cut": cut, "passive": passive, "model": str(model_path) if model_path else None,
                 "hand_length_mm": hand_length, "name_pattern": name_pattern,
@@ -166,15 +168,27 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
 def _extra_analyses(folder, out, *, model_path, cut, hand_length, glob, limit, time_functions, central_inputs):
     """Opt-in analyses beyond the source (Ch. V): the time-function comparison (OUT/time_functions/) and the
     centralized k-input controller (OUT/central/, maps learned leave-one-subject-out).  Each is a complete
-    results folder of its own; they are recomputed (not resumed) when asked for again."""
-    extra = {}
-    if time_functions:
+    results folder of its own; they are recomputed (not resumed) when asked for again.
+
+    One that cannot be made (e.g. too few trials with four fitted digits for the central maps) is recorded
+    as ``{"status": "failed", "message": ...}`` (and in ``extra_failed``): it never takes the study's own
+    tables with it."""
+    from ..errors import HanddynError
+
+    def guarded(name, make):
+        try:
+            return make()
+        except HanddynError as e:
+            return {"folder": name, "status": "failed", "message": str(e)}
+
+    def compare():
         from .compare_time_functions import run_compare
 
         s = run_compare(folder, out / "time_functions", model_path=model_path, hand_length=hand_length, cut=cut,
                         select=False, glob=glob, limit=limit, force=True)
-        extra["time_functions"] = {"folder": "time_functions", "table": s["table"]}
-    if central_inputs is not None:
+        return {"folder": "time_functions", "status": "ok", "table": s["table"]}
+
+    def central():
         import json
 
         from .fit import run_fit
@@ -182,8 +196,17 @@ def _extra_analyses(folder, out, *, model_path, cut, hand_length, glob, limit, t
         run_fit(folder, out / "central", model_path=model_path, hand_length=hand_length, cut=cut,
                 controller="central", inputs=int(central_inputs), glob=glob, limit=limit, force=True)
         c = json.loads((out / "central" / "summary.json").read_text())
-        extra["central"] = {"folder": "central", "full_grand_mean_rmse_deg": c["grand_mean_rmse_deg"],
-                            **{k: v for k, v in c["central"].items() if k != "inputs_per_trial"}}
+        return {"folder": "central", "status": "ok", "full_grand_mean_rmse_deg": c["grand_mean_rmse_deg"],
+                **{k: v for k, v in c["central"].items() if k != "inputs_per_trial"}}
+
+    extra = {}
+    if time_functions:
+        extra["time_functions"] = guarded("time_functions", compare)
+    if central_inputs is not None:
+        extra["central"] = guarded("central", central)
+    failed = {k: v["message"] for k, v in extra.items() if v["status"] == "failed"}
+    if failed:
+        extra["extra_failed"] = failed
     return extra
 
 
