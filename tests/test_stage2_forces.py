@@ -1,4 +1,5 @@
-"""Stage II solver: optimality against a multi-start SLSQP reference, residuals, statuses, batching."""
+"""Stage II solver: optimality against a multi-start SLSQP reference and a dual certificate, residuals,
+statuses, batching."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import pytest
 import handdyn
 from handdyn.stage2 import forces as fz
 from handdyn.stage2.forces import INFEASIBLE, OPTIMAL, TendonForceSolver, solve_tendon_forces
-from handdyn.stage2.reference import slsqp_reference
-from handdyn.stage2.tendons import TendonParams, tendon_params
+from handdyn.stage2.reference import (ConvexQP, convex_form, dual_lower_bound, infeasibility, lift, scan_a_le,
+                                      slsqp_reference)
+from handdyn.stage2.tendons import N_TENDONS, TendonParams, tendon_params
 
 MASK = np.array([1, 1, 0, 0, 0, 0, 1, 1, 1, 0, 1], bool)
 
@@ -34,27 +36,61 @@ def solved(params):
     return th, tau, res
 
 
+def check_against_references(fr, res, frames, *, variant, n_starts, max_ref_failures):
+    """Check our optimum on each of ``frames`` (flat indices) two independent ways; return the frames on
+    which the SLSQP reference failed.
+
+    1. Certificate (needs no second solver to converge): our forces and alphas are a point of the lifted
+       convex QP (the variant over a_LE in [0, 1]; the printed form at our a_LE), and the weak-duality
+       bound of that QP (``dual_lower_bound``) equals our objective within 1e-6.  For the variant this is
+       global optimality; for the printed form, optimality at our a_LE.
+    2. The multi-start SLSQP reference on the original bilinear problem: no feasible point it finds may be
+       better than ours by more than 1e-6, and it should reach ours within 1e-6.  Where it does not (it
+       stops at spurious stationary points or finds no feasible point at all, SPEC 6: seen on a fresh
+       install, issue 25), it gets 24 more starts; a frame it still misses is counted, never compared
+       against, and for the printed form its a_LE dimension is checked by a 101-point scan of the convex
+       QP instead (ours no worse than any scanned a_LE).  More than ``max_ref_failures`` such frames fail
+       the test: a reference that misses that often no longer checks enough.
+    """
+    ours = res.objective.reshape(-1)
+    F = res.forces.reshape(-1, N_TENDONS)
+    alpha = res.alpha.reshape(-1, 3)
+    failed = []
+    for i in frames:
+        args = (fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i])
+        # an undefined a_LE (EDC and EIP silent) multiplies zero force: any a_LE holds our point
+        a_le = None if variant else (alpha[i, 2] if np.isfinite(alpha[i, 2]) else 0.5)
+        qp = convex_form(*args, variant=variant, a_le=a_le)
+        z = lift(qp, F[i], alpha[i])
+        # to the reference's own feasibility tolerance (scaled units), relative to the largest force
+        assert infeasibility(qp, z) <= 1e-9 * max(1.0, np.max(z)), (i, infeasibility(qp, z))
+        lb = dual_lower_bound(qp, z)
+        assert abs(ours[i] - lb) <= 1e-6 * ours[i], (i, ours[i], lb, (ours[i] - lb) / ours[i])
+
+        r = slsqp_reference(*args, variant=variant, n_starts=n_starts, seed=i)
+        if not r.objective <= ours[i] * (1 + 1e-6):
+            r2 = slsqp_reference(*args, variant=variant, n_starts=24, seed=1000 + i)
+            r = min(r, r2, key=lambda q: q.objective)
+        # a feasible point below our optimum would refute it (inf, no feasible point, refutes nothing)
+        assert r.objective >= ours[i] * (1 - 1e-6), (i, ours[i], r)
+        if r.objective > ours[i] * (1 + 1e-6):
+            failed.append(i)
+            if not variant:
+                best = np.min(scan_a_le(*args))
+                assert ours[i] <= best * (1 + 1e-6), (i, ours[i], best)
+    assert len(failed) <= max_ref_failures, (len(failed), failed)
+    return failed
+
+
 @pytest.mark.slow
 def test_optimality_against_multistart_slsqp(params, solved):
     th, tau, res = solved
     assert res.success, res.message
     fr, *_ = fz._flatten(th, tau, params, False, MASK)
-    ours = res.objective.reshape(-1)
-    assert ours.size >= 1000
-    ref = np.empty_like(ours)
-    for i in range(ours.size):
-        r = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
-                            n_starts=4, seed=i)
-        if r.objective > ours[i] * (1 + 1e-6):
-            # SLSQP reports spurious stationary points (SPEC 6): give the reference more starts
-            r2 = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
-                                 n_starts=24, seed=1000 + i)
-            r = min(r, r2, key=lambda q: q.objective)
-        ref[i] = r.objective
-    rel = (ours - ref) / ref
-    # never worse than the best general-purpose answer, and equal to it to 1e-6 (relative)
-    assert np.all(rel <= 1e-6), (np.max(rel), np.argmax(rel))
-    assert np.all(np.abs(rel) <= 1e-6), (np.min(rel), np.argmin(rel))
+    assert res.objective.size >= 1000
+    # ceiling: 1 % of the frames.  With scipy 1.17.1 the reference misses none after the retry (14 of
+    # the 1,000 before it, 12 of them with no feasible start at all)
+    check_against_references(fr, res, range(res.objective.size), variant=False, n_starts=4, max_ref_failures=10)
 
 
 def test_residuals_bounds_and_certificates(params, solved):
@@ -82,12 +118,26 @@ def test_variant_is_one_convex_qp_and_matches_slsqp(params):
     assert res.success
     assert np.max(res.certified_gap) <= 1e-12               # the QP optimum is its own certificate
     fr, *_ = fz._flatten(th, tau, params, False, MASK)
-    ours = res.objective.reshape(-1)
-    for i in range(0, ours.size, 3):
-        r = slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
-                            variant=True, n_starts=6, seed=i)
-        assert ours[i] <= r.objective * (1 + 1e-6)
-        assert ours[i] >= r.objective * (1 - 1e-6)
+    # ceiling: 2 of the 40 frames.  On a fresh install (jax 0.10.2, numpy 2.4.6, scipy 1.17.1) 6 starts
+    # find no feasible point on frame 69; the 24 of the retry do, so none is missed after it
+    check_against_references(fr, res, range(0, res.objective.size, 3), variant=True, n_starts=6,
+                             max_ref_failures=2)
+
+
+def test_dual_certificate_on_a_known_qp():
+    """min x0^2 + 2 x1^2 s.t. x0 + x1 + x2 = 1, x0 - x1 = 0.2, x >= 0 (x2 weightless, no upper bound given):
+    the minimum is 0.04 at (0.2, 0, 0.8), x1 held at its bound by a positive multiplier."""
+    qp = ConvexQP(np.array([1.0, 2.0, 0.0]), np.array([[1.0, 1.0, 1.0], [1.0, -1.0, 0.0]]), np.array([1.0, 0.2]),
+                  np.zeros(3), np.full(3, np.inf), 1.0, 1.0, 0.5, False)
+    best = np.array([0.2, 0.0, 0.8])
+    assert infeasibility(qp, best) < 1e-15
+    assert dual_lower_bound(qp, best) == pytest.approx(0.04, rel=1e-12)
+    # from any other feasible point the estimated multipliers are wrong, but the bound stays a bound
+    rng = np.random.default_rng(0)
+    for t in rng.uniform(0.0, 0.4, 20):
+        z = np.array([0.2 + t, t, 0.8 - 2 * t])
+        assert infeasibility(qp, z) < 1e-15
+        assert dual_lower_bound(qp, z) <= 0.04 * (1 + 1e-12)
 
 
 def test_positive_homogeneity(params):
