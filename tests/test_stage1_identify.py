@@ -36,16 +36,40 @@ def chain(model):
     return ChainParams.from_segments(hand_segments(model, 0.19))
 
 
+def _box_gap(A, b, x, lo, hi):
+    """Frank-Wolfe gap of ||A x - b||^2 over the box at x: an upper bound on cost(x) - min cost, by convexity
+    (cost(x) - cost(y) <= g^T (x - y) for every y in the box, and the right side is largest at a vertex)."""
+    g = 2 * A.T @ (A @ x - b)
+    return float(np.sum(g * x - np.minimum(g * lo, g * hi)))
+
+
 def test_box_lsq_matches_scipy():
+    """Ours is optimal by its own certificate (the Frank-Wolfe gap: no second solver has to converge) and
+    equals scipy's BVLS answer where that is certified too.  A BVLS answer that is not (status <= 0, or a
+    gap above the tolerance) is retried with TRF; a case where neither is certified is counted, at most 2
+    of the 20, and not compared against."""
     rng = np.random.default_rng(0)
+    uncertified = 0
     for _ in range(20):
         A = rng.normal(size=(50, 4)) * rng.uniform(0.1, 10, 4)
         b = rng.normal(size=50)
         lo, hi = 1e-4, 0.3
-        ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-14).x
         x, cost = box_lsq(jnp.asarray(A.T @ A), jnp.asarray(A.T @ b), jnp.asarray(b @ b), lo, hi)
-        np.testing.assert_allclose(np.asarray(x), ref, atol=1e-8)
-        assert float(cost) == pytest.approx(np.sum((A @ ref - b) ** 2), rel=1e-8, abs=1e-12)
+        x = np.asarray(x)
+        tol = 1e-12 * (b @ b)                       # of the cost's size (certified gaps here: <= 1e-13)
+        assert np.all((x >= lo) & (x <= hi))
+        assert _box_gap(A, b, x, lo, hi) <= tol, _box_gap(A, b, x, lo, hi)
+        assert float(cost) == pytest.approx(np.sum((A @ x - b) ** 2), rel=1e-8, abs=1e-12)
+        for method in ("bvls", "trf"):
+            ref = lsq_linear(A, b, bounds=(lo, hi), method=method, tol=1e-14)
+            if ref.status > 0 and _box_gap(A, b, ref.x, lo, hi) <= tol:
+                break
+        else:
+            uncertified += 1
+            continue
+        np.testing.assert_allclose(x, ref.x, atol=1e-8)
+        assert float(cost) == pytest.approx(np.sum((A @ ref.x - b) ** 2), rel=1e-8, abs=1e-12)
+    assert uncertified <= 2, uncertified
 
 
 def test_onset_is_found_near_the_true_onset(model, synthetic, chain):
