@@ -123,6 +123,43 @@ def demo_run(tmp_path_factory):
     return run_once(tmp_path_factory, "demo", _demo)
 
 
+# ---------------------------------------------------------------- scipy integrators as measuring instruments
+def integrate(fun, t_span, y0, *, methods=("DOP853", "LSODA"), **kw):
+    """scipy's ``solve_ivp`` by the first of ``methods`` that reports success, or None if none does.
+
+    Tests that measure our dynamics with a scipy integrator must not fail because the integrator does
+    (another scipy release may stop where this one did not; issue 25): they retry with a second method
+    (LSODA: another family, fast on these smooth problems), and where None comes back they check the
+    property without an integrator and count the case against a ceiling."""
+    from scipy.integrate import solve_ivp
+
+    for method in methods:
+        sol = solve_ivp(fun, t_span, y0, method=method, **kw)
+        if sol.success:
+            return sol
+    return None
+
+
+def energy_rate_residual(theta, dtheta, p):
+    """|dE/dt| of the kinetic energy along the torque-free motion at the states (theta, dtheta), relative to
+    the size of its two terms (which cancel; both vanish where only the distal joint moves, so E |dtheta|
+    is added to the scale): the energy theorem checked at points, no integrator needed (about 1e-13 here;
+    a torque of 1e-6 N m left in the dynamics gives 1e-6)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from handdyn.core.dynamics import forward_dynamics, kinetic_energy
+
+    q, v = jnp.asarray(theta), jnp.asarray(dtheta)
+    a = forward_dynamics(q, v, jnp.zeros_like(q), p)
+    _, dq = jax.jvp(lambda x: kinetic_energy(x, v, p), (q,), (v,))
+    _, dv = jax.jvp(lambda x: kinetic_energy(q, x, p), (v,), (a,))
+    dq, dv = np.asarray(dq), np.asarray(dv)
+    floor = np.asarray(kinetic_energy(q, v, p)) * np.max(np.abs(np.asarray(v)), axis=-1)
+    return np.abs(dq + dv) / np.maximum(np.abs(dq) + np.abs(dv) + floor, 1e-300)
+
+
 # Few LM iterations and starts, for tests that check plumbing (outputs, resumption, layouts) rather than the
 # identification's accuracy, which has tests of its own.
 FAST_LM_TOML = """[stage1.lm]

@@ -7,6 +7,7 @@ random states; the chain builders live in ``benchmarks/peers.py`` (shared with t
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import jax
@@ -21,6 +22,7 @@ from handdyn.core.parameters import load_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import peers  # noqa: E402
+from conftest import energy_rate_residual, integrate  # noqa: E402
 
 RTOL = 1e-9
 N_STATES = 150  # per digit and parameter set
@@ -113,9 +115,8 @@ def test_mujoco_model_is_the_plain_chain():
 
 
 def test_energy_conserved_without_torque():
-    """Zero torque, no gravity: the kinetic energy is a constant of the motion of M theta_dd = V."""
-    from scipy.integrate import solve_ivp
-
+    """Zero torque, no gravity: the kinetic energy is a constant of the motion of M theta_dd = V.  Where no
+    scipy integrator succeeds, the energy theorem is checked at the states of a random sample instead."""
     p = PARAMS["anthropometric"]
     f = jax.jit(lambda q, v: forward_dynamics(q, v, jnp.zeros_like(q), p))
 
@@ -126,9 +127,13 @@ def test_energy_conserved_without_torque():
     rng = np.random.default_rng(3)
     q0 = np.deg2rad(rng.uniform(-30, 120, (4, 3)))
     v0 = rng.uniform(-20, 20, (4, 3))
-    sol = solve_ivp(rhs, (0.0, 0.3), np.concatenate([q0, v0], axis=None), method="DOP853", rtol=1e-13,
-                    atol=1e-14, dense_output=False, t_eval=np.linspace(0, 0.3, 31))
-    assert sol.success
+    sol = integrate(rhs, (0.0, 0.3), np.concatenate([q0, v0], axis=None), rtol=1e-13, atol=1e-14,
+                    t_eval=np.linspace(0, 0.3, 31))
+    if sol is None:
+        warnings.warn("no scipy integrator succeeded: energy theorem checked at sampled states only")
+        q, v, _ = _states(rng, 200)
+        assert np.max(energy_rate_residual(q, v, _digit(p, 0))) < 1e-10
+        return
     y = sol.y.T.reshape(-1, 2, 4, 3)
     energy = np.asarray(kinetic_energy(y[:, 0], y[:, 1], p))  # (time, digit)
     drift = np.abs(energy - energy[0]).max(axis=0) / energy[0]
