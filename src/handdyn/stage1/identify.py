@@ -779,6 +779,13 @@ def _final_metrics(P, onset, params, cfg, sim_kw):
     return _by_window_length(P, onset, cfg, run)
 
 
+def _latest_onsets(P) -> np.ndarray:
+    """The latest admissible onset (frame) of each digit of prepared data ``P``: before its first motion
+    (``P["onset_limit"]``) and at least 10 frames before the window's end, never below 0."""
+    lens = np.array([len(a) for a in P["theta"]])
+    return np.maximum(np.minimum(lens - 10, np.asarray(P["onset_limit"])), 0)
+
+
 def _screen_one(Ps, on, z, cfg, lm_args, fit_kw):
     """LM cost of one log-parameter set per digit (D, 18) on prepared data ``Ps`` from onsets ``on``."""
     data = _group_data(Ps, on, cfg)
@@ -807,8 +814,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
     dt = P["dt"]
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
-    lens = np.array([len(a) for a in P["theta"]])
-    latest = np.maximum(np.minimum(lens - 10, np.asarray(P["onset_limit"])), 0)
+    latest = _latest_onsets(P)
     lo, hi = bounds_array(cfg)
     zlo, zhi = jnp.asarray(np.log(lo).ravel()), jnp.asarray(np.log(hi).ravel())
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
@@ -855,17 +861,16 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     nsim, nit = r["n_simulations"].copy(), r["iterations"].copy()
     tol = float(cfg["torque_nmse_tol"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
-    lens = np.array([len(a) for a in P["theta"]])
     # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
     # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
-    latest = np.minimum(lens - 10, np.asarray(P["onset_limit"]))
+    latest = _latest_onsets(P)
     for _ in range(int(g["max_onset_moves"])):
         need = r["nmse"].max(axis=1) >= tol
         if not need.any():
             break
         improved = np.zeros(D, bool)
         for direction in (+1, -1):
-            new_on = np.where(need & ~improved, np.clip(onset + direction * step, 0, np.maximum(latest, 0)), onset)
+            new_on = np.where(need & ~improved, np.clip(onset + direction * step, 0, latest), onset)
             moved = new_on != onset
             if not moved.any():
                 continue
