@@ -567,7 +567,7 @@ class ActuatorIdentifier:
                                                ChainParams(*(jnp.asarray(a)[:, None] for a in ch))))
         N = th.shape[1]
         oc = cfg["onset"]
-        tol = np.radians(float(oc.get("motion_tolerance_deg", 2.0)))
+        tol = np.radians(float(oc["motion_tolerance_deg"]))
         if self.detect_onset:
             ons = [movement_onset(tau_star[k], th[k], dt, tol_rad=tol, torque_fraction=float(oc["torque_fraction"]),
                                   slope_fraction=float(oc["slope_fraction"])) for k in range(len(digits))]
@@ -588,6 +588,7 @@ class ActuatorIdentifier:
         dt = self._prep["dt"]
         lo, hi = bounds_array(cfg)
         tol = float(cfg["torque_nmse_tol"])
+        tol_deg = float(cfg["onset"]["motion_tolerance_deg"])
         fits = {}
         for k, di in enumerate(digits):
             at_bound = (np.abs(np.log(params[k] / lo)) < 1e-3) | (np.abs(np.log(params[k] / hi)) < 1e-3)
@@ -597,17 +598,15 @@ class ActuatorIdentifier:
             ms = msg[k] if ok else f"{msg[k]}; torque NMSE {np.max(nmse[k]):.3f} above tolerance {tol}"
             th = self._prep["theta"][k]
             motion = float(np.degrees(pre_onset_motion(th, int(onset[k]))))
-            tol_deg = float(cfg["onset"].get("motion_tolerance_deg", 2.0))
             if motion > tol_deg + 1e-9:
                 # cannot happen with the kinematic bound; kept as a check on onsets given from outside
                 ok = False
                 st = f"{st}; motion-before-onset"
                 ms = f"{ms}; {motion:.1f} deg of motion before the onset (tolerance {tol_deg} deg)"
-            o = self.onsets_.get(DIGITS[di]) if hasattr(self, "onsets_") else None
             fits[DIGITS[di]] = DigitFit(DIGITS[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
                                         int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
                                         int(len(th)), int(onset[k]), motion,
-                                        float((o.torque_index if o is not None else onset[k]) * dt))
+                                        float(self.onsets_[DIGITS[di]].torque_index * dt))
         success = all(f.success for f in fits.values())
         self.result_ = IdentificationResult(fits, self.method, wall, success,
                                             "all digits within the torque tolerance" if success else

@@ -102,7 +102,7 @@ def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None =
     that motion, and the report says how much.  Times are s in the kinematics' own clock; None when no frame
     of the record is at rest on that side."""
     cfg = (model or load_model()).section("stage1")["onset"]
-    vmax = np.radians(float(cfg.get("rest_speed_deg_s", 10.0)))
+    vmax = np.radians(float(cfg["rest_speed_deg_s"]))
     th, dth = np.asarray(kin.theta), np.asarray(kin.dtheta)
     t = np.asarray(kin.time)
     out = {}
@@ -119,7 +119,7 @@ def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None =
             a, b = sorted((int(idx), int(ref)))
             seg = th[a:b + 1, i]
             rec[side] = {"rest_time_s": float(t[idx]),
-                         "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i])))) if seg.size else 0.0}
+                         "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i]))))}
         out[DIGITS[i]] = rec
     return out
 
