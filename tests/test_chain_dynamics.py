@@ -26,6 +26,7 @@ from handdyn.core.chain import (SerialChain, bias_forces, forward_dynamics, forw
                                 inverse_dynamics, kinetic_energy, mass_matrix, planar_chain,
                                 potential_energy)
 from handdyn.core.parameters import load_model
+from handdyn.model.export import to_mjcf, to_urdf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import peers  # noqa: E402
@@ -129,6 +130,11 @@ def _planar(n, seed):
                        inertia=jnp.asarray(inertia))
 
 
+def _normalised(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
 def _spatial(seed=0):
     """A 3-D finger-like chain: a 2-axis base joint (flexion about a tilted axis, then ab/adduction about
     a perpendicular axis through the same point, with a small knuckle segment between them), then two
@@ -137,7 +143,7 @@ def _spatial(seed=0):
     a0 = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
     a1 = np.cross(a0, [1.0, 0.0, 0.0])
     a1 /= np.linalg.norm(a1)                        # perpendicular to a0, which is fixed in segment 0
-    axis = np.stack([a0, a1, _unit([0.05, 0.15, 1.0]), _unit([-0.1, 0.3, 1.0])])
+    axis = np.stack([a0, a1, _normalised([0.05, 0.15, 1.0]), _normalised([-0.1, 0.3, 1.0])])
     origin = np.array([[0.004, -0.002, 0.003], [0.0, 0.0, 0.0], [0.045, 0.003, -0.002],
                        [0.028, -0.002, 0.0015]])
     rotation = np.stack([np.eye(3), _rotation([0.3, 1.0, -0.2], 0.4), _rotation([1.0, 0.2, 0.1], -0.3),
@@ -147,78 +153,6 @@ def _spatial(seed=0):
                     [0.008, 0.0006, 0.0004]])
     inertia = np.stack([_inertia(rng, s) for s in (1e-7, 6e-6, 2e-6, 6e-7)])
     return SerialChain(*(jnp.asarray(x) for x in (origin, axis, mass, com, inertia, rotation)))
-
-
-def _unit(v):
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
-
-
-def _f(x) -> str:
-    return repr(float(x))
-
-
-def _v(x) -> str:
-    return " ".join(_f(c) for c in np.asarray(x).ravel())
-
-
-def _rotations(chain: SerialChain):
-    n = np.shape(chain.axis)[-2]
-    return np.eye(3)[None].repeat(n, 0) if chain.rotation is None else np.asarray(chain.rotation)
-
-
-def _rpy(r):
-    """URDF roll-pitch-yaw (R = Rz(yaw) Ry(pitch) Rx(roll)) of a rotation matrix."""
-    return np.array([np.arctan2(r[2, 1], r[2, 2]), np.arctan2(-r[2, 0], np.hypot(r[2, 1], r[2, 2])),
-                     np.arctan2(r[1, 0], r[0, 0])])
-
-
-def to_urdf(chain: SerialChain) -> str:
-    """URDF text of one (unbatched) chain: link ``base``, links ``seg0..``, revolute joints ``j0..``.
-
-    URDF places the joint frame at ``<origin xyz rpy>`` in the parent link frame (our origin and fixed
-    rotation) and expresses ``<axis>`` in that joint frame, hence rotation^T axis; the child link frame is
-    the joint frame turned by q, the inertial block is about the COM in the link frame.
-    """
-    rot = _rotations(chain)
-    links, joints = ['<link name="base"/>'], []
-    for k in range(np.shape(chain.axis)[0]):
-        i = np.asarray(chain.inertia[k])
-        links.append(
-            f'<link name="seg{k}"><inertial><origin xyz="{_v(chain.com[k])}" rpy="0 0 0"/>'
-            f'<mass value="{_f(chain.mass[k])}"/>'
-            f'<inertia ixx="{_f(i[0, 0])}" ixy="{_f(i[0, 1])}" ixz="{_f(i[0, 2])}" iyy="{_f(i[1, 1])}" '
-            f'iyz="{_f(i[1, 2])}" izz="{_f(i[2, 2])}"/></inertial></link>')
-        parent = "base" if k == 0 else f"seg{k - 1}"
-        joints.append(
-            f'<joint name="j{k}" type="revolute"><parent link="{parent}"/><child link="seg{k}"/>'
-            f'<origin xyz="{_v(chain.origin[k])}" rpy="{_v(_rpy(rot[k]))}"/>'
-            f'<axis xyz="{_v(rot[k].T @ _unit(chain.axis[k]))}"/>'
-            '<limit lower="-100" upper="100" effort="1000" velocity="1000"/></joint>')
-    return '<?xml version="1.0"?><robot name="chain">' + "".join(links + joints) + "</robot>"
-
-
-def to_mjcf(chain: SerialChain, gravity=None) -> str:
-    """MJCF text of one (unbatched) chain: nested bodies ``seg0..`` at ``pos`` = origin, oriented by the fixed
-    rotation (``xyaxes``: its first two columns, the body's x and y axes in the parent frame), a hinge at
-    the body origin with its axis in the body frame (rotation^T axis), and the full inertia about the COM
-    (``fullinertia`` order: xx yy zz xy xz yz).  No geoms, contacts, damping or armature; gravity as given
-    (default none)."""
-    g = np.zeros(3) if gravity is None else np.asarray(gravity, float)
-    rot = _rotations(chain)
-    opened = []
-    for k in range(np.shape(chain.axis)[0]):
-        i = np.asarray(chain.inertia[k])
-        opened.append(
-            f'<body name="seg{k}" pos="{_v(chain.origin[k])}" xyaxes="{_v(rot[k][:, :2].T)}">'
-            f'<joint name="j{k}" type="hinge" pos="0 0 0" axis="{_v(rot[k].T @ _unit(chain.axis[k]))}" '
-            'damping="0" armature="0" frictionloss="0"/>'
-            f'<inertial pos="{_v(chain.com[k])}" mass="{_f(chain.mass[k])}" '
-            f'fullinertia="{_v([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])}"/>')
-    return ('<mujoco model="chain"><compiler angle="radian" inertiafromgeom="false" balanceinertia="false" '
-            'boundmass="0" boundinertia="0"/>'
-            f'<option gravity="{_v(g)}"><flag contact="disable"/></option>'
-            "<worldbody>" + "".join(opened) + "</body>" * len(opened) + "</worldbody></mujoco>")
 
 
 def _pinocchio(chain, gravity):

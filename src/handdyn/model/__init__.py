@@ -1,0 +1,8 @@
+"""The hand model as data: chains, joints with 3-D axes, segments (:mod:`.structure`), the model file's
+``[chains]`` tables (:mod:`.file`) and model exchange (:mod:`.export`)."""
+
+from .export import to_mjcf, to_urdf
+from .file import load_hand_model, model_from_parameters
+from .structure import Chain, Joint, Model, Segment
+
+__all__ = ["Chain", "Joint", "Model", "Segment", "load_hand_model", "model_from_parameters", "to_mjcf", "to_urdf"]

@@ -1,0 +1,264 @@
+"""The hand as data: chains of revolute joints and rigid segments (constants only, no trial).
+
+A :class:`Model` is what a model file declares (:mod:`handdyn.model.file`): an ordered tuple of
+:class:`Chain`, each an ordered tuple of :class:`Joint` (name, the trial column it reads and its sign, the
+axis and origin in the parent segment's frame, an optional fixed rotation, the range, the actuator) and one
+:class:`Segment` per joint (the body that joint moves).  Like MuJoCo's ``mjModel`` or Pinocchio's ``Model``
+it knows nothing about a movement; sizes that depend on the subject (segment lengths and inertias from the
+hand length) are produced on demand by :meth:`Model.serial_chains` and :meth:`Model.planar_params`.
+
+Frames (those of :mod:`handdyn.core.chain`): each chain has its own base frame (the palm frame at the
+chain's root; ``Chain.base_origin`` places it in the hand frame for export and drawing).  Joint ``k``
+sits at ``origin_k`` in the frame of segment ``k - 1`` (the base for ``k = 0``) and turns segment ``k``
+about ``axis_k`` (parent coordinates, right-hand rule, positive = the direction the trial's column counts
+positive after ``sign``).  At ``q = 0`` segment ``k``'s frame is the parent frame moved to ``origin_k`` and
+turned by ``rotation_k`` (roll-pitch-yaw, radians, URDF convention ``R = Rz(yaw) Ry(pitch) Rx(roll)``).
+A segment lies along its +x axis: the default origin of the next joint is the segment's distal end
+``(length, 0, 0)``.
+
+Segment inertia comes from one of two rules:
+
+* ``anthropometry`` -- a truncated cone of uniform density (SPEC section 3, :mod:`handdyn.core.anthropometry`)
+  whose length and end radii are fractions of the hand length, along +x from the joint: COM at
+  ``(z, 0, 0)``, transverse inertia ``I`` about y and z, axial inertia ``3 m (R2^5 - R1^5) / (10 (R2^3 -
+  R1^3))`` about x (the solid frustum; ``m R^2 / 2`` for a cylinder).
+* ``explicit`` -- mass (kg), COM (m, segment frame) and the inertia tensor about the COM (kg m^2) given in the
+  file (generated chains, measured or imaged segments).
+
+Units: SI (m, kg, kg m^2, rad) except where a name says otherwise (``range_deg``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+import numpy as np
+
+from ..core.anthropometry import cone_properties
+from ..core.chain import SerialChain
+from ..core.dynamics import ChainParams
+
+SegmentRule = Literal["anthropometry", "explicit"]
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """Rotation matrix of roll-pitch-yaw angles (rad), ``Rz(yaw) Ry(pitch) Rx(roll)`` (URDF's convention)."""
+    r, p, y = (float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One revolute joint.
+
+    ``origin`` (3,) m in the parent segment's frame, or None: the parent segment's distal end
+    ``(length, 0, 0)`` (the chain's base origin for the first joint).  ``origin_fraction`` instead gives it
+    as a fraction of the hand length (scaled with the subject).  ``axis`` (3,) unit vector in the parent
+    frame.  ``rotation_rpy`` (3,) rad or None (identity).  ``column``: the trial column holding the joint's
+    angle, ``sign`` +1 or -1 (model angle = sign x column angle).  ``range_deg`` (lower, upper) of the
+    model angle.  ``actuator``: the Stage I actuator on the joint.
+    """
+
+    name: str
+    column: str
+    axis: tuple[float, float, float]
+    sign: int = 1
+    origin: Optional[tuple[float, float, float]] = None
+    origin_fraction: Optional[tuple[float, float, float]] = None
+    rotation_rpy: Optional[tuple[float, float, float]] = None
+    range_deg: tuple[float, float] = (-90.0, 150.0)
+    actuator: str = "two-component"
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The rigid body a joint moves.
+
+    ``rule = "anthropometry"``: ``length_fraction`` (segment length / hand length), ``radius_fraction``
+    (proximal, distal end radius / hand length) and the model's density.  ``rule = "explicit"``: ``length``
+    (m, the distance to the next joint's default origin), ``mass`` (kg), ``com`` (3,) m in the segment frame,
+    ``inertia`` (3, 3) kg m^2 about the COM in the segment frame.
+    """
+
+    name: str
+    rule: SegmentRule
+    length_fraction: Optional[float] = None
+    radius_fraction: Optional[tuple[float, float]] = None
+    length: Optional[float] = None
+    mass: Optional[float] = None
+    com: Optional[tuple[float, float, float]] = None
+    inertia: Optional[tuple[tuple[float, float, float], ...]] = None
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A serial chain: ``joints[k]`` moves ``segments[k]``; ``tendon_network`` names the Stage II network of
+    the chain (None: no Stage II).  ``base_origin`` (3,) m and ``base_rotation_rpy`` (3,) rad place the
+    chain's base frame in the hand frame (export, drawing); the chain's own dynamics do not depend on them
+    while the palm is fixed and gravity is left out."""
+
+    name: str
+    joints: tuple[Joint, ...]
+    segments: tuple[Segment, ...]
+    tendon_network: Optional[str] = None
+    base_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_rotation_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    citation: str = ""
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(j.column for j in self.joints)
+
+    def is_planar_three_link(self) -> bool:
+        """True when the closed-form planar kernel of :mod:`handdyn.core.dynamics` describes this chain
+        exactly: three joints about one common axis (0, 0, -1), no fixed rotations, each joint at the parent
+        segment's distal end, COMs on the segments' long axes."""
+        if self.n_joints != 3:
+            return False
+        for k, j in enumerate(self.joints):
+            if tuple(np.round(np.asarray(j.axis, float) / np.linalg.norm(j.axis), 15)) != (0.0, 0.0, -1.0):
+                return False
+            if j.rotation_rpy is not None and any(a != 0.0 for a in j.rotation_rpy):
+                return False
+            if j.origin is not None or j.origin_fraction is not None:
+                return False
+        for s in self.segments:
+            if s.rule == "explicit" and (s.com is None or s.com[1] != 0.0 or s.com[2] != 0.0):
+                return False
+        return True
+
+
+@dataclass(frozen=True)
+class Model:
+    """A hand model: its chains (in file order) and the density of the anthropometry rule (kg/m^3).
+
+    Build with :func:`handdyn.model.file.load_hand_model`.  ``parameters`` is the whole validated parameter
+    file (:class:`handdyn.core.parameters.ModelParameters`) the chains came from, for the stages' tables."""
+
+    name: str
+    chains: tuple[Chain, ...]
+    density: float
+    parameters: object = field(default=None, repr=False, compare=False)
+
+    # --- structure ------------------------------------------------------------------------------
+    @property
+    def chain_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.chains)
+
+    @property
+    def n_chains(self) -> int:
+        return len(self.chains)
+
+    @property
+    def joints_per_chain(self) -> tuple[int, ...]:
+        return tuple(c.n_joints for c in self.chains)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Every joint's trial column, chain-major."""
+        return tuple(col for c in self.chains for col in c.columns)
+
+    def chain(self, name: str) -> Chain:
+        for c in self.chains:
+            if c.name == name:
+                return c
+        raise KeyError(f"model {self.name!r} has no chain {name!r} (chains: {', '.join(self.chain_names)})")
+
+    def is_planar(self) -> bool:
+        """Every chain is the planar three-link case (the closed-form fast path applies to the whole hand)."""
+        return all(c.is_planar_three_link() for c in self.chains)
+
+    # --- subject-scaled numbers -----------------------------------------------------------------
+    def segment_arrays(self, chain: Chain, hand_length_m: float, thickness_scale: float = 1.0) -> dict:
+        """Numeric segments of one chain for a hand of ``hand_length_m`` (m): ``length`` (J,) m, ``mass`` (J,)
+        kg, ``com`` (J, 3) m, ``inertia`` (J, 3, 3) kg m^2 about the COM, ``com_distance`` (J,) m (COM from
+        the proximal joint along x) and ``transverse_inertia`` (J,) kg m^2 (about the flexion axis).
+        ``thickness_scale`` multiplies every cone radius (breadth correction)."""
+        J = chain.n_joints
+        out = {k: np.zeros(J) for k in ("length", "mass", "com_distance", "transverse_inertia")}
+        out["com"] = np.zeros((J, 3))
+        out["inertia"] = np.zeros((J, 3, 3))
+        hl = float(hand_length_m)
+        for k, s in enumerate(chain.segments):
+            if s.rule == "anthropometry":
+                L = hl * float(s.length_fraction)
+                # same operation order as core.anthropometry.segments_from_fractions (bit-identical numbers)
+                r1 = hl * (float(s.radius_fraction[0]) * thickness_scale)
+                r2 = hl * (float(s.radius_fraction[1]) * thickness_scale)
+                m, z, it = (float(v) for v in cone_properties(L, r1, r2, self.density))
+                # axial inertia of the solid frustum (limit r1 = r2: m r^2 / 2)
+                ia = (0.3 * m * (r2**5 - r1**5) / (r2**3 - r1**3)) if abs(r2 - r1) > 1e-15 * max(r1, r2) \
+                    else 0.5 * m * r1**2
+                out["length"][k], out["mass"][k], out["com_distance"][k] = L, m, z
+                out["transverse_inertia"][k] = it
+                out["com"][k] = (z, 0.0, 0.0)
+                out["inertia"][k] = np.diag([ia, it, it])
+            else:
+                out["length"][k] = float(s.length or 0.0)
+                out["mass"][k] = float(s.mass)
+                out["com"][k] = np.asarray(s.com, float)
+                out["inertia"][k] = np.asarray(s.inertia, float)
+                out["com_distance"][k] = float(s.com[0])
+                out["transverse_inertia"][k] = float(np.asarray(s.inertia, float)[2, 2])
+        return out
+
+    def serial_chain(self, name_or_index, hand_length_m: float, thickness_scale: float = 1.0) -> SerialChain:
+        """The :class:`~handdyn.core.chain.SerialChain` of one chain (arrays (J, ...), SI units)."""
+        chain = self.chains[name_or_index] if isinstance(name_or_index, int) else self.chain(name_or_index)
+        seg = self.segment_arrays(chain, hand_length_m, thickness_scale)
+        hl = float(hand_length_m)
+        J = chain.n_joints
+        origin = np.zeros((J, 3))
+        axis = np.zeros((J, 3))
+        rotation = np.tile(np.eye(3), (J, 1, 1))
+        any_rotation = False
+        for k, j in enumerate(chain.joints):
+            if j.origin is not None:
+                origin[k] = np.asarray(j.origin, float)
+            elif j.origin_fraction is not None:
+                origin[k] = hl * np.asarray(j.origin_fraction, float)
+            elif k > 0:
+                origin[k] = (seg["length"][k - 1], 0.0, 0.0)
+            a = np.asarray(j.axis, float)
+            axis[k] = a / np.linalg.norm(a)
+            if j.rotation_rpy is not None and any(v != 0.0 for v in j.rotation_rpy):
+                rotation[k] = rpy_matrix(j.rotation_rpy)
+                any_rotation = True
+        return SerialChain(origin=origin, axis=axis, mass=seg["mass"], com=seg["com"], inertia=seg["inertia"],
+                           rotation=rotation if any_rotation else None)
+
+    def serial_chains(self, hand_length_m: float, thickness_scale: float = 1.0) -> SerialChain:
+        """All chains stacked on a leading chain axis (C, J, ...); every chain must have the same number of
+        joints J, and either all or none a fixed rotation (group chains by :attr:`joints_per_chain` otherwise)."""
+        if len(set(self.joints_per_chain)) != 1:
+            raise ValueError(f"model {self.name!r}: chains have {self.joints_per_chain} joints; stack them by size")
+        parts = [self.serial_chain(i, hand_length_m, thickness_scale) for i in range(self.n_chains)]
+        rots = [p.rotation for p in parts]
+        if any(r is None for r in rots) and not all(r is None for r in rots):
+            rots = [np.tile(np.eye(3), (p.axis.shape[0], 1, 1)) if r is None else r for p, r in zip(parts, rots)]
+        rotation = None if all(r is None for r in rots) else np.stack(rots)
+        return SerialChain(*(np.stack([getattr(p, f) for p in parts]) for f in ("origin", "axis", "mass", "com",
+                                                                                "inertia")), rotation=rotation)
+
+    def planar_params(self, hand_length_m: float, thickness_scale: float = 1.0) -> ChainParams:
+        """:class:`~handdyn.core.dynamics.ChainParams` (C, 3) of the closed-form planar kernel; only for a
+        model whose every chain :meth:`Chain.is_planar_three_link`."""
+        if not self.is_planar():
+            bad = [c.name for c in self.chains if not c.is_planar_three_link()]
+            raise ValueError(f"model {self.name!r}: chains {bad} are not planar three-link chains")
+        segs = [self.segment_arrays(c, hand_length_m, thickness_scale) for c in self.chains]
+        return ChainParams(*(np.stack([s[k] for s in segs]) for k in ("length", "mass", "com_distance",
+                                                                       "transverse_inertia")))
