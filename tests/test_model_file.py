@@ -231,3 +231,38 @@ def test_anthropometry_row_must_match_the_joints(tmp_path):
     with pytest.raises(ModelFileError) as e:
         load_hand_model(p)
     assert "chains.index" in str(e.value) or "segment_length_fraction.index" in str(e.value)
+
+
+# ----------------------------------------------------------------------------- trials read by a model's layout
+def test_trial_read_against_a_models_layout(tmp_path):
+    from handdyn.core.io import read_trial
+    from handdyn.core.signal import prepare_kinematics
+
+    # the flexion-phase rule sums the joints [phase_cut] names (the seed: mcp + pip), here a + b
+    m = _load(tmp_path, PLANAR2 + PLANAR4 + '[phase_cut]\njoints = ["a", "b"]\n')
+    lay = m.layout
+    assert lay.shape == (2, 4) and lay.exists.sum() == 6
+    t = np.arange(0, 1.5, 1 / 100)
+    ramp = 40 * (1 - np.cos(np.pi * np.clip(t / 1.0, 0, 1))) / 2
+    cols = {"two_a": ramp, "two_b": 0.5 * ramp, "four_a": ramp, "four_b": ramp, "four_c": -0.3 * ramp,
+            "four_d": 0.2 * ramp}
+    csv = tmp_path / "gen.csv"
+    csv.write_text("time," + ",".join(cols) + "\n" + "\n".join(
+        f"{t[i]:.4f}," + ",".join(f"{v[i]:.6f}" for v in cols.values()) for i in range(t.size)) + "\n")
+    tr = read_trial(csv, hand_length_mm=180, layout=lay)
+    assert tr.angles.shape == (t.size, 2, 4)
+    assert tr.present.tolist() == [[True, True, False, False], [True, True, True, True]]
+    # the model's sign: four_c is declared with sign -1
+    assert np.allclose(np.degrees(tr.angles[:, 1, 2]), 0.3 * ramp, atol=1e-6)
+    assert tr.digits_complete == ("two", "four")
+    assert set(tr.angles_deg_table()) == set(cols) and np.allclose(tr.angles_deg_table()["four_c"], cols["four_c"],
+                                                                  atol=1e-6)
+    kin = prepare_kinematics(tr, m.parameters, cut="auto")
+    assert kin.theta.shape[1:] == (2, 4) and kin.complete_digits() == [0, 1]
+    assert kin.info["cut"]["status"] == "ok"
+    # the seed's columns are unknown to this model: the error names the model's columns
+    bad = tmp_path / "seed.csv"
+    bad.write_text("time,index_mcp\n0,1\n")
+    with pytest.raises(Exception) as e:
+        read_trial(bad, hand_length_mm=180, layout=lay)
+    assert "two_a" in str(e.value)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import atomic_write
-from .parameters import DIGITS, JOINT_COLUMNS, JOINTS
+from .layout import SEED_LAYOUT, Layout
 from .trial import Trial
 
 #: Plausible hand lengths (mm); outside this a unit mix-up (m or cm) is likely.
@@ -126,7 +126,7 @@ def _table_from_rows(header: list[str], rows: Iterable[list[str]], file, first_r
     return {h: np.asarray(c, dtype=float) for h, c in zip(header, cols)}
 
 
-def _check_header(header: list[str], file, *, allow_extra: bool) -> list[str]:
+def _check_header(header: list[str], file, *, allow_extra: bool, layout: Layout = SEED_LAYOUT) -> list[str]:
     seen = set()
     for h in header:
         if h in seen:
@@ -136,20 +136,26 @@ def _check_header(header: list[str], file, *, allow_extra: bool) -> list[str]:
         guess = difflib.get_close_matches("time", [h.lower() for h in header], n=1)
         raise InputError("missing column 'time'", file=file,
                          hint=f"did you mean '{guess[0]}'?" if guess else "the first column must be 'time' in s")
-    joints = [h for h in header if h in JOINT_COLUMNS]
+    known = layout.all_columns
+    joints = [h for h in header if h in known]
     for h in header:
-        if h == "time" or h in JOINT_COLUMNS:
+        if h == "time" or h in known:
             continue
-        guess = difflib.get_close_matches(h.lower(), JOINT_COLUMNS, n=1, cutoff=0.75)
+        guess = difflib.get_close_matches(h.lower(), known, n=1, cutoff=0.75)
         if guess:
             raise InputError("unknown column", file=file, column=h, hint=f"did you mean '{guess[0]}'?")
         if not allow_extra:
             raise InputError("unknown column", file=file, column=h,
-                             hint="joint columns are <digit>_<joint>, e.g. index_mcp")
+                             hint="the model's joint columns are " + _columns_hint(layout))
     if not joints:
         raise InputError("no joint-angle columns", file=file,
-                         hint="expected columns such as index_mcp, index_pip, index_dip (degrees)")
+                         hint="expected columns such as " + _columns_hint(layout) + " (degrees)")
     return joints
+
+
+def _columns_hint(layout: Layout) -> str:
+    cols = layout.all_columns
+    return ", ".join(cols[:3]) + (", ..." if len(cols) > 3 else "")
 
 
 # --- validation -------------------------------------------------------------------------------------------
@@ -228,12 +234,13 @@ def _check_length(value, key: str, rng, file) -> float | None:
 
 def build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length_mm, hand_breadth_mm=None,
                  file="<array>", fill_gaps=False, angle_range=ANGLE_RANGE_DEG, subject=None, movement=None,
-                 side=None, source=None, name=None, extra=None) -> Trial:
+                 side=None, source=None, name=None, extra=None, layout: Layout = SEED_LAYOUT) -> Trial:
     _validate_time(time, file)
     filled = 0
     clean = {}
+    known = set(layout.all_columns)
     for c, v in cols.items():
-        if c not in JOINT_COLUMNS:
+        if c not in known:
             raise InputError("unknown joint column", file=file, column=c)
         v = np.asarray(v, dtype=float)
         if v.shape != time.shape:
@@ -252,19 +259,20 @@ def build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length
                          hint="give hand_length_mm in the JSON sidecar or --hand-length MM")
     hl = _check_length(hand_length_mm, "hand_length_mm", HAND_LENGTH_RANGE_MM, file)
     hb = _check_length(hand_breadth_mm, "hand_breadth_mm", HAND_BREADTH_RANGE_MM, file)
-    angles = np.full((time.size, 4, 3), np.nan)
-    present = np.zeros((4, 3), bool)
-    for i, d in enumerate(DIGITS):
-        for k, j in enumerate(JOINTS):
-            c = f"{d}_{j}"
+    angles = np.full((time.size,) + layout.shape, np.nan)
+    present = np.zeros(layout.shape, bool)
+    for i, chain_cols in enumerate(layout.columns):
+        for k, c in enumerate(chain_cols):
             if c in clean:
-                angles[:, i, k] = np.radians(clean[c])
+                # the model's sign convention (seed: +1, flexion positive as recorded)
+                angles[:, i, k] = np.radians(clean[c]) if layout.sign(i, k) == 1 else -np.radians(clean[c])
                 present[i, k] = True
     ex = dict(extra or {})
     ex["filled_samples"] = filled
     return Trial(time=time, angles=angles, present=present, hand_length_m=hl * 1e-3,
                  hand_breadth_m=None if hb is None else hb * 1e-3, subject=None if subject is None else str(subject),
-                 movement=movement, side=side, source=source, name=name or Path(str(file)).stem, extra=ex)
+                 movement=movement, side=side, source=source, name=name or Path(str(file)).stem, extra=ex,
+                 layout=layout)
 
 
 # --- strict JSON ------------------------------------------------------------------------------------------
@@ -315,20 +323,20 @@ def read_sidecar(path: Path) -> dict:
 # --- public readers ---------------------------------------------------------------------------------------
 def read_trial(path: str | Path, *, hand_length_mm: float | None = None, hand_breadth_mm: float | None = None,
                subject=None, movement=None, side=None, fill_gaps: bool = False,
-               angle_range=ANGLE_RANGE_DEG) -> Trial:
+               angle_range=ANGLE_RANGE_DEG, layout: Layout = SEED_LAYOUT) -> Trial:
     """Read a trial from a CSV (``time`` + ``<digit>_<joint>`` in deg, JSON sidecar) or OpenSim .mot/.sto file.
 
-    Arguments override the sidecar.  ``fill_gaps`` linearly interpolates NaN/empty runs up to 0.1 s and
+    ``layout`` names the columns the model reads (default: the seed's hand).  Arguments override the sidecar.  ``fill_gaps`` linearly interpolates NaN/empty runs up to 0.1 s and
     records the count in ``trial.extra['filled_samples']``.  Raises :class:`InputError` for every bad input.
     """
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix in (".mot", ".sto"):
-        time, cols, in_degrees = _read_opensim(p)
+        time, cols, in_degrees = _read_opensim(p, layout)
         if not in_degrees:
             cols = {c: np.degrees(v) for c, v in cols.items()}
     elif suffix in (".csv", ".txt", ""):
-        time, cols = _read_csv(p)
+        time, cols = _read_csv(p, layout)
     else:
         raise InputError(f"unsupported file type '{suffix}'", file=p, hint="use .csv, .mot or .sto")
     meta = read_sidecar(p)
@@ -342,21 +350,21 @@ def read_trial(path: str | Path, *, hand_length_mm: float | None = None, hand_br
         raise InputError("missing hand length", file=p,
                          hint=f"give hand_length_mm in {p.with_suffix('.json').name} or --hand-length MM")
     return build_trial(time, cols, hand_length_mm=hl, hand_breadth_mm=hb, file=p, fill_gaps=fill_gaps,
-                        angle_range=angle_range,
+                        angle_range=angle_range, layout=layout,
                         subject=subject if subject is not None else meta.get("subject"),
                         movement=movement if movement is not None else meta.get("movement"),
                         side=side if side is not None else meta.get("side"), source=meta.get("source", str(p)),
                         name=meta.get("name", p.stem), extra={"sha256": file_sha256(p)})
 
 
-def _read_csv(p: Path):
+def _read_csv(p: Path, layout: Layout = SEED_LAYOUT):
     text = read_text(p)
     reader = csv.reader(_io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
     except (StopIteration, csv.Error) as e:
         raise InputError(f"cannot parse the header: {e}", file=p) from None
-    joints = _check_header(header, p, allow_extra=False)
+    joints = _check_header(header, p, allow_extra=False, layout=layout)
     try:
         table = _table_from_rows(header, reader, p)
     except csv.Error as e:
@@ -366,7 +374,7 @@ def _read_csv(p: Path):
     return table["time"], {c: table[c] for c in joints}
 
 
-def _read_opensim(p: Path):
+def _read_opensim(p: Path, layout: Layout = SEED_LAYOUT):
     text = read_text(p)
     lines = text.splitlines()
     in_degrees = None
@@ -392,15 +400,18 @@ def _read_opensim(p: Path):
     if not labels or labels[0].lower() != "time":
         raise InputError("the first column must be 'time'", file=p, column=labels[0] if labels else None)
     mapped = {}
+    known = set(layout.all_columns)
     for lab in labels[1:]:
-        col = opensim_coordinate_to_column(lab)
-        if col is not None:
+        # a label that is one of the model's columns; else the seed's documented aliases (mcp2_flexion ...)
+        col = lab if lab in known else opensim_coordinate_to_column(lab)
+        if col is not None and col in known:
             if col in mapped.values():
                 raise InputError(f"two columns map to {col}", file=p, column=lab)
             mapped[lab] = col
     if not mapped:
-        raise InputError("no digit 2-5 flexion coordinates found", file=p,
-                         hint="labels like index_mcp, mcp2_flexion or 2mcp_flexion are recognised")
+        raise InputError("no coordinate of the model's joints found", file=p,
+                         hint="labels like " + _columns_hint(layout) + (", mcp2_flexion or 2mcp_flexion are recognised"
+                                                                      if layout == SEED_LAYOUT else " are recognised"))
     rows = [ln.split("\t") if "\t" in ln else ln.split() for ln in lines[end + 2:]]
     table = _table_from_rows(["time" if i == 0 else l for i, l in enumerate(labels)], rows, p)
     if table["time"].size == 0:
@@ -408,7 +419,8 @@ def _read_opensim(p: Path):
     return table["time"], {mapped[lab]: table[lab] for lab in mapped}, in_degrees
 
 
-def trial_from_dataframe(df, *, hand_length_mm: float, hand_breadth_mm: float | None = None, **meta) -> Trial:
+def trial_from_dataframe(df, *, hand_length_mm: float, hand_breadth_mm: float | None = None,
+                         layout: Layout = SEED_LAYOUT, **meta) -> Trial:
     """Build a trial from a pandas DataFrame with a ``time`` column (or index named time) and joint columns
     in degrees."""
     if "time" not in df.columns:
@@ -417,27 +429,34 @@ def trial_from_dataframe(df, *, hand_length_mm: float, hand_breadth_mm: float | 
         else:
             raise InputError("missing column 'time'", file="<DataFrame>")
     header = [str(c) for c in df.columns]
-    joints = _check_header(header, "<DataFrame>", allow_extra=False)
+    joints = _check_header(header, "<DataFrame>", allow_extra=False, layout=layout)
     try:
         t = df["time"].to_numpy(dtype=float)
         cols = {c: df[c].to_numpy(dtype=float) for c in joints}
     except (TypeError, ValueError) as e:
         raise InputError(f"non-numeric data: {e}", file="<DataFrame>") from None
     return build_trial(t, cols, hand_length_mm=hand_length_mm, hand_breadth_mm=hand_breadth_mm,
-                        file="<DataFrame>", **meta)
+                        file="<DataFrame>", layout=layout, **meta)
 
 
 def trial_from_arrays(time, angles_deg: dict[str, np.ndarray] | np.ndarray, *, hand_length_mm: float,
-                      hand_breadth_mm: float | None = None, **meta) -> Trial:
-    """Build a :class:`Trial` from numpy data: ``angles_deg`` is a ``{<digit>_<joint>: deg}`` mapping or an
-    (n, 12) / (n, 4, 3) array in degrees.  Validation as for files (:func:`read_trial`)."""
+                      hand_breadth_mm: float | None = None, layout: Layout = SEED_LAYOUT, **meta) -> Trial:
+    """Build a :class:`Trial` from numpy data: ``angles_deg`` is a ``{column: deg}`` mapping or an array in
+    degrees, (n, number of columns) chain-major or (n, C, J) in ``layout``'s order (padding slots of shorter
+    chains ignored).  Validation as for files (:func:`read_trial`)."""
     if isinstance(angles_deg, dict):
         cols = dict(angles_deg)
     else:
-        arr = np.asarray(angles_deg, dtype=float).reshape(len(time), 12)
-        cols = {c: arr[:, i] for i, c in enumerate(JOINT_COLUMNS)}
+        arr = np.asarray(angles_deg, dtype=float)
+        if arr.ndim == 3:
+            if arr.shape[1:] != layout.shape:
+                raise InputError(f"angles of shape {arr.shape[1:]} per sample; the model's layout is {layout.shape}",
+                                 file="<array>")
+            arr = arr[:, layout.exists]
+        arr = arr.reshape(len(time), len(layout.all_columns))
+        cols = {c: arr[:, i] for i, c in enumerate(layout.all_columns)}
     return build_trial(np.asarray(time, float), cols, hand_length_mm=hand_length_mm,
-                        hand_breadth_mm=hand_breadth_mm, file="<array>", **meta)
+                        hand_breadth_mm=hand_breadth_mm, file="<array>", layout=layout, **meta)
 
 
 # --- writers ----------------------------------------------------------------------------------------------

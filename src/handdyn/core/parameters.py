@@ -16,10 +16,12 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import ModelFileError
+from .layout import SEED_LAYOUT
 
-DIGITS: tuple[str, ...] = ("index", "middle", "ring", "little")
-JOINTS: tuple[str, ...] = ("mcp", "pip", "dip")
-JOINT_COLUMNS: tuple[str, ...] = tuple(f"{d}_{j}" for d in DIGITS for j in JOINTS)
+# The seed hand's layout (handdyn.core.layout.SEED_LAYOUT): the default wherever a model's layout is not given.
+DIGITS: tuple[str, ...] = SEED_LAYOUT.chains
+JOINTS: tuple[str, ...] = SEED_LAYOUT.joints[0]
+JOINT_COLUMNS: tuple[str, ...] = SEED_LAYOUT.all_columns
 
 
 def _default_text() -> str:

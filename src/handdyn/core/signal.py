@@ -26,7 +26,8 @@ from scipy.interpolate import PchipInterpolator
 from scipy.signal import butter, sosfiltfilt
 
 from ..errors import InputError
-from .parameters import DIGITS, ModelParameters
+from .layout import SEED_LAYOUT, Layout
+from .parameters import ModelParameters
 from .trial import Trial
 
 
@@ -34,8 +35,9 @@ class Kinematics(NamedTuple):
     """Smoothed kinematics on a uniform grid.
 
     time : (n,) s, 0 at the first returned sample (the cut start); t_offset : s, its time in the trial.
-    theta, dtheta, ddtheta : (n, 4, 3) rad, rad/s, rad/s^2 (NaN for joints that were not recorded).
-    present : (4, 3) bool.  info : dict describing the smoothing and the cut.
+    theta, dtheta, ddtheta : (n, C, J) rad, rad/s, rad/s^2 (NaN for joints that were not recorded).
+    present : (C, J) bool.  info : dict describing the smoothing and the cut.  layout : what the (C, J) axes
+    hold (:mod:`handdyn.core.layout`; the seed's 4 x 3 hand by default).
     """
 
     time: np.ndarray
@@ -45,13 +47,15 @@ class Kinematics(NamedTuple):
     present: np.ndarray
     t_offset: float
     info: dict
+    layout: Layout = SEED_LAYOUT
 
     @property
     def fs(self) -> float:
         return float(self.info["resample_hz"])
 
     def complete_digits(self) -> list[int]:
-        return [i for i in range(4) if bool(self.present[i].all())]
+        """Indices of the chains whose every joint was recorded."""
+        return self.layout.complete_chains(self.present)
 
 
 def hold_removal_mask(t: np.ndarray, v: np.ndarray, max_hold_s: float, jump_steps: float = 2.0) -> np.ndarray:
@@ -123,26 +127,42 @@ def smooth_channels(t: np.ndarray, y: np.ndarray, *, fs: float, cutoff_hz: float
     return tu, sm, d1, d2, removed
 
 
+def phase_joint_indices(layout: Layout, names=("mcp", "pip")) -> list[tuple[int, list[int]]]:
+    """For the flexion-phase rule: (chain, [joint indices]) of every chain that has all the named joints."""
+    out = []
+    for i, js in enumerate(layout.joints):
+        if all(n in js for n in names):
+            out.append((i, [js.index(n) for n in names]))
+    return out
+
+
 def cut_flexion_phase(time: np.ndarray, theta: np.ndarray, present: np.ndarray, *, search_window_s: float = 4.0,
-                      lower_fraction: float = 0.05, upper_fraction: float = 0.95, min_rise_deg: float = 10.0):
+                      lower_fraction: float = 0.05, upper_fraction: float = 0.95, min_rise_deg: float = 10.0,
+                      layout: Layout = SEED_LAYOUT, joints=("mcp", "pip")):
     """Find the main flexion phase of a (smoothed, uniform) recording.
 
-    Rule: s(t) = sum over complete digits of MCP + PIP flexion.  Within the first ``search_window_s`` seconds
+    Rule: s(t) = sum over complete digits of MCP + PIP flexion (``joints``: the joints summed, by name, in every
+    chain of ``layout`` that has them all recorded).  Within the first ``search_window_s`` seconds
     take the maximum of s; the minimum of s before it is the start level; the phase runs from the first time s
     rises past ``lower_fraction`` of that rise to the first time after it reaches ``upper_fraction``.
 
     Returns ``(i0, i1, info)`` (inclusive sample indices) or ``(0, n-1, info)`` with ``info['status'] =
     'no-flexion'`` when the rise is below ``min_rise_deg``.
     """
-    digits = [i for i in range(4) if present[i, 0] and present[i, 1]]
+    sel = [(i, ks) for i, ks in phase_joint_indices(layout, joints) if all(present[i, k] for k in ks)]
     n = time.size
     info = {"rule": "5-95 % of the rise of summed MCP+PIP flexion in the search window",
             "search_window_s": search_window_s, "lower_fraction": lower_fraction,
             "upper_fraction": upper_fraction}
-    if not digits:
+    if not sel:
         info["status"] = "no-mcp-pip"
         return 0, n - 1, info
-    s = np.degrees(theta[:, digits, 0] + theta[:, digits, 1]).sum(axis=1)
+    if tuple(joints) == ("mcp", "pip") and all(ks == [0, 1] for _, ks in sel):
+        # the seed's expression, kept so that its numbers do not move by a rounding
+        digits = [i for i, _ in sel]
+        s = np.degrees(theta[:, digits, 0] + theta[:, digits, 1]).sum(axis=1)
+    else:
+        s = sum(np.degrees(sum(theta[:, i, k] for k in ks)) for i, ks in sel)
     w = np.flatnonzero(time - time[0] <= search_window_s)
     ipk = int(w[np.argmax(s[w])])
     imin = int(np.argmin(s[: ipk + 1]))
@@ -173,17 +193,19 @@ def prepare_kinematics(trial: Trial, model: ModelParameters, *, cut: str = "none
         raise InputError(f"low-pass cut-off {cutoff} Hz must be below half the resampling rate {fs} Hz")
     order = int(pp.get("butterworth_order", 4))
     max_hold = float(pp["max_hold_s"]) if hold == "auto" else None
-    y = trial.angles.reshape(trial.n, 12)
+    lay = trial.layout
+    nc = lay.shape[0] * lay.shape[1]
+    y = trial.angles.reshape(trial.n, nc)
     tu, sm, d1, d2, removed = smooth_channels(trial.time, y, fs=fs, cutoff_hz=cutoff, order=order,
                                              max_hold_s=max_hold)
-    shape = (tu.size, 4, 3)
+    shape = (tu.size,) + lay.shape
     theta, dtheta, ddtheta = sm.reshape(shape), d1.reshape(shape), d2.reshape(shape)
     info = {
         "method": "hold removal + PCHIP resampling + zero-phase Butterworth low-pass + central differences",
         "resample_hz": fs, "lowpass_hz": cutoff, "butterworth_order": order, "zero_phase": True,
         "hold_removal": hold == "auto", "max_hold_s": max_hold,
-        "held_samples_removed": {f"{d}_{j}": int(removed[i * 3 + k]) for i, d in enumerate(DIGITS)
-                                 for k, j in enumerate(("mcp", "pip", "dip")) if trial.present[i, k]},
+        "held_samples_removed": {c: int(removed[i * lay.shape[1] + k]) for i, cols in enumerate(lay.columns)
+                                 for k, c in enumerate(cols) if trial.present[i, k]},
         "filled_samples": int(trial.extra.get("filled_samples", 0)),
     }
     i0, i1 = 0, tu.size - 1
@@ -191,7 +213,8 @@ def prepare_kinematics(trial: Trial, model: ModelParameters, *, cut: str = "none
         pc = model.phase_cut
         i0, i1, cinfo = cut_flexion_phase(tu, theta, trial.present, search_window_s=float(pc["search_window_s"]),
                                           lower_fraction=float(pc["lower_fraction"]),
-                                          upper_fraction=float(pc["upper_fraction"]))
+                                          upper_fraction=float(pc["upper_fraction"]), layout=lay,
+                                          joints=tuple(pc.get("joints", ("mcp", "pip"))))
         info["cut"] = cinfo
     elif cut != "none":
         raise ValueError(f"cut must be 'auto' or 'none', not {cut!r}")
@@ -202,4 +225,4 @@ def prepare_kinematics(trial: Trial, model: ModelParameters, *, cut: str = "none
         raise InputError(f"the cut movement has only {i1 - i0 + 1} samples", file=trial.source)
     t_off = float(tu[i0])
     return Kinematics(time=tu[sl] - t_off, theta=theta[sl], dtheta=dtheta[sl], ddtheta=ddtheta[sl],
-                      present=trial.present.copy(), t_offset=t_off, info=info)
+                      present=trial.present.copy(), t_offset=t_off, info=info, layout=lay)

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .parameters import DIGITS, JOINT_COLUMNS, JOINTS
+from .layout import SEED_LAYOUT, Layout
 
 
 @dataclass(frozen=True)
@@ -16,9 +16,10 @@ class Trial:
     Attributes
     ----------
     time : (n,) s, strictly increasing, not necessarily uniform.
-    angles : (n, 4, 3) rad, flexion positive, digit-major (index..little) x joint (MCP, PIP, DIP); NaN where
-        a joint was not recorded.
-    present : (4, 3) bool, which joints were recorded.
+    angles : (n, C, J) rad, the model's sign convention (flexion positive in the seed's hand), chain-major
+        in ``layout`` order (seed: index..little x MCP, PIP, DIP); NaN where a joint was not recorded.
+    present : (C, J) bool, which joints were recorded.
+    layout : the chains, joints and columns of the two trailing axes (:mod:`handdyn.core.layout`).
     hand_length_m : hand length (m), wrist crease to middle fingertip.
     hand_breadth_m : hand breadth (m) across the MCP heads, or None.
     subject, movement, side, source, name : metadata (movement e.g. 'grasp', 'enslaving', 'flexion').
@@ -36,6 +37,7 @@ class Trial:
     source: str | None = None
     name: str = "trial"
     extra: dict = field(default_factory=dict)
+    layout: Layout = SEED_LAYOUT
 
     @property
     def n(self) -> int:
@@ -43,16 +45,17 @@ class Trial:
 
     @property
     def digits_complete(self) -> tuple[str, ...]:
-        """Digits whose three joints are all present (only those are modelled)."""
-        return tuple(d for i, d in enumerate(DIGITS) if bool(np.all(self.present[i])))
+        """Chains whose every joint is present (only those are modelled)."""
+        return tuple(self.layout.chains[i] for i in self.layout.complete_chains(self.present))
 
     def angles_deg_table(self) -> dict[str, np.ndarray]:
         """Recorded joints as ``{column: degrees}``."""
         out = {}
-        for i, d in enumerate(DIGITS):
-            for k, j in enumerate(JOINTS):
+        lay = self.layout
+        for i, cols in enumerate(lay.columns):
+            for k, c in enumerate(cols):
                 if self.present[i, k]:
-                    out[f"{d}_{j}"] = np.degrees(self.angles[:, i, k])
+                    out[c] = np.degrees(self.angles[:, i, k]) * lay.sign(i, k)
         return out
 
     def with_(self, **changes) -> "Trial":
@@ -63,6 +66,7 @@ class Trial:
             "name": self.name, "subject": self.subject, "movement": self.movement, "side": self.side,
             "source": self.source, "hand_length_mm": self.hand_length_m * 1e3,
             "hand_breadth_mm": None if self.hand_breadth_m is None else self.hand_breadth_m * 1e3,
-            "joints": [c for c, p in zip(JOINT_COLUMNS, self.present.ravel()) if p],
+            "joints": [c for i, cols in enumerate(self.layout.columns) for k, c in enumerate(cols)
+                       if self.present[i, k]],
             "n_samples": self.n, "duration_s": float(self.time[-1] - self.time[0]),
         }

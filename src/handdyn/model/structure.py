@@ -39,6 +39,7 @@ import numpy as np
 from ..core.anthropometry import cone_properties
 from ..core.chain import SerialChain
 from ..core.dynamics import ChainParams
+from ..core.layout import Layout
 
 SegmentRule = Literal["anthropometry", "explicit"]
 
@@ -170,6 +171,14 @@ class Model:
     def columns(self) -> tuple[str, ...]:
         """Every joint's trial column, chain-major."""
         return tuple(col for c in self.chains for col in c.columns)
+
+    @property
+    def layout(self) -> Layout:
+        """The (chain, joint) layout of the model's arrays and trial columns (:mod:`handdyn.core.layout`)."""
+        signs = tuple(tuple(j.sign for j in c.joints) for c in self.chains)
+        return Layout(chains=self.chain_names, joints=tuple(c.joint_names for c in self.chains),
+                      columns=tuple(c.columns for c in self.chains),
+                      signs=None if all(s == 1 for ss in signs for s in ss) else signs)
 
     def chain(self, name: str) -> Chain:
         for c in self.chains:

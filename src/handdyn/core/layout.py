@@ -1,0 +1,90 @@
+"""The layout of a hand's joints in arrays and trial files: which chains, which joints, which columns.
+
+Every per-joint array of handdyn has the trailing axes (chain, joint): a trial's angles are (n, C, J), its
+``present`` mask (C, J).  A :class:`Layout` says what those axes hold: the chains in order, each chain's
+joint names and the trial column (and sign) of each joint.  Chains may have different numbers of joints;
+the joint axis is then padded to the longest chain and :attr:`Layout.exists` marks the real slots (a padded
+slot is never present).
+
+The layout is the part of a model (:class:`handdyn.model.Model`, ``Model.layout``) that reading and
+smoothing a trial need; it lives here, below the model, so that the input layer does not depend on the
+dynamics.  :data:`SEED_LAYOUT` is the seed's hand (digits 2-5 x MCP, PIP, DIP, columns ``<digit>_<joint>``),
+the default everywhere a layout is not given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Chains (C names), their joints (names per chain) and each joint's trial column and sign (+1/-1:
+    model angle = sign x column angle)."""
+
+    chains: tuple[str, ...]
+    joints: tuple[tuple[str, ...], ...]
+    columns: tuple[tuple[str, ...], ...]
+    signs: tuple[tuple[int, ...], ...] | None = None
+
+    def __post_init__(self):
+        if len(self.joints) != len(self.chains) or len(self.columns) != len(self.chains):
+            raise ValueError("a layout needs joints and columns for every chain")
+        for c, j, col in zip(self.chains, self.joints, self.columns):
+            if len(j) != len(col) or not j:
+                raise ValueError(f"chain {c!r}: {len(j)} joints but {len(col)} columns")
+        flat = [c for cols in self.columns for c in cols]
+        if len(set(flat)) != len(flat):
+            raise ValueError("a trial column is read by two joints")
+        if self.signs is not None and [len(s) for s in self.signs] != [len(j) for j in self.joints]:
+            raise ValueError("a layout needs one sign per joint")
+
+    @property
+    def n_chains(self) -> int:
+        return len(self.chains)
+
+    @property
+    def max_joints(self) -> int:
+        return max(len(j) for j in self.joints)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(C, J): the trailing axes of every per-joint array."""
+        return (self.n_chains, self.max_joints)
+
+    @property
+    def exists(self) -> np.ndarray:
+        """(C, J) bool: the slots that are joints (False only for the padding of shorter chains)."""
+        out = np.zeros(self.shape, bool)
+        for i, j in enumerate(self.joints):
+            out[i, : len(j)] = True
+        return out
+
+    @property
+    def all_columns(self) -> tuple[str, ...]:
+        """Every joint's trial column, chain-major."""
+        return tuple(c for cols in self.columns for c in cols)
+
+    def slot(self, column: str) -> tuple[int, int]:
+        """(chain, joint) index of a trial column."""
+        for i, cols in enumerate(self.columns):
+            if column in cols:
+                return i, cols.index(column)
+        raise KeyError(column)
+
+    def sign(self, i: int, k: int) -> int:
+        return 1 if self.signs is None else int(self.signs[i][k])
+
+    def complete_chains(self, present: np.ndarray) -> list[int]:
+        """Indices of the chains whose every joint is present in ``present`` (C, J)."""
+        ex = self.exists
+        return [i for i in range(self.n_chains) if bool(np.all(present[i][ex[i]]))]
+
+
+SEED_LAYOUT = Layout(
+    chains=("index", "middle", "ring", "little"),
+    joints=(("mcp", "pip", "dip"),) * 4,
+    columns=tuple(tuple(f"{d}_{j}" for j in ("mcp", "pip", "dip")) for d in ("index", "middle", "ring", "little")),
+)
