@@ -39,6 +39,8 @@ def test_study_on_generated_data_is_complete_and_resumable(generated_folder, tmp
         rm = [v for v in r["rmse_deg"].values() if v is not None]
         assert len(rm) == 12 and max(rm) < 1.5, r["rmse_deg"]  # synthetic: the model can track it
         assert r["invariants"]["angles"]["pvaf_leading"] >= 94.0
+        # issue 18: Stage II and the invariants cover the whole analysis window (held posture before an onset)
+        assert r["force_frames"] == r["n_frames"], (r["force_frames"], r["n_frames"])
     import pandas as pd
 
     t31 = pd.read_csv(out / "table_3_1_rmse.csv")

@@ -50,18 +50,17 @@ def _simulated_frame(hf, kin, digits):
     from ..core.parameters import DIGITS, JOINTS
 
     cols = {"time": hf.time + kin.t_offset}
+    theta, tau, tau_flex, tau_ext = hf.whole_window(digits)
     for i in digits:
         d = DIGITS[i]
         on = int(hf.onset_index_[i])
         act = np.zeros(hf.time.size); act[on:] = 1
         cols[f"active_{d}"] = act
         for k, j in enumerate(JOINTS):
-            th = hf.theta_sim_[:, i, k].copy(); th[:on] = th[on]
-            cols[f"{d}_{j}"] = np.degrees(th)
-        for pre, arr in (("tau", hf.tau_), ("tau_flex", hf.tau_flex_), ("tau_ext", hf.tau_ext_)):
+            cols[f"{d}_{j}"] = np.degrees(theta[:, i, k])
+        for pre, arr in (("tau", tau), ("tau_flex", tau_flex), ("tau_ext", tau_ext)):
             for k, j in enumerate(JOINTS):
-                v = arr[:, i, k].copy(); v[:on] = 0.0
-                cols[f"{pre}_{d}_{j}"] = v
+                cols[f"{pre}_{d}_{j}"] = arr[:, i, k]
         for k, j in enumerate(JOINTS):
             cols[f"tau_star_{d}_{j}"] = hf.tau_star_[:, i, k]
     return pd.DataFrame(cols)

@@ -62,9 +62,12 @@ def study_trial(task: dict) -> dict:
     if len(digits) < 2:
         rec.update(status="failed", message="fewer than two digits could be fitted")
         return rec
-    # Stage II on the fitted movement (frames after every digit's onset, where all are simulated).
-    ok = np.isfinite(hf.theta_sim_[:, digits]).all(axis=(1, 2)) & np.isfinite(hf.tau_[:, digits]).all(axis=(1, 2))
-    th, tau = hf.theta_sim_[ok], hf.tau_[ok]
+    # Stage II on what the model does over the whole analysis window (issue 18): before a digit's onset it
+    # holds the onset posture with zero torque, as in the fit metrics and simulated.csv.  (It used to take
+    # only the frames after every digit's onset, leaving out the early digits' motion before the last onset.)
+    theta_w, tau_w, _, _ = hf.whole_window(digits)
+    ok = np.isfinite(theta_w[:, digits]).all(axis=(1, 2)) & np.isfinite(tau_w[:, digits]).all(axis=(1, 2))
+    th, tau = theta_w[ok], tau_w[ok]
     # only the fitted digits are solved; the others come out as not computed (never as a zero-torque movement)
     params = tendon_params(model)
     sub = type(params)(*[np.asarray(f)[digits] for f in params])
@@ -73,6 +76,7 @@ def study_trial(task: dict) -> dict:
     forces = np.asarray(fr.forces)
     good = np.isfinite(forces[:, digits]).all(axis=(1, 2))
     rec["force_status"] = fr.status_counts()
+    rec["force_frames"] = int(good.sum())   # of n_frames: the frames whose forces enter the invariants
     if good.sum() < 10:
         rec.update(status="failed", message=f"only {int(good.sum())} frames with feasible tendon forces")
         return rec

@@ -798,6 +798,20 @@ class HandFit(NamedTuple):
     onset_index_: np.ndarray
     result_: IdentificationResult
 
+    def whole_window(self, digits) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What the model does over the whole analysis window for the fitted ``digits``: (theta, tau,
+        tau_flex, tau_ext), each (n, 4, 3).  Before a digit's onset the model is not running: it holds the
+        onset posture (rad) with zero torque (N m), the same convention the fit metrics use (FitData.pre_*).
+        Digits not in ``digits`` stay NaN."""
+        theta = np.array(self.theta_sim_, float, copy=True)
+        torques = [np.array(a, float, copy=True) for a in (self.tau_, self.tau_flex_, self.tau_ext_)]
+        for i in digits:
+            on = int(self.onset_index_[i])
+            theta[:on, i] = theta[on, i]
+            for a in torques:
+                a[:on, i] = 0.0
+        return (theta, *torques)
+
 
 def fit_hand(kin, chain: ChainParams, method: str = "lm", *, model: ModelParameters | None = None,
              family: str | None = None, **kw) -> HandFit:
