@@ -138,9 +138,9 @@ def main(argv=None):
 
 def _np_fd(th, w, tau, c):
     """Numpy forward dynamics (same closed form as handdyn.core.dynamics) for the scipy baseline."""
-    from handdyn.core.dynamics import _coefficients
+    from handdyn.core.planar import mass_coefficients
 
-    k11, k22, k33, a, b, cc = (float(x) for x in _coefficients(c))
+    k11, k22, k33, a, b, cc = (float(x) for x in mass_coefficients(c))
     c2, c3, c23 = np.cos(th[1]), np.cos(th[2]), np.cos(th[1] + th[2])
     s2, s3, s23 = np.sin(th[1]), np.sin(th[2]), np.sin(th[1] + th[2])
     m11 = k11 + 2 * a * c2 + 2 * b * c23 + 2 * cc * c3

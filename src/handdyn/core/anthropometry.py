@@ -21,7 +21,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import array_namespace
+from .planar import ChainParams, array_namespace
 
 from .parameters import DIGITS, ModelParameters
 
@@ -85,8 +85,6 @@ def hand_segments(model: ModelParameters, hand_length_m: float, hand_breadth_m: 
 def trial_chain(model: ModelParameters, trial) -> tuple[Segments, "ChainParams"]:
     """The segments of ``trial``'s hand (:func:`hand_segments` from its hand length and breadth) and the
     inertial chain parameters the dynamics take (:class:`handdyn.core.dynamics.ChainParams`)."""
-    from .dynamics import ChainParams
-
     seg = hand_segments(model, trial.hand_length_m, trial.hand_breadth_m)
     return seg, ChainParams.from_segments(seg)
 

@@ -1,10 +1,12 @@
 """Rigid-body dynamics of a serial chain of revolute joints with arbitrary axes in 3-D (issue 19, item 2).
 
-The generalisation of the planar 3-segment kernel of :mod:`handdyn.core.dynamics`: any number ``n`` of
+The generalisation of the planar 3-segment kernel of :mod:`handdyn.core.planar`: any number ``n`` of
 revolute joints, each with its own position, axis (offset and non-intersecting axes allowed) and optional
 fixed rotation of the segment frame, each segment with a full 3x3 inertia tensor, optional uniform gravity.
-Not wired into the production path yet; :func:`planar_chain` builds the chain of today's planar digit, and
-the tests hold the two paths equal so that the closed form can stay as an optimisation.
+:mod:`handdyn.core.dynamics` dispatches to this module for every chain given as a :class:`SerialChain` (and
+to the closed form for a :class:`~handdyn.core.planar.ChainParams`); :func:`planar_chain` builds the chain of
+today's planar digit, and the tests hold the two paths equal so that the closed form can stay as an
+optimisation.
 
 Model (one chain; every field may carry leading batch axes, which broadcast against those of the state).
 Frames: the base frame (the frame of "segment -1") and the frame ``F_k`` of segment ``k``, the body moved by
@@ -61,7 +63,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from handdyn.core.dynamics import ChainParams
+from handdyn.core.planar import ChainParams
 
 Array = jax.Array
 
@@ -336,6 +338,17 @@ def bias_forces(q: ArrayLike, dq: ArrayLike, chain: SerialChain, gravity: Option
     return _last_axis(_joint_torques(fp))
 
 
+@jax.jit
+def mass_matrix_and_bias_forces(q: ArrayLike, dq: ArrayLike, chain: SerialChain,
+                                gravity: Optional[ArrayLike] = None) -> tuple[Array, Array]:
+    """:func:`mass_matrix` (kg m^2, (..., n, n)) and :func:`bias_forces` (N m, (..., n)) from one forward
+    pass: what a forward simulation needs at every stage (the kinematics, the most expensive part, is
+    shared).  ``q`` (rad), ``dq`` (rad/s), ``gravity`` as :func:`inverse_dynamics`."""
+    fp, _ = _forward_pass(q, chain, dq, None, gravity, forces=True)
+    b = _joint_torques(fp)
+    return jnp.moveaxis(_crba(fp, b.shape[1:]), (0, 1), (-2, -1)), _last_axis(b)
+
+
 def _crba(fp: _Pass, batch: tuple) -> Array:
     """M as an (n, n, *batch) array by the CRBA: H_ij = S_i . (I^c_j S_j) for i <= j, the composite inertia
     I^c_j of segments j..n-1 being, in common base coordinates, the plain sum of their inertias."""
@@ -388,6 +401,17 @@ def _cholesky_solve(m: Array, rhs: Array) -> Array:
             s = s - low[k][i] * x[k]
         x[i] = s * inv[i]
     return jnp.stack(x)
+
+
+def solve_spd(m: ArrayLike, rhs: ArrayLike) -> Array:
+    """Solve the symmetric positive definite systems ``m x = rhs`` (``m`` (..., n, n), ``rhs`` (..., n),
+    leading axes broadcast) by an unrolled Cholesky factorisation, elementwise over the batch (see
+    ``_cholesky_solve``): the n x n solve of a mass matrix of any size."""
+    m, rhs = _float(m), _float(rhs)
+    batch = jnp.broadcast_shapes(m.shape[:-2], rhs.shape[:-1])
+    m = jnp.moveaxis(jnp.broadcast_to(m, batch + m.shape[-2:]), (-2, -1), (0, 1))
+    rhs = jnp.moveaxis(jnp.broadcast_to(rhs, batch + rhs.shape[-1:]), -1, 0)
+    return _last_axis(_cholesky_solve(m, rhs))
 
 
 @jax.jit
