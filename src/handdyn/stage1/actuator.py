@@ -12,9 +12,13 @@ no unit; per-radian gains inside the source's bounds reach free-flexion torques 
 non-stiff).  ``alpha`` is the rate of the flexor's rising function (1/s) and ``beta`` the shape of the
 extensor's (dimensionless).
 
-Parameters of one digit are held as an array of shape (..., 6, 3): rows ``PARAM_NAMES`` (Kp_f, Kp_e, Kd_f,
-Kd_e, alpha, beta), columns the joints (MCP, PIP, DIP).  Flattened row-major that is the 18-vector of a
-digit (the source's parameter set).
+Parameters of one digit (a chain of J joints) are held as an array of shape (..., 6, J): rows
+``PARAM_NAMES`` (Kp_f, Kp_e, Kd_f, Kd_e, alpha, beta), columns the joints (for the seed hand's digits J = 3:
+MCP, PIP, DIP).  Flattened row-major that is the 6J-vector of a digit (the source's 18 parameters for J = 3;
+:func:`n_params`).
+
+The actuator pulls toward the measured end state, or, with sub-movements (:mod:`handdyn.stage1.strokes`),
+toward a moving reference (:func:`reference`) defined here because the simulation evaluates it.
 
 The rising time functions are pluggable (SPEC 5.1, source Ch. V): a :class:`TimeFamily` names a flexor
 function ``q(t, T, alpha)`` and an extensor function ``s(t, T, beta)``; families are looked up by name so
@@ -30,11 +34,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import exclude_static, forget_traces
+from ..core.parameters import DIGITS, JOINTS
+from ..errors import InputError
 
 PARAM_NAMES = ("kp_flex", "kp_ext", "kd_flex", "kd_ext", "alpha", "beta")
 PARAM_UNITS = {"kp_flex": "N m/rad", "kp_ext": "N m/rad", "kd_flex": "N m s/rad", "kd_ext": "N m s/rad",
                "alpha": "1/s", "beta": "1"}
-N_PARAMS = 18
+N_PARAMS = 18  # parameters of a digit of the seed hand (J = 3 joints); n_params(J) for any chain
+
+
+def n_params(n_joints: int) -> int:
+    """Actuator parameters of a digit with ``n_joints`` joints: 6 per joint."""
+    return 6 * int(n_joints)
 
 # log(u) is needed at u = 0 (the first stage of the first step); flooring u keeps u^(beta-1) and its
 # derivatives finite (0 * log 0 would be NaN) while changing s(u) by less than 1e-300.
@@ -42,7 +53,7 @@ _U_FLOOR = 1e-300
 
 
 class ActuatorOutput(NamedTuple):
-    """Torque (N m) of the actuator: net and its flexor and extensor components, each (..., 3)."""
+    """Torque (N m) of the actuator: net and its flexor and extensor components, each (..., J)."""
 
     tau: jnp.ndarray
     tau_flex: jnp.ndarray
@@ -166,8 +177,6 @@ def register_family(family: TimeFamily) -> None:
 
 
 def get_family(name: str) -> TimeFamily:
-    from ..errors import InputError
-
     try:
         return FAMILIES[name]
     except KeyError:
@@ -177,7 +186,7 @@ def get_family(name: str) -> TimeFamily:
 
 # ---------------------------------------------------------------------------------------------- actuator
 def activations(t, T, params, family: str = "gamma"):
-    """Flexor and extensor activations q(t), s(t/T) (unitless), each (..., 3), for params (..., 6, 3)."""
+    """Flexor and extensor activations q(t), s(t/T) (unitless), each (..., J), for params (..., 6, J)."""
     fam = get_family(family)
     return fam.flexor(t, T, params[..., 4, :]), fam.extensor(t, T, params[..., 5, :])
 
@@ -185,7 +194,7 @@ def activations(t, T, params, family: str = "gamma"):
 def actuator_torque(t, T, theta, dtheta, theta_end, dtheta_end, params, family: str = "gamma") -> ActuatorOutput:
     """Actuator torque (N m) at time ``t`` (s from onset) for movement time ``T`` (s).
 
-    ``theta``/``theta_end`` rad, ``dtheta``/``dtheta_end`` rad/s, each (..., 3); ``params`` (..., 6, 3) as
+    ``theta``/``theta_end`` rad, ``dtheta``/``dtheta_end`` rad/s, each (..., J); ``params`` (..., 6, J) as
     in :data:`PARAM_NAMES` (per-radian gains).  Returns net torque and the flexor and extensor components.
     """
     q, s = activations(t, T, params, family)
@@ -198,7 +207,7 @@ def actuator_torque(t, T, theta, dtheta, theta_end, dtheta_end, params, family: 
 
 def actuator_stiffness(t, T, params, family: str = "gamma"):
     """Diagonal partial derivatives of the net torque w.r.t. angle (N m/rad) and velocity (N m s/rad),
-    each (..., 3): ``-(q Kp_f + s Kp_e)`` and ``-(q Kd_f + s Kd_e)``.  Used as the implicit part of the
+    each (..., J): ``-(q Kp_f + s Kp_e)`` and ``-(q Kd_f + s Kd_e)``.  Used as the implicit part of the
     Rosenbrock-W integrator."""
     q, s = activations(t, T, params, family)
     return (-(q * params[..., 0, :] + s * params[..., 1, :]),
@@ -207,7 +216,7 @@ def actuator_stiffness(t, T, params, family: str = "gamma"):
 
 def regressors(t, T, theta, dtheta, theta_end, dtheta_end, alpha, beta, family: str = "gamma"):
     """Columns of the linear map from the 4 gains of a joint to its torque for fixed ``alpha``/``beta``:
-    ``tau = A @ [Kp_f, Kp_e, Kd_f, Kd_e]`` with A of shape (..., 3 joints, 4) (rad and rad/s times the
+    ``tau = A @ [Kp_f, Kp_e, Kd_f, Kd_e]`` with A of shape (..., J joints, 4) (rad and rad/s times the
     unitless activations).  The basis of the equation-error initialization (SPEC 5.3)."""
     fam = get_family(family)
     q = fam.flexor(t, T, alpha)
@@ -219,7 +228,8 @@ def regressors(t, T, theta, dtheta, theta_end, dtheta_end, alpha, beta, family: 
 
 # ------------------------------------------------------------------------------------------- parameters
 class ActuatorParams(NamedTuple):
-    """The 18 control parameters of one digit (or a batch), each field (..., 3) joints MCP, PIP, DIP.
+    """The 6J control parameters of one digit (or a batch), each field (..., J) joints (MCP, PIP, DIP for
+    the seed hand).
 
     kp_flex, kp_ext: N m/rad; kd_flex, kd_ext: N m s/rad; alpha: 1/s; beta: unitless."""
 
@@ -231,31 +241,67 @@ class ActuatorParams(NamedTuple):
     beta: jnp.ndarray
 
     def as_array(self) -> jnp.ndarray:
-        """(..., 6, 3) array in :data:`PARAM_NAMES` order."""
+        """(..., 6, J) array in :data:`PARAM_NAMES` order."""
         return jnp.stack(list(self), axis=-2)
 
     @classmethod
-    def from_array(cls, a) -> "ActuatorParams":
+    def from_array(cls, a, n_joints: int = 3) -> "ActuatorParams":
+        """From a (..., 6, J) array, or a flat (..., 6 J) one of ``n_joints`` joints (default the seed's 3)."""
         a = jnp.asarray(a)
-        if a.shape[-1] == N_PARAMS and (a.ndim == 1 or a.shape[-2:] != (6, 3)):
-            a = a.reshape(a.shape[:-1] + (6, 3))
+        J = int(n_joints)
+        if a.shape[-1] == n_params(J) and (a.ndim == 1 or a.shape[-2:] != (6, J)):
+            a = a.reshape(a.shape[:-1] + (6, J))
         return cls(*[a[..., i, :] for i in range(6)])
 
 
-def bounds_array(cfg: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds (6, 3) from the ``[stage1]`` model table (gains N m/rad, N m s/rad)."""
+def bounds_array(cfg: dict, n_joints: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (6, J) from the ``[stage1]`` model table (gains N m/rad, N m s/rad; alpha
+    1/s; beta 1), the same for each of the ``n_joints`` joints."""
     lo = np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"], cfg["beta_min"]], float)
     hi = np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"], cfg["beta_max"]], float)
-    return np.repeat(lo[:, None], 3, axis=1), np.repeat(hi[:, None], 3, axis=1)
+    J = int(n_joints)
+    return np.repeat(lo[:, None], J, axis=1), np.repeat(hi[:, None], J, axis=1)
 
 
-def params_table(params, digit_names=None) -> dict:
-    """Parameters (…, 4 digits, 6, 3) or (6, 3) as a nested JSON-ready dict with units."""
-    from ..core.parameters import DIGITS, JOINTS
+def joint_labels(n_joints: int, joint_names=None) -> tuple[str, ...]:
+    """Names of the joints of a chain in result tables: ``joint_names`` when given, else the seed's
+    MCP/PIP/DIP for 3 joints and ``joint0`` ... otherwise."""
+    J = int(n_joints)
+    if joint_names is not None:
+        names = tuple(str(n) for n in joint_names)
+        if len(names) != J:
+            raise ValueError(f"{len(names)} joint names for a chain of {J} joints")
+        return names
+    return JOINTS if J == len(JOINTS) else tuple(f"joint{k}" for k in range(J))
 
+
+def params_table(params, digit_names=None, joint_names=None) -> dict:
+    """Parameters (…, D digits, 6, J) or (6, J) as a nested JSON-ready dict with units; joints named by
+    ``joint_names`` (default :func:`joint_labels`), digits by ``digit_names`` (default the seed's)."""
     p = np.asarray(params)
+    joints = joint_labels(p.shape[-1], joint_names)
     if p.ndim == 2:
-        return {name: {"unit": PARAM_UNITS[name], **{j: float(p[i, k]) for k, j in enumerate(JOINTS)}}
+        return {name: {"unit": PARAM_UNITS[name], **{j: float(p[i, k]) for k, j in enumerate(joints)}}
                 for i, name in enumerate(PARAM_NAMES)}
     names = digit_names or DIGITS
-    return {d: params_table(p[i]) for i, d in enumerate(names)}
+    return {d: params_table(p[i], joint_names=joints) for i, d in enumerate(names)}
+
+
+# ------------------------------------------------------------------------------ moving target (strokes)
+def minimum_jerk(u):
+    """Minimum-jerk position profile m(u) = 10u^3 - 15u^4 + 6u^5 and its derivative dm/du on u in [0, 1]
+    (Flash & Hogan 1985); C2 at both ends, so the moving target keeps the integrator smooth."""
+    u = jnp.clip(u, 0.0, 1.0)
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
+
+
+def reference(t, theta_end, dtheta_end, strokes):
+    """Target posture (rad, (..., J)) and velocity (rad/s) of the actuator at time ``t`` (s from the onset;
+    scalar or (..., 1) to broadcast against joints) for sub-movement ``strokes`` (K, 2 + J): onset (s),
+    duration (s) and the target shift of each joint (rad) (see :mod:`handdyn.stage1.strokes`)."""
+    onset, dur, shift = strokes[:, 0:1], strokes[:, 1:2], strokes[:, 2:]          # (K,1), (K,1), (K,J)
+    tt = jnp.expand_dims(jnp.asarray(t), -1)                                      # (..., 1, 1) or (1,)
+    m, dm = minimum_jerk((tt - onset) / dur)                                      # (..., K, 1)
+    th = theta_end + jnp.sum(shift * (1.0 - m), axis=-2)
+    dth = dtheta_end - jnp.sum(shift * dm / dur, axis=-2)
+    return th, dth

@@ -23,6 +23,10 @@ The k inputs are identified with the machinery of Stage I: the residuals of :fun
 coupled through ``z``) minimized by bounded Levenberg-Marquardt, the Jacobian a forward difference computed
 as one batch of k perturbed simulations of the four digits.
 
+Any chains: a hand of D digits (chains) of J joints each has P = 6 D J parameters (72 for the seed hand's
+4 digits of 3 joints); the map learns P from the parameters it is given and the identification from the
+data (FitData with leading axes (R, D) and J-joint chains of either type).
+
 Units: ``z`` is dimensionless (log-parameter units along unit principal directions); parameters as in
 :data:`handdyn.stage1.actuator.PARAM_UNITS`.
 """
@@ -38,26 +42,45 @@ import numpy as np
 from .._jitcache import cached_jit
 from ..errors import InputError
 from .actuator import bounds_array
-from .identify import fit_metrics, lm_solve, residual_function, simulate_fit
+from .identify import ActuatorIdentifier, fit_metrics, lm_solve, residual_function, simulate_fit, stage1_config
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
 
-N_HAND = 72  # 4 digits x 6 parameters x 3 joints
+N_HAND = 72  # the seed hand: 4 digits x 6 parameters x 3 joints (the default layout of a stored map)
+SEED_LAYOUT = (4, 6, 3)
+
+
+def hand_layout(data: FitData) -> tuple[int, int, int]:
+    """(D, 6, J): the parameter layout of one hand of ``data`` (FitData with leading axes (R, D), J joints)."""
+    return int(data.theta.shape[1]), 6, int(data.theta.shape[-1])
 
 
 # ------------------------------------------------------------------------------------------- the map
 class CentralMap:
-    """PCA of hand log-parameters: ``fit(params)`` with params (N, 4, 6, 3) (or log-parameters (N, 72) with
-    ``log=True``) learns ``mean_`` (72,), ``components_`` (72, K) orthonormal columns in decreasing order of
-    ``explained_variance_`` (K,) (log-units squared), K = min(N - 1, 72).  ``generate(z)`` gives parameters
-    (..., 4, 6, 3) for inputs z (..., k) with k <= K; ``project(params, k)`` the least-squares inputs."""
+    """PCA of hand log-parameters: ``fit(params)`` with params (N, D, 6, J) (D digits of J joints; the seed
+    hand's (N, 4, 6, 3)), or flat (log-)parameters (N, P) (``log=True``: logarithms) with ``layout``
+    (D, 6, J) (default the seed's (4, 6, 3)), learns ``layout_``, ``mean_`` (P,), ``components_`` (P, K) orthonormal columns in
+    decreasing order of ``explained_variance_`` (K,) (log-units squared), K = min(N - 1, P), P = 6 D J.
+    ``generate(z)`` gives parameters (..., D, 6, J) for inputs z (..., k) with k <= K; ``project(params, k)``
+    the least-squares inputs."""
 
     def __init__(self, n_inputs: int | None = None):
         self.n_inputs = n_inputs
 
-    def fit(self, params, log: bool = False) -> "CentralMap":
-        X = np.asarray(params, float).reshape(len(params), -1)
-        if X.shape[1] != N_HAND:
-            raise InputError(f"a central map needs {N_HAND} parameters per hand, got {X.shape[1]}")
+    @property
+    def n_params_(self) -> int:
+        """P, the log-parameters of one hand."""
+        return int(np.prod(self.layout_))
+
+    def fit(self, params, log: bool = False, layout=None) -> "CentralMap":
+        params = np.asarray(params, float)
+        if layout is None:
+            # (hands, digits, 6, joints) carries its layout; flat hands are the seed's unless told otherwise
+            layout = params.shape[1:] if params.ndim == 4 and params.shape[2] == 6 else SEED_LAYOUT
+        X = params.reshape(len(params), -1)
+        P = int(np.prod(layout))
+        if X.shape[1] != P:
+            raise InputError(f"a central map of layout {tuple(layout)} needs {P} parameters per hand, got {X.shape[1]}")
+        self.layout_ = tuple(int(v) for v in layout)
         if not log:
             if not (X > 0).all():
                 raise InputError("hand parameters for a central map must be positive and finite")
@@ -68,7 +91,7 @@ class CentralMap:
             raise InputError("a central map needs at least two fitted hands")
         self.mean_ = X.mean(axis=0)
         _, s, vt = np.linalg.svd(X - self.mean_, full_matrices=False)
-        K = min(len(X) - 1, N_HAND)
+        K = min(len(X) - 1, P)
         self.components_ = vt[:K].T
         self.explained_variance_ = s[:K] ** 2 / (len(X) - 1)
         total = float(np.sum(s**2) / (len(X) - 1))
@@ -81,7 +104,7 @@ class CentralMap:
         return int(self.components_.shape[1])
 
     def weights(self, k: int | None = None) -> np.ndarray:
-        """W (72, k): the first k principal directions."""
+        """W (P, k): the first k principal directions."""
         k = self.n_inputs if k is None else k
         if k is None or not 0 <= k <= self.max_inputs:
             raise InputError(f"--inputs must be between 0 and {self.max_inputs} for this map (learned from "
@@ -91,21 +114,24 @@ class CentralMap:
     def generate(self, z) -> np.ndarray:
         z = np.asarray(z, float)
         W = self.weights(z.shape[-1])
-        return np.exp(self.mean_ + z @ W.T).reshape(z.shape[:-1] + (4, 6, 3))
+        return np.exp(self.mean_ + z @ W.T).reshape(z.shape[:-1] + self.layout_)
 
     def project(self, params, k: int | None = None) -> np.ndarray:
-        X = np.log(np.asarray(params, float)).reshape(-1, N_HAND)
+        X = np.log(np.asarray(params, float)).reshape(-1, self.n_params_)
         return ((X - self.mean_) @ self.weights(k)).reshape(np.shape(params)[:-3] + (-1,))
 
     def reconstruction_error(self, params, k: int) -> np.ndarray:
-        """RMS log-parameter error (per hand) of the rank-k reconstruction of ``params`` (N, 4, 6, 3)."""
-        X = np.log(np.asarray(params, float)).reshape(-1, N_HAND) - self.mean_
+        """RMS log-parameter error (per hand) of the rank-k reconstruction of ``params`` (N, D, 6, J)."""
+        X = np.log(np.asarray(params, float)).reshape(-1, self.n_params_) - self.mean_
         W = self.weights(k)
         return np.sqrt(np.mean((X - X @ W @ W.T) ** 2, axis=1))
 
     def to_dict(self) -> dict:
+        seed = self.layout_ == SEED_LAYOUT
         return {"kind": "pca-log-parameters", "n_samples": int(self.n_samples_),
-                "layout": "log of params (4 digits index..little, 6 PARAM_NAMES, 3 joints MCP, PIP, DIP) row-major",
+                "layout": ("log of params (4 digits index..little, 6 PARAM_NAMES, 3 joints MCP, PIP, DIP) row-major"
+                           if seed else f"log of params {self.layout_} (digits, 6 PARAM_NAMES, joints) row-major"),
+                "shape": list(self.layout_),
                 "mean": self.mean_.tolist(), "components": self.components_.tolist(),
                 "explained_variance": self.explained_variance_.tolist(),
                 "explained_variance_ratio": self.explained_variance_ratio_.tolist()}
@@ -119,20 +145,24 @@ class CentralMap:
             m.explained_variance_ = np.asarray(d["explained_variance"], float)
             m.explained_variance_ratio_ = np.asarray(d["explained_variance_ratio"], float)
             m.n_samples_ = int(d["n_samples"])
+            # maps stored before the layout was recorded are the seed hand's
+            m.layout_ = tuple(int(v) for v in d.get("shape", SEED_LAYOUT))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"not a central-controller map: {e}") from None
-        if m.mean_.shape != (N_HAND,) or m.components_.shape[0] != N_HAND:
+        if m.mean_.shape != (m.n_params_,) or m.components_.shape[0] != m.n_params_:
             raise InputError("not a central-controller map: wrong shapes of 'mean'/'components'")
         return m
 
 
-def noise_floor_k(explained_variance, noise_variance: float, n_samples: int, margin: float = 2.0) -> int:
+def noise_floor_k(explained_variance, noise_variance: float, n_samples: int, margin: float = 2.0,
+                  n_params: int = N_HAND) -> int:
     """Number of principal components that stand above isotropic noise of the given variance (log-units
-    squared): the eigenvalues of a noise-only sample covariance of p = 72 dimensions from n samples stay
+    squared): the eigenvalues of a noise-only sample covariance of p = ``n_params`` dimensions (72 for the
+    seed hand) from n samples stay
     below the Marchenko-Pastur edge noise_variance (1 + sqrt(p / (n - 1)))^2 (Marchenko & Pastur 1967);
     ``margin`` covers the finite-sample fluctuation of the largest one.  A spectrum criterion for populations
     whose fitting noise is known (generated data)."""
-    edge = noise_variance * (1.0 + np.sqrt(N_HAND / max(n_samples - 1, 1))) ** 2
+    edge = noise_variance * (1.0 + np.sqrt(n_params / max(n_samples - 1, 1))) ** 2
     return int(np.sum(np.asarray(explained_variance) > margin * edge))
 
 
@@ -144,12 +174,14 @@ def smallest_k(rmse_by_k: dict, reference: float, tol: float) -> int | None:
 
 # ---------------------------------------------------------------------------------- identification
 def _hand_residual(data4: FitData, dt, n, family, n_sub, n_grade, angle_scale, torque_w, digit_w):
-    """Residual of one hand as a function of its 72 log-parameters; ``data4`` has a leading axis of 4 digits,
-    ``digit_w`` (4,) 0/1 says which digits' residuals count."""
+    """Residual of one hand as a function of its 6 D J log-parameters; ``data4`` has a leading axis of D
+    digits (4 for a hand) of J joints, ``digit_w`` (D,) 0/1 says which digits' residuals count."""
+    D, J = data4.theta.shape[0], data4.theta.shape[-1]
+
     def res(logp):
-        def one(z18, d, w):
-            return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(z18) * w
-        return jax.vmap(one)(logp.reshape(4, 18), data4, digit_w).ravel()
+        def one(zd, d, w):
+            return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(zd) * w
+        return jax.vmap(one)(logp.reshape(D, 6 * J), data4, digit_w).ravel()
     return res
 
 
@@ -158,9 +190,9 @@ def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scal
                      family: str, n_sub: int, n_grade: int, iterations: int):
     """Bounded Levenberg-Marquardt over the inputs of R hands.
 
-    ``z0`` (R, S, k) starts; ``data`` FitData with leading axes (R, 4); ``mu`` (R, 72), ``W`` (R, 72, k): each
-    hand's map (so held-out hands can use maps learned without them); ``digit_w`` (R, 4) digit weights;
-    ``llo``/``lhi`` (72,) log-bounds.  Returns z (R, S, k), cost (R, S), accepted steps (R, S)."""
+    ``z0`` (R, S, k) starts; ``data`` FitData with leading axes (R, D) (chains of J joints); ``mu`` (R, P),
+    ``W`` (R, P, k) with P = 6 D J: each hand's map (so held-out hands can use maps learned without them);
+    ``digit_w`` (R, D) digit weights; ``llo``/``lhi`` (P,) log-bounds.  Returns z (R, S, k), cost (R, S), accepted steps (R, S)."""
     def one_hand(zs, d4, m, w, dw):
         res_p = _hand_residual(d4, dt, n, family, n_sub, n_grade, angle_scale, torque_w, dw)
         res = lambda z: res_p(jnp.clip(m + w @ z, llo, lhi))
@@ -175,8 +207,8 @@ def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scal
 
 
 class CentralResult(NamedTuple):
-    """Central fits of R hands: inputs z (R, k); params (R, 4, 6, 3); rmse_deg (R, 4, 3); torque_nmse
-    (R, 4, 3); cost (R,) LM cost at the solution; n_accepted (R,) accepted LM steps; success; message."""
+    """Central fits of R hands of D digits of J joints: inputs z (R, k); params (R, D, 6, J); rmse_deg (R, D, J);
+    torque_nmse (R, D, J); cost (R,) LM cost at the solution; n_accepted (R,) accepted LM steps; success; message."""
 
     z: np.ndarray
     params: np.ndarray
@@ -189,7 +221,7 @@ class CentralResult(NamedTuple):
 
 
 def stack_hands(datas: list[FitData]) -> FitData:
-    """Stack R FitData of 4 digits each (same padded length n) into one with leading axes (R, 4)."""
+    """Stack R FitData of D digits each (same padded length n) into one with leading axes (R, D)."""
     ns = {int(d.theta.shape[1]) for d in datas}
     if len(ns) != 1:
         raise InputError("hands fitted together must be padded to the same number of frames")
@@ -198,19 +230,26 @@ def stack_hands(datas: list[FitData]) -> FitData:
 
 def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma", *, starts=None,
                 digit_w=None, iterations: int | None = None) -> CentralResult:
-    """Identify the k inputs of R hands (``data`` with leading axes (R, 4)); ``mu`` (R, 72) or (72,), ``W``
-    (R, 72, k) or (72, k); ``starts`` (R, S, k) (default z = 0, the population mean); ``digit_w`` (R, 4)
-    which digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then
+    """Identify the k inputs of R hands (``data`` with leading axes (R, D): D digits of J joints, P = 6 D J
+    parameters per hand); ``mu`` (R, P) or (P,), ``W`` (R, P, k) or (P, k); ``starts`` (R, S, k) (default
+    z = 0, the population mean); ``digit_w`` (R, D) which digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then
     predictions).  ``cfg`` is the ``[stage1]`` table."""
     R = int(data.theta.shape[0])
-    mu = np.broadcast_to(np.asarray(mu, float), (R, N_HAND))
+    layout = hand_layout(data)
+    D, J = layout[0], layout[2]
+    P = int(np.prod(layout))
+    mu = np.asarray(mu, float)
+    if mu.shape[-1] != P:
+        raise InputError(f"the map has {mu.shape[-1]} parameters per hand; the hands' data need {P} "
+                         f"({D} digits x 6 x {J} joints)")
+    mu = np.broadcast_to(mu, (R, P))
     W = np.asarray(W, float)
     W = np.broadcast_to(W, (R,) + W.shape[-2:])
     k = W.shape[-1]
     starts = np.zeros((R, 1, k)) if starts is None else np.asarray(starts, float).reshape(R, -1, k)
-    digit_w = np.ones((R, 4)) if digit_w is None else np.asarray(digit_w, float)
-    lo, hi = bounds_array(cfg)
-    llo, lhi = np.tile(np.log(lo).ravel(), 4), np.tile(np.log(hi).ravel(), 4)
+    digit_w = np.ones((R, D)) if digit_w is None else np.asarray(digit_w, float)
+    lo, hi = bounds_array(cfg, J)
+    llo, lhi = np.tile(np.log(lo).ravel(), D), np.tile(np.log(hi).ravel(), D)
     lmc = cfg["lm"]
     n = int(data.theta.shape[2])
     kw = dict(family=family, n_grade=int(cfg["grade_steps"]))
@@ -227,7 +266,7 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]
     logp = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)
-    params = np.exp(logp).reshape(R, 4, 6, 3)
+    params = np.exp(logp).reshape((R,) + layout)
     rmse, nmse = evaluate_hands(params, data, dt, cfg, family)
     ok = bool(np.isfinite(rmse).all())
     return CentralResult(z, params, rmse, nmse, cost, nacc, ok,
@@ -235,14 +274,15 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
 
 
 def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "gamma"):
-    """RMSE (deg) and torque NMSE (R, 4, 3) of parameters (R, 4, 6, 3) simulated on hands ``data`` (R, 4)
+    """RMSE (deg) and torque NMSE (R, D, J) of parameters (R, D, 6, J) simulated on hands ``data`` (R, D)
     with the final-metric step count (``substeps``)."""
     R = int(data.theta.shape[0])
-    flat = jax.tree_util.tree_map(lambda a: a.reshape((R * 4,) + a.shape[2:]), data)
+    D, _, J = hand_layout(data)
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((R * D,) + a.shape[2:]), data)
     n = int(flat.theta.shape[1])
-    sim = simulate_fit(jnp.asarray(np.asarray(params).reshape(R * 4, 6, 3)), flat, dt, n=n, family=family,
+    sim = simulate_fit(jnp.asarray(np.asarray(params).reshape(R * D, 6, J)), flat, dt, n=n, family=family,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rm, nm = (np.asarray(a).reshape(R, 4, 3) for a in fit_metrics(sim.theta, sim.tau, flat))
+    rm, nm = (np.asarray(a).reshape(R, D, J) for a in fit_metrics(sim.theta, sim.tau, flat))
     return rm, nm
 
 
@@ -280,8 +320,6 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
 # ------------------------------------------------------------------------------------ from kinematics
 def _prepare_each(kins, chains, model=None, onsets=None):
     """Per-hand Stage I preparation (windows, onsets): returns (problems, onsets, stage-I config)."""
-    from .identify import ActuatorIdentifier, stage1_config
-
     cfg = stage1_config(model)
     preps, ons = [], []
     for i, (kin, chain) in enumerate(zip(kins, chains)):

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from ..core.dynamics import ChainParams
-from ..core.parameters import DIGITS, JOINTS, load_model
+from ..core.dynamics import as_jax
+from ..core.parameters import load_model
 from .identify import fit_metrics, simulate_fit
 from .problem import padded_length
 from .simulate import rk4_replay
@@ -47,7 +47,7 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
     th = [np.asarray(P.theta[k])[i0[k]:] for k in ks]
     th0 = np.stack([t[0] for t in th])
     dth0 = np.stack([np.asarray(P.dtheta[k])[i0[k]] for k in ks])
-    ch = ChainParams(*(jnp.asarray(np.asarray(a)) for a in P.chain))
+    ch = as_jax(P.chain)
     reps = {ns: np.asarray(_replay_digits(jnp.asarray(ts), ch, jnp.asarray(th0), jnp.asarray(dth0), dt, ns))
             for ns in (1, n_sub_fine)}
     out = {}
@@ -58,34 +58,37 @@ def inverse_simulation_drift(ident, n_sub_fine: int = 8) -> dict:
             err = np.where(np.isfinite(err), err, 1e6)
             pre = np.degrees(np.asarray(P.theta[k])[:i0[k]] - th[k][0])
             err = np.concatenate([pre, err], axis=0)
-            row[label] = {j: float(np.sqrt(np.mean(err[:, c] ** 2))) for c, j in enumerate(JOINTS)}
-        row["fitted_model"] = {j: float(v) for j, v in zip(JOINTS, ident.result_.digits[DIGITS[di]].rmse_deg)}
-        out[DIGITS[di]] = row
+            row[label] = {j: float(np.sqrt(np.mean(err[:, c] ** 2))) for c, j in enumerate(ident.joint_names_)}
+        name = ident.digit_names_[di]
+        row["fitted_model"] = {j: float(v) for j, v in zip(ident.joint_names_, ident.result_.digits[name].rmse_deg)}
+        out[name] = row
     return out
 
 
 @cached_jit(static_argnames=("n_sub",))
 def _replay_digits(tau_star, chain, theta0, dtheta0, dt, n_sub):
-    """:func:`rk4_replay` of D digits at once: tau_star (D, n, 3), chain fields (D, 3), theta0/dtheta0 (D, 3)."""
+    """:func:`rk4_replay` of D digits at once: tau_star (D, n, J), chains with leading axis D, theta0/dtheta0
+    (D, J)."""
     return jax.vmap(lambda t, c, a, b: rk4_replay(t, c, a, b, dt, n_sub=n_sub))(tau_star, chain, theta0, dtheta0)
 
 
 def predict_rmse(params, ident_target, model=None) -> dict:
     """RMSE (deg, per joint) and torque NMSE of a parameter set applied to the digits of another fitted
-    trial: ``params`` maps digit name -> (6, 3) array; ``ident_target`` a fitted ActuatorIdentifier whose data
+    trial: ``params`` maps digit name -> (6, J) array; ``ident_target`` a fitted ActuatorIdentifier whose data
     (onset, start state, end posture, movement time) are used.  Returns {digit: {"rmse_deg", "torque_nmse"}}."""
     cfg, fam = ident_target.config()
     P = ident_target.problem_
-    digits = [di for di in ident_target.digits_ if DIGITS[di] in params]
+    names = ident_target.digit_names_
+    digits = [di for di in ident_target.digits_ if names[di] in params]
     if not digits:
         return {}
     idx = [ident_target.digits_.index(di) for di in digits]
     data = P.take(idx).data(ident_target.onset_index_[digits], int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
-    p = jnp.asarray(np.stack([np.asarray(params[DIGITS[di]]) for di in digits]))
+    p = jnp.asarray(np.stack([np.asarray(params[names[di]]) for di in digits]))
     sim = simulate_fit(p, data, P.dt, n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     rm, nm = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
-    return {DIGITS[di]: {"rmse_deg": rm[k], "torque_nmse": nm[k]} for k, di in enumerate(digits)}
+    return {names[di]: {"rmse_deg": rm[k], "torque_nmse": nm[k]} for k, di in enumerate(digits)}
 
 
 def leave_one_subject_out(fits: list[tuple[str, object]]) -> dict:

@@ -1,4 +1,10 @@
-"""Identification of the 18 actuator parameters of each digit (SPEC 5.2-5.4, source App. A).
+"""Identification of the 6J actuator parameters of each digit (SPEC 5.2-5.4, source App. A).
+
+A digit is a chain of J joints (the seed hand's: J = 3, 18 parameters), given as a
+:class:`~handdyn.core.dynamics.ChainParams` (planar closed form) or a :class:`~handdyn.core.chain.SerialChain`
+(any J); everything below is generic in J.  :meth:`ActuatorIdentifier.fit` takes a hand's kinematics (4
+digits of 3 joints); :meth:`ActuatorIdentifier.fit_arrays` takes the angles, velocities and accelerations of
+any chains directly.
 
 Minimize the kinematic error of the forward simulation against the smoothed measurement, subject to the
 torque tolerance NMSE = mean((tau - tau*)^2) / mean(tau*^2) < tol per joint, digits independently.
@@ -42,10 +48,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from ..core.dynamics import ChainParams, inverse_dynamics
+from ..core.dynamics import Chain, ChainParams, inverse_dynamics, mass_matrix, n_joints, take_chains
 from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
 from ..errors import InputError
-from .actuator import PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, regressors
+from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint_labels, n_params, params_table,
+                       regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa: F401  (re-exported)
 from .simulate import Boundary, simulate_one
@@ -58,8 +65,9 @@ def stage1_config(model: ModelParameters | None = None) -> dict:
 # ---------------------------------------------------------------------------------------- metrics
 def fit_metrics(theta_sim, tau_sim, data: FitData):
     """Per-joint RMSE (deg) and torque NMSE over the whole analysis window: the simulated frames (from the
-    onset, ``theta_sim``/``tau_sim`` (..., n, 3) against ``data``) and the frames before the onset, where the
-    model holds its initial posture with zero torque (``data.pre_*``).  Returns (rmse, nmse) (..., 3)."""
+    onset, ``theta_sim``/``tau_sim`` (..., n, J) against ``data``) and the frames before the onset, where the
+    model holds its initial posture with zero torque (``data.pre_*``); ``(..., n, J)``.  Returns (rmse, nmse)
+    (..., J)."""
     w = data.mask[..., None]
     cnt = jnp.maximum(w.sum(axis=-2) + data.pre_n[..., None], 1.0)
     sse = ((theta_sim - data.theta) ** 2 * w).sum(axis=-2) + data.pre_sse
@@ -70,13 +78,13 @@ def fit_metrics(theta_sim, tau_sim, data: FitData):
 
 
 def _sim_one(p, d, dt, n, family, n_sub, n_grade):
-    """Simulate one digit (p (6,3)) on the data of one digit (FitData without leading axis)."""
+    """Simulate one digit (p (6, J)) on the data of one digit (FitData without leading axis)."""
     return simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
-    """Simulate parameter sets (D, P, 6, 3) on the D digits of ``data``; returns rmse, nmse (D, P, 3)."""
+    """Simulate parameter sets (D, P, 6, J) on the D digits of ``data``; returns rmse, nmse (D, P, J)."""
     def one_digit(ps, d):
         def one(p):
             s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
@@ -87,8 +95,19 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
-    """Simulate one parameter set per digit (D, 6, 3); returns the SimResult (D, n, 3) fields."""
+    """Simulate one parameter set per digit (D, 6, J); returns the SimResult (D, n, J) fields."""
     return jax.vmap(lambda p, d: _sim_one(p, d, dt, n, family, n_sub, n_grade))(params, data)
+
+
+@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
+def simulate_digits(params, strokes, data: FitData, dt, *, n, family, n_sub, n_grade):
+    """Forward simulation of the D digits of ``data`` with sub-movements (:mod:`handdyn.stage1.strokes`):
+    ``params`` (D, 6, J), ``strokes`` (D, K, 2 + J) (K = 0: the single-stroke actuator), ``dt`` s, ``n``
+    frames from each onset.  Returns the SimResult (D, n, J) fields."""
+    K = strokes.shape[1]
+    return jax.vmap(lambda p, st, d: simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family,
+                                                   n_sub=n_sub, n_grade=n_grade, strokes=st if K else None)
+                    )(params, strokes, data)
 
 
 # -------------------------------------------------------------------------------- equation error
@@ -128,15 +147,15 @@ def box_lsq(G, c, e, lo, hi):
 def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family: str):
     """Equation-error fit of each joint's 4 gains to tau* for every (alpha, beta) of the grid.
 
-    Returns gains (D, A, B, 3, 4) in N m/rad, N m s/rad (order Kp_f, Kp_e, Kd_f, Kd_e) and the normalized
-    torque misfit (D, A, B, 3) = ||A g - tau*||^2 / ||tau*||^2."""
+    Returns gains (D, A, B, J, 4) in N m/rad, N m s/rad (order Kp_f, Kp_e, Kd_f, Kd_e) and the normalized
+    torque misfit (D, A, B, J) = ||A g - tau*||^2 / ||tau*||^2."""
     n = data.theta.shape[1]
     t = jnp.arange(n) * dt
     bd = data.boundary
 
     def per(alpha, beta):
         A = regressors(t[None, :, None], bd.T[:, None, None], data.theta, data.dtheta, bd.theta_end[:, None],
-                       bd.dtheta_end[:, None], alpha, beta, family)        # (D, n, 3, 4)
+                       bd.dtheta_end[:, None], alpha, beta, family)        # (D, n, J, 4)
         A = A * data.mask[..., None, None] * gmax                         # scaled gains x = g / gmax
         y = data.tau_star * data.mask[..., None]
         G = jnp.einsum("dnjk,dnjl->djkl", A, A)
@@ -147,29 +166,29 @@ def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family:
         return x * gmax, cost / jnp.maximum(e, 1e-300)
 
     f = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))
-    g, c = f(alphas, betas)                                               # (A, B, D, 3, 4), (A, B, D, 3)
+    g, c = f(alphas, betas)                                               # (A, B, D, J, 4), (A, B, D, J)
     return jnp.moveaxis(g, 2, 0), jnp.moveaxis(c, 2, 0)
 
 
 def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: int) -> tuple[np.ndarray, np.ndarray]:
-    """Initial parameter sets (D, S, 6, 3) from the equation-error grid (the S best grid points per joint)
-    and their torque misfits (D, S, 3)."""
+    """Initial parameter sets (D, S, 6, J) from the equation-error grid (the S best grid points per joint)
+    and their torque misfits (D, S, J)."""
     lm = cfg["lm"]
     alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), int(lm["grid_alpha"])))
     betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), int(lm["grid_beta"])))
     gains, mis = equation_error_grid(data, dt, alphas, betas, float(cfg["gain_min"]), float(cfg["gain_max"]),
                                      family=family)
     gains, mis = np.asarray(gains), np.asarray(mis)
-    D = gains.shape[0]
+    D, J = gains.shape[0], gains.shape[-2]
     A, B = len(alphas), len(betas)
-    flat = mis.reshape(D, A * B, 3)
-    order = np.argsort(flat, axis=1)[:, :n_starts, :]                      # (D, S, 3)
+    flat = mis.reshape(D, A * B, J)
+    order = np.argsort(flat, axis=1)[:, :n_starts, :]                      # (D, S, J)
     ai, bi = np.unravel_index(order, (A, B))
-    out = np.zeros((D, n_starts, 6, 3))
-    mout = np.zeros((D, n_starts, 3))
+    out = np.zeros((D, n_starts, 6, J))
+    mout = np.zeros((D, n_starts, J))
     for d in range(D):
         for s in range(n_starts):
-            for j in range(3):
+            for j in range(J):
                 a, b = ai[d, s, j], bi[d, s, j]
                 out[d, s, :4, j] = gains[d, a, b, j]
                 out[d, s, 4, j] = float(alphas[a])
@@ -178,15 +197,25 @@ def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: i
     return out, mout
 
 
+def effective_inertia(chain: Chain, theta0, theta_end) -> np.ndarray:
+    """Inertia (kg m^2) each joint's actuator sees when all joints move together from ``theta0`` to
+    ``theta_end`` (rad, (..., J)): (M(theta_end) dtheta)_j / dtheta_j, at least M_jj.  Distal joints see
+    several times their own inertia through the coupling terms; gains sized on M_jj alone let the distal
+    segment be thrown backwards by the proximal acceleration.  Used to design the closed-loop starts here and
+    the synthetic trials' gains (:mod:`handdyn.stage1.synthetic`)."""
+    d = np.asarray(theta_end) - np.asarray(theta0)
+    m = np.asarray(mass_matrix(jnp.asarray(theta_end), chain))
+    eff = np.einsum("...ij,...j->...i", m, d) / d
+    return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
+
+
 def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9, 1.4, 2.2),
                        alphas=(6.0, 12.0, 24.0), beta: float = 5.0, flex_fraction: float = 0.6) -> np.ndarray:
-    """Candidate starts (D, K, 6, 3) from the measured movement alone: gains that give every joint, at the end
+    """Candidate starts (D, K, 6, J) from the measured movement alone: gains that give every joint, at the end
     of the movement, a natural frequency omega / T (rad/s) and damping ratio zeta on the inertia it sees
-    when all joints move together (:func:`handdyn.stage1.synthetic.effective_inertia`), split
-    ``flex_fraction`` flexor / rest extensor, for a small grid of (omega, zeta, alpha).  They complement the
-    equation-error starts where tau* is too noisy to fit; the best candidates by simulated cost are kept."""
-    from .synthetic import effective_inertia
-
+    when all joints move together (:func:`effective_inertia`), split ``flex_fraction`` flexor / rest
+    extensor, for a small grid of (omega, zeta, alpha).  They complement the equation-error starts where tau*
+    is too noisy to fit; the best candidates by simulated cost are kept."""
     bd = data.boundary
     th0, the = np.asarray(bd.theta0), np.asarray(bd.theta_end)
     d = the - th0
@@ -206,7 +235,7 @@ def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
-    """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 18): one simulation each."""
+    """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 6J): one simulation each."""
     def one_digit(zs, d):
         res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
         c = jax.vmap(lambda zz: 0.5 * jnp.sum(res(zz) ** 2))(zs)
@@ -216,9 +245,9 @@ def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: 
 
 # ------------------------------------------------------------------------------------ LM refinement
 def residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
-    """Residual vector of one digit as a function of its parameter vector: 18 log-parameters of the
-    actuator, followed by ``n_extra`` x 5 sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear
-    units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals,
+    """Residual vector of one digit (a chain of J joints, ``d`` its FitData without leading axis) as a function
+    of its parameter vector: 6J log-parameters of the actuator, followed by ``n_extra`` x (2 + J)
+    sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals,
     then the frames before the onset (one residual per joint and kind, the root of its summed squares: they
     do not depend on the parameters, but they make the cost that of the whole analysis window, so that no
     comparison of costs across onsets or strokes can gain by leaving motion out)."""
@@ -227,11 +256,14 @@ def residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n
     tau_rms = jnp.maximum(tau_rms, 1e-12)
     r_pre = jnp.concatenate([jnp.sqrt(d.pre_sse) / angle_scale, jnp.sqrt(torque_w * d.pre_tau2) / tau_rms])
 
+    J = d.theta.shape[-1]
+    npar = n_params(J)
+
     def res(z):
-        p = jnp.exp(z[:18]).reshape(6, 3)
+        p = jnp.exp(z[:npar]).reshape(6, J)
         if n_extra:
             s = simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade,
-                              strokes=z[18:].reshape(n_extra, 5))
+                              strokes=z[npar:].reshape(n_extra, 2 + J))
         else:
             s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
         rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
@@ -246,11 +278,11 @@ FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step inte
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
 def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n: int, family: str, n_sub: int,
              n_grade: int, iterations: int):
-    """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, 18)
-    of log-parameters.  The Jacobian is a forward difference computed as one batch of 18 perturbed
-    simulations: on CPU that batch costs little more than one simulation (the step is overhead-bound on
-    3-vectors), whereas forward-mode AD through the scan was about 15x slower per iteration.
-    Returns (z (D, S, 18), cost (D, S), accepted steps (D, S), J^T J (D, S, 18, 18))."""
+    """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, P)
+    of log-parameters (P = 6J for chains of J joints).  The Jacobian is a forward difference computed as
+    one batch of P perturbed simulations: on CPU that batch costs little more than one simulation (the step
+    is overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
+    iteration.  Returns (z (D, S, P), cost (D, S), accepted steps (D, S), J^T J (D, S, P, P))."""
     def one_digit(zs, d):
         res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
         return jax.vmap(lambda z: lm_solve(res, z, zlo, zhi, lam0, iterations))(zs)
@@ -297,14 +329,15 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
               active=None) -> dict:
     """Bounded GPS (see module docstring) for the D digits of ``data`` polled in lockstep.
 
-    ``x0`` (D, 6, 3) start.  Returns dict with x (D, 6, 3), f (D,), rmse (D, 3), nmse (D, 3), iterations,
+    ``x0`` (D, 6, J) start.  Returns dict with x (D, 6, J), f (D,), rmse (D, J), nmse (D, J), iterations,
     n_simulations (cache misses), status and message per digit."""
     g = cfg["gps"]
-    lo, hi = bounds_array(cfg)
+    J = int(data.theta.shape[-1])
+    lo, hi = bounds_array(cfg, J)
     llo, lhi = np.log(lo).ravel(), np.log(hi).ravel()
-    to_x = lambda z: np.exp(llo + np.clip(z, 0, 1) * (lhi - llo)).reshape(z.shape[:-1] + (6, 3))
+    to_x = lambda z: np.exp(llo + np.clip(z, 0, 1) * (lhi - llo)).reshape(z.shape[:-1] + (6, J))
     D = int(data.theta.shape[0])
-    N = 18
+    N = n_params(J)
     basis = np.concatenate([np.eye(N), -np.ones((1, N))], axis=0)         # GPSPositiveBasisNp1
     z = (np.log(np.clip(np.asarray(x0).reshape(D, N), lo.ravel(), hi.ravel())) - llo) / (lhi - llo)
     active = np.ones(D, bool) if active is None else np.asarray(active, bool).copy()
@@ -317,7 +350,7 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
     cache = [dict() for _ in range(D)]
     key = lambda v: tuple(np.round(v * 1e9).astype(np.int64))
 
-    def evaluate(zs):  # zs (D, P, 18)
+    def evaluate(zs):  # zs (D, P, N)
         rm, nm = evaluate_batch(jnp.asarray(to_x(zs)), data, dt, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
         rm, nm = np.array(rm), np.array(nm)          # writable copies (updated in place below)
         f = np.linalg.norm(rm, axis=-1)
@@ -335,7 +368,7 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
     for it in range(int(g["max_iterations"])):
         if not active.any():
             break
-        polls = np.clip(z[:, None, :] + (sign * mesh)[:, None, None] * basis[None], 0.0, 1.0)   # (D, 19, 18)
+        polls = np.clip(z[:, None, :] + (sign * mesh)[:, None, None] * basis[None], 0.0, 1.0)   # (D, N+1, N)
         pf, prm, pnm = evaluate(polls)
         for d in np.flatnonzero(active):
             iters[d] += 1
@@ -374,15 +407,15 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
 
 # -------------------------------------------------------------------------------------- results
 class DigitFit(NamedTuple):
-    """The identification of one digit.  params (6, 3) in PARAM_NAMES order (units PARAM_UNITS);
-    rmse_deg (3,) per joint; torque_nmse (3,); param_cv (6, 3) coefficient of variation (Gauss-Newton,
-    NaN where not estimated); weak (6, 3) bool; onset_s (s from the start of the kinematics);
+    """The identification of one digit (a chain of J joints).  params (6, J) in PARAM_NAMES order (units
+    PARAM_UNITS); rmse_deg (J,) per joint; torque_nmse (J,); param_cv (6, J) coefficient of variation
+    (Gauss-Newton, NaN where not estimated); weak (6, J) bool; onset_s (s from the start of the kinematics);
     n_simulations; n_jacobians (forward-mode Jacobians, each ~19 simulations of work); n_iterations;
     wall_time_s (this digit's share of a batched fit is the whole batch's time); success; status; message;
     window_frames (frames of the analysis window the metrics cover, onset or not); pre_onset_frames (those
     before the onset, where the model holds its initial posture); pre_onset_motion_deg (largest excursion of
     a joint from its window-start posture up to the onset, on the smoothed angles); torque_onset_s (the
-    torque rule's onset, before the kinematic bound).
+    torque rule's onset, before the kinematic bound); joints (the J joint names of the result tables).
 
     Every error here (``rmse_deg``, ``torque_nmse``) is over the whole analysis window: the frames before
     the onset are compared with the posture the model holds there (with zero torque)."""
@@ -405,17 +438,17 @@ class DigitFit(NamedTuple):
     pre_onset_frames: int = 0
     pre_onset_motion_deg: float = 0.0
     torque_onset_s: float = 0.0
+    joints: tuple = JOINTS
 
     def as_dict(self) -> dict:
-        from .actuator import params_table
-
-        return {"digit": self.digit, "params": params_table(self.params),
-                "param_cv": {n: {j: _nan_none(self.param_cv[i, k]) for k, j in enumerate(JOINTS)}
+        joints = self.joints
+        return {"digit": self.digit, "params": params_table(self.params, joint_names=joints),
+                "param_cv": {n: {j: _nan_none(self.param_cv[i, k]) for k, j in enumerate(joints)}
                              for i, n in enumerate(PARAM_NAMES)},
-                "weakly_identified": [f"{n}_{j}" for i, n in enumerate(PARAM_NAMES) for k, j in enumerate(JOINTS)
+                "weakly_identified": [f"{n}_{j}" for i, n in enumerate(PARAM_NAMES) for k, j in enumerate(joints)
                                       if self.weak[i, k]],
-                "rmse_deg": {j: float(v) for j, v in zip(JOINTS, self.rmse_deg)},
-                "torque_nmse": {j: float(v) for j, v in zip(JOINTS, self.torque_nmse)},
+                "rmse_deg": {j: float(v) for j, v in zip(joints, self.rmse_deg)},
+                "torque_nmse": {j: float(v) for j, v in zip(joints, self.torque_nmse)},
                 "onset_s": self.onset_s, "torque_onset_s": self.torque_onset_s,
                 "window_frames": int(self.window_frames), "pre_onset_frames": int(self.pre_onset_frames),
                 "pre_onset_motion_deg": float(self.pre_onset_motion_deg),
@@ -461,9 +494,16 @@ class ActuatorIdentifier:
     n_starts, iterations : LM multi-start count and iterations (defaults from the model).
 
     ``fit(kin, chain)`` takes :class:`~handdyn.core.signal.Kinematics` (uniform grid; the fit window is the
-    whole of it, the onset searched inside) and a :class:`ChainParams` with (4, 3) fields, fits every
-    complete digit, and sets ``result_`` (:class:`IdentificationResult`), ``params_`` (4, 6, 3) (NaN for
-    digits not fitted), ``onset_index_`` (4,), and the fit data for :func:`fit_hand`.
+    whole of it, the onset searched inside) and the hand's chains (a :class:`ChainParams` with (4, 3) fields,
+    or a SerialChain of 3 joints with leading axis 4), fits every complete digit, and sets ``result_``
+    (:class:`IdentificationResult`), ``params_`` (4, 6, 3) (NaN for digits not fitted), ``onset_index_``
+    (4,), and the fit data for :func:`fit_hand`.
+
+    ``fit_arrays(theta, dtheta, ddtheta, chain, dt)`` fits D chains of any number J of joints from their
+    angles (rad), velocities (rad/s) and accelerations (rad/s^2), each (D, N, J) on one time grid of spacing
+    ``dt`` s (frame 0 the window start), with ``chain`` the D chains (leading axis D); then ``params_`` is
+    (D, 6, J), ``onset_index_`` (D,), and the result tables name the chains ``names`` and the joints
+    ``joint_names``.
     """
 
     def __init__(self, method: str = "lm", *, model: ModelParameters | None = None, family: str | None = None,
@@ -484,11 +524,22 @@ class ActuatorIdentifier:
         get_family(fam)
         return cfg, fam
 
-    def fit(self, kin, chain: ChainParams, digits=None) -> "ActuatorIdentifier":
+    def fit(self, kin, chain: Chain, digits=None) -> "ActuatorIdentifier":
         fit_group([self], [kin], [chain], [digits])
         return self
 
-    def detect_onsets(self, kin, chain: ChainParams, digits=None) -> dict:
+    def fit_arrays(self, theta, dtheta, ddtheta, chain: Chain, dt: float, *, names=None,
+                   joint_names=None) -> "ActuatorIdentifier":
+        """Identify D chains of J joints from arrays (see the class docstring); ``names`` (D,) and
+        ``joint_names`` (J,) label the result tables (defaults: :func:`chain_labels`,
+        :func:`~handdyn.stage1.actuator.joint_labels`)."""
+        cfg, _ = self.config()
+        t0 = time.perf_counter()
+        on = self.prepare_arrays(theta, dtheta, ddtheta, chain, dt, cfg, names=names, joint_names=joint_names)
+        fit_prepared([self], [on], cfg, t0)
+        return self
+
+    def detect_onsets(self, kin, chain: Chain, digits=None) -> dict:
         """The onsets :meth:`fit` would start from, without fitting: digit name ->
         :class:`~handdyn.stage1.onset.Onset` (frame indices into ``kin``)."""
         cfg, _ = self.config()
@@ -497,9 +548,9 @@ class ActuatorIdentifier:
 
     def prepare(self, kin, chain, digits, cfg) -> np.ndarray:
         """Prepare the fit without fitting: the digits ``digits`` (default every complete one) of ``kin`` with
-        ``chain`` (4, 3) fields under configuration ``cfg`` (:meth:`config`).  Sets ``problem_``
-        (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``; returns the onset frame
-        index of each prepared digit."""
+        the hand's chains ``chain`` (leading axis 4) under configuration ``cfg`` (:meth:`config`).  Sets
+        ``problem_`` (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``; returns the
+        onset frame index of each prepared digit."""
         dt = float(kin.time[1] - kin.time[0])
         digits = list(kin.complete_digits() if digits is None else digits)
         if not digits:
@@ -507,11 +558,30 @@ class ActuatorIdentifier:
         th = np.asarray(kin.theta)[:, digits].transpose(1, 0, 2)
         dth = np.asarray(kin.dtheta)[:, digits].transpose(1, 0, 2)
         ddth = np.asarray(kin.ddtheta)[:, digits].transpose(1, 0, 2)
+        return self._prepare(th, dth, ddth, take_chains(chain, digits), dt, cfg, digits, DIGITS, JOINTS)
+
+    def prepare_arrays(self, theta, dtheta, ddtheta, chain: Chain, dt: float, cfg, *, names=None,
+                       joint_names=None) -> np.ndarray:
+        """:meth:`prepare` for D chains of J joints given as arrays (see :meth:`fit_arrays`); returns the
+        onset frame index of each chain."""
+        th, dth, ddth = (np.asarray(a, float) for a in (theta, dtheta, ddtheta))
+        if th.ndim != 3 or th.shape != dth.shape or th.shape != ddth.shape:
+            raise InputError(f"theta, dtheta and ddtheta must be (chains, frames, joints) arrays of one shape, "
+                             f"not {th.shape}, {dth.shape}, {ddth.shape}")
+        D, _, J = th.shape
+        if n_joints(chain) != J:
+            raise InputError(f"the chains have {n_joints(chain)} joints but the angles {J}")
+        return self._prepare(th, dth, ddth, chain, float(dt), cfg, list(range(D)), chain_labels(D, names),
+                             joint_labels(J, joint_names))
+
+    def _prepare(self, th, dth, ddth, ch, dt, cfg, digits, names, joint_names) -> np.ndarray:
+        """The shared preparation: ``th``/``dth``/``ddth`` (D, N, J) of the fitted digits, ``ch`` their chains
+        (leading axis D), ``digits`` their slots among the result's ``names``."""
         if not (np.isfinite(th).all() and np.isfinite(dth).all() and np.isfinite(ddth).all()):
             raise InputError("the kinematics of a fitted digit contain NaN")
-        ch = ChainParams(*(np.asarray(a)[digits] for a in chain))
+        # a time axis after the digit axis of every chain field, to broadcast against (D, N, J) states
         tau_star = np.asarray(inverse_dynamics(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ddth),
-                                               ChainParams(*(jnp.asarray(a)[:, None] for a in ch))))
+                                               jax.tree.map(lambda a: jnp.asarray(a)[:, None], ch)))
         N = th.shape[1]
         oc = cfg["onset"]
         tol = np.radians(float(oc["motion_tolerance_deg"]))
@@ -525,15 +595,19 @@ class ActuatorIdentifier:
         limit = np.array([o.limit for o in ons])
         self.problem_ = FitProblem(tuple(th), tuple(dth), tuple(tau_star), ch, dt, np.full(len(digits), N - 1),
                                    limit)
-        self.onsets_ = {DIGITS[di]: o for di, o in zip(digits, ons)}
+        self.digit_names_ = tuple(names)
+        self.joint_names_ = tuple(joint_names)
+        self.onsets_ = {self.digit_names_[di]: o for di, o in zip(digits, ons)}
         self.digits_ = digits
         return onset
 
     def _finish(self, cfg, out, wall):
         params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg = out
         digits = self.digits_
+        names = self.digit_names_
         dt = self.problem_.dt
-        lo, hi = bounds_array(cfg)
+        J = self.problem_.n_joints
+        lo, hi = bounds_array(cfg, J)
         tol = float(cfg["torque_nmse_tol"])
         tol_deg = float(cfg["onset"]["motion_tolerance_deg"])
         fits = {}
@@ -550,27 +624,48 @@ class ActuatorIdentifier:
                 ok = False
                 st = f"{st}; motion-before-onset"
                 ms = f"{ms}; {motion:.1f} deg of motion before the onset (tolerance {tol_deg} deg)"
-            fits[DIGITS[di]] = DigitFit(DIGITS[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
-                                        int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
-                                        int(len(th)), int(onset[k]), motion,
-                                        float(self.onsets_[DIGITS[di]].torque_index * dt))
+            fits[names[di]] = DigitFit(names[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
+                                       int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
+                                       int(len(th)), int(onset[k]), motion,
+                                       float(self.onsets_[names[di]].torque_index * dt), self.joint_names_)
         success = all(f.success for f in fits.values())
         self.result_ = IdentificationResult(fits, self.method, wall, success,
                                             "all digits within the torque tolerance" if success else
                                             "some digits exceed the torque tolerance: " +
                                             ", ".join(d for d, f in fits.items() if not f.success))
-        self.params_ = np.full((4, 6, 3), np.nan)
+        self.params_ = np.full((len(names), 6, J), np.nan)
         self.params_[digits] = params
-        self.onset_index_ = np.zeros(4, int)
+        self.onset_index_ = np.zeros(len(names), int)
         self.onset_index_[digits] = onset
+
+
+def chain_labels(n_chains: int, names=None) -> tuple[str, ...]:
+    """Names of the chains of a fit in result tables: ``names`` when given, else the seed's digit names for
+    4 chains and ``chain0`` ... otherwise."""
+    D = int(n_chains)
+    if names is not None:
+        names = tuple(str(n) for n in names)
+        if len(names) != D or len(set(names)) != D:
+            raise InputError(f"{D} distinct chain names needed, got {list(names)}")
+        return names
+    return DIGITS if D == len(DIGITS) else tuple(f"chain{k}" for k in range(D))
 
 
 def fit_group(idents, kins, chains, digit_lists):
     """Fit several trials' digits as one batch (digits are independent, so this is only a batching)."""
-    ident = idents[0]
-    cfg, fam = ident.config()
+    cfg, _ = idents[0].config()
     t0 = time.perf_counter()
     onsets = [idf.prepare(k, c, dl, cfg) for idf, k, c, dl in zip(idents, kins, chains, digit_lists)]
+    fit_prepared(idents, onsets, cfg, t0)
+
+
+def fit_prepared(idents, onsets, cfg, t0=None):
+    """Fit identifiers already prepared (:meth:`ActuatorIdentifier.prepare` or ``prepare_arrays``; onsets
+    the returned onset indices) as one batch, under the first one's method and configuration ``cfg``.
+    ``t0``: the ``time.perf_counter()`` at which the batch's preparation began (its wall time counts)."""
+    ident = idents[0]
+    _, fam = ident.config()
+    t0 = time.perf_counter() if t0 is None else t0
     P = FitProblem.concat([idf.problem_ for idf in idents])
     onset = np.concatenate(onsets)
     sim_kw = dict(family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
@@ -600,7 +695,9 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     data = P.data(onset, int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
     fit_kw = dict(sim_kw, n_sub=int(cfg.get("fit_substeps", sim_kw["n_sub"])))
-    lo, hi = bounds_array(cfg)
+    J = P.n_joints
+    npar = n_params(J)
+    lo, hi = bounds_array(cfg, J)
     # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
     # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
     floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
@@ -612,7 +709,7 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     if bool(lmc.get("closed_loop_start", True)):
         cands = np.concatenate([cands, closed_loop_starts(data)], axis=1)
     D, K = cands.shape[:2]
-    zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, 18)
+    zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
     # screening: one simulation per candidate, the S cheapest start the Levenberg-Marquardt runs
     costs = np.asarray(start_costs(jnp.asarray(zc), data, dt, np.radians(float(lmc["angle_scale_deg"])),
                                    float(lmc["torque_weight"]), n=n, **fit_kw))
@@ -629,22 +726,24 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     zb, cb, Hb = z[ar, best], cost[ar, best], H[ar, best]
     lm_args = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
                float(lmc["initial_damping"]))
-    rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, 3), cfg, sim_kw)
+    rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
     # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
     onset, zb, cb, Hb, n_moves = _move_onsets(P, cfg, onset, zb, cb, Hb, ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
                                               lm_args, iters, fit_kw)
-    params = np.exp(zb).reshape(D, 6, 3)
+    params = np.exp(zb).reshape(D, 6, J)
     if n_moves.any():
         rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
     # Gauss-Newton covariance of log-parameters: s^2 (J^T J)^-1, s^2 = ||r||^2 / (m - p), m the residuals of
-    # the whole analysis window (6 per frame: the pre-onset frames enter the cost too)
-    m = 6 * np.array([len(P.theta[d]) for d in range(D)])
-    cv = np.zeros((D, 6, 3))
+    # the whole analysis window (2J per frame: the pre-onset frames enter the cost too)
+    m = 2 * J * np.array([len(P.theta[d]) for d in range(D)])
+    cv = np.zeros((D, 6, J))
     for d in range(D):
-        s2 = 2 * cb[d] / max(m[d] - 18, 1)
+        s2 = 2 * cb[d] / max(m[d] - npar, 1)
         cov = s2 * np.linalg.pinv(Hb[d], rcond=1e-12)
-        cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, 3)
-    nsim = np.full(D, K + S * (19 * (iters + 1) + iters + 1) + 1) + n_moves * (19 * (iters + 1) + iters + 1)
+        cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, J)
+    # each Jacobian is npar + 1 simulations (forward differences and the point), each LM step one more
+    per_run = (npar + 1) * (iters + 1) + iters + 1
+    nsim = np.full(D, K + S * per_run + 1) + n_moves * per_run
     njac = np.full(D, S * (iters + 1)) + n_moves * (iters + 1)
     nit = np.full(D, iters) + n_moves * iters
     status = [f"lm-done; onset moved {k}x" if k else "lm-done" for k in n_moves]
@@ -654,7 +753,7 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
 
 
 def _final_metrics(P, onset, params, cfg, sim_kw):
-    """Whole-window RMSE (deg) and torque NMSE (D, 3) of ``params`` (D, 6, 3) simulated on the digits of
+    """Whole-window RMSE (deg) and torque NMSE (D, J) of ``params`` (D, 6, J) simulated on the digits of
     ``P`` from ``onset`` (D,), batched by padded window length (see :meth:`FitProblem.by_padded_length`)."""
     def run(Ps, on, idx):
         data = Ps.data(on, int(cfg["pad_frames"]))
@@ -671,15 +770,15 @@ def _latest_onsets(P) -> np.ndarray:
 
 
 def _screen_one(Ps, on, z, cfg, lm_args, fit_kw):
-    """LM cost of one log-parameter set per digit (D, 18) on prepared data ``Ps`` from onsets ``on``."""
+    """LM cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets ``on``."""
     data = Ps.data(on, int(cfg["pad_frames"]))
     return np.asarray(start_costs(jnp.asarray(z[:, None]), data, Ps.dt, lm_args[0], lm_args[1],
                                   n=int(data.theta.shape[1]), **fit_kw))[:, 0]
 
 
 def _lm_one(Ps, on, z, cfg, zlo, zhi, lm_args, iters, fit_kw):
-    """One Levenberg-Marquardt run per digit from ``z`` (D, 18) on ``Ps`` from onsets ``on``; returns
-    (z (D, 18), cost (D,), J^T J (D, 18, 18))."""
+    """One Levenberg-Marquardt run per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on``; returns
+    (z (D, 6J), cost (D,), J^T J (D, 6J, 6J))."""
     data = Ps.data(on, int(cfg["pad_frames"]))
     zz, cc, _, HH = lm_batch(jnp.asarray(z[:, None]), data, Ps.dt, zlo, zhi, *lm_args,
                              n=int(data.theta.shape[1]), iterations=iters, **fit_kw)
@@ -699,7 +798,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     latest = _latest_onsets(P)
-    lo, hi = bounds_array(cfg)
+    lo, hi = bounds_array(cfg, P.n_joints)
     zlo, zhi = jnp.asarray(np.log(lo).ravel()), jnp.asarray(np.log(hi).ravel())
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
     moves = np.zeros(len(onset), int)
@@ -737,7 +836,8 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     g = cfg["gps"]
     dt = P.dt
     ig = cfg["initial_guess"]
-    x0 = np.array([[float(ig[nm])] * 3 for nm in PARAM_NAMES])
+    J = P.n_joints
+    x0 = np.array([[float(ig[nm])] * J for nm in PARAM_NAMES])
     D = len(onset)
     data = P.data(onset, int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
@@ -770,19 +870,19 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
             improved |= better
         if not improved.any():
             break
-    cv = np.full((D, 6, 3), np.nan)
+    cv = np.full((D, 6, J), np.nan)
     status = [f"gps:{s}" for s in r["status"]]
     return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"])
 
 
 # -------------------------------------------------------------------------------------- hand-level
 class HandFit(NamedTuple):
-    """A fitted hand on the kinematics' time grid (n frames).
+    """A fitted hand on the kinematics' time grid (n frames), D digits (4 for a hand) of J joints.
 
-    theta_sim_ (n, 4, 3) rad (NaN before each digit's onset and for digits not fitted); tau_, tau_flex_,
-    tau_ext_ (n, 4, 3) N m; tau_star_ (n, 4, 3) N m inverse dynamics of the smoothed measurement;
-    theta_meas_ (n, 4, 3) rad the smoothed measurement;
-    rmse_deg_ (4, 3); torque_nmse_ (4, 3); params_ (4, 6, 3); onset_index_ (4,); result_
+    theta_sim_ (n, D, J) rad (NaN before each digit's onset and for digits not fitted); tau_, tau_flex_,
+    tau_ext_ (n, D, J) N m; tau_star_ (n, D, J) N m inverse dynamics of the smoothed measurement;
+    theta_meas_ (n, D, J) rad the smoothed measurement;
+    rmse_deg_ (D, J); torque_nmse_ (D, J); params_ (D, 6, J); onset_index_ (D,); result_
     (:class:`IdentificationResult`); time (n,) s."""
 
     time: np.ndarray
@@ -799,7 +899,7 @@ class HandFit(NamedTuple):
     result_: IdentificationResult
 
 
-def fit_hand(kin, chain: ChainParams, method: str = "lm", *, model: ModelParameters | None = None,
+def fit_hand(kin, chain: Chain, method: str = "lm", *, model: ModelParameters | None = None,
              family: str | None = None, **kw) -> HandFit:
     """Identify every complete digit of ``kin`` and return the fitted trajectories and torques."""
     ident = ActuatorIdentifier(method, model=model, family=family, **kw).fit(kin, chain)
@@ -817,24 +917,23 @@ def hand_fit_from(ident: ActuatorIdentifier, kin) -> HandFit:
     strokes = getattr(ident, "strokes_", None)
     if strokes is not None and strokes.shape[1] > 0:
         # sub-movement fit (handdyn.stage1.strokes): null strokes of digits with fewer strokes change nothing
-        from .strokes import simulate_digits
-
         sim = simulate_digits(jnp.asarray(ident.params_[digits]), jnp.asarray(strokes[digits]), data, P.dt,
                                n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     else:
         sim = simulate_fit(jnp.asarray(ident.params_[digits]), data, P.dt, n=n, family=fam,
                            n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     N = int(P.frames.max())
-    shape = (N, 4, 3)
+    slots, J = len(ident.digit_names_), P.n_joints
+    shape = (N, slots, J)
     out = {k: np.full(shape, np.nan) for k in ("theta", "tau", "tau_flex", "tau_ext")}
     ts_full = np.full(shape, np.nan)
-    rmse = np.full((4, 3), np.nan); nmse = np.full((4, 3), np.nan)
+    rmse = np.full((slots, J), np.nan); nmse = np.full((slots, J), np.nan)
     for k, di in enumerate(digits):
         L = N - onset[k]
         for key in out:
             out[key][onset[k]:, di] = np.asarray(getattr(sim, key))[k, :L]
         ts_full[:, di] = P.tau_star[k]
-        f = ident.result_.digits[DIGITS[di]]
+        f = ident.result_.digits[ident.digit_names_[di]]
         rmse[di], nmse[di] = f.rmse_deg, f.torque_nmse
     return HandFit(np.asarray(kin.time), np.asarray(kin.theta), out["theta"], out["tau"], out["tau_flex"], out["tau_ext"], ts_full,
                    rmse, nmse, ident.params_, ident.onset_index_, ident.result_)

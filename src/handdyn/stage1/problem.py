@@ -17,7 +17,7 @@ from typing import Callable, NamedTuple, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.dynamics import ChainParams
+from ..core.dynamics import Chain, as_jax, concat_chains, n_joints, take_chains
 from ..errors import InputError
 from .simulate import Boundary
 
@@ -25,14 +25,15 @@ from .simulate import Boundary
 class FitData(NamedTuple):
     """Per-digit data for fitting, stacked over D digits and padded to n frames from each digit's onset.
 
-    theta (D, n, 3) rad smoothed measurement; dtheta (D, n, 3) rad/s; tau_star (D, n, 3) N m; mask (D, n)
-    1.0 on frames inside the movement; boundary fields (D, 3) / T (D,); chain fields (D, 3).
+    Each digit is a chain of J joints (3 for the seed hand).  theta (D, n, J) rad smoothed measurement;
+    dtheta (D, n, J) rad/s; tau_star (D, n, J) N m; mask (D, n) 1.0 on frames inside the movement; boundary
+    fields (D, J) / T (D,); chain a ChainParams with (D, 3) fields or a SerialChain with leading axis D.
 
     The frames of the analysis window *before* a digit's onset are not simulated (the model holds its
     initial posture there and its torque is zero) but they are part of the movement it claims to model,
     so every metric and the identification objective include them through three constants:
-    pre_sse (D, 3) rad^2, the squared distance of the measurement from the held posture summed over those
-    frames; pre_tau2 (D, 3) N^2 m^2, the summed tau*^2 there (the model's torque is 0); pre_n (D,) their
+    pre_sse (D, J) rad^2, the squared distance of the measurement from the held posture summed over those
+    frames; pre_tau2 (D, J) N^2 m^2, the summed tau*^2 there (the model's torque is 0); pre_n (D,) their
     count."""
 
     theta: jnp.ndarray
@@ -40,7 +41,7 @@ class FitData(NamedTuple):
     tau_star: jnp.ndarray
     mask: jnp.ndarray
     boundary: Boundary
-    chain: ChainParams
+    chain: Chain
     pre_sse: jnp.ndarray
     pre_tau2: jnp.ndarray
     pre_n: jnp.ndarray
@@ -51,17 +52,18 @@ def padded_length(n: int, pad: int) -> int:
     return int(np.ceil(n / pad) * pad)
 
 
-def build_fit_data(theta, dtheta, tau_star, chain: ChainParams, onset_idx, end_idx, dt, pad: int) -> FitData:
-    """Stack D digits into :class:`FitData`: ``theta``/``dtheta``/``tau_star`` are sequences of (N_d, 3)
-    arrays (rad, rad/s, N m) on uniform grids of spacing ``dt`` (s), ``chain`` has (D, 3) fields; digit d's
-    window runs from ``onset_idx[d]`` to ``end_idx[d]`` (inclusive), padded to a common multiple of
-    ``pad`` frames."""
+def build_fit_data(theta, dtheta, tau_star, chain: Chain, onset_idx, end_idx, dt, pad: int) -> FitData:
+    """Stack D digits into :class:`FitData`: ``theta``/``dtheta``/``tau_star`` are sequences of (N_d, J)
+    arrays (rad, rad/s, N m) on uniform grids of spacing ``dt`` (s), ``chain`` has leading axis D (a
+    ChainParams with (D, 3) fields or a SerialChain of J joints); digit d's window runs from
+    ``onset_idx[d]`` to ``end_idx[d]`` (inclusive), padded to a common multiple of ``pad`` frames."""
     D = len(theta)
+    J = int(np.shape(theta[0])[-1])
     lens = [int(end_idx[d] - onset_idx[d] + 1) for d in range(D)]
     n = padded_length(max(lens), pad)
-    th = np.zeros((D, n, 3)); dth = np.zeros((D, n, 3)); ts = np.zeros((D, n, 3)); mk = np.zeros((D, n))
-    the = np.zeros((D, 3)); dthe = np.zeros((D, 3))
-    pre_sse = np.zeros((D, 3)); pre_tau2 = np.zeros((D, 3)); pre_n = np.zeros(D)
+    th = np.zeros((D, n, J)); dth = np.zeros((D, n, J)); ts = np.zeros((D, n, J)); mk = np.zeros((D, n))
+    the = np.zeros((D, J)); dthe = np.zeros((D, J))
+    pre_sse = np.zeros((D, J)); pre_tau2 = np.zeros((D, J)); pre_n = np.zeros(D)
     for d in range(D):
         i0, i1 = int(onset_idx[d]), int(end_idx[d])
         L = lens[d]
@@ -90,8 +92,9 @@ def padded_length_classes(lengths, pad: int) -> list[np.ndarray]:
 class FitProblem(NamedTuple):
     """The analysis windows of D digits, ready to fit (constants only: no parameters, no onsets).
 
-    theta, dtheta, tau_star : tuples of D arrays (N_d, 3): rad, rad/s, N m (tau* by inverse dynamics of the
-    smoothed measurement), frame 0 the window start; chain : :class:`ChainParams` with (D, 3) fields;
+    theta, dtheta, tau_star : tuples of D arrays (N_d, J): rad, rad/s, N m (tau* by inverse dynamics of the
+    smoothed measurement), frame 0 the window start; chain : the D chains of J joints (a
+    :class:`~handdyn.core.dynamics.ChainParams` with (D, 3) fields or a SerialChain with leading axis D);
     dt : s, the common sampling interval; end : (D,) index of each window's last frame; onset_limit : (D,)
     the latest admissible onset of each digit (the last frame before a joint moved more than the motion
     tolerance from its posture at the window start; :func:`handdyn.stage1.onset.motion_limit`)."""
@@ -99,7 +102,7 @@ class FitProblem(NamedTuple):
     theta: tuple
     dtheta: tuple
     tau_star: tuple
-    chain: ChainParams
+    chain: Chain
     dt: float
     end: np.ndarray
     onset_limit: np.ndarray
@@ -107,6 +110,11 @@ class FitProblem(NamedTuple):
     @property
     def n_digits(self) -> int:
         return len(self.theta)
+
+    @property
+    def n_joints(self) -> int:
+        """J, the joints of each digit's chain (every digit of a problem has the same number)."""
+        return n_joints(self.chain)
 
     @property
     def frames(self) -> np.ndarray:
@@ -119,8 +127,10 @@ class FitProblem(NamedTuple):
         problems = list(problems)
         if len({round(float(p.dt), 12) for p in problems}) != 1:
             raise InputError("trials fitted together must share one sampling interval")
-        chain = ChainParams(*(jnp.asarray(np.concatenate([np.asarray(getattr(p.chain, f)) for p in problems]))
-                              for f in ChainParams._fields))
+        try:
+            chain = as_jax(concat_chains([p.chain for p in problems]))
+        except ValueError:
+            raise InputError("trials fitted together must have chains of one type and number of joints") from None
         return cls(tuple(a for p in problems for a in p.theta), tuple(a for p in problems for a in p.dtheta),
                    tuple(a for p in problems for a in p.tau_star), chain, float(problems[0].dt),
                    np.concatenate([np.asarray(p.end) for p in problems]),
@@ -131,7 +141,7 @@ class FitProblem(NamedTuple):
         idx = np.asarray(idx, int)
         return FitProblem(tuple(self.theta[i] for i in idx), tuple(self.dtheta[i] for i in idx),
                           tuple(self.tau_star[i] for i in idx),
-                          ChainParams(*(jnp.asarray(np.asarray(a)[idx]) for a in self.chain)), self.dt,
+                          as_jax(take_chains(self.chain, idx)), self.dt,
                           np.asarray(self.end)[idx], np.asarray(self.onset_limit)[idx])
 
     def data(self, onset, pad: int) -> FitData:

@@ -9,8 +9,12 @@ actuator's (diagonal) angle and velocity derivatives as the implicit Jacobian::
 
 evaluated once per step.  Being a W-method, its order (3) does not depend on J being exact, so the
 configuration dependence of M and V is left out of J; the explicit time dependence of q, s enters through
-the Rosenbrock f_t term (it cut the error at stiff parameter corners by a factor of 2-30).  The 6x6
-stage systems reduce to one symmetric 3x3 solve (``M - g h D_d - (g h)^2 D_p``).
+the Rosenbrock f_t term (it cut the error at stiff parameter corners by a factor of 2-30).  The 2J x 2J
+stage systems of a chain of J joints reduce to one symmetric J x J solve (``M - g h D_d - (g h)^2 D_p``).
+
+The chain of a digit is a :class:`~handdyn.core.dynamics.ChainParams` (the planar 3-joint closed form, the
+seed hand) or a :class:`~handdyn.core.chain.SerialChain` of any number J of joints;
+:mod:`handdyn.core.dynamics` picks the dynamics by its type.
 
 Each output frame (1/120 s for prepared kinematics) is split into ``n_sub`` equal steps; the first frames
 use twice as many and the first step is graded into geometrically growing steps because s(u) = beta
@@ -29,8 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from ..core.dynamics import ChainParams, bias, mass_matrix, solve3
-from .actuator import actuator_stiffness, actuator_torque
+from ..core.dynamics import Chain, chain_core_ndims, mass_and_bias, mass_matrix, solve
+from .actuator import actuator_stiffness, actuator_torque, reference
 
 # ROS34PW2 coefficients (Rang & Angermann 2005, Table "ROS34PW2"), Hairer-Wanner form:
 #   (I - g h J) k_i = h f(t + c_i h, y + sum_j a_ij k_j) + h J sum_j g_ij k_j + d_i h^2 f_t,
@@ -46,7 +50,7 @@ _D = tuple(_G + sum(g) for g in _GAM)
 
 class Boundary(NamedTuple):
     """What a simulation needs from the measurement of one digit (SPEC 5.1): initial state and the end
-    posture/velocity the actuator pulls toward, each (..., 3) rad or rad/s; ``T`` movement time (s)."""
+    posture/velocity the actuator pulls toward, each (..., J) rad or rad/s; ``T`` movement time (s)."""
 
     theta0: jnp.ndarray
     dtheta0: jnp.ndarray
@@ -57,7 +61,7 @@ class Boundary(NamedTuple):
 
 class SimResult(NamedTuple):
     """Simulated angles (rad), velocities (rad/s), net / flexor / extensor torques (N m) at the frames,
-    each (..., n_frames, 3)."""
+    each (..., n_frames, J)."""
 
     theta: jnp.ndarray
     dtheta: jnp.ndarray
@@ -72,16 +76,14 @@ def _targets(t, bd, strokes):
     ``strokes is None`` is decided at trace time, so the single-stroke model compiles to the same code."""
     if strokes is None:
         return bd.theta_end, bd.dtheta_end
-    from .strokes import reference
-
     return reference(t, bd.theta_end, bd.dtheta_end, strokes)
 
 
 def _accel(t, th, w, p, chain, bd, family, strokes=None):
     the, dthe = _targets(t, bd, strokes)
     tau = actuator_torque(t, bd.T, th, w, the, dthe, p, family).tau
-    m = mass_matrix(th, chain)
-    return solve3(m, bias(th, w, chain) + tau), m
+    m, v = mass_and_bias(th, w, chain)
+    return solve(m, v + tau), m
 
 
 def _ros_step(t, y, h, p, chain, bd, family, strokes=None):
@@ -91,7 +93,7 @@ def _ros_step(t, y, h, p, chain, bd, family, strokes=None):
     dp, dd = actuator_stiffness(t, bd.T, p, family)
     gh = _G * h
     # S = M - g h D_d - (g h)^2 D_p: the stage matrix after eliminating the angle block (symmetric).
-    s_mat = m0 - jnp.eye(3) * (gh * dd + gh * gh * dp)[..., None, :]
+    s_mat = m0 - jnp.eye(th.shape[-1]) * (gh * dd + gh * gh * dp)[..., None, :]
     ks = []
     # explicit time dependence of the actuator (Rosenbrock f_t term); evaluated just after t so that the
     # unbounded slope of s at u = 0 (beta < 2) stays finite.
@@ -113,7 +115,7 @@ def _ros_step(t, y, h, p, chain, bd, family, strokes=None):
         r1 = h * (w_i + g2)
         # M0 r2 = h M0 acc + h (D_p g1 + D_d g2) + d_i h^2 dtau/dt   (f_t = (0, M0^-1 dtau/dt))
         m_r2 = h * ((m0 * acc[..., None, :]).sum(-1) + dp * g1 + dd * g2) + h * h * _D[i] * dtau_dt
-        k2 = solve3(s_mat, m_r2 + gh * dp * r1)
+        k2 = solve(s_mat, m_r2 + gh * dp * r1)
         k1 = r1 + gh * k2
         ks.append((k1, k2))
     th_new = th + sum(_B[i] * ks[i][0] for i in range(4))
@@ -150,10 +152,11 @@ def _step_schedule(n_frames: int, n_sub: int, n_grade: int, n_early: int = 3
 
 @cached_jit(static_argnames=("n_frames", "family", "n_sub", "n_grade"))
 def simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_grade: int, strokes=None):
-    """One digit's forward simulation (no broadcasting; :func:`simulate` batches it): ``p`` (6, 3) actuator
-    parameters, ``chain`` fields (3,), ``bd`` a :class:`Boundary` of one digit, ``dt`` s between frames;
-    ``strokes`` (K, 5) sub-movements of :mod:`handdyn.stage1.strokes` or None.  Returns a :class:`SimResult`
-    with (n_frames, 3) arrays."""
+    """One digit's forward simulation (no broadcasting; :func:`simulate` batches it): ``p`` (6, J) actuator
+    parameters, ``chain`` one chain of J joints (a ChainParams with (3,) fields or a SerialChain without
+    leading axes), ``bd`` a :class:`Boundary` of one digit ((J,) fields), ``dt`` s between frames;
+    ``strokes`` (K, 2 + J) sub-movements of :mod:`handdyn.stage1.strokes` or None.  Returns a
+    :class:`SimResult` with (n_frames, J) arrays."""
     y0 = (bd.theta0, bd.dtheta0)
     ts, hs, ends = _step_schedule(n_frames, n_sub, n_grade)
     if n_frames > 1:
@@ -176,35 +179,63 @@ def simulate_one(p, chain, bd, dt, *, n_frames: int, family: str, n_sub: int, n_
     return SimResult(theta, dtheta, out.tau, out.tau_flex, out.tau_ext)
 
 
-def simulate(params, chain: ChainParams, boundary: Boundary, dt, n_frames: int, *, family: str = "gamma",
-             n_sub: int = 2, n_grade: int = 8) -> SimResult:
+def chain_signature(chain: Chain) -> tuple[list, object, str]:
+    """The leaves of ``chain``, its tree structure and the ``jnp.vectorize`` signature of its leaves' core
+    (per-chain) axes: the joint axis is named ``j`` (so every argument of a digit agrees on J) and the
+    component axes by their sizes; leading axes are batch axes."""
+    leaves, tree = jax.tree.flatten(chain)
+    sig = []
+    for leaf, c in zip(leaves, chain_core_ndims(chain)):
+        shape = np.shape(leaf)[np.ndim(leaf) - c:]
+        sig.append("(" + ",".join(["j"] + [str(s) for s in shape[1:]]) + ")")
+    return leaves, tree, ",".join(sig)
+
+
+def simulate(params, chain: Chain, boundary: Boundary, dt, n_frames: int, *, family: str = "gamma",
+             n_sub: int = 2, n_grade: int = 8, strokes=None) -> SimResult:
     """Forward-simulate actuator-driven chains from the onset for ``n_frames`` frames spaced ``dt`` (s).
 
-    ``params`` (..., 6, 3) (see :mod:`handdyn.stage1.actuator`), ``chain`` fields (..., 3) SI,
-    ``boundary`` fields (..., 3) rad, rad/s and ``T`` (...,) s.  Leading axes broadcast against each other
-    (e.g. params (trials, starts, 4, 6, 3) with chain (4, 3)).  Frame k is at time k*dt from the onset.
-    Returns a :class:`SimResult` with arrays (..., n_frames, 3).  ``n_sub`` steps per frame; the first
-    frame uses ``n_grade`` geometrically graded steps (1 disables grading).
+    ``params`` (..., 6, J) (see :mod:`handdyn.stage1.actuator`); ``chain`` a ChainParams with (..., 3)
+    fields or a SerialChain of J joints with leading axes (...); ``boundary`` fields (..., J) rad, rad/s and
+    ``T`` (...,) s.  Leading axes broadcast against each other (e.g. params (trials, starts, 4, 6, 3) with
+    chain (4, 3)).  Frame k is at time k*dt from the onset.  ``strokes`` (..., K, 2 + J): extra
+    sub-movements (:mod:`handdyn.stage1.strokes`; None or K = 0: the single-stroke actuator).  Returns a
+    :class:`SimResult` with arrays (..., n_frames, J).  ``n_sub`` steps per frame; the first frame uses
+    ``n_grade`` geometrically graded steps (1 disables grading).
     """
     dt = jnp.asarray(dt, dtype=jnp.float64)
     fn = partial(simulate_one, n_frames=int(n_frames), family=family, n_sub=int(n_sub), n_grade=int(n_grade))
-    vec = jnp.vectorize(lambda p, l, m, c, i, a, b, e, f, T, d: fn(p, ChainParams(l, m, c, i), Boundary(a, b, e, f, T), d),
-                        signature="(6,3),(3),(3),(3),(3),(3),(3),(3),(3),(),()->(n,3),(n,3),(n,3),(n,3),(n,3)")
-    out = vec(jnp.asarray(params), chain.length, chain.mass, chain.com, chain.inertia,
-              boundary.theta0, boundary.dtheta0, boundary.theta_end, boundary.dtheta_end,
-              jnp.asarray(boundary.T, dtype=jnp.float64), dt)
+    leaves, tree, sig_chain = chain_signature(chain)
+    nl = len(leaves)
+    bd_args = (boundary.theta0, boundary.dtheta0, boundary.theta_end, boundary.dtheta_end,
+               jnp.asarray(boundary.T, dtype=jnp.float64), dt)
+    out_sig = "->(n,j),(n,j),(n,j),(n,j),(n,j)"
+    strokes = None if strokes is None else jnp.asarray(strokes, dtype=jnp.float64)
+    if strokes is None or strokes.shape[-2] == 0:
+        def one(p, *a):
+            return fn(p, jax.tree.unflatten(tree, a[:nl]), Boundary(*a[nl:nl + 5]), a[nl + 5])
+
+        vec = jnp.vectorize(one, signature=f"(6,j),{sig_chain},(j),(j),(j),(j),(),()" + out_sig)
+        out = vec(jnp.asarray(params), *leaves, *bd_args)
+    else:
+        def one(p, st, *a):
+            return fn(p, jax.tree.unflatten(tree, a[:nl]), Boundary(*a[nl:nl + 5]), a[nl + 5], strokes=st)
+
+        vec = jnp.vectorize(one, signature=f"(6,j),(k,s),{sig_chain},(j),(j),(j),(j),(),()" + out_sig)
+        out = vec(jnp.asarray(params), strokes, *leaves, *bd_args)
     return SimResult(*out)
 
 
-def rk4_replay(tau_star, chain: ChainParams, theta0, dtheta0, dt, n_sub: int = 1):
+def rk4_replay(tau_star, chain: Chain, theta0, dtheta0, dt, n_sub: int = 1):
     """Open-loop 'inverse simulation' (SPEC 5.5, source Fig. 2.6): integrate M theta_dd = V + tau*(t) with
-    classical RK4, tau* given at the frames (…, n, 3) N m and linearly interpolated inside a frame.
+    classical RK4, tau* given at the frames (…, n, J) N m and linearly interpolated inside a frame.
 
-    Returns angles (rad) (…, n, 3).  ``n_sub`` RK4 steps per frame (the source used one per sample)."""
+    Returns angles (rad) (…, n, J).  ``n_sub`` RK4 steps per frame (the source used one per sample)."""
     tau_star = jnp.asarray(tau_star)
 
     def f(th, w, tau):
-        return w, solve3(mass_matrix(th, chain), bias(th, w, chain) + tau)
+        m, v = mass_and_bias(th, w, chain)
+        return w, solve(m, v + tau)
 
     def frame(carry, taus):
         th, w = carry

@@ -25,6 +25,8 @@ giving each stroke its own 18 parameters would cost 22 inputs per stroke and lea
 from one trajectory).  A stroke adds 5 inputs per digit -- onset t0 (s), duration D (s) and the target
 shift Delta of each joint (rad) -- so a digit with N strokes uses ``18 + 5 (N - 1)`` free parameters
 (:func:`n_inputs`).  Stroke parameters are held as (..., N - 1, 5) arrays in :data:`STROKE_FIELDS` order.
+For a chain of J joints (any :class:`~handdyn.core.chain.SerialChain`) a stroke has 2 + J inputs (onset,
+duration, one shift per joint) and a digit ``6 J + (2 + J) (N - 1)``; everything below is generic in J.
 
 Identification reuses Stage I's: the N = 1 fit is :class:`~handdyn.stage1.identify.ActuatorIdentifier`
 unchanged; stroke N + 1 is added to the N-stroke solution -- candidate (onset, duration) pairs on a grid,
@@ -52,69 +54,53 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from ..core.dynamics import ChainParams
-from ..core.parameters import DIGITS, JOINTS, ModelParameters
+from ..core.dynamics import Chain
+from ..core.parameters import JOINTS, ModelParameters
 from ..errors import InputError
-from .actuator import N_PARAMS, bounds_array, regressors
+from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
+                       reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
 from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics, lm_solve,
-                       residual_function)
+                       residual_function, simulate_digits, simulate_fit)  # simulate_digits: re-exported
 from .model_selection import effective_samples, information_criteria
 from .problem import FitData, FitProblem
-from .simulate import Boundary, SimResult, simulate_one
+from .simulate import Boundary, SimResult, simulate
 
 STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
 STROKE_UNITS = {"onset": "s", "duration": "s", "shift_mcp": "rad", "shift_pip": "rad", "shift_dip": "rad"}
 INPUTS_PER_STROKE = len(STROKE_FIELDS)
 
 
-def n_inputs(n_strokes: int) -> int:
-    """Free parameters (inputs) of one digit with ``n_strokes`` strokes: 18 + 5 (N - 1)."""
-    return N_PARAMS + INPUTS_PER_STROKE * (int(n_strokes) - 1)
+def stroke_width(n_joints: int = 3) -> int:
+    """Inputs of one extra stroke of a chain of ``n_joints`` joints: onset, duration, one shift per joint."""
+    return 2 + int(n_joints)
+
+
+def n_inputs(n_strokes: int, n_joints: int = 3) -> int:
+    """Free parameters (inputs) of one digit of ``n_joints`` joints with ``n_strokes`` strokes:
+    6 J + (2 + J) (N - 1) (18 + 5 (N - 1) for the seed's J = 3)."""
+    return n_params(n_joints) + stroke_width(n_joints) * (int(n_strokes) - 1)
 
 
 # ----------------------------------------------------------------------------------------------- model
-def minimum_jerk(u):
-    """Minimum-jerk position profile m(u) = 10u^3 - 15u^4 + 6u^5 and its derivative dm/du on u in [0, 1]
-    (Flash & Hogan 1985); C2 at both ends, so the moving target keeps the integrator smooth."""
-    u = jnp.clip(u, 0.0, 1.0)
-    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
-
-
-def reference(t, theta_end, dtheta_end, strokes):
-    """Target posture (rad) and velocity (rad/s) of the actuator at time ``t`` (s from the onset; scalar or
-    (..., 1) to broadcast against joints) for sub-movement ``strokes`` (K, 5) (see the module docstring)."""
-    onset, dur, shift = strokes[:, 0:1], strokes[:, 1:2], strokes[:, 2:5]          # (K,1), (K,1), (K,3)
-    tt = jnp.expand_dims(jnp.asarray(t), -1)                                      # (..., 1, 1) or (1,)
-    m, dm = minimum_jerk((tt - onset) / dur)                                      # (..., K, 1)
-    th = theta_end + jnp.sum(shift * (1.0 - m), axis=-2)
-    dth = dtheta_end - jnp.sum(shift * dm / dur, axis=-2)
-    return th, dth
-
-
-def simulate_strokes(params, strokes, chain: ChainParams, boundary: Boundary, dt, n_frames: int, *,
+def simulate_strokes(params, strokes, chain: Chain, boundary: Boundary, dt, n_frames: int, *,
                      family: str = "gamma", n_sub: int = 2, n_grade: int = 8) -> SimResult:
-    """Forward simulation with sub-movements: like :func:`handdyn.stage1.simulate.simulate` with extra
-    ``strokes`` (..., K, 5) (onset s, duration s, shifts rad) broadcast against ``params`` (..., 6, 3).
+    """Forward simulation with sub-movements: :func:`handdyn.stage1.simulate.simulate` with extra
+    ``strokes`` (..., K, 2 + J) (onset s, duration s, shifts rad) broadcast against ``params`` (..., 6, J).
     K = 0 gives the single-stroke simulation."""
-    dt = jnp.asarray(dt, dtype=jnp.float64)
     strokes = jnp.asarray(strokes, dtype=jnp.float64)
-    K = strokes.shape[-2]
-
-    def one(p, st, l, m, c, i, a, b, e, f, T, d):
-        return simulate_one(p, ChainParams(l, m, c, i), Boundary(a, b, e, f, T), d, n_frames=int(n_frames),
-                             family=family, n_sub=int(n_sub), n_grade=int(n_grade), strokes=st if K else None)
-
-    vec = jnp.vectorize(one, signature="(6,3),(k,5),(3),(3),(3),(3),(3),(3),(3),(3),(),()->(n,3),(n,3),(n,3),(n,3),(n,3)")
-    out = vec(jnp.asarray(params), strokes, chain.length, chain.mass, chain.com, chain.inertia,
-              boundary.theta0, boundary.dtheta0, boundary.theta_end, boundary.dtheta_end,
-              jnp.asarray(boundary.T, dtype=jnp.float64), dt)
-    return SimResult(*out)
+    params = jnp.asarray(params)
+    if strokes.shape[-2] == 0:
+        # the single-stroke simulation, broadcast over the leading axes the (empty) strokes carry
+        batch = jnp.broadcast_shapes(params.shape[:-2], strokes.shape[:-2])
+        params = jnp.broadcast_to(params, batch + params.shape[-2:])
+    return simulate(params, chain, boundary, dt, n_frames, family=family, n_sub=n_sub, n_grade=n_grade,
+                    strokes=strokes)
 
 
 def stroke_targets(theta_end, strokes) -> np.ndarray:
-    """Target posture of each stroke (N, 3) rad: stroke 1 pulls toward theta_end + sum of all shifts, each
-    later stroke (in order of onset) removes its own shift; the last target is ``theta_end``."""
-    st = np.asarray(strokes, float).reshape(-1, 5)
+    """Target posture of each stroke (N, J) rad: stroke 1 pulls toward theta_end + sum of all shifts, each
+    later stroke (in order of onset) removes its own shift; the last target is ``theta_end`` (J,)."""
+    st = np.asarray(strokes, float).reshape(-1, stroke_width(np.size(theta_end)))
     order = np.argsort(st[:, 0], kind="stable")
     out = [np.asarray(theta_end, float) + st[:, 2:].sum(0)]
     for k in order:
@@ -122,18 +108,21 @@ def stroke_targets(theta_end, strokes) -> np.ndarray:
     return np.stack(out)
 
 
-def strokes_table(strokes, theta_end) -> list:
+def strokes_table(strokes, theta_end, joint_names=None) -> list:
     """JSON-ready list of a digit's strokes: stroke 1 (onset 0, the source's actuator) then the extra ones,
-    each with onset/duration (s) and the target posture (deg) it pulls toward."""
-    st = np.asarray(strokes, float).reshape(-1, 5)
+    each with onset/duration (s) and the target posture (deg) it pulls toward; joints named ``joint_names``
+    (default :func:`~handdyn.stage1.actuator.joint_labels`)."""
+    J = int(np.size(theta_end))
+    joints = joint_labels(J, joint_names)
+    st = np.asarray(strokes, float).reshape(-1, stroke_width(J))
     tg = np.degrees(stroke_targets(theta_end, st))
     order = np.argsort(st[:, 0], kind="stable")
     rows = [{"stroke": 1, "onset_s": 0.0, "duration_s": None,
-             "target_deg": {j: float(v) for j, v in zip(JOINTS, tg[0])}}]
+             "target_deg": {j: float(v) for j, v in zip(joints, tg[0])}}]
     for n, k in enumerate(order):
         rows.append({"stroke": n + 2, "onset_s": float(st[k, 0]), "duration_s": float(st[k, 1]),
-                     "shift_deg": {j: float(np.degrees(v)) for j, v in zip(JOINTS, st[k, 2:])},
-                     "target_deg": {j: float(v) for j, v in zip(JOINTS, tg[n + 1])}})
+                     "shift_deg": {j: float(np.degrees(v)) for j, v in zip(joints, st[k, 2:])},
+                     "target_deg": {j: float(v) for j, v in zip(joints, tg[n + 1])}})
     return rows
 
 
@@ -144,18 +133,21 @@ def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w
                 n_extra):
     """For each digit's current solution x (D, P) with its last stroke's shift 0, and candidate (onset,
     duration) (D, C): the Gauss-Newton shift of the new stroke from zero (3 probe simulations) and the
-    cost 0.5 |r|^2 at that shift.  Returns (shifts (D, C, 3), cost (D, C))."""
+    cost 0.5 |r|^2 at that shift (J probe simulations for chains of J joints).  Returns (shifts (D, C, J),
+    cost (D, C))."""
     def one_digit(xd, on, du, d):
         res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
+        nj = d.theta.shape[-1]
+        w = 2 + nj       # the last stroke: xd[-w] onset, xd[-w + 1] duration, xd[-nj:] shifts
 
         def one(o, u):
-            xc = xd.at[-5].set(o).at[-4].set(u)
+            xc = xd.at[-w].set(o).at[-w + 1].set(u)
             r0 = res(xc)
-            R = jax.vmap(lambda e: res(xc.at[-3:].add(e)))(jnp.eye(3) * probe)
-            J = ((R - r0[None]) / probe).T                                      # (m, 3)
+            R = jax.vmap(lambda e: res(xc.at[-nj:].add(e)))(jnp.eye(nj) * probe)
+            J = ((R - r0[None]) / probe).T                                      # (m, J)
             H = J.T @ J
             dlt = -jnp.linalg.solve(H + 1e-6 * jnp.diag(jnp.diag(H) + 1e-30), J.T @ r0)
-            r1 = res(xc.at[-3:].set(dlt))
+            r1 = res(xc.at[-nj:].set(dlt))
             c = 0.5 * r1 @ r1
             return dlt, jnp.where(jnp.isfinite(c), c, jnp.inf)
         return jax.vmap(one)(on, du)
@@ -165,20 +157,21 @@ def _candidates(x, data: FitData, dt, onsets, durs, probe, angle_scale, torque_w
 @cached_jit(static_argnames=("family",))
 def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, *, family: str):
     """Equation-error initialization (SPEC 5.3) under sub-movements: for candidate strokes ``cands``
-    (D, C, K, 5) the target reference is fixed, so the actuator torque along the measured trajectory is
+    (D, C, K, 2 + J) the target reference is fixed, so the actuator torque along the measured trajectory is
     again linear in each joint's 4 gains; the bound-constrained least-squares fit to tau* on the (alpha,
-    beta) grid gives, per candidate, the actuator parameters (D, C, 6, 3) of the best grid point per joint
-    and its normalized torque misfit (D, C, 3).  No simulation."""
+    beta) grid gives, per candidate, the actuator parameters (D, C, 6, J) of the best grid point per joint
+    and its normalized torque misfit (D, C, J).  No simulation."""
     n = data.theta.shape[1]
     t = jnp.arange(n) * dt
     nA, nB = alphas.shape[0], betas.shape[0]
+    nj = data.theta.shape[-1]
 
     def per_digit(th, dth, ts, mk, the, dthe, T, cs):
         y = ts * mk[:, None]
         e = jnp.einsum("nj,nj->j", y, y)
 
         def per_cand(st):
-            ref, dref = reference(t[:, None], the, dthe, st)                      # (n, 3)
+            ref, dref = reference(t[:, None], the, dthe, st)                      # (n, J)
 
             def per(alpha, beta):
                 A = regressors(t[:, None], T, th, dth, ref, dref, alpha, beta, family) * mk[:, None, None] * gmax
@@ -189,10 +182,10 @@ def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, 
                 return x * gmax, cost / jnp.maximum(e, 1e-300)
 
             g, c = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))(alphas, betas)
-            flat = c.reshape(nA * nB, 3)
-            k = jnp.argmin(flat, axis=0)                                           # (3,)
-            j = jnp.arange(3)
-            gains = g.reshape(nA * nB, 3, 4)[k, j]                                 # (3, 4)
+            flat = c.reshape(nA * nB, nj)
+            k = jnp.argmin(flat, axis=0)                                           # (J,)
+            j = jnp.arange(nj)
+            gains = g.reshape(nA * nB, nj, 4)[k, j]                                # (J, 4)
             p = jnp.concatenate([gains.T, alphas[k // nB][None], betas[k % nB][None]], axis=0)
             return p, flat[k, j]
         return jax.vmap(per_cand)(cs)
@@ -222,34 +215,25 @@ def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_gr
     return jax.vmap(one)(x, data)
 
 
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
-def simulate_digits(params, strokes, data: FitData, dt, *, n, family, n_sub, n_grade):
-    """Forward simulation of the D digits of ``data`` with strokes: ``params`` (D, 6, 3), ``strokes`` (D, K, 5)
-    (K = 0: the single-stroke actuator), ``dt`` s, ``n`` frames from each onset."""
-    K = strokes.shape[1]
-    return jax.vmap(lambda p, st, d: simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family,
-                                                   n_sub=n_sub, n_grade=n_grade, strokes=st if K else None)
-                    )(params, strokes, data)
-
-
-def _bounds(cfg, T):
-    """Bounds (D, 5) of one extra stroke of digits with movement times T (D,) s: onset >= 0, duration
-    in [min_duration_s, T], onset at most T - min_duration_s, target shifts within +-max_shift_deg (as
-    rad)."""
+def _bounds(cfg, T, n_joints: int = 3):
+    """Bounds (D, 2 + J) of one extra stroke of digits of ``n_joints`` joints with movement times T (D,) s:
+    onset >= 0, duration in [min_duration_s, T], onset at most T - min_duration_s, target shifts within
+    +-max_shift_deg (as rad)."""
     sc = cfg["strokes"]
     dmin = float(sc["min_duration_s"])
     smax = np.radians(float(sc["max_shift_deg"]))
     T = np.asarray(T, float)
-    lo = np.stack([np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * 3, -1)
+    lo = np.stack([np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * int(n_joints), -1)
     # a stroke starts at least min_duration_s before the end of the window: one squeezed against the window
     # end only fits the last frames' smoothing error
-    hi = np.stack([np.maximum(T - dmin, 0.0), np.maximum(T, dmin)] + [np.full_like(T, smax)] * 3, -1)
+    hi = np.stack([np.maximum(T - dmin, 0.0), np.maximum(T, dmin)] + [np.full_like(T, smax)] * int(n_joints), -1)
     return lo, hi
 
 
-def _xbounds(cfg, T, K):
-    lo, hi = bounds_array(cfg)
-    slo, shi = _bounds(cfg, T)
+def _xbounds(cfg, T, K, n_joints: int = 3):
+    """Bounds (D, 6J + (2 + J) K) of the parameter vectors of digits with K extra strokes."""
+    lo, hi = bounds_array(cfg, n_joints)
+    slo, shi = _bounds(cfg, T, n_joints)
     D = len(T)
     xlo = np.concatenate([np.repeat(np.log(lo).ravel()[None], D, 0)] + [slo] * K, axis=1)
     xhi = np.concatenate([np.repeat(np.log(hi).ravel()[None], D, 0)] + [shi] * K, axis=1)
@@ -257,10 +241,10 @@ def _xbounds(cfg, T, K):
 
 
 class StrokeFit(NamedTuple):
-    """One digit's fit with N strokes: params (6, 3) (the actuator, PARAM_NAMES order), strokes (N-1, 5)
-    (STROKE_FIELDS, s and rad), rmse_deg (3,), torque_nmse (3,), mse_rad2 (kinematic MSE over joints and
-    frames), n_eff, bic, aic, n_inputs, lm_cost (the LM objective at fit_substeps), success (torque NMSE
-    within the tolerance at every joint)."""
+    """One digit's fit with N strokes (a chain of J joints): params (6, J) (the actuator, PARAM_NAMES order),
+    strokes (N-1, 2 + J) (STROKE_FIELDS for J = 3: s and rad), rmse_deg (J,), torque_nmse (J,), mse_rad2
+    (kinematic MSE over joints and frames), n_eff, bic, aic, n_inputs, lm_cost (the LM objective at
+    fit_substeps), success (torque NMSE within the tolerance at every joint), joints (their names)."""
 
     n_strokes: int
     params: np.ndarray
@@ -274,25 +258,25 @@ class StrokeFit(NamedTuple):
     n_inputs: int
     lm_cost: float
     success: bool
+    joints: tuple = JOINTS
 
     def as_dict(self, theta_end=None) -> dict:
-        from .actuator import params_table
-
         d = {"n_strokes": self.n_strokes, "n_inputs": self.n_inputs,
-             "rmse_deg": {j: float(v) for j, v in zip(JOINTS, self.rmse_deg)},
-             "torque_nmse": {j: float(v) for j, v in zip(JOINTS, self.torque_nmse)},
+             "rmse_deg": {j: float(v) for j, v in zip(self.joints, self.rmse_deg)},
+             "torque_nmse": {j: float(v) for j, v in zip(self.joints, self.torque_nmse)},
              "bic": float(self.bic), "aic": float(self.aic), "n_eff": float(self.n_eff),
-             "success": bool(self.success), "params": params_table(self.params)}
+             "success": bool(self.success), "params": params_table(self.params, joint_names=self.joints)}
         if theta_end is not None:
-            d["strokes"] = strokes_table(self.strokes, theta_end)
+            d["strokes"] = strokes_table(self.strokes, theta_end, self.joints)
         return d
 
 
 def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: int, *, cutoff_hz: float,
-                progress=None) -> list:
+                progress=None, joint_names=None) -> list:
     """Fit N = 1 .. ``n_max`` strokes to the digits of the problem ``P`` (``ActuatorIdentifier.problem_``,
-    :meth:`FitProblem.concat`), starting from their single-stroke solution ``params1`` (D, 6, 3) at ``onset`` (D,).
+    :meth:`FitProblem.concat`), starting from their single-stroke solution ``params1`` (D, 6, J) at ``onset`` (D,).
 
+    ``joint_names`` label the joints of the results (default :func:`~handdyn.stage1.actuator.joint_labels`).
     Returns, per digit, a list of :class:`StrokeFit` for N = 1 .. n_max (index N - 1)."""
     lmc, sc = cfg["lm"], cfg["strokes"]
     tol = float(cfg["torque_nmse_tol"])
@@ -300,6 +284,9 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     data = P.data(onset, int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
     D = int(data.theta.shape[0])
+    J = P.n_joints
+    npar, sw = n_params(J), stroke_width(J)   # actuator parameters; inputs of one extra stroke
+    joints = joint_labels(J, joint_names)
     T = np.asarray(data.boundary.T)
     # the criterion sees the whole analysis window, the frames before the onset (held posture) included
     frames = np.asarray(data.mask).sum(axis=1) + np.asarray(data.pre_n)
@@ -309,8 +296,8 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     kw_sim = dict(n=n, family=family, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     ascale = np.radians(float(lmc["angle_scale_deg"]))
     tw = float(lmc["torque_weight"])
-    lo, hi = bounds_array(cfg)
-    x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, 18)
+    lo, hi = bounds_array(cfg, J)
+    x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, npar)
     floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))     # as the N = 1 starts
     ng = int(sc["grid"])
     alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), ng))
@@ -319,19 +306,19 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     out = [[] for _ in range(D)]
 
     def record(x, K):
-        params = np.exp(x[:, :18]).reshape(D, 6, 3)
-        st = x[:, 18:].reshape(D, K, 5)
+        params = np.exp(x[:, :npar]).reshape(D, 6, J)
+        st = x[:, npar:].reshape(D, K, sw)
         sim = simulate_digits(jnp.asarray(params), jnp.asarray(st), data, dt, **kw_sim)
         rmse, nmse = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
         w = np.asarray(data.mask)[..., None]
         mse = (((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2))
-               + np.asarray(data.pre_sse).sum(axis=1)) / (3 * frames)
-        ic = information_criteria(mse[:, None], n_eff[:, None], n_inputs(K + 1))     # each digit its own model
+               + np.asarray(data.pre_sse).sum(axis=1)) / (J * frames)
+        ic = information_criteria(mse[:, None], n_eff[:, None], n_inputs(K + 1, J))  # each digit its own model
         cost = np.asarray(_cost(jnp.asarray(x), data, dt, ascale, tw, n_extra=K, **kw_fit))
         for d in range(D):
             out[d].append(StrokeFit(K + 1, params[d], st[d], rmse[d], nmse[d], float(mse[d]), float(n_eff[d]),
-                                    float(ic["bic"][d]), float(ic["aic"][d]), n_inputs(K + 1), float(cost[d]),
-                                    bool(np.isfinite(rmse[d]).all() and (nmse[d] < tol).all())))
+                                    float(ic["bic"][d]), float(ic["aic"][d]), n_inputs(K + 1, J), float(cost[d]),
+                                    bool(np.isfinite(rmse[d]).all() and (nmse[d] < tol).all()), joints))
         return cost
 
     cost = record(x, 0)
@@ -340,10 +327,10 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     O, U = np.meshgrid(og, dg, indexing="ij")
     S = int(sc["n_starts"])
     for K in range(1, int(n_max)):
-        slo, shi = _bounds(cfg, T)
+        slo, shi = _bounds(cfg, T, J)
         ons = np.clip(O.ravel()[None] * T[:, None], slo[:, :1], shi[:, :1])                 # (D, C)
         dus = np.clip(U.ravel()[None] * T[:, None], slo[:, 1:2], shi[:, 1:2])
-        xz = np.concatenate([x, np.zeros((D, 5))], axis=1)
+        xz = np.concatenate([x, np.zeros((D, sw))], axis=1)
         shifts, ccost = (np.asarray(a) for a in _candidates(
             jnp.asarray(xz), data, dt, jnp.asarray(ons), jnp.asarray(dus), np.radians(float(sc["shift_probe_deg"])),
             ascale, tw, n_extra=K, **kw_fit))
@@ -351,30 +338,30 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         # The Gauss-Newton shift is local: when the new stroke carries a large part of the movement (a pause
         # between two flexions, an extension before the flexion) the single-stroke solution it starts from
         # is far off.  Candidates that put the earlier target at fractions of the net movement cover that.
-        net = np.asarray(data.boundary.theta_end) - np.asarray(data.boundary.theta0)       # (D, 3)
+        net = np.asarray(data.boundary.theta_end) - np.asarray(data.boundary.theta0)       # (D, J)
         fr = np.asarray(sc["shift_fractions"], float)
-        fshift = -fr[None, :, None, None] * net[:, None, None, :]                          # (D, F, 1, 3)
-        fshift = np.broadcast_to(fshift, (D, len(fr), ons.shape[1], 3)).reshape(D, -1, 3)
+        fshift = -fr[None, :, None, None] * net[:, None, None, :]                          # (D, F, 1, J)
+        fshift = np.broadcast_to(fshift, (D, len(fr), ons.shape[1], J)).reshape(D, -1, J)
         xs = np.repeat(xz[:, None], fshift.shape[1], 1)
-        xs[:, :, -5] = np.tile(ons, (1, len(fr))); xs[:, :, -4] = np.tile(dus, (1, len(fr)))
-        xs[:, :, -3:] = np.clip(fshift, slo[:, None, 2:], shi[:, None, 2:])
+        xs[:, :, -sw] = np.tile(ons, (1, len(fr))); xs[:, :, -sw + 1] = np.tile(dus, (1, len(fr)))
+        xs[:, :, -J:] = np.clip(fshift, slo[:, None, 2:], shi[:, None, 2:])
         fcost = np.asarray(_cost(jnp.asarray(xs), data, dt, ascale, tw, n_extra=K, **kw_fit))
         xg = np.repeat(xz[:, None], ons.shape[1], 1)
-        xg[:, :, -5] = ons; xg[:, :, -4] = dus; xg[:, :, -3:] = shifts
+        xg[:, :, -sw] = ons; xg[:, :, -sw + 1] = dus; xg[:, :, -J:] = shifts
         # ... and the actuator re-estimated for those strokes (equation error: the stroke-1 actuator of a
         # two-stroke movement is unlike the single-stroke compromise the warm start carries)
-        cst = xs[:, :, 18:].reshape(D, xs.shape[1], K, 5)
+        cst = xs[:, :, npar:].reshape(D, xs.shape[1], K, sw)
         pe, _ = equation_error_strokes(data, dt, jnp.asarray(cst), alphas, betas, gmin, gmax,
                                        family=family)
         xe = xs.copy()
-        xe[:, :, :18] = np.log(np.clip(np.asarray(pe), floor, hi)).reshape(D, -1, 18)
+        xe[:, :, :npar] = np.log(np.clip(np.asarray(pe), floor, hi)).reshape(D, -1, npar)
         ecost = np.asarray(_cost(jnp.asarray(xe), data, dt, ascale, tw, n_extra=K, **kw_fit))
         # the S starts are taken in turn from the three families, cheapest first: their costs are not
         # comparable guides to where the LM ends (a warm start is cheap but may sit in the wrong basin)
         fams = [(xg, ccost), (xs, fcost), (xe, ecost)]
         orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
         starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
-        xlo, xhi = _xbounds(cfg, T, K)
+        xlo, xhi = _xbounds(cfg, T, K, J)
         z, c, _, _ = _lm_strokes(jnp.asarray(starts), data, dt, jnp.asarray(xlo), jnp.asarray(xhi), ascale, tw,
                                  float(lmc["initial_damping"]), n_extra=K, iterations=int(sc["iterations"]), **kw_fit)
         z, c = np.asarray(z), np.asarray(c)
@@ -382,7 +369,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         b = np.argmin(c, axis=1)
         zb, cb = z[np.arange(D), b], c[np.arange(D), b]
         # nested models: the K-stroke solution with a null stroke (shift 0) is a valid (K+1)-stroke one
-        null = xz.copy(); null[:, -5] = 0.0; null[:, -4] = np.maximum(T, slo[:, 1])
+        null = xz.copy(); null[:, -sw] = 0.0; null[:, -sw + 1] = np.maximum(T, slo[:, 1])
         keep = ~(cb < cost)
         x = np.where(keep[:, None], null, zb)
         cost = record(x, K)
@@ -410,7 +397,8 @@ class StrokeIdentifier(ActuatorIdentifier):
 
     After ``fit`` the attributes of :class:`ActuatorIdentifier` hold the *chosen* N per digit
     (``result_`` digits' rmse/NMSE, ``params_`` (4, 6, 3)); in addition ``n_strokes_`` (4,) (0 = not
-    fitted), ``strokes_`` (4, N_max - 1, 5) (unused strokes are null: shift 0), ``stroke_fits_`` (digit ->
+    fitted), ``strokes_`` (4, N_max - 1, 5) (unused strokes are null: shift 0; for chains of J joints
+    fitted from arrays: (D, N_max - 1, 2 + J)), ``stroke_fits_`` (digit ->
     list of :class:`StrokeFit` for N = 1 .. N_max) and ``n_inputs_`` (digit -> free parameters used).
     ``fit(..., init=(params (D, 6, 3), onset_index (D,)))`` skips the N = 1 identification and starts from a
     given single-stroke solution of the fitted digits (e.g. stored results).
@@ -442,15 +430,16 @@ class StrokeIdentifier(ActuatorIdentifier):
             raise InputError(f"--strokes must be 'auto' or a whole number >= 1, not {self.strokes!r}")
         return int(s), False, crit
 
-    def fit(self, kin, chain: ChainParams, digits=None, init=None) -> "StrokeIdentifier":
+    def fit(self, kin, chain: Chain, digits=None, init=None) -> "StrokeIdentifier":
         fit_strokes_group([self], [kin], [chain], [digits], [init])
         return self
 
     def _finish_strokes(self, cfg, fits_per_digit, auto, crit, n_fixed, cutoff_hz, wall):
         r1 = self.result_
         K = max(len(f) for f in fits_per_digit) - 1 if fits_per_digit else 0
-        self.n_strokes_ = np.zeros(4, int)
-        self.strokes_ = np.zeros((4, K, 5))
+        slots, J = len(self.digit_names_), self.problem_.n_joints
+        self.n_strokes_ = np.zeros(slots, int)
+        self.strokes_ = np.zeros((slots, K, stroke_width(J)))
         self.stroke_fits_, self.n_inputs_, self.criterion_ = {}, {}, crit
         self.cutoff_hz_ = cutoff_hz
         digits_out = {}
@@ -458,7 +447,7 @@ class StrokeIdentifier(ActuatorIdentifier):
             fl = fits_per_digit[k]
             i = choose(fl, crit) if auto else n_fixed - 1
             f = fl[i]
-            name = DIGITS[di]
+            name = self.digit_names_[di]
             self.stroke_fits_[name] = fl
             self.n_strokes_[di] = f.n_strokes
             self.n_inputs_[name] = f.n_inputs
@@ -485,8 +474,9 @@ class StrokeIdentifier(ActuatorIdentifier):
         """JSON-ready per-digit record: chosen N, inputs, criterion values per N, RMSE/NMSE per N, strokes."""
         P = self.problem_
         out = {}
+        joints = self.joint_names_
         for k, di in enumerate(self.digits_):
-            name = DIGITS[di]
+            name = self.digit_names_[di]
             the = np.asarray(P.theta[k])[-1]
             fl = self.stroke_fits_[name]
             ch = self.n_strokes_[di]
@@ -494,10 +484,10 @@ class StrokeIdentifier(ActuatorIdentifier):
                          "criterion_values": {str(f.n_strokes): {"bic": f.bic, "aic": f.aic} for f in fl},
                          "n_eff": fl[0].n_eff,
                          "per_n": {str(f.n_strokes): {"n_inputs": f.n_inputs,
-                                                      "rmse_deg": {j: float(v) for j, v in zip(JOINTS, f.rmse_deg)},
-                                                      "torque_nmse": {j: float(v) for j, v in zip(JOINTS, f.torque_nmse)},
+                                                      "rmse_deg": {j: float(v) for j, v in zip(joints, f.rmse_deg)},
+                                                      "torque_nmse": {j: float(v) for j, v in zip(joints, f.torque_nmse)},
                                                       "success": f.success} for f in fl},
-                         "strokes": strokes_table(fl[ch - 1].strokes, the)}
+                         "strokes": strokes_table(fl[ch - 1].strokes, the, joints)}
         return out
 
 
@@ -526,7 +516,7 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
     cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
     # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
     fits = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff),))[0]
+        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_),))[0]
     wall = (time.perf_counter() - t0) / len(idents)
     k = 0
     for idf in idents:
@@ -538,8 +528,6 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
 
 def _init_from(ident, kin, chain, digits, init, cfg, fam):
     """Set up ``ident`` as if its N = 1 identification had returned ``init`` = (params, onset)."""
-    from .identify import simulate_fit
-
     params, onset = (np.asarray(a) for a in init)
     t0 = time.perf_counter()
     ident.prepare(kin, chain, digits, cfg)
@@ -550,7 +538,7 @@ def _init_from(ident, kin, chain, digits, init, cfg, fam):
     sim = simulate_fit(jnp.asarray(params), data, ident.problem_.dt, n=n, family=fam,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     rmse, nmse = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
-    cv = np.full((len(onset), 6, 3), np.nan)
+    cv = np.full((len(onset), 6, ident.problem_.n_joints), np.nan)
     nz = np.zeros(len(onset), int)
     ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),
                         ["single-stroke solution given (init)"] * len(onset)), time.perf_counter() - t0)

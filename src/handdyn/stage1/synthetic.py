@@ -26,11 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core.anthropometry import hand_segments
-from ..core.dynamics import ChainParams, mass_matrix
+from ..core.dynamics import ChainParams
 from ..core.io import trial_from_arrays
 from ..core.parameters import ModelParameters, load_model
 from ..core.trial import Trial
+from .actuator import bounds_array
+from .identify import closed_loop_starts, effective_inertia  # noqa: F401  (effective_inertia re-exported)
+from .problem import FitData
 from .simulate import Boundary, simulate
+from .strokes import simulate_strokes
 
 
 class SyntheticTrial(NamedTuple):
@@ -69,17 +73,6 @@ def _draw(rng, inertia_diag, T):
     gains = np.stack([k * f1, k * (1 - f1) / beta, d * f2, d * (1 - f2) / beta], axis=-2)
     gains = np.clip(gains, 1e-6, 1e-2)
     return np.concatenate([gains, alpha[..., None, :], beta[..., None, :]], axis=-2)
-
-
-def effective_inertia(chain, theta0, theta_end) -> np.ndarray:
-    """Inertia (kg m^2) each joint's actuator sees when all joints move together from ``theta0`` to
-    ``theta_end`` (rad, (..., 3)): (M(theta_end) dtheta)_j / dtheta_j, at least M_jj.  Distal joints see
-    several times their own inertia through the coupling terms; gains sized on M_jj alone let the distal
-    segment be thrown backwards by the proximal acceleration."""
-    d = np.asarray(theta_end) - np.asarray(theta0)
-    m = np.asarray(mass_matrix(jnp.asarray(theta_end), chain))
-    eff = np.einsum("...ij,...j->...i", m, d) / d
-    return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
 
 
 # The identification takes theta_end and dtheta_end from the (smoothed) measured end of the movement, so
@@ -131,8 +124,6 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
         z = jnp.zeros_like(jnp.asarray(th0))
         bd = Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T)
         if sub_movements:
-            from .strokes import simulate_strokes
-
             strokes = draw_strokes(rng, th0, th_end, T, sub_movements)
             sim = simulate_strokes(params, strokes, chain, bd, dt, n, family=family)
         else:
@@ -231,10 +222,6 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
     deg) flexion of every joint.  The test hands are simulated (120 Hz, ``T`` s, end posture as the
     actuator's target) and get Gaussian angle noise of ``noise_deg``; their torque 'measurement' is the
     simulated torque."""
-    from .actuator import bounds_array
-    from .identify import closed_loop_starts
-    from .problem import FitData
-
     model = model or load_model()
     rng = np.random.default_rng(seed)
     chain = ChainParams.from_segments(hand_segments(model, hand_length_mm / 1e3))
