@@ -86,14 +86,14 @@ def main():
     t_ours = time.perf_counter() - t0
     mask = np.zeros(11, bool)
     mask[[0, 1, 6, 7, 8, 10]] = True
-    fr, *_ = fz._flatten(thc, tauc, ps, True, mask)
+    fr, *_ = fz.flatten_frames(thc, tauc, ps, True, mask)
     n = min(args.compare, fr.M.shape[0])
     ours = res.objective.reshape(-1)[:n]
     t0 = time.perf_counter()
-    one = [slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
+    one = [slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.params[i, 0], fr.params[i, 1],
                            n_starts=1, seed=i).objective for i in range(n)]
     t_slsqp = time.perf_counter() - t0
-    best = [slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i],
+    best = [slsqp_reference(fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.params[i, 0], fr.params[i, 1],
                             n_starts=8, seed=i).objective for i in range(n)]
     one, best = np.asarray(one), np.asarray(best)
     fps_ours = fr.M.shape[0] / t_ours

@@ -252,8 +252,8 @@ def test_old_generations_are_pruned(cache):
 def test_output_structure_round_trips_without_pickle():
     """The stored output structure: tuples, lists, dicts, None and NamedTuples come back equal; a NamedTuple
     whose module is not imported, or an unknown node, is refused (nothing is imported because of a file)."""
-    from handdyn.stage2.forces import _Eval
-    tree = jax.tree_util.tree_structure(((1, [2, None]), {"x": 3, "a": 4}, _Eval(*range(10)), None))
+    from handdyn.stage2.backends import Eval
+    tree = jax.tree_util.tree_structure(((1, [2, None]), {"x": 3, "a": 4}, Eval(*range(10)), None))
     enc = jc._encode_tree(tree)
     assert json.loads(json.dumps(enc)) == enc
     assert jc._decode_tree(enc) == tree

@@ -8,6 +8,7 @@ import pytest
 
 import handdyn
 from handdyn.stage2 import forces as fz
+from handdyn.stage2 import search
 from handdyn.stage2.forces import INFEASIBLE, OPTIMAL, TendonForceSolver, solve_tendon_forces
 from handdyn.stage2.reference import (ConvexQP, convex_form, dual_lower_bound, infeasibility, lift, scan_a_le,
                                       slsqp_reference)
@@ -57,7 +58,7 @@ def check_against_references(fr, res, frames, *, variant, n_starts, max_ref_fail
     alpha = res.alpha.reshape(-1, 3)
     failed = []
     for i in frames:
-        args = (fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.chi_rb[i], fr.chi_ub[i])
+        args = (fr.M[i], fr.tau_net[i], fr.fmax[i], fr.weight[i], fr.params[i, 0], fr.params[i, 1])
         # an undefined a_LE (EDC and EIP silent) multiplies zero force: any a_LE holds our point
         a_le = None if variant else (alpha[i, 2] if np.isfinite(alpha[i, 2]) else 0.5)
         qp = convex_form(*args, variant=variant, a_le=a_le)
@@ -86,7 +87,7 @@ def check_against_references(fr, res, frames, *, variant, n_starts, max_ref_fail
 def test_optimality_against_multistart_slsqp(params, solved):
     th, tau, res = solved
     assert res.success, res.message
-    fr, *_ = fz._flatten(th, tau, params, False, MASK)
+    fr, *_ = fz.flatten_frames(th, tau, params, False, MASK)
     assert res.objective.size >= 1000
     # ceiling: 1 % of the frames.  With scipy 1.17.1 the reference misses none after the retry (14 of
     # the 1,000 before it, 12 of them with no feasible start at all)
@@ -117,7 +118,7 @@ def test_variant_is_one_convex_qp_and_matches_slsqp(params):
     res = solve_tendon_forces(th, tau, params, passive=False, form="variant")
     assert res.success
     assert np.max(res.certified_gap) <= 1e-12               # the QP optimum is its own certificate
-    fr, *_ = fz._flatten(th, tau, params, False, MASK)
+    fr, *_ = fz.flatten_frames(th, tau, params, False, MASK)
     # ceiling: 2 of the 40 frames.  On a fresh install (jax 0.10.2, numpy 2.4.6, scipy 1.17.1) 6 starts
     # find no feasible point on frame 69; the 24 of the retry do, so none is missed after it
     check_against_references(fr, res, range(0, res.objective.size, 3), variant=True, n_starts=6,
@@ -214,7 +215,7 @@ def test_local_search_never_worse_than_grid_scan(params):
 
 
 def test_time_neighbour_phases_give_the_same_minima(params, monkeypatch):
-    """The two-phase search along time (used from ``_PHASED_MIN`` searched frames on) only changes where
+    """The two-phase search along time (used from ``search.PHASED_MIN`` searched frames on) only changes where
     the a_LE search starts: forced on for a small movement it finds the single-phase minima."""
     rng = np.random.default_rng(7)
     T, S = 40, 3
@@ -228,11 +229,11 @@ def test_time_neighbour_phases_give_the_same_minima(params, monkeypatch):
                      chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
                      passive=np.broadcast_to(p0.passive, (S, 1, 4)))
     calls = []
-    orig = fz._search_local
-    monkeypatch.setattr(fz, "_search_local", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    orig = search.search_local
+    monkeypatch.setattr(search, "search_local", lambda *a, **k: calls.append(1) or orig(*a, **k))
     one = solve_tendon_forces(th[None], tau[None], ps)
     n_one = len(calls)
-    monkeypatch.setattr(fz, "_PHASED_MIN", 0)
+    monkeypatch.setattr(search, "PHASED_MIN", 0)
     two = solve_tendon_forces(th[None], tau[None], ps)
     assert (n_one, len(calls) - n_one) == (1, 2)          # one phase by default here, two when forced
     assert one.success and two.success

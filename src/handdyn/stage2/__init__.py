@@ -1,11 +1,16 @@
 """Stage II: muscle-tendon forces of digits 2-5 through the extensor mechanism (source eq. 2.8-2.16, 4.2-4.13).
 
-``tendons`` holds the tendon set, moment arms and passive torque; ``forces`` the exact batched solver
-(:func:`solve_tendon_forces`, :class:`TendonForceSolver`); ``figures`` the force-profile plots.
+``tendons`` holds the tendon set, moment arms and passive torque; ``network`` the tendon network as data
+(:func:`network.finger_network` builds the digit's); ``layout`` the QP's variables and rows by name;
+``backends`` the QP solvers behind one interface; ``batch`` the batching rule; ``search`` the a_LE search;
+``forces`` the orchestrator (:func:`solve_tendon_forces`, :func:`solve_network_forces`,
+:class:`TendonForceSolver`); ``figures`` the force-profile plots.
 """
 
-from .forces import STATUS_NAMES, ForceResult, TendonForceSolver, solve_tendon_forces
+from .forces import STATUS_NAMES, ForceResult, TendonForceSolver, solve_network_forces, solve_tendon_forces
+from .network import MomentArm, NetworkError, NetworkRow, Term, TendonNetwork, finger_network
 from .tendons import TENDONS, TendonParams, moment_arms, passive_torque, tendon_names, tendon_params
 
 __all__ = ["TENDONS", "TendonParams", "tendon_params", "tendon_names", "moment_arms", "passive_torque",
-           "solve_tendon_forces", "TendonForceSolver", "ForceResult", "STATUS_NAMES"]
+           "solve_tendon_forces", "solve_network_forces", "TendonForceSolver", "ForceResult", "STATUS_NAMES",
+           "TendonNetwork", "MomentArm", "Term", "NetworkRow", "NetworkError", "finger_network"]

@@ -1,0 +1,208 @@
+"""The batching rule of Stage II, defined once: frames in, problems solved in chunks, results out.
+
+:func:`run` evaluates the QP of every frame of a :class:`FrameView` (host arrays in, host arrays out):
+chunks of at most ``chunk`` problems, each padded to one of a few sizes (:func:`bucket`; every size is one
+compilation, cached on disk afterwards), run on host threads (XLA releases the GIL); a short first pass and
+the stragglers again; warm-started problems first by the problem's warm backend, the rest and its failures
+by the cold one.  The problem (its layouts and backends) travels with the frames in the view, so the search
+(``search.py``) only passes views around.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .backends import DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, unpack_eval
+from .layout import Frames, Layout
+
+# Host threads running the chunks of a solve: one more than the cores, so that a core keeps doing compiled
+# work while a thread runs its Python between the small compiled calls (on this project's 2-core machine,
+# 30,000 Monte-Carlo frames: 3 threads 3.7 s wall against 4.0 s with 2 and 6.4 s with 1; same results).
+DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
+
+# Extra interior-point iterations of the first pass in batches of <= 256 problems (see run.cold_eval;
+# 150 frames: 31.0 instead of 32.2 ms median, measured side by side).
+SMALL_EXTRA_ITER = 4
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """What is solved for a batch of frames: the cell layout (a in an interval) and the point layout (a fixed)
+    of one network, the cold backend (first solves, fall-backs) and the warm one (problems with a warm start).
+    """
+
+    cell: Layout
+    point: Layout
+    cold: QPBackend = InteriorPoint()
+    warm: QPBackend = DualNewton()
+
+
+def bucket(n: int, chunk: int) -> int:
+    """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
+    # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
+    for b in (16, 64, 128, 256, 512, 1024):
+        if n <= b and b < chunk:
+            return b
+    return chunk
+
+
+class FrameView(NamedTuple):
+    """Rows ``idx`` of packed frames ``base`` (``backends.pack_frames``) of ``problem``, as the solver passes
+    subsets around: a subset of a subset only composes the indices, and the rows are gathered once, per
+    compiled call's chunk (before: one copy per subset, then the chunk's gather; ~3 % of a 300,000-frame
+    solve)."""
+
+    base: np.ndarray
+    idx: np.ndarray
+    problem: Problem
+
+
+def take(fr: FrameView, idx) -> FrameView:
+    """The frames ``idx`` of the view ``fr``."""
+    return FrameView(fr.base, fr.idx[idx], fr.problem)
+
+
+def view(fr: Frames, problem: Problem) -> FrameView:
+    """All frames of ``fr`` as a view (packed once)."""
+    return FrameView(pack_frames(fr), np.arange(fr.M.shape[0]), problem)
+
+
+def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
+         first_pass_iter: int = 12, threads: int = DEFAULT_THREADS, warm=None, dual_iter: int = 12,
+         dual_first: int = 4, fallback: bool = True) -> Eval | None:
+    """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
+    a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
+
+    ``cell``: a in [lo, hi] (the problem's cell layout), else a = lo (its point layout); ``kappa``: 1 for the
+    variant form.  ``warm`` = (lam (m_cell, B), x (n_cell, B), valid (B,)) for point problems: frames with a
+    valid warm start are first solved by the problem's warm backend (default the dual method, at most
+    ``dual_iter`` steps); the rest, and every frame the warm backend neither solved nor proved infeasible, by
+    its cold backend (default the interior point).  Problems in a batch never interact,
+    but a frame's solution can differ in the last bits with the padded batch size (XLA's vectorised code
+    depends on it); at a near-tie between two local minima of J(a_LE) that can decide which one the search
+    returns (docs/stage2.md, "Speed").
+    ``fallback=False``: no cold-backend fall-back (the caller only wants what the warm pass proves).
+    Returns an :class:`~handdyn.stage2.backends.Eval` (host arrays, cell layout), None for no frames.
+    ``fr``: the frames as a :class:`FrameView`.
+    """
+    frp, rows, problem = fr
+    layout = problem.cell if cell else problem.point
+    B = rows.size
+    lo = np.broadcast_to(np.asarray(lo, float), (B,))
+    hi = np.broadcast_to(np.asarray(hi, float), (B,))
+    starts = list(range(0, B, chunk)) or [0]
+    results: list = [None] * len(starts)
+
+    def padded(idx):
+        size = bucket(idx.size, chunk)
+        return np.concatenate([idx, np.full(size - idx.size, idx[0])])
+
+    def to_host(packed, n):
+        # one transfer of the whole result (a packed array: see backends.pack_eval)
+        return unpack_eval(np.array(jax.device_get(packed)[:, :n]), layout)
+
+    def put(ev, where, part):
+        # results of a sub-batch ``part`` into the columns ``where`` of ``ev``
+        for name in Eval._fields:
+            getattr(ev, name)[..., where] = getattr(part, name)
+
+    def cold_pass(idx, iters):
+        pad = padded(idx)
+        # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
+        sub = frp[rows[pad]]
+        return to_host(evaluate_packed(sub, lo[pad], hi[pad], None, jnp.int32(iters), layout=layout,
+                                       backend=problem.cold, kappa=kappa), idx.size)
+
+    def cold_eval(idx):
+        # First pass with a short iteration cap (the loop runs as long as its slowest problem), then the
+        # few stragglers again, alone, with the full cap.
+        # In a small batch the pass's iterations are cheap against a second call (~0.5 ms fixed cost, and
+        # the stragglers restart from scratch): there the first pass may run a few iterations longer
+        # (150 frames: 99 % of the relaxations need <= 12 iterations, all <= 14).
+        ev = cold_pass(idx, first_pass_iter + (SMALL_EXTRA_ITER if idx.size <= 256 else 0))
+        # Stragglers that are provably infeasible (a Farkas certificate from the multipliers, which grow
+        # without bound there) are not worth the long pass: scans over a_LE meet many of them.
+        late = np.where(~ev.ok & (ev.iterations >= first_pass_iter) & ~ev.infeasible)[0]
+        if late.size:
+            put(ev, late, cold_pass(idx[late], max_iter))
+        return ev
+
+    def warm_pass(idx, wl, wx, iters):
+        pad = padded(idx)
+        sub = frp[rows[pad]]
+        pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
+        # the warm start in the point layout's own sizes (an evaluation carries the cell layout's)
+        w0 = (np.ascontiguousarray(wl[:layout.m, pw]), np.ascontiguousarray(wx[:layout.n, pw]))
+        return to_host(evaluate_packed(sub, lo[pad], lo[pad], w0, np.int32(iters), layout=layout,
+                                       backend=problem.warm, kappa=kappa), idx.size)
+
+    def warm_eval(idx):
+        # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
+        # its slowest problem), then the stragglers alone, continued from where they stopped
+        wl, wx, _ = warm
+        ev = warm_pass(idx, wl[:, idx], wx[:, idx], dual_first)
+        late = np.where(~(ev.ok | ev.infeasible) & (ev.iterations >= dual_first))[0]
+        if late.size and dual_iter > dual_first:
+            put(ev, late, warm_pass(idx[late], ev.lam[:, late], ev.x[:, late], dual_iter - dual_first))
+        return ev
+
+    def work(ci):
+        idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
+        if warm is None or cell or not warm[2][idx].any():
+            ev = cold_eval(idx)
+        else:
+            valid = warm[2][idx]
+            ev_d = warm_eval(idx[valid])
+            ev = Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
+            put(ev, valid, ev_d)
+            redo = ~valid | ~(ev.ok | ev.infeasible)
+            if redo.any() and fallback:
+                put(ev, redo, cold_eval(idx[redo]))
+        results[ci] = ev
+
+    if B == 0:
+        return None
+    if threads > 1 and len(starts) > 1:
+        lock_idx = iter(range(len(starts)))
+        lock = threading.Lock()
+
+        def runner():
+            while True:
+                with lock:
+                    ci = next(lock_idx, None)
+                if ci is None:
+                    return
+                work(ci)
+
+        pool = [threading.Thread(target=runner) for _ in range(min(threads, len(starts)))]
+        for t in pool:
+            t.start()
+        for t in pool:
+            t.join()
+    else:
+        for ci in range(len(starts)):
+            work(ci)
+    return Eval(**{k: np.concatenate([getattr(r, k) for r in results], axis=-1) for k in Eval._fields})
+
+
+def warm_of(ev: Eval, valid=None):
+    """Warm-start triple for :func:`run` from an evaluation (valid where it was solved)."""
+    ok = ev.ok if valid is None else (ev.ok & valid)
+    return ev.lam, ev.x, ok & np.all(np.isfinite(ev.x), axis=0) & np.all(np.isfinite(ev.lam), axis=0)
+
+
+
+def take_eval(ev: Eval, idx) -> Eval:
+    """The columns ``idx`` of an evaluation."""
+    return Eval(*[np.asarray(a)[..., idx] for a in ev])
+
+
+__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "Problem", "FrameView", "bucket", "take", "view", "run",
+           "warm_of", "take_eval"]
