@@ -28,9 +28,9 @@ from handdyn.model import load_hand_model, to_mjcf, to_urdf
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import peers  # noqa: E402
+from generated_models import DISABLE_SEED, PLANAR2, PLANAR4, SPATIAL  # noqa: E402
 
 HAND_M = 0.1814
-DISABLE_SEED = "".join(f"[chains.{d}]\nenabled = false\n" for d in DIGITS)
 
 
 def _rel(a, b):
@@ -73,54 +73,8 @@ def test_seed_generic_chain_equals_closed_form():
 
 
 # ------------------------------------------------------------------------------------- generated models
-PLANAR2 = """
-[chains.two]
-citation = "generated test chain"
-joints = ["a", "b"]
-segments = ["s0", "s1"]
-columns = ["two_a", "two_b"]
-axis = [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]
-length_m = [0.05, 0.03]
-mass_kg = [0.02, 0.01]
-com_m = [[0.022, 0.0, 0.0], [0.013, 0.0, 0.0]]
-inertia_kgm2 = [[[1e-7, 0, 0], [0, 4e-6, 0], [0, 0, 4e-6]], [[5e-8, 0, 0], [0, 9e-7, 0], [0, 0, 9e-7]]]
-"""
 
-PLANAR4 = """
-[chains.four]
-citation = "generated test chain"
-joints = ["a", "b", "c", "d"]
-segments = ["s0", "s1", "s2", "s3"]
-columns = ["four_a", "four_b", "four_c", "four_d"]
-axis = [[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]
-sign = [1, 1, -1, 1]
-length_m = [0.045, 0.03, 0.022, 0.018]
-mass_kg = [0.016, 0.008, 0.005, 0.003]
-com_m = [[0.02, 0.0, 0.0], [0.014, 0.0, 0.0], [0.01, 0.0, 0.0], [0.008, 0.0, 0.0]]
-inertia_kgm2 = [[[2e-7, 0, 0], [0, 3e-6, 0], [0, 0, 3e-6]], [[1e-7, 0, 0], [0, 7e-7, 0], [0, 0, 7e-7]],
-                [[5e-8, 0, 0], [0, 2.5e-7, 0], [0, 0, 2.5e-7]], [[3e-8, 0, 0], [0, 1e-7, 0], [0, 0, 1e-7]]]
-"""
 
-# a 2-axis base joint (ab/adduction about y, then flexion about -z at the same point), then two hinges
-# with an offset origin and a tilted (fixed-rotated) last segment; full, off-diagonal inertia tensors
-SPATIAL = """
-[chains.thumbish]
-citation = "generated test chain"
-joints = ["abd", "flex", "mid", "tip"]
-segments = ["knuckle", "s1", "s2", "s3"]
-columns = ["t_abd", "t_flex", "t_mid", "t_tip"]
-axis = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.2, -1.0], [0.1, 0.0, -1.0]]
-origin_m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.003, -0.002], [0.03, 0.0, 0.001]]
-rotation_rpy_rad = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, -0.05, 0.2], [0.0, 0.3, 0.0]]
-length_m = [0.0, 0.04, 0.03, 0.02]
-mass_kg = [0.002, 0.015, 0.008, 0.004]
-com_m = [[0.0, 0.0, 0.0], [0.018, 0.001, 0.0], [0.013, 0.0, -0.0005], [0.009, 0.0, 0.0]]
-inertia_kgm2 = [[[2e-8, 0, 0], [0, 2e-8, 0], [0, 0, 2e-8]],
-                [[3e-7, 2e-8, 0], [2e-8, 2.5e-6, 1e-8], [0, 1e-8, 2.6e-6]],
-                [[1e-7, 0, 1e-8], [0, 6e-7, 0], [1e-8, 0, 6.5e-7]],
-                [[5e-8, 0, 0], [0, 2e-7, -1e-9], [0, -1e-9, 2.2e-7]]]
-base_origin_m = [0.02, -0.01, 0.0]
-"""
 
 
 def _load(tmp_path, body: str, name: str = "m.toml"):

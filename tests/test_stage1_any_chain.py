@@ -12,7 +12,8 @@ items 2 and 3).
    angles are the measurement, tau* its inverse dynamics through the same chain (inside
    :meth:`ActuatorIdentifier.fit_arrays`), and the production LM identification recovers the movement
    with an RMSE below 0.5 deg at every joint.
-   A fourth, 3-D chain with fixed rotations is declared as model-file text and built by handdyn.model.
+   A fourth, 3-D chain (2-axis base, offset origins, non-parallel axes) is declared as model-file text and
+   built by handdyn.model.
 4. The central controller's map takes its size from the hands it is given (6 x D x J, not 72).
 
 Kept fast: 0.5 s movements, a 4 x 4 equation-error grid, 2 LM starts of 10 iterations, no onset search;
@@ -33,6 +34,8 @@ from handdyn.stage1.central import CentralMap
 from handdyn.stage1.identify import ActuatorIdentifier, closed_loop_starts
 from handdyn.stage1.problem import FitData
 from handdyn.stage1.simulate import Boundary, rk4_replay, simulate
+
+from generated_models import DISABLE_SEED, SPATIAL_LIGHT
 
 DT = 1.0 / 120.0
 T_MOVE = 0.5
@@ -167,31 +170,7 @@ def _movement(chain: SerialChain, flex_deg, seed: int):
 
 
 # a 3-D chain declared as model-file text (handdyn.model): the path a user's own model takes
-MODEL_FILE_CHAIN = """
-[chains.index]
-enabled = false
-[chains.middle]
-enabled = false
-[chains.ring]
-enabled = false
-[chains.little]
-enabled = false
-[chains.thumbish]
-citation = "generated test chain"
-joints = ["abd", "flex", "mid", "tip"]
-segments = ["knuckle", "s1", "s2", "s3"]
-columns = ["t_abd", "t_flex", "t_mid", "t_tip"]
-axis = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.2, -1.0], [0.1, 0.0, -1.0]]
-origin_m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.003, -0.002], [0.03, 0.0, 0.001]]
-rotation_rpy_rad = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, -0.05, 0.2], [0.0, 0.3, 0.0]]
-length_m = [0.0, 0.04, 0.03, 0.02]
-mass_kg = [0.0002, 0.006, 0.004, 0.0025]
-com_m = [[0.0, 0.0, 0.0], [0.018, 0.001, 0.0], [0.013, 0.0, -0.0005], [0.009, 0.0, 0.0]]
-inertia_kgm2 = [[[1e-9, 0, 0], [0, 1e-9, 0], [0, 0, 1e-9]],
-                [[1.2e-7, 8e-9, 0], [8e-9, 8e-7, 4e-9], [0, 4e-9, 8.4e-7]],
-                [[4e-8, 0, 4e-9], [0, 2.4e-7, 0], [4e-9, 0, 2.6e-7]],
-                [[2e-8, 0, 0], [0, 8e-8, -4e-10], [0, -4e-10, 8.8e-8]]]
-"""
+MODEL_FILE_CHAIN = DISABLE_SEED + SPATIAL_LIGHT
 
 
 def _from_model_file() -> SerialChain:
