@@ -35,8 +35,8 @@ inertia_kgm2 = [[[2e-7, 0, 0], [0, 3e-6, 0], [0, 0, 3e-6]], [[1e-7, 0, 0], [0, 7
 """
 
 # a 2-axis base joint (ab/adduction about y, then flexion about -z at the same point), then two hinges
-# with an offset origin and a tilted (fixed-rotated) last segment; full, off-diagonal inertia tensors
-SPATIAL = """
+# with offset origins; one geometry, two sets of segments
+_SPATIAL_GEOMETRY = """
 [chains.thumbish]
 citation = "generated test chain"
 joints = ["abd", "flex", "mid", "tip"]
@@ -44,10 +44,13 @@ segments = ["knuckle", "s1", "s2", "s3"]
 columns = ["t_abd", "t_flex", "t_mid", "t_tip"]
 axis = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.2, -1.0], [0.1, 0.0, -1.0]]
 origin_m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.003, -0.002], [0.03, 0.0, 0.001]]
-rotation_rpy_rad = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, -0.05, 0.2], [0.0, 0.3, 0.0]]
 length_m = [0.0, 0.04, 0.03, 0.02]
-mass_kg = [0.002, 0.015, 0.008, 0.004]
 com_m = [[0.0, 0.0, 0.0], [0.018, 0.001, 0.0], [0.013, 0.0, -0.0005], [0.009, 0.0, 0.0]]
+"""
+
+#: with a tilted (fixed-rotated) last two segments and full, off-diagonal inertia tensors
+SPATIAL = _SPATIAL_GEOMETRY + """rotation_rpy_rad = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.1, -0.05, 0.2], [0.0, 0.3, 0.0]]
+mass_kg = [0.002, 0.015, 0.008, 0.004]
 inertia_kgm2 = [[[2e-8, 0, 0], [0, 2e-8, 0], [0, 0, 2e-8]],
                 [[3e-7, 2e-8, 0], [2e-8, 2.5e-6, 1e-8], [0, 1e-8, 2.6e-6]],
                 [[1e-7, 0, 1e-8], [0, 6e-7, 0], [1e-8, 0, 6.5e-7]],
@@ -55,19 +58,9 @@ inertia_kgm2 = [[[2e-8, 0, 0], [0, 2e-8, 0], [0, 0, 2e-8]],
 base_origin_m = [0.02, -0.01, 0.0]
 """
 
-#: the same chain with finger-sized (lighter) segments and no fixed rotations, for identification (without
-#: rotations it shares the compiled kernels of the other 4-joint chains: about a minute less of cold CI)
-SPATIAL_LIGHT = """
-[chains.thumbish]
-citation = "generated test chain"
-joints = ["abd", "flex", "mid", "tip"]
-segments = ["knuckle", "s1", "s2", "s3"]
-columns = ["t_abd", "t_flex", "t_mid", "t_tip"]
-axis = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.2, -1.0], [0.1, 0.0, -1.0]]
-origin_m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.04, 0.003, -0.002], [0.03, 0.0, 0.001]]
-length_m = [0.0, 0.04, 0.03, 0.02]
-mass_kg = [0.0002, 0.006, 0.004, 0.0025]
-com_m = [[0.0, 0.0, 0.0], [0.018, 0.001, 0.0], [0.013, 0.0, -0.0005], [0.009, 0.0, 0.0]]
+#: the same geometry with finger-sized (lighter) segments and no fixed rotations, for identification
+#: (without rotations it shares the compiled kernels of the other 4-joint chains: about a minute less of cold CI)
+SPATIAL_LIGHT = _SPATIAL_GEOMETRY + """mass_kg = [0.0002, 0.006, 0.004, 0.0025]
 inertia_kgm2 = [[[1e-9, 0, 0], [0, 1e-9, 0], [0, 0, 1e-9]],
                 [[1.2e-7, 8e-9, 0], [8e-9, 8e-7, 4e-9], [0, 4e-9, 8.4e-7]],
                 [[4e-8, 0, 4e-9], [0, 2.4e-7, 0], [4e-9, 0, 2.6e-7]],

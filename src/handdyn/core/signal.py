@@ -157,12 +157,9 @@ def cut_flexion_phase(time: np.ndarray, theta: np.ndarray, present: np.ndarray, 
     if not sel:
         info["status"] = "no-mcp-pip"
         return 0, n - 1, info
-    if tuple(joints) == ("mcp", "pip") and all(ks == [0, 1] for _, ks in sel):
-        # the seed's expression, kept so that its numbers do not move by a rounding
-        digits = [i for i, _ in sel]
-        s = np.degrees(theta[:, digits, 0] + theta[:, digits, 1]).sum(axis=1)
-    else:
-        s = sum(np.degrees(sum(theta[:, i, k] for k in ks)) for i, ks in sel)
+    # (n, chains) of the summed joints, then the sum over chains: for the seed the same operations in the same
+    # order as theta[:, digits, 0] + theta[:, digits, 1] (so its numbers do not move by a rounding)
+    s = np.degrees(np.stack([sum(theta[:, i, k] for k in ks) for i, ks in sel], axis=1)).sum(axis=1)
     w = np.flatnonzero(time - time[0] <= search_window_s)
     ipk = int(w[np.argmax(s[w])])
     imin = int(np.argmin(s[: ipk + 1]))
