@@ -5,7 +5,7 @@ one family per process so that a long run survives a crash and is resumable (doc
 families take about 45 minutes, and a JAX process that compiles that many kernels can die of exhausted
 memory maps.  This script runs the same fits (``compare_families`` over ``prepare_folder``, the command's own
 functions and settings) one family at a time, writing ``<work>/fits_<family>.csv``, and skips a family
-whose file exists.  ``--baseline DIR`` takes the first family's rows from stored N = 1 fits of
+whose file exists (within a family, each chunk of 4 trials is stored and skipped alike).  ``--baseline DIR`` takes the first family's rows from stored N = 1 fits of
 ``fits_realdata_all.py`` (identical settings: lm, cut auto, every complete digit) instead of refitting it;
 the windows are checked to be the same length.  Then it prints the command's family table.
 
@@ -52,6 +52,21 @@ def baseline_rows(prepared, folder: Path, family: str, lowpass_hz: float) -> pd.
     return pd.DataFrame(rows)
 
 
+def fit_family_resumable(prepared, model, family: str, parts: Path, chunk: int = 4) -> pd.DataFrame:
+    """``compare_families`` for one family, one chunk of trials at a time (the command's own grouping), each
+    chunk stored as ``<parts>/chunk_<k>.csv`` so that a crashed run resumes at the chunk it was in."""
+    parts.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for c in range(0, len(prepared), chunk):
+        out = parts / f"chunk_{c // chunk:03d}.csv"
+        if not out.exists():
+            df = compare_families(prepared[c:c + chunk], model, [family], chunk=chunk)
+            atomic_write(out, lambda tmp, df=df: df.to_csv(tmp, index=False))
+        print(f"  {family}: {min(c + chunk, len(prepared))}/{len(prepared)} trials", flush=True)
+        frames.append(pd.read_csv(out))
+    return pd.concat(frames, ignore_index=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=Path("../shared/data/reach-to-grasp"))
@@ -76,8 +91,7 @@ def main() -> None:
             if i == 0 and a.baseline is not None:
                 df = baseline_rows(prepared, a.baseline, fam, lowpass)
             else:
-                df = compare_families(prepared, model, [fam],
-                                      progress=lambda f, k, n: print(f"  {f}: {k}/{n} trials", flush=True))
+                df = fit_family_resumable(prepared, model, fam, a.work / fam)
             atomic_write(out, lambda tmp: df.to_csv(tmp, index=False))
         frames.append(pd.read_csv(out))
     df = pd.concat(frames, ignore_index=True)
