@@ -18,9 +18,11 @@ principal directions of the log-parameters (:class:`CentralMap`).  Why PCA of lo
 * the latent coordinates are ordered by how much of the population's variation they carry, which is the
   natural order for a "minimum input" search over k.
 
-The k inputs are identified with the machinery of Stage I: the residuals of :func:`identify.residual_function`
-(kinematic error per angle scale and torque error per rms torque, all four digits together since they are
-coupled through ``z``) minimized by bounded Levenberg-Marquardt, the Jacobian a forward difference computed
+The k inputs are identified with the machinery of Stage I: the parameterisation
+:class:`~handdyn.stage1.parameterisation.CentralInputs` (the digits' residuals of
+:func:`~handdyn.stage1.parameterisation.residual_function`, kinematic error per angle scale and torque error
+per rms torque, all four digits together since they are coupled through ``z``) minimized by
+:class:`~handdyn.stage1.solvers.LevenbergMarquardt`, the Jacobian a forward difference computed
 as one batch of k perturbed simulations of the four digits.
 
 Any chains: a hand of D digits (chains) of J joints each has P = 6 D J parameters (72 for the seed hand's
@@ -39,14 +41,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._jitcache import cached_jit
 from ..errors import InputError
 from .actuator import bounds_array
-from .identify import ActuatorIdentifier, fit_metrics, lm_solve, residual_function, simulate_fit, stage1_config
+from .identify import ActuatorIdentifier, fit_metrics, simulate_fit, stage1_config
+from .parameterisation import CentralInputs, solve_batch
+from .solvers import LevenbergMarquardt
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
 
 N_HAND = 72  # the seed hand: 4 digits x 6 parameters x 3 joints (the default layout of a stored map)
 SEED_LAYOUT = (4, 6, 3)
+CENTRAL = CentralInputs()
 
 
 def hand_layout(data: FitData) -> tuple[int, int, int]:
@@ -173,39 +177,6 @@ def smallest_k(rmse_by_k: dict, reference: float, tol: float) -> int | None:
 
 
 # ---------------------------------------------------------------------------------- identification
-def _hand_residual(data4: FitData, dt, n, family, n_sub, n_grade, angle_scale, torque_w, digit_w):
-    """Residual of one hand as a function of its 6 D J log-parameters; ``data4`` has a leading axis of D
-    digits (4 for a hand) of J joints, ``digit_w`` (D,) 0/1 says which digits' residuals count."""
-    D, J = data4.theta.shape[0], data4.theta.shape[-1]
-
-    def res(logp):
-        def one(zd, d, w):
-            return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(zd) * w
-        return jax.vmap(one)(logp.reshape(D, 6 * J), data4, digit_w).ravel()
-    return res
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
-def central_lm_batch(z0, data: FitData, dt, mu, W, digit_w, llo, lhi, angle_scale, torque_w, lam0, *, n: int,
-                     family: str, n_sub: int, n_grade: int, iterations: int):
-    """Bounded Levenberg-Marquardt over the inputs of R hands.
-
-    ``z0`` (R, S, k) starts; ``data`` FitData with leading axes (R, D) (chains of J joints); ``mu`` (R, P),
-    ``W`` (R, P, k) with P = 6 D J: each hand's map (so held-out hands can use maps learned without them);
-    ``digit_w`` (R, D) digit weights; ``llo``/``lhi`` (P,) log-bounds.  Returns z (R, S, k), cost (R, S), accepted steps (R, S)."""
-    def one_hand(zs, d4, m, w, dw):
-        res_p = _hand_residual(d4, dt, n, family, n_sub, n_grade, angle_scale, torque_w, dw)
-        res = lambda z: res_p(jnp.clip(m + w @ z, llo, lhi))
-        k = zs.shape[-1]
-        free = jnp.full((k,), jnp.inf)      # z is unbounded: the map's output is clipped to the bounds instead
-
-        def one(z):
-            zf, cost, nacc, _ = lm_solve(res, z, -free, free, lam0, iterations)
-            return zf, cost, nacc
-        return jax.vmap(one)(zs)
-    return jax.vmap(one_hand)(z0, data, mu, W, digit_w)
-
-
 class CentralResult(NamedTuple):
     """Central fits of R hands of D digits of J joints: inputs z (R, k); params (R, D, 6, J); rmse_deg (R, D, J);
     torque_nmse (R, D, J); cost (R,) LM cost at the solution; n_accepted (R,) accepted LM steps; success; message."""
@@ -256,13 +227,14 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
     if k == 0:
         z = np.zeros((R, 0)); cost = np.full(R, np.nan); nacc = np.zeros(R, int)
     else:
-        zz, cc, na = central_lm_batch(jnp.asarray(starts), data, dt, jnp.asarray(mu), jnp.asarray(W),
-                                      jnp.asarray(digit_w), jnp.asarray(llo), jnp.asarray(lhi),
-                                      np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
-                                      float(lmc["initial_damping"]), n=n,
-                                      n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
-                                      iterations=int(iterations or lmc["iterations"]), **kw)
-        zz, cc, na = np.asarray(zz), np.asarray(cc), np.asarray(na)
+        solver = LevenbergMarquardt(int(iterations or lmc["iterations"]), float(lmc["initial_damping"]))
+        free = np.full((R, k), np.inf)      # z is unbounded: the map's output is clipped to the bounds instead
+        aux = (jnp.asarray(mu), jnp.asarray(W), jnp.asarray(digit_w), jnp.asarray(np.broadcast_to(llo, (R, P))),
+               jnp.asarray(np.broadcast_to(lhi, (R, P))))
+        sol = solve_batch(CENTRAL, solver, jnp.asarray(starts), data, jnp.asarray(-free), jnp.asarray(free), aux,
+                          dt, np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]), n=n,
+                          n_sub=int(cfg.get("fit_substeps", cfg["substeps"])), **kw)
+        zz, cc, na = np.asarray(sol.z), np.asarray(sol.cost), np.asarray(sol.n_accepted)
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]
     logp = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)

@@ -31,7 +31,7 @@ Two methods share the data preparation (onset detection, the fit window, padding
     log-parameters through the differentiable simulation (Jacobian by forward mode), with residuals
     (theta - theta*) / angle_scale and sqrt(w) (tau - tau*) / rms(tau*) so the torque tolerance is kept as
     a soft constraint; the best start per digit wins.  The Jacobian is a batched forward difference (see
-    :func:`lm_batch`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
+    :func:`~handdyn.stage1.solvers.forward_jacobian`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
 
 Uncertainty: the Gauss-Newton covariance s^2 (J^T J)^-1 of the log-parameters at the solution gives the
 coefficient of variation of each parameter; residuals of smoothed data are serially correlated, so these
@@ -55,7 +55,9 @@ from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint
                        regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa: F401  (re-exported)
+from .parameterisation import SINGLE, cost_batch, residual_function, simulate_actuator, solve_batch  # noqa: F401
 from .simulate import Boundary, simulate_one
+from .solvers import LevenbergMarquardt
 
 # ------------------------------------------------------------------------------------------- data
 def stage1_config(model: ModelParameters | None = None) -> dict:
@@ -77,17 +79,12 @@ def fit_metrics(theta_sim, tau_sim, data: FitData):
     return rmse, nmse
 
 
-def _sim_one(p, d, dt, n, family, n_sub, n_grade):
-    """Simulate one digit (p (6, J)) on the data of one digit (FitData without leading axis)."""
-    return simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
-
-
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate parameter sets (D, P, 6, J) on the D digits of ``data``; returns rmse, nmse (D, P, J)."""
     def one_digit(ps, d):
         def one(p):
-            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
+            s = simulate_actuator(p, d, dt, n, family, n_sub, n_grade)
             return fit_metrics(s.theta, s.tau, d)
         return jax.vmap(one)(ps)
     return jax.vmap(one_digit)(params, data)
@@ -96,7 +93,7 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate one parameter set per digit (D, 6, J); returns the SimResult (D, n, J) fields."""
-    return jax.vmap(lambda p, d: _sim_one(p, d, dt, n, family, n_sub, n_grade))(params, data)
+    return jax.vmap(lambda p, d: simulate_actuator(p, d, dt, n, family, n_sub, n_grade))(params, data)
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
@@ -231,97 +228,6 @@ def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9
                 out.append(np.stack([flex_fraction * k, (1 - flex_fraction) * k / beta, flex_fraction * c,
                                      (1 - flex_fraction) * c / beta, np.full_like(k, a_), np.full_like(k, beta)], 1))
     return np.stack(out, axis=1)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
-def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
-    """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 6J): one simulation each."""
-    def one_digit(zs, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
-        c = jax.vmap(lambda zz: 0.5 * jnp.sum(res(zz) ** 2))(zs)
-        return jnp.where(jnp.isfinite(c), c, jnp.inf)
-    return jax.vmap(one_digit)(z, data)
-
-
-# ------------------------------------------------------------------------------------ LM refinement
-def residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
-    """Residual vector of one digit (a chain of J joints, ``d`` its FitData without leading axis) as a function
-    of its parameter vector: 6J log-parameters of the actuator, followed by ``n_extra`` x (2 + J)
-    sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals,
-    then the frames before the onset (one residual per joint and kind, the root of its summed squares: they
-    do not depend on the parameters, but they make the cost that of the whole analysis window, so that no
-    comparison of costs across onsets or strokes can gain by leaving motion out)."""
-    cnt = jnp.maximum(d.mask.sum() + d.pre_n, 1.0)
-    tau_rms = jnp.sqrt(((d.tau_star**2 * d.mask[:, None]).sum(0) + d.pre_tau2) / cnt)
-    tau_rms = jnp.maximum(tau_rms, 1e-12)
-    r_pre = jnp.concatenate([jnp.sqrt(d.pre_sse) / angle_scale, jnp.sqrt(torque_w * d.pre_tau2) / tau_rms])
-
-    J = d.theta.shape[-1]
-    npar = n_params(J)
-
-    def res(z):
-        p = jnp.exp(z[:npar]).reshape(6, J)
-        if n_extra:
-            s = simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade,
-                              strokes=z[npar:].reshape(n_extra, 2 + J))
-        else:
-            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
-        rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
-        rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
-        return jnp.concatenate([rk.ravel(), rt.ravel(), r_pre])
-    return res
-
-
-FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
-def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n: int, family: str, n_sub: int,
-             n_grade: int, iterations: int):
-    """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, P)
-    of log-parameters (P = 6J for chains of J joints).  The Jacobian is a forward difference computed as
-    one batch of P perturbed simulations: on CPU that batch costs little more than one simulation (the step
-    is overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
-    iteration.  Returns (z (D, S, P), cost (D, S), accepted steps (D, S), J^T J (D, S, P, P))."""
-    def one_digit(zs, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
-        return jax.vmap(lambda z: lm_solve(res, z, zlo, zhi, lam0, iterations))(zs)
-    return jax.vmap(one_digit)(z0, data)
-
-
-def lm_solve(res, z, zlo, zhi, lam0, iterations: int):
-    """The Levenberg-Marquardt iteration of :func:`lm_batch` for one start ``z`` (P,) of a residual function
-    ``res`` (P,) -> (m,), bounded by ``zlo``/``zhi`` (P,) (projection).  Shared by the single-actuator and
-    the sub-movement identification.  Returns (z, cost, accepted steps, J^T J)."""
-    eye = jnp.eye(z.shape[-1]) * FD_STEP
-
-    def jac(z, r):
-        # step inwards at the upper bound so the perturbed point stays feasible
-        sgn = jnp.where(z + FD_STEP > zhi, -1.0, 1.0)
-        R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
-        return ((R - r[None, :]) / (FD_STEP * sgn[:, None])).T
-
-    r = res(z)
-
-    def body(carry, _):
-        z, r, cost, lam, nacc = carry
-        J = jac(z, r)
-        H = J.T @ J
-        g = J.T @ r
-        dg = jnp.diag(H)
-        step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
-        zn = jnp.clip(z - step, zlo, zhi)
-        rn = res(zn)
-        cn = 0.5 * rn @ rn
-        ok = jnp.isfinite(cn) & (cn < cost)
-        z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
-        lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
-        return (z, r, cost, lam, nacc + ok), None
-    c0 = 0.5 * r @ r
-    c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
-    (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
-    J = jac(z, r)
-    return z, cost, nacc, J.T @ J
 
 
 # ------------------------------------------------------------------------------------------- GPS
@@ -711,25 +617,25 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     D, K = cands.shape[:2]
     zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
     # screening: one simulation per candidate, the S cheapest start the Levenberg-Marquardt runs
-    costs = np.asarray(start_costs(jnp.asarray(zc), data, dt, np.radians(float(lmc["angle_scale_deg"])),
-                                   float(lmc["torque_weight"]), n=n, **fit_kw))
+    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, np.radians(float(lmc["angle_scale_deg"])),
+                                  float(lmc["torque_weight"]), n=n, **fit_kw))
     pick = np.argsort(costs, axis=1)[:, :S]
     z0 = np.take_along_axis(zc, pick[:, :, None], axis=1)
-    z, cost, nacc, H = lm_batch(jnp.asarray(z0), data, dt, jnp.asarray(np.log(lo).ravel()),
-                                jnp.asarray(np.log(hi).ravel()), np.radians(float(lmc["angle_scale_deg"])),
-                                float(lmc["torque_weight"]), float(lmc["initial_damping"]), n=n,
-                                iterations=iters, **fit_kw)
+    solver = LevenbergMarquardt(iters, float(lmc["initial_damping"]))
+    zlo, zhi = (jnp.asarray(np.broadcast_to(np.log(b).ravel(), (D, npar))) for b in (lo, hi))
+    z, cost, nacc, H = solve_batch(SINGLE, solver, jnp.asarray(z0), data, zlo, zhi, None, dt,
+                                   np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]), n=n,
+                                   **fit_kw)
     z, cost, H = np.asarray(z), np.asarray(cost), np.asarray(H)
     best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
     D = z.shape[0]
     ar = np.arange(D)
     zb, cb, Hb = z[ar, best], cost[ar, best], H[ar, best]
-    lm_args = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
-               float(lmc["initial_damping"]))
+    weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
     rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
     # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
     onset, zb, cb, Hb, n_moves = _move_onsets(P, cfg, onset, zb, cb, Hb, ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
-                                              lm_args, iters, fit_kw)
+                                              weights, solver, fit_kw)
     params = np.exp(zb).reshape(D, 6, J)
     if n_moves.any():
         rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
@@ -742,7 +648,7 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
         cov = s2 * np.linalg.pinv(Hb[d], rcond=1e-12)
         cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, J)
     # each Jacobian is npar + 1 simulations (forward differences and the point), each LM step one more
-    per_run = (npar + 1) * (iters + 1) + iters + 1
+    per_run = solver.evaluations_per_start(npar)
     nsim = np.full(D, K + S * per_run + 1) + n_moves * per_run
     njac = np.full(D, S * (iters + 1)) + n_moves * (iters + 1)
     nit = np.full(D, iters) + n_moves * iters
@@ -769,23 +675,26 @@ def _latest_onsets(P) -> np.ndarray:
     return np.maximum(np.minimum(lens - 10, np.asarray(P.onset_limit)), 0)
 
 
-def _screen_one(Ps, on, z, cfg, lm_args, fit_kw):
-    """LM cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets ``on``."""
+def _screen_one(Ps, on, z, cfg, weights, fit_kw):
+    """Least-squares cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets
+    ``on``; ``weights`` (angle scale rad, torque weight)."""
     data = Ps.data(on, int(cfg["pad_frames"]))
-    return np.asarray(start_costs(jnp.asarray(z[:, None]), data, Ps.dt, lm_args[0], lm_args[1],
-                                  n=int(data.theta.shape[1]), **fit_kw))[:, 0]
+    return np.asarray(cost_batch(SINGLE, jnp.asarray(z[:, None]), data, None, Ps.dt, *weights,
+                                 n=int(data.theta.shape[1]), **fit_kw))[:, 0]
 
 
-def _lm_one(Ps, on, z, cfg, zlo, zhi, lm_args, iters, fit_kw):
-    """One Levenberg-Marquardt run per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on``; returns
-    (z (D, 6J), cost (D,), J^T J (D, 6J, 6J))."""
+def _lm_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
+    """One run of ``solver`` per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on`` within log-bounds
+    ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J))."""
     data = Ps.data(on, int(cfg["pad_frames"]))
-    zz, cc, _, HH = lm_batch(jnp.asarray(z[:, None]), data, Ps.dt, zlo, zhi, *lm_args,
-                             n=int(data.theta.shape[1]), iterations=iters, **fit_kw)
+    D = z.shape[0]
+    lo, hi = (jnp.broadcast_to(b, (D,) + b.shape) for b in (zlo, zhi))
+    zz, cc, _, HH = solve_batch(SINGLE, solver, jnp.asarray(z[:, None]), data, lo, hi, None, Ps.dt, *weights,
+                                n=int(data.theta.shape[1]), **fit_kw)
     return np.asarray(zz)[:, 0], np.asarray(cc)[:, 0], np.asarray(HH)[:, 0]
 
 
-def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
+def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
     """The onset search of SPEC 5.4 for the LM method: digits ``need`` (D,) whose torque NMSE exceeds the
     tolerance try onsets up to ``[stage1.gps] max_onset_moves`` steps of ``onset_step_s`` either way, never
     past their first motion (``P.onset_limit``).  The candidates are screened with one simulation of the
@@ -812,7 +721,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
             break
         ds = np.array([d for d, _ in pairs]); cs = np.array([c for _, c in pairs])
         screen = P.take(ds).by_padded_length(cs, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-            _screen_one(Ps, on, z[ds[idx]], cfg, lm_args, fit_kw),))[0]
+            _screen_one(Ps, on, z[ds[idx]], cfg, weights, fit_kw),))[0]
         cand = {}
         for d, c, v in zip(ds, cs, screen):
             if np.isfinite(v) and (d not in cand or v < cand[d][1]):
@@ -821,7 +730,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
             break
         dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
         zn, cn, Hn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
-            Ps, on, z[dd[idx]], cfg, zlo, zhi, lm_args, iters, fit_kw))
+            Ps, on, z[dd[idx]], cfg, zlo, zhi, weights, solver, fit_kw))
         better = np.isfinite(cn) & (cn < cost[dd])
         active[:] = False
         for k, d in enumerate(dd):

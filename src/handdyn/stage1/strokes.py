@@ -33,7 +33,7 @@ unchanged; stroke N + 1 is added to the N-stroke solution -- candidate (onset, d
 the target shift of each one Gauss-Newton step from zero (the simulation is linear in a small shift) or a
 fraction of the net movement (large shifts, which the local step misses), the cheapest candidates by
 simulated cost start the same bounded Levenberg-Marquardt
-(:func:`~handdyn.stage1.identify.lm_solve`) over all parameters, and the N-stroke solution with a null
+(:class:`~handdyn.stage1.solvers.LevenbergMarquardt`) over all parameters, and the N-stroke solution with a null
 stroke is kept when nothing beats it, so the fit never gets worse with N.
 
 Choosing N: BIC = n_eff ln(MSE) + k ln(n_eff) (or AIC with 2k) on the kinematic residuals of the final
@@ -59,8 +59,10 @@ from ..core.parameters import JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
                        reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
-from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics, lm_solve,
-                       residual_function, simulate_digits, simulate_fit)  # simulate_digits: re-exported
+from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics,
+                       simulate_digits, simulate_fit)  # simulate_digits: re-exported
+from .parameterisation import StrokeActuator, cost_batch, residual_function, solve_batch
+from .solvers import LevenbergMarquardt
 from .model_selection import effective_samples, information_criteria
 from .problem import FitData, FitProblem
 from .simulate import Boundary, SimResult, simulate
@@ -194,27 +196,6 @@ def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, 
                                bd.T, cands)
 
 
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
-def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *, n, family, n_sub, n_grade,
-                n_extra, iterations):
-    """Levenberg-Marquardt (:func:`lm_solve`) for starts x0 (D, S, P) with per-digit bounds (D, P)."""
-    def one_digit(xs, lo, hi, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
-        return jax.vmap(lambda z: lm_solve(res, z, lo, hi, lam0, iterations))(xs)
-    return jax.vmap(one_digit)(x0, xlo, xhi, data)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
-def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade, n_extra):
-    """LM cost 0.5 |r|^2 of parameter vectors x (D, P) or (D, C, P) (one or C candidates per digit)."""
-    def one(xd, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
-        f = lambda z: 0.5 * jnp.sum(res(z) ** 2)
-        c = jax.vmap(f)(xd) if xd.ndim == 2 else f(xd)
-        return jnp.where(jnp.isfinite(c), c, jnp.inf)
-    return jax.vmap(one)(x, data)
-
-
 def _bounds(cfg, T, n_joints: int = 3):
     """Bounds (D, 2 + J) of one extra stroke of digits of ``n_joints`` joints with movement times T (D,) s:
     onset >= 0, duration in [min_duration_s, T], onset at most T - min_duration_s, target shifts within
@@ -314,7 +295,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         mse = (((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2))
                + np.asarray(data.pre_sse).sum(axis=1)) / (J * frames)
         ic = information_criteria(mse[:, None], n_eff[:, None], n_inputs(K + 1, J))  # each digit its own model
-        cost = np.asarray(_cost(jnp.asarray(x), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        cost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(x), data, None, dt, ascale, tw, **kw_fit))
         for d in range(D):
             out[d].append(StrokeFit(K + 1, params[d], st[d], rmse[d], nmse[d], float(mse[d]), float(n_eff[d]),
                                     float(ic["bic"][d]), float(ic["aic"][d]), n_inputs(K + 1, J), float(cost[d]),
@@ -345,7 +326,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         xs = np.repeat(xz[:, None], fshift.shape[1], 1)
         xs[:, :, -sw] = np.tile(ons, (1, len(fr))); xs[:, :, -sw + 1] = np.tile(dus, (1, len(fr)))
         xs[:, :, -J:] = np.clip(fshift, slo[:, None, 2:], shi[:, None, 2:])
-        fcost = np.asarray(_cost(jnp.asarray(xs), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        fcost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(xs), data, None, dt, ascale, tw, **kw_fit))
         xg = np.repeat(xz[:, None], ons.shape[1], 1)
         xg[:, :, -sw] = ons; xg[:, :, -sw + 1] = dus; xg[:, :, -J:] = shifts
         # ... and the actuator re-estimated for those strokes (equation error: the stroke-1 actuator of a
@@ -355,15 +336,16 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
                                        family=family)
         xe = xs.copy()
         xe[:, :, :npar] = np.log(np.clip(np.asarray(pe), floor, hi)).reshape(D, -1, npar)
-        ecost = np.asarray(_cost(jnp.asarray(xe), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        ecost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(xe), data, None, dt, ascale, tw, **kw_fit))
         # the S starts are taken in turn from the three families, cheapest first: their costs are not
         # comparable guides to where the LM ends (a warm start is cheap but may sit in the wrong basin)
         fams = [(xg, ccost), (xs, fcost), (xe, ecost)]
         orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
         starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
         xlo, xhi = _xbounds(cfg, T, K, J)
-        z, c, _, _ = _lm_strokes(jnp.asarray(starts), data, dt, jnp.asarray(xlo), jnp.asarray(xhi), ascale, tw,
-                                 float(lmc["initial_damping"]), n_extra=K, iterations=int(sc["iterations"]), **kw_fit)
+        solver = LevenbergMarquardt(int(sc["iterations"]), float(lmc["initial_damping"]))
+        z, c, _, _ = solve_batch(StrokeActuator(K), solver, jnp.asarray(starts), data, jnp.asarray(xlo),
+                                 jnp.asarray(xhi), None, dt, ascale, tw, **kw_fit)
         z, c = np.asarray(z), np.asarray(c)
         c = np.where(np.isfinite(c), c, np.inf)
         b = np.argmin(c, axis=1)

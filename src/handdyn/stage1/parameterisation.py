@@ -1,0 +1,162 @@
+"""Parameterisations of the Stage I identification: what a parameter vector means, as a residual function.
+
+A parameterisation maps the parameter vector ``z`` of one *unit* (a digit, or a whole hand) to the residual
+vector of its simulated movement against the measurement over the whole analysis window (SPEC 5.3 weights:
+kinematic residuals in rad / angle_scale, torque residuals sqrt(w) (tau - tau*) / rms(tau*), and the frames
+before the onset as one residual per joint and kind).  Three are implemented:
+
+* :class:`SingleActuator` -- the source's two-component actuator per joint: z = the 6J log-parameters of a
+  chain of J joints (PARAM_NAMES rows x joints, row-major);
+* :class:`StrokeActuator` -- the same actuator with ``n_extra`` sub-movements (:mod:`handdyn.stage1.strokes`):
+  z = 6J log-parameters then ``n_extra`` x (onset s, duration s, J target shifts rad);
+* :class:`CentralInputs` -- the central controller (:mod:`handdyn.stage1.central`): z = the k inputs of one
+  hand of D digits; their 6DJ log-parameters are ``clip(mu + W z, llo, lhi)``, with ``mu``/``W``/bounds and
+  the digit weights per hand in the unit's ``aux`` data.
+
+A new scheme is one class with a ``residual`` method; :func:`solve_batch` (any device solver of
+:mod:`handdyn.stage1.solvers`) and :func:`cost_batch` serve every one of them, batched over units and starts
+by ``vmap`` (the one batching rule of Stage I's solvers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol
+
+import jax
+import jax.numpy as jnp
+
+from .._jitcache import cached_jit
+from .actuator import n_params
+from .problem import FitData
+from .simulate import simulate_one
+from .solvers import DeviceSolver, LeastSquaresSolution, forward_jacobian
+
+
+def simulate_actuator(p, d: FitData, dt, n: int, family: str, n_sub: int, n_grade: int):
+    """Simulate one digit (actuator parameters ``p`` (6, J)) on the data ``d`` of one digit (FitData without
+    leading axis), ``n`` frames from its onset."""
+    return simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
+
+
+def residual_function(d: FitData, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
+    """Residual vector of one digit (a chain of J joints, ``d`` its FitData without leading axis) as a function
+    of its parameter vector: 6J log-parameters of the actuator, followed by ``n_extra`` x (2 + J)
+    sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear units) when ``n_extra`` > 0.  Kinematic
+    residuals (rad / angle_scale) then weighted torque residuals, then the frames before the onset (one
+    residual per joint and kind, the root of its summed squares: they do not depend on the parameters, but
+    they make the cost that of the whole analysis window, so that no comparison of costs across onsets or
+    strokes can gain by leaving motion out)."""
+    cnt = jnp.maximum(d.mask.sum() + d.pre_n, 1.0)
+    tau_rms = jnp.sqrt(((d.tau_star**2 * d.mask[:, None]).sum(0) + d.pre_tau2) / cnt)
+    tau_rms = jnp.maximum(tau_rms, 1e-12)
+    r_pre = jnp.concatenate([jnp.sqrt(d.pre_sse) / angle_scale, jnp.sqrt(torque_w * d.pre_tau2) / tau_rms])
+
+    J = d.theta.shape[-1]
+    npar = n_params(J)
+
+    def res(z):
+        p = jnp.exp(z[:npar]).reshape(6, J)
+        if n_extra:
+            s = simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade,
+                             strokes=z[npar:].reshape(n_extra, 2 + J))
+        else:
+            s = simulate_actuator(p, d, dt, n, family, n_sub, n_grade)
+        rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
+        rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
+        return jnp.concatenate([rk.ravel(), rt.ravel(), r_pre])
+    return res
+
+
+class Parameterisation(Protocol):
+    """What a unit's parameter vector means: ``residual(d, aux, dt, angle_scale, torque_w, n=, family=, n_sub=,
+    n_grade=)`` returns the residual function z -> r of one unit with data ``d`` (FitData without the unit
+    axis) and per-unit extra data ``aux`` (a pytree or None).  Implementations are frozen dataclasses (they
+    are static arguments of the compiled kernels: hashable, with a repr that names their configuration)."""
+
+    def residual(self, d: FitData, aux: Any, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int,
+                 n_grade: int) -> Callable[[jax.Array], jax.Array]: ...
+
+
+@dataclass(frozen=True)
+class SingleActuator:
+    """z = the 6J log-parameters of one chain's actuator; ``aux`` unused."""
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
+
+
+@dataclass(frozen=True)
+class StrokeActuator:
+    """z = 6J log-parameters then ``n_extra`` x (2 + J) sub-movement parameters; ``aux`` unused."""
+
+    n_extra: int
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, int(self.n_extra))
+
+
+@dataclass(frozen=True)
+class CentralInputs:
+    """z = the k inputs of one hand of D digits (``d`` with a leading digit axis).  ``aux`` = (mu (P,),
+    W (P, k), digit weights (D,) 0/1 (which digits' residuals count), llo (P,), lhi (P,)) with P = 6 D J: the
+    hand's log-parameters are ``clip(mu + W z, llo, lhi)`` (z itself is unbounded: the map's output is
+    clipped to the parameter bounds instead)."""
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        mu, W, digit_w, llo, lhi = aux
+        D, J = d.theta.shape[0], d.theta.shape[-1]
+
+        def res_p(logp):
+            def one(zd, dd, w):
+                return residual_function(dd, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(zd) * w
+            return jax.vmap(one)(logp.reshape(D, 6 * J), d, digit_w).ravel()
+        return lambda z: res_p(jnp.clip(mu + W @ z, llo, lhi))
+
+
+SINGLE = SingleActuator()
+
+
+@cached_jit(static_argnames=("param", "solver", "n", "family", "n_sub", "n_grade"))
+def solve_batch(param: Parameterisation, solver: DeviceSolver, z0, data: FitData, lo, hi, aux, dt, angle_scale,
+                torque_w, *, n: int, family: str, n_sub: int, n_grade: int) -> LeastSquaresSolution:
+    """Run ``solver`` on ``param``'s residuals for starts ``z0`` (U, S, P) of U units (``data`` with leading
+    axis U; ``aux`` per-unit extra data with leading axis U, or None), bounds ``lo``/``hi`` (U, P).  Returns
+    the :class:`~handdyn.stage1.solvers.LeastSquaresSolution` fields with leading axes (U, S)."""
+    def one_unit(zs, lo_u, hi_u, d, a):
+        res = param.residual(d, a, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+        return jax.vmap(lambda z: solver.minimize(res, z, lo_u, hi_u))(zs)
+    return jax.vmap(one_unit)(z0, lo, hi, data, aux)
+
+
+@cached_jit(static_argnames=("param", "n", "family", "n_sub", "n_grade"))
+def cost_batch(param: Parameterisation, z, data: FitData, aux, dt, angle_scale, torque_w, *, n: int, family: str,
+               n_sub: int, n_grade: int):
+    """The least-squares cost 0.5 |r|^2 (inf where not finite) of parameter vectors ``z`` (U, P) (one per unit)
+    or (U, C, P) (C candidates per unit): one simulation each.  Returns (U,) or (U, C)."""
+    def one(zu, d, a):
+        res = param.residual(d, a, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+        f = lambda zz: 0.5 * jnp.sum(res(zz) ** 2)
+        c = jax.vmap(f)(zu) if zu.ndim == 2 else f(zu)
+        return jnp.where(jnp.isfinite(c), c, jnp.inf)
+    return jax.vmap(one)(z, data, aux)
+
+
+@cached_jit(static_argnames=("param", "n", "family", "n_sub", "n_grade"))
+def residual_batch(param: Parameterisation, z, data: FitData, aux, dt, angle_scale, torque_w, *, n: int,
+                   family: str, n_sub: int, n_grade: int):
+    """Residual vectors (U, m) of one parameter vector per unit ``z`` (U, P) (host solvers)."""
+    def one(zu, d, a):
+        return param.residual(d, a, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)(zu)
+    return jax.vmap(one)(z, data, aux)
+
+
+@cached_jit(static_argnames=("param", "n", "family", "n_sub", "n_grade"))
+def jacobian_batch(param: Parameterisation, z, data: FitData, aux, hi, dt, angle_scale, torque_w, *, n: int,
+                   family: str, n_sub: int, n_grade: int):
+    """Forward-difference Jacobians (U, m, P) of the residuals at ``z`` (U, P) (host solvers; the step goes
+    inwards at the upper bounds ``hi`` (U, P))."""
+    def one(zu, d, a, h):
+        res = param.residual(d, a, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+        return forward_jacobian(res, zu, res(zu), h)
+    return jax.vmap(one)(z, data, aux, hi)

@@ -1,0 +1,166 @@
+"""Solvers of the Stage I identification, interchangeable over one objective.
+
+Every identification in Stage I (the single actuator, the N-stroke actuator, the central controller) is a
+bounded nonlinear least-squares problem: a parameterisation (:mod:`handdyn.stage1.parameterisation`) turns a
+parameter vector ``z`` of one unit (a digit, or a hand for the central controller) into the residual vector of
+its simulated movement against the measurement.  A solver only sees that residual function and the bounds.
+
+Two kinds of solver:
+
+* **device solvers** (:class:`LevenbergMarquardt`) run inside ``jax.jit``/``vmap``: ``minimize(res, z, lo,
+  hi)`` for one start of one unit, batched over starts and units by
+  :func:`handdyn.stage1.parameterisation.solve_batch` (the one batching rule: ``vmap`` over units, then over
+  starts);
+* **host solvers** (:class:`BoundedTrustRegion`) drive a jitted, batched residual and Jacobian from Python:
+  ``minimize_host(residuals, jacobians, z0, lo, hi)``, where ``residuals(Z)`` maps (U, P) to (U, m).
+
+Both return a :class:`LeastSquaresSolution` per start.  The source's pattern search (GPS,
+:func:`handdyn.stage1.identify.gps_batch`) minimizes another objective (the L2 norm of the per-joint RMSEs,
+the source's ``objfun``) and stays with the identification that reproduces the source.
+
+The step and damping rules are the project's (SPEC 5.3); values come from ``[stage1.lm]`` of the model file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
+
+
+class LeastSquaresSolution(NamedTuple):
+    """One start's solution: ``z`` (..., P) parameters, ``cost`` 0.5 |r|^2 (inf where not finite),
+    ``n_accepted`` accepted steps, ``jtj`` (..., P, P) Gauss-Newton matrix J^T J at ``z``."""
+
+    z: jax.Array
+    cost: jax.Array
+    n_accepted: jax.Array
+    jtj: jax.Array
+
+
+class DeviceSolver(Protocol):
+    """A least-squares solver that runs under ``jit``/``vmap`` for one start of one unit."""
+
+    iterations: int
+
+    def minimize(self, res: Callable[[jax.Array], jax.Array], z: jax.Array, lo: jax.Array,
+                 hi: jax.Array) -> LeastSquaresSolution: ...
+
+
+def forward_jacobian(res: Callable[[jax.Array], jax.Array], z: jax.Array, r: jax.Array, hi: jax.Array,
+                     step: float = FD_STEP) -> jax.Array:
+    """Forward-difference Jacobian (m, P) of ``res`` at ``z`` (P,) with residual ``r`` = res(z), computed as one
+    batch of P perturbed evaluations: on CPU that batch costs little more than one simulation (the step is
+    overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
+    iteration.  The step goes inwards at the upper bound ``hi`` so the perturbed point stays feasible."""
+    eye = jnp.eye(z.shape[-1]) * step
+    sgn = jnp.where(z + step > hi, -1.0, 1.0)
+    R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
+    return ((R - r[None, :]) / (step * sgn[:, None])).T
+
+
+@dataclass(frozen=True)
+class LevenbergMarquardt:
+    """Bounded Levenberg-Marquardt: Marquardt scaling (damping on diag(J^T J)), projection of every step on
+    the bounds, a step kept only when it lowers the cost (the damping /3 on success, x4 on failure, within
+    [1e-9, 1e9]), a fixed number of ``iterations`` (a fixed count keeps the batched loop one compiled scan).
+    ``initial_damping`` is the starting damping; the Jacobian is :func:`forward_jacobian`."""
+
+    iterations: int = 20
+    initial_damping: float = 1e-2
+    fd_step: float = FD_STEP
+
+    def minimize(self, res, z, lo, hi) -> LeastSquaresSolution:
+        """Minimize 0.5 |res(z)|^2 from one start ``z`` (P,) within ``lo``/``hi`` (P,)."""
+        step_ = self.fd_step
+
+        def jac(z, r):
+            return forward_jacobian(res, z, r, hi, step_)
+
+        r = res(z)
+
+        def body(carry, _):
+            z, r, cost, lam, nacc = carry
+            J = jac(z, r)
+            H = J.T @ J
+            g = J.T @ r
+            dg = jnp.diag(H)
+            step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+            zn = jnp.clip(z - step, lo, hi)
+            rn = res(zn)
+            cn = 0.5 * rn @ rn
+            ok = jnp.isfinite(cn) & (cn < cost)
+            z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
+            lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
+            return (z, r, cost, lam, nacc + ok), None
+        c0 = 0.5 * r @ r
+        c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
+        (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, self.initial_damping, 0), None,
+                                                  length=int(self.iterations))
+        J = jac(z, r)
+        return LeastSquaresSolution(z, cost, nacc, J.T @ J)
+
+    def evaluations_per_start(self, n_params: int) -> int:
+        """Residual evaluations (simulations) of one start: a Jacobian (P perturbed points and the point)
+        per iteration and at the end, and one trial step per iteration."""
+        return (n_params + 1) * (self.iterations + 1) + self.iterations + 1
+
+
+@dataclass(frozen=True)
+class BoundedTrustRegion:
+    """``scipy.optimize.least_squares`` (trust-region reflective, bounds honoured at every iterate) on the
+    host, one unit at a time, over a jitted batched residual and Jacobian.  Slower per unit than the
+    batched :class:`LevenbergMarquardt` (one device call per evaluation instead of one for the whole batch),
+    but with scipy's convergence tests (``ftol``/``xtol``/``gtol``) instead of a fixed iteration count: a
+    check on the LM's optimum and a reference for new parameterisations.  ``max_evaluations`` bounds the
+    residual evaluations of a start (scipy's ``max_nfev``)."""
+
+    max_evaluations: int = 200
+    ftol: float = 1e-8
+    xtol: float = 1e-8
+    gtol: float = 1e-8
+
+    def minimize_host(self, residuals: Callable, jacobians: Callable, z0: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray) -> tuple[LeastSquaresSolution, np.ndarray, list[str]]:
+        """Minimize each unit's 0.5 |r|^2 from ``z0`` (U, P) within ``lo``/``hi`` (U, P).  ``residuals(Z)``
+        returns (U, m) for Z (U, P); ``jacobians(Z)`` (U, m, P).  Every unit's evaluation is one batched call
+        in which only that unit's row changes.  Returns (the solutions, scipy's status per unit (int),
+        its messages)."""
+        from scipy.optimize import least_squares
+
+        z0 = np.array(z0, float)
+        U, P = z0.shape
+        Z = z0.copy()
+        zs, costs, nfev, jtj = np.zeros((U, P)), np.full(U, np.inf), np.zeros(U, int), np.zeros((U, P, P))
+        status = np.zeros(U, int)
+        messages = []
+        for u in range(U):
+            def fun(x, u=u):
+                Z[u] = x
+                return np.asarray(residuals(Z))[u]
+
+            def jac(x, u=u):
+                Z[u] = x
+                return np.asarray(jacobians(Z))[u]
+            x0 = np.clip(z0[u], lo[u], hi[u])
+            # strictly inside: trust-region reflective needs interior starts
+            span = np.where(np.isfinite(hi[u] - lo[u]), hi[u] - lo[u], 1.0)
+            x0 = np.clip(x0, lo[u] + 1e-10 * span, hi[u] - 1e-10 * span)
+            try:
+                sol = least_squares(fun, x0, jac=jac, bounds=(lo[u], hi[u]), method="trf", x_scale="jac",
+                                    ftol=self.ftol, xtol=self.xtol, gtol=self.gtol, max_nfev=self.max_evaluations)
+                r = sol.fun
+                c = 0.5 * float(r @ r)
+                zs[u], costs[u] = sol.x, c if np.isfinite(c) else np.inf
+                nfev[u], jtj[u], status[u] = sol.nfev, sol.jac.T @ sol.jac, sol.status
+                messages.append(str(sol.message))
+            except ValueError as e:        # a non-finite residual at the start: scipy refuses it
+                zs[u], status[u] = x0, -1
+                messages.append(f"not started: {e}")
+            Z[u] = zs[u]
+        return LeastSquaresSolution(zs, costs, nfev, jtj), status, messages
