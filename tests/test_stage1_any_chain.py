@@ -36,10 +36,7 @@ from handdyn.stage1.problem import FitData
 from handdyn.stage1.simulate import Boundary, rk4_replay, simulate
 
 from generated_models import DISABLE_SEED, SPATIAL_LIGHT
-
-DT = 1.0 / 120.0
-T_MOVE = 0.5
-
+from generated_movements import DT, T_MOVE, batch as _batch, movement as _movement, planar as _planar
 
 @pytest.fixture(scope="module")
 def seed_chain():
@@ -109,18 +106,6 @@ def test_forward_simulation_generic_equals_closed_form(seed_chain):
 
 
 # -------------------------------------------------------------------------------------- generated chains
-def _planar(J) -> SerialChain:
-    """A planar chain of J hinges about -z (flexion towards -y), finger-sized and tapering distally."""
-    length = 0.03 * 0.8 ** np.arange(J)
-    mass = 0.006 * 0.65 ** np.arange(J)
-    prev = np.concatenate([[0.0], length[:-1]])
-    zero = np.zeros(J)
-    inertia = mass * length**2 / 12
-    return SerialChain(origin=np.stack([prev, zero, zero], -1), axis=np.tile([0.0, 0.0, -1.0], (J, 1)),
-                       mass=mass, com=np.stack([0.45 * length, zero, zero], -1),
-                       inertia=np.stack([np.diag([0.1 * i, i, i]) for i in inertia]))
-
-
 def _spatial() -> SerialChain:
     """A 3-D chain of 4 joints: a 2-axis base (flexion about -z, then abduction about +y at the same origin,
     through a light virtual segment) followed by two flexion hinges; full (non-diagonal) inertia tensors."""
@@ -138,35 +123,6 @@ def _spatial() -> SerialChain:
         q, _ = np.linalg.qr(np.eye(3) + 0.2 * rng.normal(size=(3, 3)))
         inertia.append(q @ base @ q.T)
     return SerialChain(origin, axis, mass, com, np.stack(inertia))
-
-
-def _batch(chain: SerialChain) -> SerialChain:
-    """A leading chain (digit) axis of 1."""
-    return SerialChain(*(None if a is None else np.asarray(a)[None] for a in chain))
-
-
-def _movement(chain: SerialChain, flex_deg, seed: int):
-    """Known actuator parameters and the movement they drive from rest, simulated with the production
-    simulator; returns (params (1, 6, J), theta, dtheta, ddtheta (1, n, J))."""
-    chain1 = _batch(chain)
-    J = dynamics.n_joints(chain)
-    th0 = np.radians(np.full((1, J), 5.0))
-    the = th0 + np.radians(np.asarray(flex_deg, float))[None]
-    z = np.zeros((1, J))
-    bd = Boundary(th0, z, the, z, np.full(1, T_MOVE))
-    nominal = FitData(None, None, None, None, bd, chain1, None, None, None)
-    p = closed_loop_starts(nominal, omegas=(9.0,), zetas=(1.3,), alphas=(14.0,))[:, 0]
-    # the truth is not one of the identification's closed-loop starts
-    p = p * np.exp(np.random.default_rng(seed).normal(0.0, 0.15, p.shape))
-    cfg = load_model().section("stage1")
-    p[:, :4] = np.clip(p[:, :4], 1.5 * cfg["gain_min"], 0.9 * cfg["gain_max"])     # inside the bounds
-    n = int(round(T_MOVE / DT)) + 1
-    sim = simulate(p, chain1, bd, DT, n)
-    th, dth, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
-    # the accelerations of the simulated state: tau* (inverse dynamics inside the fit) is then the actuator's
-    ddth = dynamics.forward_dynamics(th, dth, tau, SerialChain(*(np.asarray(a)[:, None] for a in chain1[:5])))
-    assert np.isfinite(th).all() and np.degrees(np.abs(th[0, -1] - th[0, 0])).min() > 5
-    return p, th, dth, np.asarray(ddth)
 
 
 # a 3-D chain declared as model-file text (handdyn.model): the path a user's own model takes

@@ -154,8 +154,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
-    if method not in ("lm", "gps"):
-        raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    from ..stage1.identify import METHODS
+    if method not in METHODS:
+        raise InputError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
     if controller not in ("full", "central"):
         raise InputError(f"--controller must be 'full' or 'central', not {controller!r}")
     central = None
@@ -435,7 +436,7 @@ def register(app: typer.Typer) -> None:
     def fit(
         trial: Path = typer.Argument(..., help="Trial file (CSV/.mot/.sto) or a folder of trial files."),
         out: Path = O.OutOpt,
-        method: str = typer.Option("lm", "--method", help="'lm' (equation-error start + Levenberg-Marquardt) or 'gps' (the source's pattern search)."),
+        method: str = typer.Option("lm", "--method", help="'lm' (equation-error starts + Levenberg-Marquardt), 'trf' (the same starts + scipy's bounded trust-region least squares) or 'gps' (the source's pattern search)."),
         model: Optional[Path] = O.ModelOpt,
         hand_length: Optional[float] = O.HandLengthOpt,
         hand_breadth: Optional[float] = O.HandBreadthOpt,

@@ -120,8 +120,9 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
             re.compile(name_pattern)
         except re.error as e:
             raise InputError(f"--name-pattern is not a valid regular expression: {e}") from None
-    if method not in ("lm", "gps"):
-        raise InputError(f"--method must be 'lm' or 'gps', not {method!r}")
+    from ..stage1.identify import METHODS
+    if method not in METHODS:
+        raise InputError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if central_inputs is not None and int(central_inputs) < 0:   # bad input fails now, not as a failed extra
@@ -261,7 +262,7 @@ def register(app: typer.Typer) -> None:
                                                    help="Regex with named groups that extracts labels from file "
                                                         "names, e.g. 's(?P<subject>\\d+)_o\\d-(?P<object>[a-z-]+)_r'."),
         labels: Optional[Path] = typer.Option(None, "--labels", help="CSV with a 'name' column and label columns."),
-        method: str = typer.Option("lm", "--method", help="Stage I identification method (lm or gps)."),
+        method: str = typer.Option("lm", "--method", help="Stage I identification method: lm, trf or gps."),
         cut: str = O.CutOpt,
         passive: bool = typer.Option(False, "--passive/--no-passive", help="MCP passive torque in Stage II."),
         hand_length: Optional[float] = O.HandLengthOpt,

@@ -9,7 +9,7 @@ any chains directly.
 Minimize the kinematic error of the forward simulation against the smoothed measurement, subject to the
 torque tolerance NMSE = mean((tau - tau*)^2) / mean(tau*^2) < tol per joint, digits independently.
 
-Two methods share the data preparation (onset detection, the fit window, padding) and the metrics:
+The methods share the data preparation (onset detection, the fit window, padding) and the metrics:
 
 ``"gps"`` -- the source's method: bounded generalized pattern search (Torczon 1997) as MATLAB's
     ``patternsearch`` was configured in App. A.2: complete poll of the N+1 positive basis [I, -1] (and its
@@ -33,6 +33,11 @@ Two methods share the data preparation (onset detection, the fit window, padding
     a soft constraint; the best start per digit wins.  The Jacobian is a batched forward difference (see
     :func:`~handdyn.stage1.solvers.forward_jacobian`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
 
+``"trf"`` -- the starts of ``"lm"`` solved by :class:`~handdyn.stage1.solvers.BoundedTrustRegion`
+    (``scipy.optimize.least_squares``, trust-region reflective) over the same residuals: the least-squares
+    solver is interchangeable (:func:`~handdyn.stage1.parameterisation.run_starts`), the rest of the
+    identification (starts, onset search, metrics, covariance) is shared.
+
 Uncertainty: the Gauss-Newton covariance s^2 (J^T J)^-1 of the log-parameters at the solution gives the
 coefficient of variation of each parameter; residuals of smoothed data are serially correlated, so these
 are lower bounds.  Parameters with CV above ``weak_cv`` or at a bound are flagged weakly identified.
@@ -55,9 +60,9 @@ from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint
                        regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa: F401  (re-exported)
-from .parameterisation import SINGLE, cost_batch, residual_function, simulate_actuator, solve_batch  # noqa: F401
+from .parameterisation import SINGLE, cost_batch, residual_function, run_starts, simulate_actuator  # noqa: F401
 from .simulate import Boundary, simulate_one
-from .solvers import LevenbergMarquardt
+from .solvers import BoundedTrustRegion, LevenbergMarquardt
 
 # ------------------------------------------------------------------------------------------- data
 def stage1_config(model: ModelParameters | None = None) -> dict:
@@ -389,12 +394,18 @@ class IdentificationResult(NamedTuple):
 
 
 # ------------------------------------------------------------------------------------- estimator
+# identification methods: the source's pattern search and the least-squares solvers of handdyn.stage1.solvers
+METHODS = ("lm", "gps", "trf")
+
+
 class ActuatorIdentifier:
     """Identify Stage I actuator parameters per digit (scikit-learn-like).
 
     Parameters
     ----------
-    method : "lm" (equation-error start + Levenberg-Marquardt, default) or "gps" (the source's search).
+    method : "lm" (equation-error starts + batched Levenberg-Marquardt, default), "trf" (the same starts +
+        scipy's bounded trust-region reflective least squares, start by start: slower, with convergence
+        tests instead of a fixed iteration count) or "gps" (the source's pattern search).
     model : model parameters (the ``[stage1]`` table); default model if None.
     family : rising time functions (see :data:`handdyn.stage1.actuator.FAMILIES`), default from the model.
     n_starts, iterations : LM multi-start count and iterations (defaults from the model).
@@ -414,8 +425,9 @@ class ActuatorIdentifier:
 
     def __init__(self, method: str = "lm", *, model: ModelParameters | None = None, family: str | None = None,
                  n_starts: int | None = None, iterations: int | None = None, detect_onset: bool = True):
-        if method not in ("lm", "gps"):
-            raise InputError(f"unknown identification method '{method}'", hint="use 'lm' or 'gps'")
+        if method not in METHODS:
+            raise InputError(f"unknown identification method '{method}'", hint="use " + ", ".join(
+                f"'{m}'" for m in METHODS))
         self.method = method
         self.model = model
         self.family = family
@@ -575,7 +587,7 @@ def fit_prepared(idents, onsets, cfg, t0=None):
     P = FitProblem.concat([idf.problem_ for idf in idents])
     onset = np.concatenate(onsets)
     sim_kw = dict(family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    method = _fit_lm if ident.method == "lm" else _fit_gps
+    method = _fit_gps if ident.method == "gps" else _fit_least_squares
     out = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, _: method(ident, Ps, cfg, on, sim_kw))
     wall = time.perf_counter() - t0
     k = 0
@@ -593,10 +605,26 @@ def fit_many(kins, chains, method: str = "lm", **kw) -> list[ActuatorIdentifier]
     return idents
 
 
-def _fit_lm(ident, P, cfg, onset, sim_kw):
+def stage1_solver(method: str, cfg: dict, iterations: int | None = None):
+    """The least-squares solver of ``method`` ("lm" or "trf") configured from the ``[stage1.lm]`` table and
+    ``[stage1.lm.trf]`` (``iterations`` overrides the LM iteration count)."""
+    lmc = cfg["lm"]
+    if method == "lm":
+        return LevenbergMarquardt(int(iterations or lmc["iterations"]), float(lmc["initial_damping"]))
+    if method == "trf":
+        tr = lmc["trf"]
+        return BoundedTrustRegion(int(tr["max_evaluations"]), float(tr["ftol"]), float(tr["xtol"]),
+                                  float(tr["gtol"]))
+    raise InputError(f"unknown least-squares method '{method}'", hint="use 'lm' or 'trf'")
+
+
+def _fit_least_squares(ident, P, cfg, onset, sim_kw):
+    """The structure-exploiting identification (SPEC 5.3) with the identifier's least-squares solver:
+    equation-error and closed-loop starts screened by one simulation each, the cheapest S solved, the best
+    kept, then the onset search of SPEC 5.4."""
     lmc = cfg["lm"]
     S = int(ident.n_starts or lmc["n_starts"])
-    iters = int(ident.iterations or lmc["iterations"])
+    solver = stage1_solver(ident.method, cfg, ident.iterations)
     dt = P.dt
     data = P.data(onset, int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
@@ -616,26 +644,21 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
         cands = np.concatenate([cands, closed_loop_starts(data)], axis=1)
     D, K = cands.shape[:2]
     zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
-    # screening: one simulation per candidate, the S cheapest start the Levenberg-Marquardt runs
-    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, np.radians(float(lmc["angle_scale_deg"])),
-                                  float(lmc["torque_weight"]), n=n, **fit_kw))
+    weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
+    # screening: one simulation per candidate, the S cheapest start the solver
+    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, *weights, n=n, **fit_kw))
     pick = np.argsort(costs, axis=1)[:, :S]
     z0 = np.take_along_axis(zc, pick[:, :, None], axis=1)
-    solver = LevenbergMarquardt(iters, float(lmc["initial_damping"]))
-    zlo, zhi = (jnp.asarray(np.broadcast_to(np.log(b).ravel(), (D, npar))) for b in (lo, hi))
-    z, cost, nacc, H = solve_batch(SINGLE, solver, jnp.asarray(z0), data, zlo, zhi, None, dt,
-                                   np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]), n=n,
-                                   **fit_kw)
-    z, cost, H = np.asarray(z), np.asarray(cost), np.asarray(H)
-    best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
-    D = z.shape[0]
+    zlo, zhi = (np.broadcast_to(np.log(b).ravel(), (D, npar)) for b in (lo, hi))
+    sol = run_starts(solver, SINGLE, z0, data, zlo, zhi, None, dt, *weights, n=n, **fit_kw)
+    best = sol.best()
     ar = np.arange(D)
-    zb, cb, Hb = z[ar, best], cost[ar, best], H[ar, best]
-    weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
+    zb, cb, Hb = sol.z[ar, best], sol.cost[ar, best], sol.jtj[ar, best]
     rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
     # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
-    onset, zb, cb, Hb, n_moves = _move_onsets(P, cfg, onset, zb, cb, Hb, ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
-                                              weights, solver, fit_kw)
+    onset, zb, cb, Hb, n_moves, spent = _move_onsets(P, cfg, onset, zb, cb, Hb,
+                                                     ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
+                                                     weights, solver, fit_kw)
     params = np.exp(zb).reshape(D, 6, J)
     if n_moves.any():
         rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
@@ -647,14 +670,18 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
         s2 = 2 * cb[d] / max(m[d] - npar, 1)
         cov = s2 * np.linalg.pinv(Hb[d], rcond=1e-12)
         cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, J)
-    # each Jacobian is npar + 1 simulations (forward differences and the point), each LM step one more
-    per_run = solver.evaluations_per_start(npar)
-    nsim = np.full(D, K + S * per_run + 1) + n_moves * per_run
-    njac = np.full(D, S * (iters + 1)) + n_moves * (iters + 1)
-    nit = np.full(D, iters) + n_moves * iters
-    status = [f"lm-done; onset moved {k}x" if k else "lm-done" for k in n_moves]
-    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {iters} Levenberg-Marquardt iterations"
-           + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for k in n_moves]
+    # simulations: the screening, the solver's runs (each Jacobian npar + 1 simulations), those of the kept
+    # onset moves, and the final metrics
+    nsim = K + sol.n_evaluations.sum(axis=1) + 1 + spent[:, 0]
+    njac = sol.n_jacobians.sum(axis=1) + spent[:, 1]
+    nit = sol.n_iterations[ar, best] + spent[:, 2]
+    name = {"lm": "Levenberg-Marquardt", "trf": "trust-region reflective"}[ident.method]
+    status = [f"{ident.method}-done; onset moved {k}x" if k else f"{ident.method}-done" for k in n_moves]
+    runs = (f"{int(solver.iterations)} {name} iterations" if ident.method == "lm"
+            else f"{name} (scipy.optimize.least_squares; best start: {{}})")
+    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x "
+           + (runs if ident.method == "lm" else runs.format(sol.message[d][best[d]]))
+           + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for d, k in enumerate(n_moves)]
     return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
 
 
@@ -685,13 +712,15 @@ def _screen_one(Ps, on, z, cfg, weights, fit_kw):
 
 def _lm_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
     """One run of ``solver`` per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on`` within log-bounds
-    ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J))."""
+    ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J), work (D, 3): simulations,
+    Jacobians, iterations)."""
     data = Ps.data(on, int(cfg["pad_frames"]))
     D = z.shape[0]
-    lo, hi = (jnp.broadcast_to(b, (D,) + b.shape) for b in (zlo, zhi))
-    zz, cc, _, HH = solve_batch(SINGLE, solver, jnp.asarray(z[:, None]), data, lo, hi, None, Ps.dt, *weights,
-                                n=int(data.theta.shape[1]), **fit_kw)
-    return np.asarray(zz)[:, 0], np.asarray(cc)[:, 0], np.asarray(HH)[:, 0]
+    lo, hi = (np.broadcast_to(b, (D,) + b.shape) for b in (zlo, zhi))
+    sol = run_starts(solver, SINGLE, z[:, None], data, lo, hi, None, Ps.dt, *weights,
+                     n=int(data.theta.shape[1]), **fit_kw)
+    work = np.stack([sol.n_evaluations[:, 0], sol.n_jacobians[:, 0], sol.n_iterations[:, 0]], axis=1)
+    return sol.z[:, 0], sol.cost[:, 0], sol.jtj[:, 0], work
 
 
 def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
@@ -701,16 +730,18 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
     current solution each; the Levenberg-Marquardt restarts from it at the cheapest one, and the move is
     kept when the whole-window cost falls (the cost includes the frames before the onset, so moving the
     onset later cannot gain by leaving motion out).  Repeated from a kept move, at most max_onset_moves
-    times.  Returns (onset, z, cost, J^T J, accepted moves per digit)."""
+    times.  Returns (onset, z, cost, J^T J, accepted moves per digit, the solver work of the kept moves (D, 3):
+    simulations, Jacobians, iterations)."""
     g = cfg["gps"]
     dt = P.dt
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     latest = _latest_onsets(P)
     lo, hi = bounds_array(cfg, P.n_joints)
-    zlo, zhi = jnp.asarray(np.log(lo).ravel()), jnp.asarray(np.log(hi).ravel())
+    zlo, zhi = np.log(lo).ravel(), np.log(hi).ravel()
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
     moves = np.zeros(len(onset), int)
+    spent = np.zeros((len(onset), 3), int)
     active = np.asarray(need, bool).copy()
     for _ in range(M):
         if not active.any():
@@ -729,7 +760,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
         if not cand:
             break
         dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
-        zn, cn, Hn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
+        zn, cn, Hn, wn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
             Ps, on, z[dd[idx]], cfg, zlo, zhi, weights, solver, fit_kw))
         better = np.isfinite(cn) & (cn < cost[dd])
         active[:] = False
@@ -737,8 +768,9 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
             if better[k]:
                 onset[d], z[d], cost[d], H[d] = cc[k], zn[k], cn[k], Hn[k]
                 moves[d] += 1
+                spent[d] += wn[k]
                 active[d] = True
-    return onset, z, cost, H, moves
+    return onset, z, cost, H, moves, spent
 
 
 def _fit_gps(ident, P, cfg, onset, sim_kw):

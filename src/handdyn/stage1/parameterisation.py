@@ -25,12 +25,13 @@ from typing import Any, Callable, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._jitcache import cached_jit
 from .actuator import n_params
 from .problem import FitData
 from .simulate import simulate_one
-from .solvers import DeviceSolver, LeastSquaresSolution, forward_jacobian
+from .solvers import DeviceSolver, HostSolver, LeastSquaresSolution, StartsResult, forward_jacobian
 
 
 def simulate_actuator(p, d: FitData, dt, n: int, family: str, n_sub: int, n_grade: int):
@@ -160,3 +161,38 @@ def jacobian_batch(param: Parameterisation, z, data: FitData, aux, hi, dt, angle
         res = param.residual(d, a, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
         return forward_jacobian(res, zu, res(zu), h)
     return jax.vmap(one)(z, data, aux, hi)
+
+
+def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, data: FitData, lo, hi, aux, dt,
+               angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int) -> StartsResult:
+    """Solve ``param``'s problem from starts ``z0`` (U, S, P) of U units (bounds ``lo``/``hi`` (U, P), ``aux``
+    per-unit data or None) with any solver: a device solver (``minimize``) as one compiled batch over
+    units and starts (:func:`solve_batch`), a host solver (``minimize_host``) start by start over one
+    unit's compiled residual and Jacobian.  This is the one place that knows the two kinds apart."""
+    kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+    z0 = np.asarray(z0, float)
+    U, S, P = z0.shape
+    if hasattr(solver, "minimize"):
+        sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt,
+                          angle_scale, torque_w, **kw)
+        z, cost, nacc, jtj = (np.asarray(a) for a in sol)
+        it = int(solver.iterations)
+        evals = np.full((U, S), solver.evaluations_per_start(P))
+        msg = [[f"{it} Levenberg-Marquardt iterations, {int(a)} steps accepted" for a in row] for row in nacc]
+        return StartsResult(z, cost, jtj, evals, np.full((U, S), it + 1), np.full((U, S), it), msg)
+    lo_h, hi_h = np.broadcast_to(np.asarray(lo, float), (U, P)), np.broadcast_to(np.asarray(hi, float), (U, P))
+    unit = lambda tree, u: jax.tree_util.tree_map(lambda a: a[u:u + 1], tree)
+
+    def residuals(u, x):
+        return residual_batch(param, jnp.asarray(x)[None], unit(data, u), unit(aux, u), dt, angle_scale, torque_w,
+                              **kw)[0]
+
+    def jacobians(u, x):
+        return jacobian_batch(param, jnp.asarray(x)[None], unit(data, u), unit(aux, u),
+                              jnp.asarray(hi_h[u:u + 1]), dt, angle_scale, torque_w, **kw)[0]
+    parts = [solver.minimize_host(residuals, jacobians, z0[:, s], lo_h, hi_h) for s in range(S)]
+    st = lambda f: np.stack([getattr(p, f) for p in parts], axis=1)
+    msg = [[p.message[u] for p in parts] for u in range(U)]
+    # evaluations: each Jacobian is P forward differences and its point
+    evals = st("n_evaluations") + st("n_jacobians") * (P + 1)
+    return StartsResult(st("z"), st("cost"), st("jtj"), evals, st("n_jacobians"), st("n_iterations"), msg)

@@ -12,7 +12,7 @@ Two kinds of solver:
   :func:`handdyn.stage1.parameterisation.solve_batch` (the one batching rule: ``vmap`` over units, then over
   starts);
 * **host solvers** (:class:`BoundedTrustRegion`) drive a jitted, batched residual and Jacobian from Python:
-  ``minimize_host(residuals, jacobians, z0, lo, hi)``, where ``residuals(Z)`` maps (U, P) to (U, m).
+  ``minimize_host(residuals, jacobians, z0, lo, hi)``, where ``residuals(u, x)`` is unit u's residual vector.
 
 Both return a :class:`LeastSquaresSolution` per start.  The source's pattern search (GPS,
 :func:`handdyn.stage1.identify.gps_batch`) minimizes another objective (the L2 norm of the per-joint RMSEs,
@@ -41,6 +41,24 @@ class LeastSquaresSolution(NamedTuple):
     cost: jax.Array
     n_accepted: jax.Array
     jtj: jax.Array
+
+
+class StartsResult(NamedTuple):
+    """Solutions of S starts for each of U units, as host arrays: ``z`` (U, S, P), ``cost`` (U, S) (inf where
+    not finite), ``jtj`` (U, S, P, P), ``n_evaluations`` (U, S) residual evaluations (simulations) spent,
+    ``n_jacobians`` (U, S), ``n_iterations`` (U, S), ``message`` (U lists of S strings)."""
+
+    z: np.ndarray
+    cost: np.ndarray
+    jtj: np.ndarray
+    n_evaluations: np.ndarray
+    n_jacobians: np.ndarray
+    n_iterations: np.ndarray
+    message: list
+
+    def best(self) -> np.ndarray:
+        """Index (U,) of each unit's cheapest start."""
+        return np.argmin(np.where(np.isfinite(self.cost), self.cost, np.inf), axis=1)
 
 
 class DeviceSolver(Protocol):
@@ -111,6 +129,28 @@ class LevenbergMarquardt:
         return (n_params + 1) * (self.iterations + 1) + self.iterations + 1
 
 
+class HostSolution(NamedTuple):
+    """One start per unit solved on the host: ``z`` (U, P), ``cost`` (U,), ``jtj`` (U, P, P), ``n_evaluations``
+    (U,) residual evaluations, ``n_jacobians`` (U,), ``n_iterations`` (U,), ``status`` (U,) the solver's own
+    code, ``message`` (U strings)."""
+
+    z: np.ndarray
+    cost: np.ndarray
+    jtj: np.ndarray
+    n_evaluations: np.ndarray
+    n_jacobians: np.ndarray
+    n_iterations: np.ndarray
+    status: np.ndarray
+    message: list
+
+
+class HostSolver(Protocol):
+    """A least-squares solver driven from Python over batched residual and Jacobian functions."""
+
+    def minimize_host(self, residuals: Callable, jacobians: Callable, z0: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray) -> HostSolution: ...
+
+
 @dataclass(frozen=True)
 class BoundedTrustRegion:
     """``scipy.optimize.least_squares`` (trust-region reflective, bounds honoured at every iterate) on the
@@ -125,42 +165,36 @@ class BoundedTrustRegion:
     xtol: float = 1e-8
     gtol: float = 1e-8
 
-    def minimize_host(self, residuals: Callable, jacobians: Callable, z0: np.ndarray, lo: np.ndarray,
-                      hi: np.ndarray) -> tuple[LeastSquaresSolution, np.ndarray, list[str]]:
-        """Minimize each unit's 0.5 |r|^2 from ``z0`` (U, P) within ``lo``/``hi`` (U, P).  ``residuals(Z)``
-        returns (U, m) for Z (U, P); ``jacobians(Z)`` (U, m, P).  Every unit's evaluation is one batched call
-        in which only that unit's row changes.  Returns (the solutions, scipy's status per unit (int),
-        its messages)."""
+    def minimize_host(self, residuals, jacobians, z0, lo, hi) -> HostSolution:
+        """Minimize each unit's 0.5 |r|^2 from ``z0`` (U, P) within ``lo``/``hi`` (U, P).  ``residuals(u, x)``
+        returns unit ``u``'s residual vector (m,) at ``x`` (P,); ``jacobians(u, x)`` its Jacobian (m, P)."""
         from scipy.optimize import least_squares
 
         z0 = np.array(z0, float)
+        lo, hi = np.broadcast_to(lo, z0.shape), np.broadcast_to(hi, z0.shape)
         U, P = z0.shape
-        Z = z0.copy()
-        zs, costs, nfev, jtj = np.zeros((U, P)), np.full(U, np.inf), np.zeros(U, int), np.zeros((U, P, P))
-        status = np.zeros(U, int)
+        zs, costs, jtj = np.clip(z0, lo, hi), np.full(U, np.inf), np.zeros((U, P, P))
+        nfev, njev, status = np.zeros(U, int), np.zeros(U, int), np.zeros(U, int)
         messages = []
         for u in range(U):
             def fun(x, u=u):
-                Z[u] = x
-                return np.asarray(residuals(Z))[u]
+                return np.asarray(residuals(u, x))
 
             def jac(x, u=u):
-                Z[u] = x
-                return np.asarray(jacobians(Z))[u]
-            x0 = np.clip(z0[u], lo[u], hi[u])
-            # strictly inside: trust-region reflective needs interior starts
+                return np.asarray(jacobians(u, x))
+            # strictly inside the bounds: trust-region reflective needs an interior start
             span = np.where(np.isfinite(hi[u] - lo[u]), hi[u] - lo[u], 1.0)
-            x0 = np.clip(x0, lo[u] + 1e-10 * span, hi[u] - 1e-10 * span)
+            x0 = np.clip(zs[u], lo[u] + 1e-10 * span, hi[u] - 1e-10 * span)
             try:
                 sol = least_squares(fun, x0, jac=jac, bounds=(lo[u], hi[u]), method="trf", x_scale="jac",
                                     ftol=self.ftol, xtol=self.xtol, gtol=self.gtol, max_nfev=self.max_evaluations)
-                r = sol.fun
-                c = 0.5 * float(r @ r)
-                zs[u], costs[u] = sol.x, c if np.isfinite(c) else np.inf
-                nfev[u], jtj[u], status[u] = sol.nfev, sol.jac.T @ sol.jac, sol.status
-                messages.append(str(sol.message))
             except ValueError as e:        # a non-finite residual at the start: scipy refuses it
                 zs[u], status[u] = x0, -1
                 messages.append(f"not started: {e}")
-            Z[u] = zs[u]
-        return LeastSquaresSolution(zs, costs, nfev, jtj), status, messages
+            else:
+                c = 0.5 * float(sol.fun @ sol.fun)
+                zs[u], costs[u] = sol.x, (c if np.isfinite(c) else np.inf)
+                nfev[u], njev[u], status[u] = sol.nfev, int(sol.njev or 0), sol.status
+                jtj[u] = sol.jac.T @ sol.jac
+                messages.append(str(sol.message))
+        return HostSolution(zs, costs, jtj, nfev, njev, njev, status, messages)

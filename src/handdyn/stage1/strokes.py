@@ -60,9 +60,8 @@ from ..errors import InputError
 from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
                        reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
 from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics,
-                       simulate_digits, simulate_fit)  # simulate_digits: re-exported
-from .parameterisation import StrokeActuator, cost_batch, residual_function, solve_batch
-from .solvers import LevenbergMarquardt
+                       simulate_digits, simulate_fit, stage1_solver)  # simulate_digits: re-exported
+from .parameterisation import StrokeActuator, cost_batch, residual_function, run_starts
 from .model_selection import effective_samples, information_criteria
 from .problem import FitData, FitProblem
 from .simulate import Boundary, SimResult, simulate
@@ -253,11 +252,13 @@ class StrokeFit(NamedTuple):
 
 
 def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: int, *, cutoff_hz: float,
-                progress=None, joint_names=None) -> list:
+                progress=None, joint_names=None, method: str = "lm") -> list:
     """Fit N = 1 .. ``n_max`` strokes to the digits of the problem ``P`` (``ActuatorIdentifier.problem_``,
     :meth:`FitProblem.concat`), starting from their single-stroke solution ``params1`` (D, 6, J) at ``onset`` (D,).
 
-    ``joint_names`` label the joints of the results (default :func:`~handdyn.stage1.actuator.joint_labels`).
+    ``joint_names`` label the joints of the results (default :func:`~handdyn.stage1.actuator.joint_labels`);
+    ``method`` names the least-squares solver (:func:`~handdyn.stage1.identify.stage1_solver`: "lm" with
+    ``[stage1.strokes] iterations``, or "trf").
     Returns, per digit, a list of :class:`StrokeFit` for N = 1 .. n_max (index N - 1)."""
     lmc, sc = cfg["lm"], cfg["strokes"]
     tol = float(cfg["torque_nmse_tol"])
@@ -285,6 +286,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), ng))
     gmin, gmax = float(cfg["gain_min"]), float(cfg["gain_max"])
     out = [[] for _ in range(D)]
+    solver = stage1_solver(method, cfg, int(sc["iterations"]))
 
     def record(x, K):
         params = np.exp(x[:, :npar]).reshape(D, 6, J)
@@ -343,10 +345,8 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
         starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
         xlo, xhi = _xbounds(cfg, T, K, J)
-        solver = LevenbergMarquardt(int(sc["iterations"]), float(lmc["initial_damping"]))
-        z, c, _, _ = solve_batch(StrokeActuator(K), solver, jnp.asarray(starts), data, jnp.asarray(xlo),
-                                 jnp.asarray(xhi), None, dt, ascale, tw, **kw_fit)
-        z, c = np.asarray(z), np.asarray(c)
+        sol = run_starts(solver, StrokeActuator(K), starts, data, xlo, xhi, None, dt, ascale, tw, **kw_fit)
+        z, c = sol.z, sol.cost
         c = np.where(np.isfinite(c), c, np.inf)
         b = np.argmin(c, axis=1)
         zb, cb = z[np.arange(D), b], c[np.arange(D), b]
@@ -498,7 +498,8 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
     cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
     # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
     fits = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_),))[0]
+        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_,
+                    method="lm" if ident.method == "gps" else ident.method),))[0]
     wall = (time.perf_counter() - t0) / len(idents)
     k = 0
     for idf in idents:

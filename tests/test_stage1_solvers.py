@@ -1,0 +1,132 @@
+"""Stage I's solvers and parameterisations as interfaces (issue 19, item 3).
+
+1. The device solver :class:`LevenbergMarquardt` and the host solver :class:`BoundedTrustRegion` reach the
+   optimum ``scipy.optimize.least_squares`` finds on an analytic bounded problem, with the bound active and
+   inactive.
+2. A parameterisation written outside the package (here: the single actuator with beta fixed, 5J
+   parameters) is one class: :func:`run_starts` solves it with either solver and recovers a generated
+   movement.
+3. ``ActuatorIdentifier("trf")`` (the LM's starts, scipy's trust-region reflective solver) identifies a
+   generated chain as the LM does, and reports its own status and work counts.
+"""
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+import handdyn  # noqa: F401  (configures JAX: float64)
+from handdyn.core.parameters import load_model
+from handdyn.stage1.identify import ActuatorIdentifier, fit_metrics
+from handdyn.stage1.parameterisation import SINGLE, residual_function, run_starts, simulate_actuator
+from handdyn.stage1.solvers import BoundedTrustRegion, LevenbergMarquardt
+
+from generated_movements import DT, batch, movement, planar
+
+T = np.linspace(0.0, 1.0, 40)
+Y = 2.0 * np.exp(-1.5 * T) + 0.01 * np.sin(17 * T)
+
+
+def _res_np(z):
+    return z[1] * np.exp(z[0] * T) - Y
+
+
+def _res_jax(z):
+    return z[1] * jnp.exp(z[0] * jnp.asarray(T)) - jnp.asarray(Y)
+
+
+@pytest.mark.parametrize("hi1", [5.0, 1.5])           # the amplitude bound inactive, then active
+def test_solvers_reach_scipys_optimum_on_an_analytic_problem(hi1):
+    lo, hi = np.array([-5.0, 0.1]), np.array([5.0, hi1])
+    z0 = np.array([0.5, 1.0])
+    ref = least_squares(_res_np, z0, bounds=(lo, hi), method="trf", xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    lm = jax.jit(lambda z: LevenbergMarquardt(iterations=60).minimize(_res_jax, z, jnp.asarray(lo),
+                                                                     jnp.asarray(hi)))(jnp.asarray(z0))
+    c_ref = 0.5 * ref.fun @ ref.fun
+    assert int(lm.n_accepted) > 0 and np.asarray(lm.jtj).shape == (2, 2)
+    assert np.all(np.asarray(lm.z) >= lo) and np.all(np.asarray(lm.z) <= hi)
+    if hi1 > 2:
+        np.testing.assert_allclose(np.asarray(lm.z), ref.x, rtol=0, atol=1e-6)
+        assert float(lm.cost) == pytest.approx(c_ref, rel=1e-8)
+    else:
+        # The projected step (the full step, then clipped) converges slowly along a free coordinate coupled
+        # to an active bound: measured 0.68 % above the optimum after 20 iterations, 0.21 % after 60, 0.03 %
+        # after 200.  Recorded as the production solver's known limit (an active-set step would change
+        # every fit with a parameter at a bound); the trust-region solver below reaches the optimum.
+        assert c_ref <= float(lm.cost) < 1.005 * c_ref
+    host = BoundedTrustRegion().minimize_host(lambda u, x: _res_np(x), lambda u, x: np.stack(
+        [x[1] * T * np.exp(x[0] * T), np.exp(x[0] * T)], -1), z0[None], lo[None], hi[None])
+    np.testing.assert_allclose(host.z[0], ref.x, rtol=0, atol=1e-6)
+    assert host.status[0] > 0 and host.n_evaluations[0] > 0 and host.message[0]
+    if hi1 < 2:
+        assert ref.x[1] == pytest.approx(hi1) and float(lm.z[1]) == pytest.approx(hi1)
+
+
+@dataclass(frozen=True)
+class FixedBeta:
+    """The single actuator with each joint's beta fixed: z = the first 5 rows (5J log-parameters)."""
+
+    log_beta: tuple
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        full = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
+        tail = jnp.asarray(self.log_beta)
+        return lambda z: full(jnp.concatenate([z, tail]))
+
+
+@pytest.fixture(scope="module")
+def planar2():
+    chain = planar(2)
+    p, th, dth, ddth = movement(chain, (40.0, 30.0), seed=7)
+    cfg = load_model(overrides={"stage1": {"pad_frames": 8}}).section("stage1")
+    idf = ActuatorIdentifier("lm", detect_onset=False)
+    on = idf.prepare_arrays(th, dth, ddth, batch(chain), DT, cfg)
+    return p, th, dth, ddth, chain, idf.problem_.data(on, 8), cfg
+
+
+@pytest.mark.parametrize("solver", [LevenbergMarquardt(iterations=25), BoundedTrustRegion(max_evaluations=60)],
+                         ids=["lm", "trf"])
+def test_a_parameterisation_from_outside_is_one_class(planar2, solver):
+    p, th, *_, data, cfg = planar2
+    J = p.shape[-1]
+    lo, hi = np.log(np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"]]).repeat(J)), \
+        np.log(np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"]]).repeat(J))
+    param = FixedBeta(tuple(np.log(p[0, 5])))
+    z_true = np.log(p[0, :5]).ravel()
+    z0 = np.clip(z_true + np.random.default_rng(1).normal(0.0, 0.3, z_true.shape), lo, hi)
+    n = int(data.theta.shape[1])
+    kw = dict(n=n, family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
+    sol = run_starts(solver, param, z0[None, None], data, lo[None], hi[None], None, DT, np.radians(1.0), 1.0, **kw)
+    assert sol.z.shape == (1, 1, 5 * J) and sol.n_evaluations[0, 0] > 0
+    start = run_starts(LevenbergMarquardt(iterations=0), param, z0[None, None], data, lo[None], hi[None], None, DT,
+                       np.radians(1.0), 1.0, **kw)
+    assert sol.cost[0, 0] < 0.01 * start.cost[0, 0]
+    params = np.exp(np.concatenate([sol.z[0, 0], np.log(p[0, 5])])).reshape(6, J)
+    d1 = jax.tree_util.tree_map(lambda a: a[0], data)
+    s = simulate_actuator(jnp.asarray(params), d1, DT, n, "gamma", 2, int(cfg["grade_steps"]))
+    rmse, _ = fit_metrics(s.theta, s.tau, d1)
+    assert np.all(np.asarray(rmse) < 0.5), rmse
+
+
+def test_identifier_with_the_trust_region_solver(planar2):
+    p, th, dth, ddth, chain, data, cfg = planar2
+    fast = load_model(overrides={"stage1": {
+        "pad_frames": 8, "lm": {"grid_alpha": 4, "grid_beta": 4, "n_starts": 1, "equation_error_candidates": 2,
+                                "trf": {"citation": "test: a short run", "max_evaluations": 40}},
+        "gps": {"max_onset_moves": 0}}})
+    out = {}
+    for method in ("lm", "trf"):
+        idf = ActuatorIdentifier(method, model=fast, detect_onset=False).fit_arrays(
+            th, dth, ddth, batch(chain), DT, names=["c"], joint_names=["a", "b"])
+        out[method] = idf.result_.digits["c"]
+    f = out["trf"]
+    print(f"\nlm RMSE {np.round(out['lm'].rmse_deg, 4)}, trf RMSE {np.round(f.rmse_deg, 4)} deg; "
+          f"trf {f.n_simulations} simulations, {f.n_iterations} iterations")
+    assert f.status == "trf-done" and "trust-region reflective" in f.message
+    assert np.all(f.rmse_deg < 0.5) and np.all(f.torque_nmse < 0.1)
+    assert f.n_simulations > 0 and f.n_jacobians == f.n_iterations > 0
+    # the same problem from the same start: the two solvers end near one optimum
+    assert np.max(np.abs(f.rmse_deg - out["lm"].rmse_deg)) < 0.1
