@@ -130,3 +130,31 @@ def test_identifier_with_the_trust_region_solver(planar2):
     assert f.n_simulations > 0 and f.n_jacobians == f.n_iterations > 0
     # the same problem from the same start: the two solvers end near one optimum
     assert np.max(np.abs(f.rmse_deg - out["lm"].rmse_deg)) < 0.1
+
+
+def test_fit_status_is_enumerated_and_ordered(planar2):
+    """One success rule over one ordered code: a tolerance miss and an evaluation cap come out as codes."""
+    from handdyn.stage1.status import FitStatus, assess, is_success, worst
+
+    assert [is_success(c) for c in FitStatus] == [True, True, True, False, False, False, False]
+    assert assess(FitStatus.MAX_ITERATIONS, True, False) == FitStatus.TORQUE_ABOVE_TOLERANCE
+    assert assess(FitStatus.CONVERGED, False, False, False) == FitStatus.NON_FINITE
+    assert assess(FitStatus.CONVERGED, True, False, False) == FitStatus.MOTION_BEFORE_ONSET
+    assert worst([]) == FitStatus.CONVERGED and worst([0, 3, 2]) == FitStatus.TORQUE_ABOVE_TOLERANCE
+    p, th, dth, ddth, chain, data, cfg = planar2
+    base = {"pad_frames": 8, "lm": {"grid_alpha": 4, "grid_beta": 4, "n_starts": 1, "equation_error_candidates": 2,
+                                    "trf": {"citation": "test: 3 evaluations", "max_evaluations": 3}},
+            "gps": {"max_onset_moves": 0}}
+    # a torque tolerance no fit can meet
+    strict = load_model(overrides={"stage1": {**base, "torque_nmse_tol": 1e-12}})
+    f = ActuatorIdentifier("lm", model=strict, detect_onset=False).fit_arrays(
+        th, dth, ddth, batch(chain), DT, names=["c"]).result_.digits["c"]
+    assert f.code == FitStatus.TORQUE_ABOVE_TOLERANCE and not f.success
+    assert f.as_dict()["status_code"] == "TORQUE_ABOVE_TOLERANCE" and "torque-nmse-above-tol" in f.status
+    # the trust-region solver stopped by its evaluation cap: a usable fit, reported as such
+    capped = load_model(overrides={"stage1": base})
+    idf = ActuatorIdentifier("trf", model=capped, detect_onset=False).fit_arrays(
+        th, dth, ddth, batch(chain), DT, names=["c"])
+    f = idf.result_.digits["c"]
+    assert f.code == FitStatus.MAX_ITERATIONS and f.success == bool((f.torque_nmse < 0.1).all())
+    assert idf.result_.code == FitStatus.MAX_ITERATIONS

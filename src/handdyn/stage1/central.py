@@ -46,6 +46,7 @@ from .actuator import bounds_array
 from .identify import ActuatorIdentifier, fit_metrics, simulate_fit, stage1_config
 from .parameterisation import CentralInputs, solve_batch
 from .solvers import LevenbergMarquardt
+from .status import FitStatus
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
 
 N_HAND = 72  # the seed hand: 4 digits x 6 parameters x 3 joints (the default layout of a stored map)
@@ -189,6 +190,12 @@ class CentralResult(NamedTuple):
     n_accepted: np.ndarray
     success: bool
     message: str
+
+    @property
+    def code(self) -> FitStatus:
+        """:class:`~handdyn.stage1.status.FitStatus` of the batch: NON_FINITE when some hand's simulation is
+        not finite, else CONVERGED (the LM's fixed iteration count is its own rule)."""
+        return FitStatus.CONVERGED if self.success else FitStatus.NON_FINITE
 
 
 def stack_hands(datas: list[FitData]) -> FitData:

@@ -63,6 +63,7 @@ from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa:
 from .parameterisation import SINGLE, cost_batch, residual_function, run_starts, simulate_actuator  # noqa: F401
 from .simulate import Boundary, simulate_one
 from .solvers import BoundedTrustRegion, LevenbergMarquardt
+from .status import FitStatus, assess, is_success, worst
 
 # ------------------------------------------------------------------------------------------- data
 def stage1_config(model: ModelParameters | None = None) -> dict:
@@ -211,12 +212,13 @@ def effective_inertia(chain: Chain, theta0, theta_end) -> np.ndarray:
     return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
 
 
-def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9, 1.4, 2.2),
-                       alphas=(6.0, 12.0, 24.0), beta: float = 5.0, flex_fraction: float = 0.6) -> np.ndarray:
+def closed_loop_starts(data: FitData, omegas, zetas, alphas, beta: float = 5.0,
+                       flex_fraction: float = 0.6) -> np.ndarray:
     """Candidate starts (D, K, 6, J) from the measured movement alone: gains that give every joint, at the end
     of the movement, a natural frequency omega / T (rad/s) and damping ratio zeta on the inertia it sees
     when all joints move together (:func:`effective_inertia`), split ``flex_fraction`` flexor / rest
-    extensor, for a small grid of (omega, zeta, alpha).  They complement the equation-error starts where tau*
+    extensor, for a small grid of (omega, zeta, alpha) (the identification's grid: ``[stage1.lm.closed_loop]``
+    of the model file).  They complement the equation-error starts where tau*
     is too noisy to fit; the best candidates by simulated cost are kept."""
     bd = data.boundary
     th0, the = np.asarray(bd.theta0), np.asarray(bd.theta_end)
@@ -301,12 +303,12 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
                 elif dz < float(g["tol_x"]) and dfv < float(g["tol_fun"]):
                     active[d] = False; status[d] = "tolx-tolfun"
             else:
-                small = mesh[d] < 1e-3 * float(g["initial_mesh"])
+                small = mesh[d] < float(g["accelerator_fraction"]) * float(g["initial_mesh"])
                 mesh[d] *= float(g["accelerated_contraction"] if small else g["contraction"])
                 if mesh[d] < float(g["tol_mesh"]):
                     if not rotated[d]:                                      # MeshRotate: try -basis once
                         rotated[d] = True; sign[d] = -1.0
-                        mesh[d] = float(g["tol_mesh"]) * 2
+                        mesh[d] = float(g["tol_mesh"]) * float(g["rotate_mesh_factor"])
                     else:
                         active[d] = False; status[d] = "tolmesh"
     msgs = {"rmse-below-stop": "L2 norm of per-joint RMSEs below the stop threshold",
@@ -314,6 +316,11 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
             "max-iterations": "maximum number of iterations reached"}
     return {"x": to_x(z), "f": f, "rmse": rm, "nmse": nm, "iterations": iters, "n_simulations": nsim,
             "status": list(status), "message": [msgs[s] for s in status]}
+
+
+# the pattern search's stops as FitStatus codes
+GPS_CODES = {"rmse-below-stop": FitStatus.BELOW_STOP, "tolx-tolfun": FitStatus.CONVERGED,
+             "tolmesh": FitStatus.CONVERGED, "max-iterations": FitStatus.MAX_ITERATIONS}
 
 
 # -------------------------------------------------------------------------------------- results
@@ -326,7 +333,8 @@ class DigitFit(NamedTuple):
     window_frames (frames of the analysis window the metrics cover, onset or not); pre_onset_frames (those
     before the onset, where the model holds its initial posture); pre_onset_motion_deg (largest excursion of
     a joint from its window-start posture up to the onset, on the smoothed angles); torque_onset_s (the
-    torque rule's onset, before the kinematic bound); joints (the J joint names of the result tables).
+    torque rule's onset, before the kinematic bound); joints (the J joint names of the result tables); code (the
+    :class:`~handdyn.stage1.status.FitStatus`: ``success`` is :func:`~handdyn.stage1.status.is_success` of it).
 
     Every error here (``rmse_deg``, ``torque_nmse``) is over the whole analysis window: the frames before
     the onset are compared with the posture the model holds there (with zero torque)."""
@@ -350,6 +358,7 @@ class DigitFit(NamedTuple):
     pre_onset_motion_deg: float = 0.0
     torque_onset_s: float = 0.0
     joints: tuple = JOINTS
+    code: FitStatus = FitStatus.CONVERGED
 
     def as_dict(self) -> dict:
         joints = self.joints
@@ -366,7 +375,8 @@ class DigitFit(NamedTuple):
                 "metrics_cover": "whole analysis window (frames before the onset against the held posture)",
                 "n_simulations": int(self.n_simulations),
                 "n_jacobians": int(self.n_jacobians), "n_iterations": int(self.n_iterations),
-                "wall_time_s": self.wall_time_s, "success": bool(self.success), "status": self.status,
+                "wall_time_s": self.wall_time_s, "success": bool(self.success),
+                "status_code": FitStatus(self.code).name, "status": self.status,
                 "message": self.message}
 
 
@@ -388,6 +398,11 @@ class IdentificationResult(NamedTuple):
     @property
     def n_simulations(self) -> int:
         return int(sum(f.n_simulations for f in self.digits.values()))
+
+    @property
+    def code(self) -> FitStatus:
+        """The most severe :class:`~handdyn.stage1.status.FitStatus` of the digits."""
+        return worst(f.code for f in self.digits.values())
 
     def rmse_table(self) -> dict:
         return {d: f.rmse_deg for d, f in self.digits.items()}
@@ -509,7 +524,7 @@ class ActuatorIdentifier:
         else:
             ons = [Onset(0, 0, motion_limit(th[k], tol), 0.0, False) for k in range(len(digits))]
         # a window needs a few frames to simulate; the kinematic limit (no motion skipped) wins over that
-        onset = np.array([min(o.index, N - 10) for o in ons])
+        onset = np.array([min(o.index, N - int(oc["min_simulated_frames"])) for o in ons])
         limit = np.array([o.limit for o in ons])
         self.problem_ = FitProblem(tuple(th), tuple(dth), tuple(tau_star), ch, dt, np.full(len(digits), N - 1),
                                    limit)
@@ -520,7 +535,7 @@ class ActuatorIdentifier:
         return onset
 
     def _finish(self, cfg, out, wall):
-        params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg = out
+        params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes = out
         digits = self.digits_
         names = self.digit_names_
         dt = self.problem_.dt
@@ -532,20 +547,23 @@ class ActuatorIdentifier:
         for k, di in enumerate(digits):
             at_bound = (np.abs(np.log(params[k] / lo)) < 1e-3) | (np.abs(np.log(params[k] / hi)) < 1e-3)
             weak = at_bound | ~(cv[k] <= float(cfg["lm"]["weak_cv"]))
-            ok = bool(np.isfinite(rmse[k]).all() and (nmse[k] < tol).all())
+            finite = bool(np.isfinite(rmse[k]).all() and np.isfinite(nmse[k]).all())
+            torque_ok = bool((nmse[k] < tol).all())
+            ok = finite and torque_ok
             st = status[k] if ok else f"{status[k]}; torque-nmse-above-tol"
             ms = msg[k] if ok else f"{msg[k]}; torque NMSE {np.max(nmse[k]):.3f} above tolerance {tol}"
             th = self.problem_.theta[k]
             motion = float(np.degrees(pre_onset_motion(th, int(onset[k]))))
-            if motion > tol_deg + 1e-9:
+            motion_ok = not motion > tol_deg + 1e-9
+            if not motion_ok:
                 # cannot happen with the kinematic bound; kept as a check on onsets given from outside
-                ok = False
                 st = f"{st}; motion-before-onset"
                 ms = f"{ms}; {motion:.1f} deg of motion before the onset (tolerance {tol_deg} deg)"
+            code = assess(codes[k], finite, torque_ok, motion_ok)
             fits[names[di]] = DigitFit(names[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
-                                       int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
+                                       int(nsim[k]), int(njac[k]), int(nit[k]), wall, is_success(code), st, ms,
                                        int(len(th)), int(onset[k]), motion,
-                                       float(self.onsets_[names[di]].torque_index * dt), self.joint_names_)
+                                       float(self.onsets_[names[di]].torque_index * dt), self.joint_names_, code)
         success = all(f.success for f in fits.values())
         self.result_ = IdentificationResult(fits, self.method, wall, success,
                                             "all digits within the torque tolerance" if success else
@@ -634,14 +652,17 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     lo, hi = bounds_array(cfg, J)
     # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
     # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
-    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
+    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])
     # never below the lower bounds: LM keeps its start when no step is accepted, so a start outside the
     # bounds would be returned as the "identified" parameters
     floor = np.maximum(floor, lo)
-    n_eq = int(lmc.get("equation_error_candidates", 4))
+    n_eq = int(lmc["equation_error_candidates"])
     cands, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], n_eq)
-    if bool(lmc.get("closed_loop_start", True)):
-        cands = np.concatenate([cands, closed_loop_starts(data)], axis=1)
+    if bool(lmc["closed_loop_start"]):
+        cl = lmc["closed_loop"]
+        cands = np.concatenate([cands, closed_loop_starts(data, tuple(cl["omegas"]), tuple(cl["zetas"]),
+                                                          tuple(cl["alphas"]), float(cl["beta"]),
+                                                          float(cl["flex_fraction"]))], axis=1)
     D, K = cands.shape[:2]
     zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
     weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
@@ -656,7 +677,7 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     zb, cb, Hb = sol.z[ar, best], sol.cost[ar, best], sol.jtj[ar, best]
     rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
     # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
-    onset, zb, cb, Hb, n_moves, spent = _move_onsets(P, cfg, onset, zb, cb, Hb,
+    onset, zb, cb, Hb, n_moves, spent, codes = _move_onsets(P, cfg, onset, zb, cb, Hb, sol.code[ar, best],
                                                      ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
                                                      weights, solver, fit_kw)
     params = np.exp(zb).reshape(D, 6, J)
@@ -682,7 +703,7 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x "
            + (runs if ident.method == "lm" else runs.format(sol.message[d][best[d]]))
            + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for d, k in enumerate(n_moves)]
-    return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
+    return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes
 
 
 def _final_metrics(P, onset, params, cfg, sim_kw):
@@ -695,11 +716,12 @@ def _final_metrics(P, onset, params, cfg, sim_kw):
     return P.by_padded_length(onset, int(cfg["pad_frames"]), run)
 
 
-def _latest_onsets(P) -> np.ndarray:
+def _latest_onsets(P, cfg) -> np.ndarray:
     """The latest admissible onset (frame) of each digit of prepared data ``P``: before its first motion
-    (``P.onset_limit``) and at least 10 frames before the window's end, never below 0."""
+    (``P.onset_limit``) and at least ``[stage1.onset] min_simulated_frames`` before the window's end, never
+    below 0."""
     lens = P.frames
-    return np.maximum(np.minimum(lens - 10, np.asarray(P.onset_limit)), 0)
+    return np.maximum(np.minimum(lens - int(cfg["onset"]["min_simulated_frames"]), np.asarray(P.onset_limit)), 0)
 
 
 def _screen_one(Ps, on, z, cfg, weights, fit_kw):
@@ -713,17 +735,17 @@ def _screen_one(Ps, on, z, cfg, weights, fit_kw):
 def _lm_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
     """One run of ``solver`` per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on`` within log-bounds
     ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J), work (D, 3): simulations,
-    Jacobians, iterations)."""
+    Jacobians, iterations, the solver's FitStatus code (D,))."""
     data = Ps.data(on, int(cfg["pad_frames"]))
     D = z.shape[0]
     lo, hi = (np.broadcast_to(b, (D,) + b.shape) for b in (zlo, zhi))
     sol = run_starts(solver, SINGLE, z[:, None], data, lo, hi, None, Ps.dt, *weights,
                      n=int(data.theta.shape[1]), **fit_kw)
     work = np.stack([sol.n_evaluations[:, 0], sol.n_jacobians[:, 0], sol.n_iterations[:, 0]], axis=1)
-    return sol.z[:, 0], sol.cost[:, 0], sol.jtj[:, 0], work
+    return sol.z[:, 0], sol.cost[:, 0], sol.jtj[:, 0], work, sol.code[:, 0]
 
 
-def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
+def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw):
     """The onset search of SPEC 5.4 for the LM method: digits ``need`` (D,) whose torque NMSE exceeds the
     tolerance try onsets up to ``[stage1.gps] max_onset_moves`` steps of ``onset_step_s`` either way, never
     past their first motion (``P.onset_limit``).  The candidates are screened with one simulation of the
@@ -731,17 +753,18 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
     kept when the whole-window cost falls (the cost includes the frames before the onset, so moving the
     onset later cannot gain by leaving motion out).  Repeated from a kept move, at most max_onset_moves
     times.  Returns (onset, z, cost, J^T J, accepted moves per digit, the solver work of the kept moves (D, 3):
-    simulations, Jacobians, iterations)."""
+    simulations, Jacobians, iterations, and the solver's FitStatus code of each digit's last kept run)."""
     g = cfg["gps"]
     dt = P.dt
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
-    latest = _latest_onsets(P)
+    latest = _latest_onsets(P, cfg)
     lo, hi = bounds_array(cfg, P.n_joints)
     zlo, zhi = np.log(lo).ravel(), np.log(hi).ravel()
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
     moves = np.zeros(len(onset), int)
     spent = np.zeros((len(onset), 3), int)
+    codes = np.asarray(code, int).copy()
     active = np.asarray(need, bool).copy()
     for _ in range(M):
         if not active.any():
@@ -760,7 +783,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
         if not cand:
             break
         dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
-        zn, cn, Hn, wn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
+        zn, cn, Hn, wn, kn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
             Ps, on, z[dd[idx]], cfg, zlo, zhi, weights, solver, fit_kw))
         better = np.isfinite(cn) & (cn < cost[dd])
         active[:] = False
@@ -769,8 +792,9 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, weights, solver, fit_kw):
                 onset[d], z[d], cost[d], H[d] = cc[k], zn[k], cn[k], Hn[k]
                 moves[d] += 1
                 spent[d] += wn[k]
+                codes[d] = kn[k]
                 active[d] = True
-    return onset, z, cost, H, moves, spent
+    return onset, z, cost, H, moves, spent, codes
 
 
 def _fit_gps(ident, P, cfg, onset, sim_kw):
@@ -788,7 +812,7 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
     # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
-    latest = _latest_onsets(P)
+    latest = _latest_onsets(P, cfg)
     for _ in range(int(g["max_onset_moves"])):
         need = r["nmse"].max(axis=1) >= tol
         if not need.any():
@@ -813,7 +837,8 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
             break
     cv = np.full((D, 6, J), np.nan)
     status = [f"gps:{s}" for s in r["status"]]
-    return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"])
+    codes = np.array([GPS_CODES[s] for s in r["status"]], int)
+    return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"], codes)
 
 
 # -------------------------------------------------------------------------------------- hand-level

@@ -31,6 +31,7 @@ from .._jitcache import cached_jit
 from .actuator import n_params
 from .problem import FitData
 from .simulate import simulate_one
+from .status import FitStatus
 from .solvers import DeviceSolver, HostSolver, LeastSquaresSolution, StartsResult, forward_jacobian
 
 
@@ -179,7 +180,9 @@ def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, d
         it = int(solver.iterations)
         evals = np.full((U, S), solver.evaluations_per_start(P))
         msg = [[f"{it} Levenberg-Marquardt iterations, {int(a)} steps accepted" for a in row] for row in nacc]
-        return StartsResult(z, cost, jtj, evals, np.full((U, S), it + 1), np.full((U, S), it), msg)
+        # a fixed iteration count is the LM's own rule: it has converged unless its cost is not finite
+        code = np.where(np.isfinite(cost), FitStatus.CONVERGED, FitStatus.NON_FINITE).astype(int)
+        return StartsResult(z, cost, jtj, evals, np.full((U, S), it + 1), np.full((U, S), it), msg, code)
     lo_h, hi_h = np.broadcast_to(np.asarray(lo, float), (U, P)), np.broadcast_to(np.asarray(hi, float), (U, P))
     unit = lambda tree, u: jax.tree_util.tree_map(lambda a: a[u:u + 1], tree)
 
@@ -195,4 +198,5 @@ def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, d
     msg = [[p.message[u] for p in parts] for u in range(U)]
     # evaluations: each Jacobian is P forward differences and its point
     evals = st("n_evaluations") + st("n_jacobians") * (P + 1)
-    return StartsResult(st("z"), st("cost"), st("jtj"), evals, st("n_jacobians"), st("n_iterations"), msg)
+    return StartsResult(st("z"), st("cost"), st("jtj"), evals, st("n_jacobians"), st("n_iterations"), msg,
+                        st("code"))

@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .status import FitStatus
+
 FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
 
 
@@ -46,7 +48,8 @@ class LeastSquaresSolution(NamedTuple):
 class StartsResult(NamedTuple):
     """Solutions of S starts for each of U units, as host arrays: ``z`` (U, S, P), ``cost`` (U, S) (inf where
     not finite), ``jtj`` (U, S, P, P), ``n_evaluations`` (U, S) residual evaluations (simulations) spent,
-    ``n_jacobians`` (U, S), ``n_iterations`` (U, S), ``message`` (U lists of S strings)."""
+    ``n_jacobians`` (U, S), ``n_iterations`` (U, S), ``message`` (U lists of S strings), ``code`` (U, S) the
+    solver's :class:`~handdyn.stage1.status.FitStatus` (CONVERGED, MAX_ITERATIONS or NON_FINITE)."""
 
     z: np.ndarray
     cost: np.ndarray
@@ -55,6 +58,7 @@ class StartsResult(NamedTuple):
     n_jacobians: np.ndarray
     n_iterations: np.ndarray
     message: list
+    code: np.ndarray
 
     def best(self) -> np.ndarray:
         """Index (U,) of each unit's cheapest start."""
@@ -132,7 +136,7 @@ class LevenbergMarquardt:
 class HostSolution(NamedTuple):
     """One start per unit solved on the host: ``z`` (U, P), ``cost`` (U,), ``jtj`` (U, P, P), ``n_evaluations``
     (U,) residual evaluations, ``n_jacobians`` (U,), ``n_iterations`` (U,), ``status`` (U,) the solver's own
-    code, ``message`` (U strings)."""
+    code, ``message`` (U strings), ``code`` (U,) its :class:`~handdyn.stage1.status.FitStatus`."""
 
     z: np.ndarray
     cost: np.ndarray
@@ -142,6 +146,7 @@ class HostSolution(NamedTuple):
     n_iterations: np.ndarray
     status: np.ndarray
     message: list
+    code: np.ndarray
 
 
 class HostSolver(Protocol):
@@ -197,4 +202,8 @@ class BoundedTrustRegion:
                 nfev[u], njev[u], status[u] = sol.nfev, int(sol.njev or 0), sol.status
                 jtj[u] = sol.jac.T @ sol.jac
                 messages.append(str(sol.message))
-        return HostSolution(zs, costs, jtj, nfev, njev, njev, status, messages)
+        # scipy: status > 0 a convergence test held, 0 the evaluation cap, -1 not started (our code)
+        code = np.where(status > 0, FitStatus.CONVERGED,
+                        np.where(status == 0, FitStatus.MAX_ITERATIONS, FitStatus.NON_FINITE))
+        code = np.where(np.isfinite(costs), code, FitStatus.NON_FINITE).astype(int)
+        return HostSolution(zs, costs, jtj, nfev, njev, njev, status, messages, code)

@@ -65,6 +65,7 @@ from .parameterisation import StrokeActuator, cost_batch, residual_function, run
 from .model_selection import effective_samples, information_criteria
 from .problem import FitData, FitProblem
 from .simulate import Boundary, SimResult, simulate
+from .status import FitStatus, assess, is_success
 
 STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
 STROKE_UNITS = {"onset": "s", "duration": "s", "shift_mcp": "rad", "shift_pip": "rad", "shift_dip": "rad"}
@@ -280,7 +281,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     tw = float(lmc["torque_weight"])
     lo, hi = bounds_array(cfg, J)
     x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, npar)
-    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))     # as the N = 1 starts
+    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])     # as the N = 1 starts
     ng = int(sc["grid"])
     alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), ng))
     betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), ng))
@@ -443,8 +444,11 @@ class StrokeIdentifier(ActuatorIdentifier):
             ms = (f"{base.message}; {f.n_strokes} stroke(s) chosen by {crit.upper()}" if auto else
                   f"{base.message}; {f.n_strokes} stroke(s) fixed") + \
                 ("" if f.success else f"; torque NMSE {np.max(f.torque_nmse):.3f} above tolerance {tol}")
+            # the N-stroke search is the project's LM (a fixed iteration count: its own rule); the checks as N = 1
+            code = assess(FitStatus.CONVERGED, bool(np.isfinite(f.rmse_deg).all() and np.isfinite(f.torque_nmse).all()),
+                          bool((f.torque_nmse < tol).all()), base.code != FitStatus.MOTION_BEFORE_ONSET)
             digits_out[name] = base._replace(params=f.params, rmse_deg=f.rmse_deg, torque_nmse=f.torque_nmse,
-                                             success=f.success, status=st, message=ms,
+                                             success=is_success(code), status=st, message=ms, code=code,
                                              wall_time_s=base.wall_time_s + wall)
         success = all(f.success for f in digits_out.values())
         self.result_ = IdentificationResult(digits_out, r1.method, r1.wall_time_s + wall, success,
@@ -524,4 +528,5 @@ def _init_from(ident, kin, chain, digits, init, cfg, fam):
     cv = np.full((len(onset), 6, ident.problem_.n_joints), np.nan)
     nz = np.zeros(len(onset), int)
     ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),
-                        ["single-stroke solution given (init)"] * len(onset)), time.perf_counter() - t0)
+                        ["single-stroke solution given (init)"] * len(onset), nz + FitStatus.CONVERGED),
+                  time.perf_counter() - t0)
