@@ -9,7 +9,7 @@ any chains directly.
 Minimize the kinematic error of the forward simulation against the smoothed measurement, subject to the
 torque tolerance NMSE = mean((tau - tau*)^2) / mean(tau*^2) < tol per joint, digits independently.
 
-Two methods share the data preparation (onset detection, the fit window, padding) and the metrics:
+The methods share the data preparation (onset detection, the fit window, padding) and the metrics:
 
 ``"gps"`` -- the source's method: bounded generalized pattern search (Torczon 1997) as MATLAB's
     ``patternsearch`` was configured in App. A.2: complete poll of the N+1 positive basis [I, -1] (and its
@@ -31,7 +31,12 @@ Two methods share the data preparation (onset detection, the fit window, padding
     log-parameters through the differentiable simulation (Jacobian by forward mode), with residuals
     (theta - theta*) / angle_scale and sqrt(w) (tau - tau*) / rms(tau*) so the torque tolerance is kept as
     a soft constraint; the best start per digit wins.  The Jacobian is a batched forward difference (see
-    :func:`lm_batch`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
+    :func:`~handdyn.stage1.solvers.forward_jacobian`); the simulation stays differentiable for other uses (``jax.grad``/``jacfwd``).
+
+``"trf"`` -- the starts of ``"lm"`` solved by :class:`~handdyn.stage1.solvers.BoundedTrustRegion`
+    (``scipy.optimize.least_squares``, trust-region reflective) over the same residuals: the least-squares
+    solver is interchangeable (:func:`~handdyn.stage1.parameterisation.run_starts`), the rest of the
+    identification (starts, onset search, metrics, covariance) is shared.
 
 Uncertainty: the Gauss-Newton covariance s^2 (J^T J)^-1 of the log-parameters at the solution gives the
 coefficient of variation of each parameter; residuals of smoothed data are serially correlated, so these
@@ -55,7 +60,10 @@ from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint
                        regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa: F401  (re-exported)
+from .parameterisation import SINGLE, cost_batch, residual_function, run_starts, simulate_actuator  # noqa: F401
 from .simulate import Boundary, simulate_one
+from .solvers import BoundedTrustRegion, LevenbergMarquardt
+from .status import FitStatus, assess, is_success, worst
 
 # ------------------------------------------------------------------------------------------- data
 def stage1_config(model: ModelParameters | None = None) -> dict:
@@ -77,17 +85,12 @@ def fit_metrics(theta_sim, tau_sim, data: FitData):
     return rmse, nmse
 
 
-def _sim_one(p, d, dt, n, family, n_sub, n_grade):
-    """Simulate one digit (p (6, J)) on the data of one digit (FitData without leading axis)."""
-    return simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade)
-
-
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate parameter sets (D, P, 6, J) on the D digits of ``data``; returns rmse, nmse (D, P, J)."""
     def one_digit(ps, d):
         def one(p):
-            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
+            s = simulate_actuator(p, d, dt, n, family, n_sub, n_grade)
             return fit_metrics(s.theta, s.tau, d)
         return jax.vmap(one)(ps)
     return jax.vmap(one_digit)(params, data)
@@ -96,7 +99,7 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
     """Simulate one parameter set per digit (D, 6, J); returns the SimResult (D, n, J) fields."""
-    return jax.vmap(lambda p, d: _sim_one(p, d, dt, n, family, n_sub, n_grade))(params, data)
+    return jax.vmap(lambda p, d: simulate_actuator(p, d, dt, n, family, n_sub, n_grade))(params, data)
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
@@ -209,12 +212,13 @@ def effective_inertia(chain: Chain, theta0, theta_end) -> np.ndarray:
     return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
 
 
-def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9, 1.4, 2.2),
-                       alphas=(6.0, 12.0, 24.0), beta: float = 5.0, flex_fraction: float = 0.6) -> np.ndarray:
+def closed_loop_starts(data: FitData, omegas, zetas, alphas, beta: float = 5.0,
+                       flex_fraction: float = 0.6) -> np.ndarray:
     """Candidate starts (D, K, 6, J) from the measured movement alone: gains that give every joint, at the end
     of the movement, a natural frequency omega / T (rad/s) and damping ratio zeta on the inertia it sees
     when all joints move together (:func:`effective_inertia`), split ``flex_fraction`` flexor / rest
-    extensor, for a small grid of (omega, zeta, alpha).  They complement the equation-error starts where tau*
+    extensor, for a small grid of (omega, zeta, alpha) (the identification's grid: ``[stage1.lm.closed_loop]``
+    of the model file).  They complement the equation-error starts where tau*
     is too noisy to fit; the best candidates by simulated cost are kept."""
     bd = data.boundary
     th0, the = np.asarray(bd.theta0), np.asarray(bd.theta_end)
@@ -231,97 +235,6 @@ def closed_loop_starts(data: FitData, omegas=(7.0, 10.0, 13.0, 16.0), zetas=(0.9
                 out.append(np.stack([flex_fraction * k, (1 - flex_fraction) * k / beta, flex_fraction * c,
                                      (1 - flex_fraction) * c / beta, np.full_like(k, a_), np.full_like(k, beta)], 1))
     return np.stack(out, axis=1)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
-def start_costs(z, data: FitData, dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
-    """LM cost 0.5 |r|^2 of candidate log-parameter sets z (D, K, 6J): one simulation each."""
-    def one_digit(zs, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
-        c = jax.vmap(lambda zz: 0.5 * jnp.sum(res(zz) ** 2))(zs)
-        return jnp.where(jnp.isfinite(c), c, jnp.inf)
-    return jax.vmap(one_digit)(z, data)
-
-
-# ------------------------------------------------------------------------------------ LM refinement
-def residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra: int = 0):
-    """Residual vector of one digit (a chain of J joints, ``d`` its FitData without leading axis) as a function
-    of its parameter vector: 6J log-parameters of the actuator, followed by ``n_extra`` x (2 + J)
-    sub-movement parameters (:mod:`handdyn.stage1.strokes`, linear units) when ``n_extra`` > 0.  Kinematic residuals (rad / angle_scale) then weighted torque residuals,
-    then the frames before the onset (one residual per joint and kind, the root of its summed squares: they
-    do not depend on the parameters, but they make the cost that of the whole analysis window, so that no
-    comparison of costs across onsets or strokes can gain by leaving motion out)."""
-    cnt = jnp.maximum(d.mask.sum() + d.pre_n, 1.0)
-    tau_rms = jnp.sqrt(((d.tau_star**2 * d.mask[:, None]).sum(0) + d.pre_tau2) / cnt)
-    tau_rms = jnp.maximum(tau_rms, 1e-12)
-    r_pre = jnp.concatenate([jnp.sqrt(d.pre_sse) / angle_scale, jnp.sqrt(torque_w * d.pre_tau2) / tau_rms])
-
-    J = d.theta.shape[-1]
-    npar = n_params(J)
-
-    def res(z):
-        p = jnp.exp(z[:npar]).reshape(6, J)
-        if n_extra:
-            s = simulate_one(p, d.chain, d.boundary, dt, n_frames=n, family=family, n_sub=n_sub, n_grade=n_grade,
-                              strokes=z[npar:].reshape(n_extra, 2 + J))
-        else:
-            s = _sim_one(p, d, dt, n, family, n_sub, n_grade)
-        rk = (s.theta - d.theta) * d.mask[:, None] / angle_scale
-        rt = jnp.sqrt(torque_w) * (s.tau - d.tau_star) * d.mask[:, None] / tau_rms
-        return jnp.concatenate([rk.ravel(), rt.ravel(), r_pre])
-    return res
-
-
-FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "iterations"))
-def lm_batch(z0, data: FitData, dt, zlo, zhi, angle_scale, torque_w, lam0, *, n: int, family: str, n_sub: int,
-             n_grade: int, iterations: int):
-    """Bounded Levenberg-Marquardt (Marquardt scaling, projection on the log-bounds) for starts z0 (D, S, P)
-    of log-parameters (P = 6J for chains of J joints).  The Jacobian is a forward difference computed as
-    one batch of P perturbed simulations: on CPU that batch costs little more than one simulation (the step
-    is overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
-    iteration.  Returns (z (D, S, P), cost (D, S), accepted steps (D, S), J^T J (D, S, P, P))."""
-    def one_digit(zs, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
-        return jax.vmap(lambda z: lm_solve(res, z, zlo, zhi, lam0, iterations))(zs)
-    return jax.vmap(one_digit)(z0, data)
-
-
-def lm_solve(res, z, zlo, zhi, lam0, iterations: int):
-    """The Levenberg-Marquardt iteration of :func:`lm_batch` for one start ``z`` (P,) of a residual function
-    ``res`` (P,) -> (m,), bounded by ``zlo``/``zhi`` (P,) (projection).  Shared by the single-actuator and
-    the sub-movement identification.  Returns (z, cost, accepted steps, J^T J)."""
-    eye = jnp.eye(z.shape[-1]) * FD_STEP
-
-    def jac(z, r):
-        # step inwards at the upper bound so the perturbed point stays feasible
-        sgn = jnp.where(z + FD_STEP > zhi, -1.0, 1.0)
-        R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
-        return ((R - r[None, :]) / (FD_STEP * sgn[:, None])).T
-
-    r = res(z)
-
-    def body(carry, _):
-        z, r, cost, lam, nacc = carry
-        J = jac(z, r)
-        H = J.T @ J
-        g = J.T @ r
-        dg = jnp.diag(H)
-        step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
-        zn = jnp.clip(z - step, zlo, zhi)
-        rn = res(zn)
-        cn = 0.5 * rn @ rn
-        ok = jnp.isfinite(cn) & (cn < cost)
-        z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
-        lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
-        return (z, r, cost, lam, nacc + ok), None
-    c0 = 0.5 * r @ r
-    c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
-    (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, lam0, 0), None, length=iterations)
-    J = jac(z, r)
-    return z, cost, nacc, J.T @ J
 
 
 # ------------------------------------------------------------------------------------------- GPS
@@ -390,12 +303,12 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
                 elif dz < float(g["tol_x"]) and dfv < float(g["tol_fun"]):
                     active[d] = False; status[d] = "tolx-tolfun"
             else:
-                small = mesh[d] < 1e-3 * float(g["initial_mesh"])
+                small = mesh[d] < float(g["accelerator_fraction"]) * float(g["initial_mesh"])
                 mesh[d] *= float(g["accelerated_contraction"] if small else g["contraction"])
                 if mesh[d] < float(g["tol_mesh"]):
                     if not rotated[d]:                                      # MeshRotate: try -basis once
                         rotated[d] = True; sign[d] = -1.0
-                        mesh[d] = float(g["tol_mesh"]) * 2
+                        mesh[d] = float(g["tol_mesh"]) * float(g["rotate_mesh_factor"])
                     else:
                         active[d] = False; status[d] = "tolmesh"
     msgs = {"rmse-below-stop": "L2 norm of per-joint RMSEs below the stop threshold",
@@ -403,6 +316,11 @@ def gps_batch(data: FitData, dt, x0, cfg: dict, *, n: int, family: str, n_sub: i
             "max-iterations": "maximum number of iterations reached"}
     return {"x": to_x(z), "f": f, "rmse": rm, "nmse": nm, "iterations": iters, "n_simulations": nsim,
             "status": list(status), "message": [msgs[s] for s in status]}
+
+
+# the pattern search's stops as FitStatus codes
+GPS_CODES = {"rmse-below-stop": FitStatus.BELOW_STOP, "tolx-tolfun": FitStatus.CONVERGED,
+             "tolmesh": FitStatus.CONVERGED, "max-iterations": FitStatus.MAX_ITERATIONS}
 
 
 # -------------------------------------------------------------------------------------- results
@@ -415,7 +333,8 @@ class DigitFit(NamedTuple):
     window_frames (frames of the analysis window the metrics cover, onset or not); pre_onset_frames (those
     before the onset, where the model holds its initial posture); pre_onset_motion_deg (largest excursion of
     a joint from its window-start posture up to the onset, on the smoothed angles); torque_onset_s (the
-    torque rule's onset, before the kinematic bound); joints (the J joint names of the result tables).
+    torque rule's onset, before the kinematic bound); joints (the J joint names of the result tables); code (the
+    :class:`~handdyn.stage1.status.FitStatus`: ``success`` is :func:`~handdyn.stage1.status.is_success` of it).
 
     Every error here (``rmse_deg``, ``torque_nmse``) is over the whole analysis window: the frames before
     the onset are compared with the posture the model holds there (with zero torque)."""
@@ -439,6 +358,7 @@ class DigitFit(NamedTuple):
     pre_onset_motion_deg: float = 0.0
     torque_onset_s: float = 0.0
     joints: tuple = JOINTS
+    code: FitStatus = FitStatus.CONVERGED
 
     def as_dict(self) -> dict:
         joints = self.joints
@@ -455,7 +375,8 @@ class DigitFit(NamedTuple):
                 "metrics_cover": "whole analysis window (frames before the onset against the held posture)",
                 "n_simulations": int(self.n_simulations),
                 "n_jacobians": int(self.n_jacobians), "n_iterations": int(self.n_iterations),
-                "wall_time_s": self.wall_time_s, "success": bool(self.success), "status": self.status,
+                "wall_time_s": self.wall_time_s, "success": bool(self.success),
+                "status_code": FitStatus(self.code).name, "status": self.status,
                 "message": self.message}
 
 
@@ -478,17 +399,28 @@ class IdentificationResult(NamedTuple):
     def n_simulations(self) -> int:
         return int(sum(f.n_simulations for f in self.digits.values()))
 
+    @property
+    def code(self) -> FitStatus:
+        """The most severe :class:`~handdyn.stage1.status.FitStatus` of the digits."""
+        return worst(f.code for f in self.digits.values())
+
     def rmse_table(self) -> dict:
         return {d: f.rmse_deg for d, f in self.digits.items()}
 
 
 # ------------------------------------------------------------------------------------- estimator
+# identification methods: the source's pattern search and the least-squares solvers of handdyn.stage1.solvers
+METHODS = ("lm", "gps", "trf")
+
+
 class ActuatorIdentifier:
     """Identify Stage I actuator parameters per digit (scikit-learn-like).
 
     Parameters
     ----------
-    method : "lm" (equation-error start + Levenberg-Marquardt, default) or "gps" (the source's search).
+    method : "lm" (equation-error starts + batched Levenberg-Marquardt, default), "trf" (the same starts +
+        scipy's bounded trust-region reflective least squares, start by start: slower, with convergence
+        tests instead of a fixed iteration count) or "gps" (the source's pattern search).
     model : model parameters (the ``[stage1]`` table); default model if None.
     family : rising time functions (see :data:`handdyn.stage1.actuator.FAMILIES`), default from the model.
     n_starts, iterations : LM multi-start count and iterations (defaults from the model).
@@ -508,8 +440,9 @@ class ActuatorIdentifier:
 
     def __init__(self, method: str = "lm", *, model: ModelParameters | None = None, family: str | None = None,
                  n_starts: int | None = None, iterations: int | None = None, detect_onset: bool = True):
-        if method not in ("lm", "gps"):
-            raise InputError(f"unknown identification method '{method}'", hint="use 'lm' or 'gps'")
+        if method not in METHODS:
+            raise InputError(f"unknown identification method '{method}'", hint="use " + ", ".join(
+                f"'{m}'" for m in METHODS))
         self.method = method
         self.model = model
         self.family = family
@@ -591,7 +524,7 @@ class ActuatorIdentifier:
         else:
             ons = [Onset(0, 0, motion_limit(th[k], tol), 0.0, False) for k in range(len(digits))]
         # a window needs a few frames to simulate; the kinematic limit (no motion skipped) wins over that
-        onset = np.array([min(o.index, N - 10) for o in ons])
+        onset = np.array([min(o.index, N - int(oc["min_simulated_frames"])) for o in ons])
         limit = np.array([o.limit for o in ons])
         self.problem_ = FitProblem(tuple(th), tuple(dth), tuple(tau_star), ch, dt, np.full(len(digits), N - 1),
                                    limit)
@@ -602,7 +535,7 @@ class ActuatorIdentifier:
         return onset
 
     def _finish(self, cfg, out, wall):
-        params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg = out
+        params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes = out
         digits = self.digits_
         names = self.digit_names_
         dt = self.problem_.dt
@@ -614,20 +547,23 @@ class ActuatorIdentifier:
         for k, di in enumerate(digits):
             at_bound = (np.abs(np.log(params[k] / lo)) < 1e-3) | (np.abs(np.log(params[k] / hi)) < 1e-3)
             weak = at_bound | ~(cv[k] <= float(cfg["lm"]["weak_cv"]))
-            ok = bool(np.isfinite(rmse[k]).all() and (nmse[k] < tol).all())
+            finite = bool(np.isfinite(rmse[k]).all() and np.isfinite(nmse[k]).all())
+            torque_ok = bool((nmse[k] < tol).all())
+            ok = finite and torque_ok
             st = status[k] if ok else f"{status[k]}; torque-nmse-above-tol"
             ms = msg[k] if ok else f"{msg[k]}; torque NMSE {np.max(nmse[k]):.3f} above tolerance {tol}"
             th = self.problem_.theta[k]
             motion = float(np.degrees(pre_onset_motion(th, int(onset[k]))))
-            if motion > tol_deg + 1e-9:
+            motion_ok = not motion > tol_deg + 1e-9
+            if not motion_ok:
                 # cannot happen with the kinematic bound; kept as a check on onsets given from outside
-                ok = False
                 st = f"{st}; motion-before-onset"
                 ms = f"{ms}; {motion:.1f} deg of motion before the onset (tolerance {tol_deg} deg)"
+            code = assess(codes[k], finite, torque_ok, motion_ok)
             fits[names[di]] = DigitFit(names[di], params[k], rmse[k], nmse[k], cv[k], weak, float(onset[k] * dt),
-                                       int(nsim[k]), int(njac[k]), int(nit[k]), wall, ok, st, ms,
+                                       int(nsim[k]), int(njac[k]), int(nit[k]), wall, is_success(code), st, ms,
                                        int(len(th)), int(onset[k]), motion,
-                                       float(self.onsets_[names[di]].torque_index * dt), self.joint_names_)
+                                       float(self.onsets_[names[di]].torque_index * dt), self.joint_names_, code)
         success = all(f.success for f in fits.values())
         self.result_ = IdentificationResult(fits, self.method, wall, success,
                                             "all digits within the torque tolerance" if success else
@@ -669,7 +605,7 @@ def fit_prepared(idents, onsets, cfg, t0=None):
     P = FitProblem.concat([idf.problem_ for idf in idents])
     onset = np.concatenate(onsets)
     sim_kw = dict(family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    method = _fit_lm if ident.method == "lm" else _fit_gps
+    method = _fit_gps if ident.method == "gps" else _fit_least_squares
     out = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, _: method(ident, Ps, cfg, on, sim_kw))
     wall = time.perf_counter() - t0
     k = 0
@@ -687,10 +623,26 @@ def fit_many(kins, chains, method: str = "lm", **kw) -> list[ActuatorIdentifier]
     return idents
 
 
-def _fit_lm(ident, P, cfg, onset, sim_kw):
+def stage1_solver(method: str, cfg: dict, iterations: int | None = None):
+    """The least-squares solver of ``method`` ("lm" or "trf") configured from the ``[stage1.lm]`` table and
+    ``[stage1.lm.trf]`` (``iterations`` overrides the LM iteration count)."""
+    lmc = cfg["lm"]
+    if method == "lm":
+        return LevenbergMarquardt(int(iterations or lmc["iterations"]), float(lmc["initial_damping"]))
+    if method == "trf":
+        tr = lmc["trf"]
+        return BoundedTrustRegion(int(tr["max_evaluations"]), float(tr["ftol"]), float(tr["xtol"]),
+                                  float(tr["gtol"]))
+    raise InputError(f"unknown least-squares method '{method}'", hint="use 'lm' or 'trf'")
+
+
+def _fit_least_squares(ident, P, cfg, onset, sim_kw):
+    """The structure-exploiting identification (SPEC 5.3) with the identifier's least-squares solver:
+    equation-error and closed-loop starts screened by one simulation each, the cheapest S solved, the best
+    kept, then the onset search of SPEC 5.4."""
     lmc = cfg["lm"]
     S = int(ident.n_starts or lmc["n_starts"])
-    iters = int(ident.iterations or lmc["iterations"])
+    solver = stage1_solver(ident.method, cfg, ident.iterations)
     dt = P.dt
     data = P.data(onset, int(cfg["pad_frames"]))
     n = int(data.theta.shape[1])
@@ -700,36 +652,34 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
     lo, hi = bounds_array(cfg, J)
     # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
     # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
-    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))
+    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])
     # never below the lower bounds: LM keeps its start when no step is accepted, so a start outside the
     # bounds would be returned as the "identified" parameters
     floor = np.maximum(floor, lo)
-    n_eq = int(lmc.get("equation_error_candidates", 4))
+    n_eq = int(lmc["equation_error_candidates"])
     cands, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], n_eq)
-    if bool(lmc.get("closed_loop_start", True)):
-        cands = np.concatenate([cands, closed_loop_starts(data)], axis=1)
+    if bool(lmc["closed_loop_start"]):
+        cl = lmc["closed_loop"]
+        cands = np.concatenate([cands, closed_loop_starts(data, tuple(cl["omegas"]), tuple(cl["zetas"]),
+                                                          tuple(cl["alphas"]), float(cl["beta"]),
+                                                          float(cl["flex_fraction"]))], axis=1)
     D, K = cands.shape[:2]
     zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
-    # screening: one simulation per candidate, the S cheapest start the Levenberg-Marquardt runs
-    costs = np.asarray(start_costs(jnp.asarray(zc), data, dt, np.radians(float(lmc["angle_scale_deg"])),
-                                   float(lmc["torque_weight"]), n=n, **fit_kw))
+    weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
+    # screening: one simulation per candidate, the S cheapest start the solver
+    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, *weights, n=n, **fit_kw))
     pick = np.argsort(costs, axis=1)[:, :S]
     z0 = np.take_along_axis(zc, pick[:, :, None], axis=1)
-    z, cost, nacc, H = lm_batch(jnp.asarray(z0), data, dt, jnp.asarray(np.log(lo).ravel()),
-                                jnp.asarray(np.log(hi).ravel()), np.radians(float(lmc["angle_scale_deg"])),
-                                float(lmc["torque_weight"]), float(lmc["initial_damping"]), n=n,
-                                iterations=iters, **fit_kw)
-    z, cost, H = np.asarray(z), np.asarray(cost), np.asarray(H)
-    best = np.argmin(np.where(np.isfinite(cost), cost, np.inf), axis=1)
-    D = z.shape[0]
+    zlo, zhi = (np.broadcast_to(np.log(b).ravel(), (D, npar)) for b in (lo, hi))
+    sol = run_starts(solver, SINGLE, z0, data, zlo, zhi, None, dt, *weights, n=n, **fit_kw)
+    best = sol.best()
     ar = np.arange(D)
-    zb, cb, Hb = z[ar, best], cost[ar, best], H[ar, best]
-    lm_args = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
-               float(lmc["initial_damping"]))
+    zb, cb, Hb = sol.z[ar, best], sol.cost[ar, best], sol.jtj[ar, best]
     rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
     # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
-    onset, zb, cb, Hb, n_moves = _move_onsets(P, cfg, onset, zb, cb, Hb, ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
-                                              lm_args, iters, fit_kw)
+    onset, zb, cb, Hb, n_moves, spent, codes = _move_onsets(P, cfg, onset, zb, cb, Hb, sol.code[ar, best],
+                                                     ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
+                                                     weights, solver, fit_kw)
     params = np.exp(zb).reshape(D, 6, J)
     if n_moves.any():
         rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
@@ -741,15 +691,19 @@ def _fit_lm(ident, P, cfg, onset, sim_kw):
         s2 = 2 * cb[d] / max(m[d] - npar, 1)
         cov = s2 * np.linalg.pinv(Hb[d], rcond=1e-12)
         cv[d] = np.sqrt(np.clip(np.diag(cov), 0, None)).reshape(6, J)
-    # each Jacobian is npar + 1 simulations (forward differences and the point), each LM step one more
-    per_run = (npar + 1) * (iters + 1) + iters + 1
-    nsim = np.full(D, K + S * per_run + 1) + n_moves * per_run
-    njac = np.full(D, S * (iters + 1)) + n_moves * (iters + 1)
-    nit = np.full(D, iters) + n_moves * iters
-    status = [f"lm-done; onset moved {k}x" if k else "lm-done" for k in n_moves]
-    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {iters} Levenberg-Marquardt iterations"
-           + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for k in n_moves]
-    return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg
+    # simulations: the screening, the solver's runs (each Jacobian npar + 1 simulations), those of the kept
+    # onset moves, and the final metrics
+    nsim = K + sol.n_evaluations.sum(axis=1) + 1 + spent[:, 0]
+    njac = sol.n_jacobians.sum(axis=1) + spent[:, 1]
+    nit = sol.n_iterations[ar, best] + spent[:, 2]
+    name = {"lm": "Levenberg-Marquardt", "trf": "trust-region reflective"}[ident.method]
+    status = [f"{ident.method}-done; onset moved {k}x" if k else f"{ident.method}-done" for k in n_moves]
+    runs = (f"{int(solver.iterations)} {name} iterations" if ident.method == "lm"
+            else f"{name} (scipy.optimize.least_squares; best start: {{}})")
+    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x "
+           + (runs if ident.method == "lm" else runs.format(sol.message[d][best[d]]))
+           + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for d, k in enumerate(n_moves)]
+    return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes
 
 
 def _final_metrics(P, onset, params, cfg, sim_kw):
@@ -762,46 +716,55 @@ def _final_metrics(P, onset, params, cfg, sim_kw):
     return P.by_padded_length(onset, int(cfg["pad_frames"]), run)
 
 
-def _latest_onsets(P) -> np.ndarray:
+def _latest_onsets(P, cfg) -> np.ndarray:
     """The latest admissible onset (frame) of each digit of prepared data ``P``: before its first motion
-    (``P.onset_limit``) and at least 10 frames before the window's end, never below 0."""
+    (``P.onset_limit``) and at least ``[stage1.onset] min_simulated_frames`` before the window's end, never
+    below 0."""
     lens = P.frames
-    return np.maximum(np.minimum(lens - 10, np.asarray(P.onset_limit)), 0)
+    return np.maximum(np.minimum(lens - int(cfg["onset"]["min_simulated_frames"]), np.asarray(P.onset_limit)), 0)
 
 
-def _screen_one(Ps, on, z, cfg, lm_args, fit_kw):
-    """LM cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets ``on``."""
+def _screen_one(Ps, on, z, cfg, weights, fit_kw):
+    """Least-squares cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets
+    ``on``; ``weights`` (angle scale rad, torque weight)."""
     data = Ps.data(on, int(cfg["pad_frames"]))
-    return np.asarray(start_costs(jnp.asarray(z[:, None]), data, Ps.dt, lm_args[0], lm_args[1],
-                                  n=int(data.theta.shape[1]), **fit_kw))[:, 0]
+    return np.asarray(cost_batch(SINGLE, jnp.asarray(z[:, None]), data, None, Ps.dt, *weights,
+                                 n=int(data.theta.shape[1]), **fit_kw))[:, 0]
 
 
-def _lm_one(Ps, on, z, cfg, zlo, zhi, lm_args, iters, fit_kw):
-    """One Levenberg-Marquardt run per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on``; returns
-    (z (D, 6J), cost (D,), J^T J (D, 6J, 6J))."""
+def _lm_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
+    """One run of ``solver`` per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on`` within log-bounds
+    ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J), work (D, 3): simulations,
+    Jacobians, iterations, the solver's FitStatus code (D,))."""
     data = Ps.data(on, int(cfg["pad_frames"]))
-    zz, cc, _, HH = lm_batch(jnp.asarray(z[:, None]), data, Ps.dt, zlo, zhi, *lm_args,
-                             n=int(data.theta.shape[1]), iterations=iters, **fit_kw)
-    return np.asarray(zz)[:, 0], np.asarray(cc)[:, 0], np.asarray(HH)[:, 0]
+    D = z.shape[0]
+    lo, hi = (np.broadcast_to(b, (D,) + b.shape) for b in (zlo, zhi))
+    sol = run_starts(solver, SINGLE, z[:, None], data, lo, hi, None, Ps.dt, *weights,
+                     n=int(data.theta.shape[1]), **fit_kw)
+    work = np.stack([sol.n_evaluations[:, 0], sol.n_jacobians[:, 0], sol.n_iterations[:, 0]], axis=1)
+    return sol.z[:, 0], sol.cost[:, 0], sol.jtj[:, 0], work, sol.code[:, 0]
 
 
-def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
+def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw):
     """The onset search of SPEC 5.4 for the LM method: digits ``need`` (D,) whose torque NMSE exceeds the
     tolerance try onsets up to ``[stage1.gps] max_onset_moves`` steps of ``onset_step_s`` either way, never
     past their first motion (``P.onset_limit``).  The candidates are screened with one simulation of the
     current solution each; the Levenberg-Marquardt restarts from it at the cheapest one, and the move is
     kept when the whole-window cost falls (the cost includes the frames before the onset, so moving the
     onset later cannot gain by leaving motion out).  Repeated from a kept move, at most max_onset_moves
-    times.  Returns (onset, z, cost, J^T J, accepted moves per digit)."""
+    times.  Returns (onset, z, cost, J^T J, accepted moves per digit, the solver work of the kept moves (D, 3):
+    simulations, Jacobians, iterations, and the solver's FitStatus code of each digit's last kept run)."""
     g = cfg["gps"]
     dt = P.dt
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
-    latest = _latest_onsets(P)
+    latest = _latest_onsets(P, cfg)
     lo, hi = bounds_array(cfg, P.n_joints)
-    zlo, zhi = jnp.asarray(np.log(lo).ravel()), jnp.asarray(np.log(hi).ravel())
+    zlo, zhi = np.log(lo).ravel(), np.log(hi).ravel()
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
     moves = np.zeros(len(onset), int)
+    spent = np.zeros((len(onset), 3), int)
+    codes = np.asarray(code, int).copy()
     active = np.asarray(need, bool).copy()
     for _ in range(M):
         if not active.any():
@@ -812,7 +775,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
             break
         ds = np.array([d for d, _ in pairs]); cs = np.array([c for _, c in pairs])
         screen = P.take(ds).by_padded_length(cs, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-            _screen_one(Ps, on, z[ds[idx]], cfg, lm_args, fit_kw),))[0]
+            _screen_one(Ps, on, z[ds[idx]], cfg, weights, fit_kw),))[0]
         cand = {}
         for d, c, v in zip(ds, cs, screen):
             if np.isfinite(v) and (d not in cand or v < cand[d][1]):
@@ -820,16 +783,18 @@ def _move_onsets(P, cfg, onset, z, cost, H, need, lm_args, iters, fit_kw):
         if not cand:
             break
         dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
-        zn, cn, Hn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
-            Ps, on, z[dd[idx]], cfg, zlo, zhi, lm_args, iters, fit_kw))
+        zn, cn, Hn, wn, kn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
+            Ps, on, z[dd[idx]], cfg, zlo, zhi, weights, solver, fit_kw))
         better = np.isfinite(cn) & (cn < cost[dd])
         active[:] = False
         for k, d in enumerate(dd):
             if better[k]:
                 onset[d], z[d], cost[d], H[d] = cc[k], zn[k], cn[k], Hn[k]
                 moves[d] += 1
+                spent[d] += wn[k]
+                codes[d] = kn[k]
                 active[d] = True
-    return onset, z, cost, H, moves
+    return onset, z, cost, H, moves, spent, codes
 
 
 def _fit_gps(ident, P, cfg, onset, sim_kw):
@@ -847,7 +812,7 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
     # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
-    latest = _latest_onsets(P)
+    latest = _latest_onsets(P, cfg)
     for _ in range(int(g["max_onset_moves"])):
         need = r["nmse"].max(axis=1) >= tol
         if not need.any():
@@ -872,7 +837,8 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
             break
     cv = np.full((D, 6, J), np.nan)
     status = [f"gps:{s}" for s in r["status"]]
-    return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"])
+    codes = np.array([GPS_CODES[s] for s in r["status"]], int)
+    return (r["x"], r["rmse"], r["nmse"], cv, onset, nsim, np.zeros(D, int), nit, status, r["message"], codes)
 
 
 # -------------------------------------------------------------------------------------- hand-level

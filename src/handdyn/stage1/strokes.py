@@ -33,7 +33,7 @@ unchanged; stroke N + 1 is added to the N-stroke solution -- candidate (onset, d
 the target shift of each one Gauss-Newton step from zero (the simulation is linear in a small shift) or a
 fraction of the net movement (large shifts, which the local step misses), the cheapest candidates by
 simulated cost start the same bounded Levenberg-Marquardt
-(:func:`~handdyn.stage1.identify.lm_solve`) over all parameters, and the N-stroke solution with a null
+(:class:`~handdyn.stage1.solvers.LevenbergMarquardt`) over all parameters, and the N-stroke solution with a null
 stroke is kept when nothing beats it, so the fit never gets worse with N.
 
 Choosing N: BIC = n_eff ln(MSE) + k ln(n_eff) (or AIC with 2k) on the kinematic residuals of the final
@@ -59,11 +59,13 @@ from ..core.parameters import JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
                        reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
-from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics, lm_solve,
-                       residual_function, simulate_digits, simulate_fit)  # simulate_digits: re-exported
+from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics,
+                       simulate_digits, simulate_fit, stage1_solver)  # simulate_digits: re-exported
+from .parameterisation import StrokeActuator, cost_batch, residual_function, run_starts
 from .model_selection import effective_samples, information_criteria
 from .problem import FitData, FitProblem
 from .simulate import Boundary, SimResult, simulate
+from .status import FitStatus, assess, is_success
 
 STROKE_FIELDS = ("onset", "duration", "shift_mcp", "shift_pip", "shift_dip")
 STROKE_UNITS = {"onset": "s", "duration": "s", "shift_mcp": "rad", "shift_pip": "rad", "shift_dip": "rad"}
@@ -194,27 +196,6 @@ def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, 
                                bd.T, cands)
 
 
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra", "iterations"))
-def _lm_strokes(x0, data: FitData, dt, xlo, xhi, angle_scale, torque_w, lam0, *, n, family, n_sub, n_grade,
-                n_extra, iterations):
-    """Levenberg-Marquardt (:func:`lm_solve`) for starts x0 (D, S, P) with per-digit bounds (D, P)."""
-    def one_digit(xs, lo, hi, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
-        return jax.vmap(lambda z: lm_solve(res, z, lo, hi, lam0, iterations))(xs)
-    return jax.vmap(one_digit)(x0, xlo, xhi, data)
-
-
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade", "n_extra"))
-def _cost(x, data: FitData, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade, n_extra):
-    """LM cost 0.5 |r|^2 of parameter vectors x (D, P) or (D, C, P) (one or C candidates per digit)."""
-    def one(xd, d):
-        res = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, n_extra)
-        f = lambda z: 0.5 * jnp.sum(res(z) ** 2)
-        c = jax.vmap(f)(xd) if xd.ndim == 2 else f(xd)
-        return jnp.where(jnp.isfinite(c), c, jnp.inf)
-    return jax.vmap(one)(x, data)
-
-
 def _bounds(cfg, T, n_joints: int = 3):
     """Bounds (D, 2 + J) of one extra stroke of digits of ``n_joints`` joints with movement times T (D,) s:
     onset >= 0, duration in [min_duration_s, T], onset at most T - min_duration_s, target shifts within
@@ -272,11 +253,13 @@ class StrokeFit(NamedTuple):
 
 
 def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: int, *, cutoff_hz: float,
-                progress=None, joint_names=None) -> list:
+                progress=None, joint_names=None, method: str = "lm") -> list:
     """Fit N = 1 .. ``n_max`` strokes to the digits of the problem ``P`` (``ActuatorIdentifier.problem_``,
     :meth:`FitProblem.concat`), starting from their single-stroke solution ``params1`` (D, 6, J) at ``onset`` (D,).
 
-    ``joint_names`` label the joints of the results (default :func:`~handdyn.stage1.actuator.joint_labels`).
+    ``joint_names`` label the joints of the results (default :func:`~handdyn.stage1.actuator.joint_labels`);
+    ``method`` names the least-squares solver (:func:`~handdyn.stage1.identify.stage1_solver`: "lm" with
+    ``[stage1.strokes] iterations``, or "trf").
     Returns, per digit, a list of :class:`StrokeFit` for N = 1 .. n_max (index N - 1)."""
     lmc, sc = cfg["lm"], cfg["strokes"]
     tol = float(cfg["torque_nmse_tol"])
@@ -298,12 +281,13 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
     tw = float(lmc["torque_weight"])
     lo, hi = bounds_array(cfg, J)
     x = np.log(np.clip(np.asarray(params1, float), lo, hi)).reshape(D, npar)
-    floor = lo.copy(); floor[:4] = float(lmc.get("start_gain_floor", 3e-5))     # as the N = 1 starts
+    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])     # as the N = 1 starts
     ng = int(sc["grid"])
     alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), ng))
     betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), ng))
     gmin, gmax = float(cfg["gain_min"]), float(cfg["gain_max"])
     out = [[] for _ in range(D)]
+    solver = stage1_solver(method, cfg, int(sc["iterations"]))
 
     def record(x, K):
         params = np.exp(x[:, :npar]).reshape(D, 6, J)
@@ -314,7 +298,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         mse = (((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2))
                + np.asarray(data.pre_sse).sum(axis=1)) / (J * frames)
         ic = information_criteria(mse[:, None], n_eff[:, None], n_inputs(K + 1, J))  # each digit its own model
-        cost = np.asarray(_cost(jnp.asarray(x), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        cost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(x), data, None, dt, ascale, tw, **kw_fit))
         for d in range(D):
             out[d].append(StrokeFit(K + 1, params[d], st[d], rmse[d], nmse[d], float(mse[d]), float(n_eff[d]),
                                     float(ic["bic"][d]), float(ic["aic"][d]), n_inputs(K + 1, J), float(cost[d]),
@@ -345,7 +329,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         xs = np.repeat(xz[:, None], fshift.shape[1], 1)
         xs[:, :, -sw] = np.tile(ons, (1, len(fr))); xs[:, :, -sw + 1] = np.tile(dus, (1, len(fr)))
         xs[:, :, -J:] = np.clip(fshift, slo[:, None, 2:], shi[:, None, 2:])
-        fcost = np.asarray(_cost(jnp.asarray(xs), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        fcost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(xs), data, None, dt, ascale, tw, **kw_fit))
         xg = np.repeat(xz[:, None], ons.shape[1], 1)
         xg[:, :, -sw] = ons; xg[:, :, -sw + 1] = dus; xg[:, :, -J:] = shifts
         # ... and the actuator re-estimated for those strokes (equation error: the stroke-1 actuator of a
@@ -355,16 +339,15 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
                                        family=family)
         xe = xs.copy()
         xe[:, :, :npar] = np.log(np.clip(np.asarray(pe), floor, hi)).reshape(D, -1, npar)
-        ecost = np.asarray(_cost(jnp.asarray(xe), data, dt, ascale, tw, n_extra=K, **kw_fit))
+        ecost = np.asarray(cost_batch(StrokeActuator(K), jnp.asarray(xe), data, None, dt, ascale, tw, **kw_fit))
         # the S starts are taken in turn from the three families, cheapest first: their costs are not
         # comparable guides to where the LM ends (a warm start is cheap but may sit in the wrong basin)
         fams = [(xg, ccost), (xs, fcost), (xe, ecost)]
         orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
         starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
         xlo, xhi = _xbounds(cfg, T, K, J)
-        z, c, _, _ = _lm_strokes(jnp.asarray(starts), data, dt, jnp.asarray(xlo), jnp.asarray(xhi), ascale, tw,
-                                 float(lmc["initial_damping"]), n_extra=K, iterations=int(sc["iterations"]), **kw_fit)
-        z, c = np.asarray(z), np.asarray(c)
+        sol = run_starts(solver, StrokeActuator(K), starts, data, xlo, xhi, None, dt, ascale, tw, **kw_fit)
+        z, c = sol.z, sol.cost
         c = np.where(np.isfinite(c), c, np.inf)
         b = np.argmin(c, axis=1)
         zb, cb = z[np.arange(D), b], c[np.arange(D), b]
@@ -461,8 +444,11 @@ class StrokeIdentifier(ActuatorIdentifier):
             ms = (f"{base.message}; {f.n_strokes} stroke(s) chosen by {crit.upper()}" if auto else
                   f"{base.message}; {f.n_strokes} stroke(s) fixed") + \
                 ("" if f.success else f"; torque NMSE {np.max(f.torque_nmse):.3f} above tolerance {tol}")
+            # the N-stroke search is the project's LM (a fixed iteration count: its own rule); the checks as N = 1
+            code = assess(FitStatus.CONVERGED, bool(np.isfinite(f.rmse_deg).all() and np.isfinite(f.torque_nmse).all()),
+                          bool((f.torque_nmse < tol).all()), base.code != FitStatus.MOTION_BEFORE_ONSET)
             digits_out[name] = base._replace(params=f.params, rmse_deg=f.rmse_deg, torque_nmse=f.torque_nmse,
-                                             success=f.success, status=st, message=ms,
+                                             success=is_success(code), status=st, message=ms, code=code,
                                              wall_time_s=base.wall_time_s + wall)
         success = all(f.success for f in digits_out.values())
         self.result_ = IdentificationResult(digits_out, r1.method, r1.wall_time_s + wall, success,
@@ -516,7 +502,8 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
     cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
     # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
     fits = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_),))[0]
+        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_,
+                    method="lm" if ident.method == "gps" else ident.method),))[0]
     wall = (time.perf_counter() - t0) / len(idents)
     k = 0
     for idf in idents:
@@ -541,4 +528,5 @@ def _init_from(ident, kin, chain, digits, init, cfg, fam):
     cv = np.full((len(onset), 6, ident.problem_.n_joints), np.nan)
     nz = np.zeros(len(onset), int)
     ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),
-                        ["single-stroke solution given (init)"] * len(onset)), time.perf_counter() - t0)
+                        ["single-stroke solution given (init)"] * len(onset), nz + FitStatus.CONVERGED),
+                  time.perf_counter() - t0)

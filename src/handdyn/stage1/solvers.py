@@ -1,0 +1,209 @@
+"""Solvers of the Stage I identification, interchangeable over one objective.
+
+Every identification in Stage I (the single actuator, the N-stroke actuator, the central controller) is a
+bounded nonlinear least-squares problem: a parameterisation (:mod:`handdyn.stage1.parameterisation`) turns a
+parameter vector ``z`` of one unit (a digit, or a hand for the central controller) into the residual vector of
+its simulated movement against the measurement.  A solver only sees that residual function and the bounds.
+
+Two kinds of solver:
+
+* **device solvers** (:class:`LevenbergMarquardt`) run inside ``jax.jit``/``vmap``: ``minimize(res, z, lo,
+  hi)`` for one start of one unit, batched over starts and units by
+  :func:`handdyn.stage1.parameterisation.solve_batch` (the one batching rule: ``vmap`` over units, then over
+  starts);
+* **host solvers** (:class:`BoundedTrustRegion`) drive a jitted, batched residual and Jacobian from Python:
+  ``minimize_host(residuals, jacobians, z0, lo, hi)``, where ``residuals(u, x)`` is unit u's residual vector.
+
+Both return a :class:`LeastSquaresSolution` per start.  The source's pattern search (GPS,
+:func:`handdyn.stage1.identify.gps_batch`) minimizes another objective (the L2 norm of the per-joint RMSEs,
+the source's ``objfun``) and stays with the identification that reproduces the source.
+
+The step and damping rules are the project's (SPEC 5.3); values come from ``[stage1.lm]`` of the model file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .status import FitStatus
+
+FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
+
+
+class LeastSquaresSolution(NamedTuple):
+    """One start's solution: ``z`` (..., P) parameters, ``cost`` 0.5 |r|^2 (inf where not finite),
+    ``n_accepted`` accepted steps, ``jtj`` (..., P, P) Gauss-Newton matrix J^T J at ``z``."""
+
+    z: jax.Array
+    cost: jax.Array
+    n_accepted: jax.Array
+    jtj: jax.Array
+
+
+class StartsResult(NamedTuple):
+    """Solutions of S starts for each of U units, as host arrays: ``z`` (U, S, P), ``cost`` (U, S) (inf where
+    not finite), ``jtj`` (U, S, P, P), ``n_evaluations`` (U, S) residual evaluations (simulations) spent,
+    ``n_jacobians`` (U, S), ``n_iterations`` (U, S), ``message`` (U lists of S strings), ``code`` (U, S) the
+    solver's :class:`~handdyn.stage1.status.FitStatus` (CONVERGED, MAX_ITERATIONS or NON_FINITE)."""
+
+    z: np.ndarray
+    cost: np.ndarray
+    jtj: np.ndarray
+    n_evaluations: np.ndarray
+    n_jacobians: np.ndarray
+    n_iterations: np.ndarray
+    message: list
+    code: np.ndarray
+
+    def best(self) -> np.ndarray:
+        """Index (U,) of each unit's cheapest start."""
+        return np.argmin(np.where(np.isfinite(self.cost), self.cost, np.inf), axis=1)
+
+
+class DeviceSolver(Protocol):
+    """A least-squares solver that runs under ``jit``/``vmap`` for one start of one unit."""
+
+    iterations: int
+
+    def minimize(self, res: Callable[[jax.Array], jax.Array], z: jax.Array, lo: jax.Array,
+                 hi: jax.Array) -> LeastSquaresSolution: ...
+
+
+def forward_jacobian(res: Callable[[jax.Array], jax.Array], z: jax.Array, r: jax.Array, hi: jax.Array,
+                     step: float = FD_STEP) -> jax.Array:
+    """Forward-difference Jacobian (m, P) of ``res`` at ``z`` (P,) with residual ``r`` = res(z), computed as one
+    batch of P perturbed evaluations: on CPU that batch costs little more than one simulation (the step is
+    overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
+    iteration.  The step goes inwards at the upper bound ``hi`` so the perturbed point stays feasible."""
+    eye = jnp.eye(z.shape[-1]) * step
+    sgn = jnp.where(z + step > hi, -1.0, 1.0)
+    R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
+    return ((R - r[None, :]) / (step * sgn[:, None])).T
+
+
+@dataclass(frozen=True)
+class LevenbergMarquardt:
+    """Bounded Levenberg-Marquardt: Marquardt scaling (damping on diag(J^T J)), projection of every step on
+    the bounds, a step kept only when it lowers the cost (the damping /3 on success, x4 on failure, within
+    [1e-9, 1e9]), a fixed number of ``iterations`` (a fixed count keeps the batched loop one compiled scan).
+    ``initial_damping`` is the starting damping; the Jacobian is :func:`forward_jacobian`."""
+
+    iterations: int = 20
+    initial_damping: float = 1e-2
+    fd_step: float = FD_STEP
+
+    def minimize(self, res, z, lo, hi) -> LeastSquaresSolution:
+        """Minimize 0.5 |res(z)|^2 from one start ``z`` (P,) within ``lo``/``hi`` (P,)."""
+        step_ = self.fd_step
+
+        def jac(z, r):
+            return forward_jacobian(res, z, r, hi, step_)
+
+        r = res(z)
+
+        def body(carry, _):
+            z, r, cost, lam, nacc = carry
+            J = jac(z, r)
+            H = J.T @ J
+            g = J.T @ r
+            dg = jnp.diag(H)
+            step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+            zn = jnp.clip(z - step, lo, hi)
+            rn = res(zn)
+            cn = 0.5 * rn @ rn
+            ok = jnp.isfinite(cn) & (cn < cost)
+            z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
+            lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
+            return (z, r, cost, lam, nacc + ok), None
+        c0 = 0.5 * r @ r
+        c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
+        (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, self.initial_damping, 0), None,
+                                                  length=int(self.iterations))
+        J = jac(z, r)
+        return LeastSquaresSolution(z, cost, nacc, J.T @ J)
+
+    def evaluations_per_start(self, n_params: int) -> int:
+        """Residual evaluations (simulations) of one start: a Jacobian (P perturbed points and the point)
+        per iteration and at the end, and one trial step per iteration."""
+        return (n_params + 1) * (self.iterations + 1) + self.iterations + 1
+
+
+class HostSolution(NamedTuple):
+    """One start per unit solved on the host: ``z`` (U, P), ``cost`` (U,), ``jtj`` (U, P, P), ``n_evaluations``
+    (U,) residual evaluations, ``n_jacobians`` (U,), ``n_iterations`` (U,), ``status`` (U,) the solver's own
+    code, ``message`` (U strings), ``code`` (U,) its :class:`~handdyn.stage1.status.FitStatus`."""
+
+    z: np.ndarray
+    cost: np.ndarray
+    jtj: np.ndarray
+    n_evaluations: np.ndarray
+    n_jacobians: np.ndarray
+    n_iterations: np.ndarray
+    status: np.ndarray
+    message: list
+    code: np.ndarray
+
+
+class HostSolver(Protocol):
+    """A least-squares solver driven from Python over batched residual and Jacobian functions."""
+
+    def minimize_host(self, residuals: Callable, jacobians: Callable, z0: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray) -> HostSolution: ...
+
+
+@dataclass(frozen=True)
+class BoundedTrustRegion:
+    """``scipy.optimize.least_squares`` (trust-region reflective, bounds honoured at every iterate) on the
+    host, one unit at a time, over a jitted batched residual and Jacobian.  Slower per unit than the
+    batched :class:`LevenbergMarquardt` (one device call per evaluation instead of one for the whole batch),
+    but with scipy's convergence tests (``ftol``/``xtol``/``gtol``) instead of a fixed iteration count: a
+    check on the LM's optimum and a reference for new parameterisations.  ``max_evaluations`` bounds the
+    residual evaluations of a start (scipy's ``max_nfev``)."""
+
+    max_evaluations: int = 200
+    ftol: float = 1e-8
+    xtol: float = 1e-8
+    gtol: float = 1e-8
+
+    def minimize_host(self, residuals, jacobians, z0, lo, hi) -> HostSolution:
+        """Minimize each unit's 0.5 |r|^2 from ``z0`` (U, P) within ``lo``/``hi`` (U, P).  ``residuals(u, x)``
+        returns unit ``u``'s residual vector (m,) at ``x`` (P,); ``jacobians(u, x)`` its Jacobian (m, P)."""
+        from scipy.optimize import least_squares
+
+        z0 = np.array(z0, float)
+        lo, hi = np.broadcast_to(lo, z0.shape), np.broadcast_to(hi, z0.shape)
+        U, P = z0.shape
+        zs, costs, jtj = np.clip(z0, lo, hi), np.full(U, np.inf), np.zeros((U, P, P))
+        nfev, njev, status = np.zeros(U, int), np.zeros(U, int), np.zeros(U, int)
+        messages = []
+        for u in range(U):
+            def fun(x, u=u):
+                return np.asarray(residuals(u, x))
+
+            def jac(x, u=u):
+                return np.asarray(jacobians(u, x))
+            # strictly inside the bounds: trust-region reflective needs an interior start
+            span = np.where(np.isfinite(hi[u] - lo[u]), hi[u] - lo[u], 1.0)
+            x0 = np.clip(zs[u], lo[u] + 1e-10 * span, hi[u] - 1e-10 * span)
+            try:
+                sol = least_squares(fun, x0, jac=jac, bounds=(lo[u], hi[u]), method="trf", x_scale="jac",
+                                    ftol=self.ftol, xtol=self.xtol, gtol=self.gtol, max_nfev=self.max_evaluations)
+            except ValueError as e:        # a non-finite residual at the start: scipy refuses it
+                zs[u], status[u] = x0, -1
+                messages.append(f"not started: {e}")
+            else:
+                c = 0.5 * float(sol.fun @ sol.fun)
+                zs[u], costs[u] = sol.x, (c if np.isfinite(c) else np.inf)
+                nfev[u], njev[u], status[u] = sol.nfev, int(sol.njev or 0), sol.status
+                jtj[u] = sol.jac.T @ sol.jac
+                messages.append(str(sol.message))
+        # scipy: status > 0 a convergence test held, 0 the evaluation cap, -1 not started (our code)
+        code = np.where(status > 0, FitStatus.CONVERGED,
+                        np.where(status == 0, FitStatus.MAX_ITERATIONS, FitStatus.NON_FINITE))
+        code = np.where(np.isfinite(costs), code, FitStatus.NON_FINITE).astype(int)
+        return HostSolution(zs, costs, jtj, nfev, njev, njev, status, messages, code)
