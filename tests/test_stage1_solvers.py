@@ -59,8 +59,8 @@ def test_solvers_reach_scipys_optimum_on_an_analytic_problem(hi1):
         assert c_ref <= float(lm.cost) < 1.005 * c_ref
     host = BoundedTrustRegion().minimize_host(lambda u, x: _res_np(x), lambda u, x: np.stack(
         [x[1] * T * np.exp(x[0] * T), np.exp(x[0] * T)], -1), z0[None], lo[None], hi[None])
-    np.testing.assert_allclose(host.z[0], ref.x, rtol=0, atol=1e-6)
-    assert host.status[0] > 0 and host.n_evaluations[0] > 0 and host.message[0]
+    np.testing.assert_allclose(host.z[0, 0], ref.x, rtol=0, atol=1e-6)
+    assert host.code[0, 0] == 0 and host.n_evaluations[0, 0] > 0 and host.message[0][0]
     if hi1 < 2:
         assert ref.x[1] == pytest.approx(hi1) and float(lm.z[1]) == pytest.approx(hi1)
 

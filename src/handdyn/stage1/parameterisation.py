@@ -194,8 +194,8 @@ def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, d
         return jacobian_batch(param, jnp.asarray(x)[None], unit(data, u), unit(aux, u),
                               jnp.asarray(hi_h[u:u + 1]), dt, angle_scale, torque_w, **kw)[0]
     parts = [solver.minimize_host(residuals, jacobians, z0[:, s], lo_h, hi_h) for s in range(S)]
-    st = lambda f: np.stack([getattr(p, f) for p in parts], axis=1)
-    msg = [[p.message[u] for p in parts] for u in range(U)]
+    st = lambda f: np.concatenate([getattr(p, f) for p in parts], axis=1)
+    msg = [[p.message[u][0] for p in parts] for u in range(U)]
     # evaluations: each Jacobian is P forward differences and its point
     evals = st("n_evaluations") + st("n_jacobians") * (P + 1)
     return StartsResult(st("z"), st("cost"), st("jtj"), evals, st("n_jacobians"), st("n_iterations"), msg,

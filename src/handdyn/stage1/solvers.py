@@ -133,27 +133,11 @@ class LevenbergMarquardt:
         return (n_params + 1) * (self.iterations + 1) + self.iterations + 1
 
 
-class HostSolution(NamedTuple):
-    """One start per unit solved on the host: ``z`` (U, P), ``cost`` (U,), ``jtj`` (U, P, P), ``n_evaluations``
-    (U,) residual evaluations, ``n_jacobians`` (U,), ``n_iterations`` (U,), ``status`` (U,) the solver's own
-    code, ``message`` (U strings), ``code`` (U,) its :class:`~handdyn.stage1.status.FitStatus`."""
-
-    z: np.ndarray
-    cost: np.ndarray
-    jtj: np.ndarray
-    n_evaluations: np.ndarray
-    n_jacobians: np.ndarray
-    n_iterations: np.ndarray
-    status: np.ndarray
-    message: list
-    code: np.ndarray
-
-
 class HostSolver(Protocol):
     """A least-squares solver driven from Python over batched residual and Jacobian functions."""
 
     def minimize_host(self, residuals: Callable, jacobians: Callable, z0: np.ndarray, lo: np.ndarray,
-                      hi: np.ndarray) -> HostSolution: ...
+                      hi: np.ndarray) -> StartsResult: ...
 
 
 @dataclass(frozen=True)
@@ -170,9 +154,11 @@ class BoundedTrustRegion:
     xtol: float = 1e-8
     gtol: float = 1e-8
 
-    def minimize_host(self, residuals, jacobians, z0, lo, hi) -> HostSolution:
+    def minimize_host(self, residuals, jacobians, z0, lo, hi) -> StartsResult:
         """Minimize each unit's 0.5 |r|^2 from ``z0`` (U, P) within ``lo``/``hi`` (U, P).  ``residuals(u, x)``
-        returns unit ``u``'s residual vector (m,) at ``x`` (P,); ``jacobians(u, x)`` its Jacobian (m, P)."""
+        returns unit ``u``'s residual vector (m,) at ``x`` (P,); ``jacobians(u, x)`` its Jacobian (m, P).
+        Returns a :class:`StartsResult` of one start per unit (S = 1); ``n_evaluations`` counts residual
+        evaluations only (the caller adds the Jacobians' work)."""
         from scipy.optimize import least_squares
 
         z0 = np.array(z0, float)
@@ -206,4 +192,6 @@ class BoundedTrustRegion:
         code = np.where(status > 0, FitStatus.CONVERGED,
                         np.where(status == 0, FitStatus.MAX_ITERATIONS, FitStatus.NON_FINITE))
         code = np.where(np.isfinite(costs), code, FitStatus.NON_FINITE).astype(int)
-        return HostSolution(zs, costs, jtj, nfev, njev, njev, status, messages, code)
+        col = lambda a: np.asarray(a)[:, None]
+        return StartsResult(col(zs), col(costs), col(jtj), col(nfev), col(njev), col(njev),
+                            [[m] for m in messages], col(code))
