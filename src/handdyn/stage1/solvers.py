@@ -14,7 +14,8 @@ Two kinds of solver:
 * **host solvers** (:class:`BoundedTrustRegion`) drive a jitted, batched residual and Jacobian from Python:
   ``minimize_host(residuals, jacobians, z0, lo, hi)``, where ``residuals(u, x)`` is unit u's residual vector.
 
-Both return a :class:`LeastSquaresSolution` per start.  The source's pattern search (GPS,
+A device solver returns a :class:`LeastSquaresSolution` per start; :func:`~handdyn.stage1.parameterisation.run_starts`
+turns either kind's work into one :class:`StartsResult`.  The source's pattern search (GPS,
 :func:`handdyn.stage1.identify.gps_batch`) minimizes another objective (the L2 norm of the per-joint RMSEs,
 the source's ``objfun``) and stays with the identification that reproduces the source.
 
