@@ -54,7 +54,7 @@ import numpy as np
 
 from .._jitcache import cached_jit
 from ..core.dynamics import Chain, ChainParams, inverse_dynamics, mass_matrix, n_joints, take_chains
-from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
+from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint_labels, n_params, params_table,
                        regressors)
@@ -63,11 +63,9 @@ from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa:
 from .parameterisation import SINGLE, cost_batch, residual_function, run_starts, simulate_actuator  # noqa: F401
 from .simulate import Boundary, simulate_one
 from .solvers import BoundedTrustRegion, LevenbergMarquardt
+from .config import Stage1Config, stage1_config  # noqa: F401  (stage1_config re-exported)
 from .status import FitStatus, assess, is_success, worst
 
-# ------------------------------------------------------------------------------------------- data
-def stage1_config(model: ModelParameters | None = None) -> dict:
-    return (model or load_model()).section("stage1")
 
 
 # ---------------------------------------------------------------------------------------- metrics
@@ -450,8 +448,8 @@ class ActuatorIdentifier:
         self.iterations = iterations
         self.detect_onset = detect_onset
 
-    def config(self) -> tuple[dict, str]:
-        """(the model's ``[stage1]`` configuration, the time-function family this identifier uses)."""
+    def config(self) -> tuple[Stage1Config, str]:
+        """(the model's checked ``[stage1]`` configuration, the time-function family this identifier uses)."""
         cfg = stage1_config(self.model)
         fam = self.family or cfg.get("family", "gamma")
         get_family(fam)

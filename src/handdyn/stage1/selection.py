@@ -23,6 +23,7 @@ import numpy as np
 from scipy.signal import find_peaks
 
 from ..core.parameters import DIGITS, ModelParameters, load_model
+from .config import stage1_config
 
 
 class Selection(NamedTuple):
@@ -94,7 +95,7 @@ def rest_runs(speed: np.ndarray, vmax: float, min_frames: int) -> np.ndarray:
 def digit_rest(kin, model: ModelParameters | None = None) -> dict[int, np.ndarray]:
     """{digit index: rest mask (n,)} for each complete digit of kinematics ``kin``: joint speed (norm over the
     digit's joints, smoothed) below ``[stage1.onset] rest_speed_deg_s`` for at least ``rest_min_s``."""
-    cfg = (model or load_model()).section("stage1")["onset"]
+    cfg = stage1_config(model).onset
     vmax = np.radians(float(cfg["rest_speed_deg_s"]))
     min_frames = int(round(float(cfg["rest_min_s"]) * kin.fs))
     dth = np.asarray(kin.dtheta)
@@ -118,7 +119,7 @@ def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int,
                                      search_window_s=float(pc["search_window_s"]),
                                      lower_fraction=float(pc["lower_fraction"]),
                                      upper_fraction=float(pc["upper_fraction"]))
-    pre = int(round(float(model.section("stage1")["onset"]["pre_onset_s"]) * kin.fs))
+    pre = int(round(float(stage1_config(model).onset.pre_onset_s) * kin.fs))
     # not inside the filter's edge transient at the record start (spurious torque), but never after the cut
     edge = filter_edge_frames(kin.fs, float(kin.info.get("lowpass_hz", 5.0)))
     i_fit = min(i0, max(edge, i0 - pre))
@@ -185,7 +186,7 @@ def slice_kinematics(kin, i0: int, i1: int):
 
 def select_trial(kin_window, model: ModelParameters | None = None) -> dict:
     """{digit: :class:`Selection`} for windowed kinematics."""
-    cfg = (model or load_model()).section("stage1")["selection"]
+    cfg = stage1_config(model).selection
     out = {}
     for i, d in enumerate(DIGITS):
         out[d] = select_digit(np.asarray(kin_window.dtheta)[:, i], np.asarray(kin_window.ddtheta)[:, i],

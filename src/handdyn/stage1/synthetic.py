@@ -31,6 +31,7 @@ from ..core.io import trial_from_arrays
 from ..core.parameters import ModelParameters, load_model
 from ..core.trial import Trial
 from .actuator import bounds_array
+from .config import stage1_config
 from .identify import closed_loop_starts, effective_inertia  # noqa: F401  (effective_inertia re-exported)
 from .problem import FitData
 from .simulate import Boundary, simulate
@@ -234,7 +235,7 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
     bd = Boundary(jnp.asarray(th0), jnp.asarray(z3), jnp.asarray(the), jnp.asarray(z3), jnp.full(4, T))
     nominal = FitData(None, None, None, None, bd, chain, None, None, None)
     mu = np.log(closed_loop_starts(nominal, omegas=(10.0,), zetas=(1.4,), alphas=(12.0,))[:, 0]).ravel()
-    lo, hi = bounds_array(model.section("stage1"))
+    lo, hi = bounds_array(stage1_config(model))
     llo, lhi = np.tile(np.log(lo).ravel(), 4), np.tile(np.log(hi).ravel(), 4)
     W = np.linalg.qr(rng.normal(size=(72, k_true)))[0]
     draw = lambda m: np.clip(mu + scale * rng.normal(size=(m, k_true)) @ W.T, llo, lhi)
