@@ -158,3 +158,28 @@ def test_fit_status_is_enumerated_and_ordered(planar2):
     f = idf.result_.digits["c"]
     assert f.code == FitStatus.MAX_ITERATIONS and f.success == bool((f.torque_nmse < 0.1).all())
     assert idf.result_.code == FitStatus.MAX_ITERATIONS
+
+
+def test_stroke_and_central_identifiers_take_arrays(planar2):
+    """The N-stroke actuator and the central controller fit chains given as arrays (any J), as the single
+    actuator does: a 2-joint chain with 2 strokes, and with a 1-input map learned from perturbed hands."""
+    from handdyn.stage1.central import CentralIdentifier, CentralMap
+    from handdyn.stage1.strokes import StrokeIdentifier
+
+    p, th, dth, ddth, chain, data, cfg = planar2
+    fast = load_model(overrides={"stage1": {
+        "pad_frames": 8, "lm": {"grid_alpha": 4, "grid_beta": 4, "n_starts": 1, "equation_error_candidates": 2},
+        "gps": {"max_onset_moves": 0},
+        "strokes": {"grid": 2, "n_starts": 2, "iterations": 5, "onset_grid": [0.3, 0.6], "duration_grid": [0.5],
+                    "shift_fractions": [0.5]}}})
+    s = StrokeIdentifier(2, model=fast, detect_onset=False).fit_arrays(th, dth, ddth, batch(chain), DT,
+                                                                       names=["c"], joint_names=["a", "b"])
+    f1, f2 = s.stroke_fits_["c"]
+    assert s.n_strokes_.tolist() == [2] and s.strokes_.shape == (1, 1, 4) and s.params_.shape == (1, 6, 2)
+    assert f2.lm_cost <= f1.lm_cost and np.all(np.isfinite(s.result_.digits["c"].rmse_deg))
+    hands = p[None] * np.exp(np.random.default_rng(2).normal(0.0, 0.2, (6,) + p.shape))    # (6, 1, 6, 2)
+    cmap = CentralMap().fit(hands)
+    assert cmap.layout_ == (1, 6, 2)
+    c = CentralIdentifier(1, cmap, model=fast).fit_arrays(th, dth, ddth, batch(chain), DT)
+    assert c.params_.shape == (1, 6, 2) and c.z_.shape == (1,) and np.isfinite(c.rmse_deg_).all()
+    assert c.result_.code == 0

@@ -371,11 +371,30 @@ class CentralIdentifier:
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
         preps, ons, cfg = _prepare_each(kins, chains, self.model, onsets)
+        return self._fit_problems(preps, ons, maps, starts, cfg)
+
+    def fit_arrays(self, theta, dtheta, ddtheta, chain, dt: float, starts=None) -> "CentralIdentifier":
+        """Fit one hand of D chains of J joints given as arrays (angles rad, velocities rad/s, accelerations
+        rad/s^2, each (D, N, J) on one grid of spacing ``dt`` s; ``chain`` the D chains, leading axis D),
+        with the onsets of Stage I (:meth:`ActuatorIdentifier.prepare_arrays`).  The map must have been
+        learned for 6 D J parameters.  Sets the same attributes as :meth:`fit`, ``params_`` (D, 6, J)."""
+        if self.central_map is None:
+            raise InputError("the central controller needs a map (learn one from fitted trials first)")
+        cfg = stage1_config(self.model)
+        idf = ActuatorIdentifier("lm", model=self.model)
+        on = idf.prepare_arrays(theta, dtheta, ddtheta, chain, dt, cfg)
+        r = self._fit_problems([idf.problem_], [on], [self.central_map],
+                               None if starts is None else np.asarray(starts)[None], cfg)[0]
+        self.__dict__.update({k: v for k, v in r.__dict__.items() if k.endswith("_")})
+        return self
+
+    def _fit_problems(self, preps, ons, maps, starts, cfg) -> list["CentralIdentifier"]:
+        """Fit prepared hands (FitProblem and onsets each) with their maps."""
         fam = self.family or cfg.get("family", "gamma")
         # One batch per padded window length: a batch is padded to its longest hand, which changes the
         # rounding of the time reductions, and the LM could then end elsewhere; so a hand's fit must not
         # depend on the other hands it is fitted with (the one batching rule, FitProblem.by_padded_length).
-        out: list = [None] * len(kins)
+        out: list = [None] * len(preps)
         for idx in padded_length_classes([_window_len(p, o) for p, o in zip(preps, ons)], int(cfg["pad_frames"])):
             data, dt = _stack_prepared([preps[i] for i in idx], [ons[i] for i in idx], cfg)
             sub = self._fit_prepared(data, dt, [ons[i] for i in idx], [maps[i] for i in idx],

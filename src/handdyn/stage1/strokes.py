@@ -417,6 +417,17 @@ class StrokeIdentifier(ActuatorIdentifier):
         fit_strokes_group([self], [kin], [chain], [digits], [init])
         return self
 
+    def fit_arrays(self, theta, dtheta, ddtheta, chain: Chain, dt: float, *, names=None, joint_names=None,
+                   cutoff_hz: float = 5.0) -> "StrokeIdentifier":
+        """Fit D chains of J joints from arrays (as :meth:`ActuatorIdentifier.fit_arrays`) with sub-movements;
+        ``cutoff_hz`` is the low-pass cut-off (Hz) the angles were smoothed with, which sets the effective
+        samples of the criterion (:func:`~handdyn.stage1.model_selection.effective_samples`)."""
+        cfg, fam = self.config()
+        plan = self._plan(cfg)
+        super().fit_arrays(theta, dtheta, ddtheta, chain, dt, names=names, joint_names=joint_names)
+        add_strokes_to([self], cfg, fam, *plan, cutoff_hz=float(cutoff_hz))
+        return self
+
     def _finish_strokes(self, cfg, fits_per_digit, auto, crit, n_fixed, cutoff_hz, wall):
         r1 = self.result_
         K = max(len(f) for f in fits_per_digit) - 1 if fits_per_digit else 0
@@ -495,11 +506,20 @@ def fit_strokes_group(idents, kins, chains, digit_lists, inits=None):
     for i, z in enumerate(inits):
         if z is not None:
             _init_from(idents[i], kins[i], chains[i], digit_lists[i], z, cfg, fam)
+    cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
+    return add_strokes_to(idents, cfg, fam, n_fit, auto, crit, cutoff_hz=cutoff)
+
+
+def add_strokes_to(idents, cfg, fam: str, n_fit: int, auto: bool, crit: str, *, cutoff_hz: float):
+    """The sub-movement stage for identifiers whose N = 1 identification is done (their ``problem_``,
+    ``params_`` and ``onset_index_`` set), as one batch per padded window length; ``cutoff_hz`` the low-pass
+    cut-off of the angles.  Sets each identifier's stroke results; returns ``idents``."""
+    ident = idents[0]
+    cutoff = cutoff_hz
     t0 = time.perf_counter()
     P = FitProblem.concat([idf.problem_ for idf in idents])
     onset = np.concatenate([idf.onset_index_[idf.digits_] for idf in idents])
     params1 = np.concatenate([idf.params_[idf.digits_] for idf in idents])
-    cutoff = float(kins[0].info.get("lowpass_hz", 5.0)) if hasattr(kins[0], "info") else 5.0
     # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
     fits = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, idx: (
         add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_,
