@@ -11,7 +11,7 @@ Two backends: :class:`InteriorPoint` (``qp.solve_batch``: cold start, upper boun
 solution; upper bounds only checked).  Backends are frozen, field-less dataclasses: hashable, with a repr
 that names them, so they can be static arguments of a compiled call (``_jitcache``).
 
-:func:`evaluate_packed` builds the QPs of a batch of frames from a :class:`~handdyn.stage2.layout.Layout`,
+:func:`evaluate_packed` builds the QPs of a batch of frames from a :class:`~handdyn.stage2.qp_layout.QPLayout`,
 solves them with a backend and returns an :class:`Eval` in the cell layout, packed into one array.
 """
 
@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from .layout import Frames, Layout
+from .qp_layout import Frames, QPLayout
 from .qp import DualState, QPBatch, QPStructure, farkas_certificate, solve_batch, solve_batch_dual
 
 
@@ -80,7 +80,7 @@ class DualNewton:
 
 
 class Eval(NamedTuple):
-    """A batch of evaluated problems, in the cell layout (point problems padded: ``Layout.pad_point``).
+    """A batch of evaluated problems, in the cell layout (point problems padded: ``QPLayout.pad_point``).
 
     x (n_cell, B) scaled solution; obj (B,) scaled objective sum h x^2 (inf where not solved); dobj (B,)
     dJ/da at lo = hi (envelope theorem); ok (B,) solved; feas_res (B,) scaled primal residual; scale (B,)
@@ -99,7 +99,7 @@ class Eval(NamedTuple):
     infeasible: jnp.ndarray
 
 
-def eval_rows(layout: Layout) -> tuple[int, ...]:
+def eval_rows(layout: QPLayout) -> tuple[int, ...]:
     """Rows of the :class:`Eval` fields in a packed evaluation (x in the cell layout, lam with the cell rows)."""
     return (layout.n_cell, 1, 1, 1, 1, 1, 1, 1, layout.m_cell, 1)
 
@@ -110,7 +110,7 @@ def split(a, sizes, axis: int):
     return [a[(slice(None),) * axis + (slice(e - w, e),)] for e, w in zip(ends, sizes)]
 
 
-def pack_eval(ev: Eval, layout: Layout) -> jnp.ndarray:
+def pack_eval(ev: Eval, layout: QPLayout) -> jnp.ndarray:
     """All fields of an evaluation as the rows of one float array (n_rows, B): the host then fetches one
     array per compiled call instead of ten (each fetch has a fixed cost, ~30 us here, which dominates the
     solves of small batches)."""
@@ -119,7 +119,7 @@ def pack_eval(ev: Eval, layout: Layout) -> jnp.ndarray:
     return jnp.concatenate(rows, axis=0)
 
 
-def unpack_eval(a: np.ndarray, layout: Layout) -> Eval:
+def unpack_eval(a: np.ndarray, layout: QPLayout) -> Eval:
     """Inverse of :func:`pack_eval` on the host (flags back to bool, the iteration count to int)."""
     x, obj, dobj, ok, feas, scale, pol, its, lam, inf = split(a, eval_rows(layout), 0)
     return Eval(x, obj[0], dobj[0], ok[0] > 0.5, feas[0], scale[0], pol[0] > 0.5, its[0].astype(np.int32), lam,
@@ -133,13 +133,13 @@ def pack_frames(fr: Frames) -> np.ndarray:
     return np.concatenate([np.asarray(f, float).reshape(B, -1) for f in fr], axis=1)
 
 
-def unpack_frames(a, layout: Layout) -> Frames:
+def unpack_frames(a, layout: QPLayout) -> Frames:
     """Inverse of :func:`pack_frames` (numpy or traced)."""
     M, tau, fmax, wgt, P = split(a, layout.frame_cols, 1)
     return Frames(M.reshape(-1, layout.n_axes, layout.n_tendons), tau, fmax, wgt, P)
 
 
-def evaluate(fr: Frames, lo, hi, warm, max_iter, *, layout: Layout, backend: QPBackend, kappa: int) -> Eval:
+def evaluate(fr: Frames, lo, hi, warm, max_iter, *, layout: QPLayout, backend: QPBackend, kappa: int) -> Eval:
     """The problems of ``fr`` at a in [lo, hi] (``layout.cell``) or a = lo, solved by ``backend`` from ``warm``
     ((lam, x) in ``layout``'s own sizes, or None); an :class:`Eval` in the cell layout."""
     qp, s = layout.build(fr, lo, hi, kappa)

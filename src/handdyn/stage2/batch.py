@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .backends import DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, unpack_eval
-from .layout import Frames, Layout
+from .qp_layout import Frames, QPLayout
 
 # Host threads running the chunks of a solve: one more than the cores, so that a core keeps doing compiled
 # work while a thread runs its Python between the small compiled calls (on this project's 2-core machine,
@@ -38,8 +38,8 @@ class Problem:
     of one network, the cold backend (first solves, fall-backs) and the warm one (problems with a warm start).
     """
 
-    cell: Layout
-    point: Layout
+    cell: QPLayout
+    point: QPLayout
     cold: QPBackend = InteriorPoint()
     warm: QPBackend = DualNewton()
 

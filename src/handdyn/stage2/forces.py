@@ -29,7 +29,7 @@ How it is solved exactly (SPEC section 6):
   or did not converge gets NaN forces and its status, never a solution.
 
 The code is split by concern: ``network.py`` (the tendon network as data, :func:`network.finger_network` for
-this digit), ``layout.py`` (the QP's variables and rows by name, the matrices), ``backends.py`` (the QP
+this digit), ``qp_layout.py`` (the QP's variables and rows by name, the matrices), ``backends.py`` (the QP
 solvers behind one interface, the compiled evaluation), ``batch.py`` (the batching rule: chunks, buckets,
 threads, warm/cold passes), ``search.py`` (the a_LE search and certification); this module flattens the
 frames, runs the form's solve, checks every frame and assigns its status (:func:`solve_frames`), for the
@@ -47,7 +47,7 @@ import numpy as np
 from .._jitcache import cached_jit
 from .backends import DualNewton, InteriorPoint, QPBackend
 from .batch import DEFAULT_THREADS, Problem, run, view
-from .layout import Frames, make_layout
+from .qp_layout import Frames, make_layout
 from .network import TendonNetwork, finger_network
 from .search import search_printed
 from .tendons import N_TENDONS, TENDONS, TendonParams, excursion_g, moment_arms, passive_torque
@@ -165,7 +165,7 @@ def _weights(pcsa, mask):
 
 
 def flatten_frames(theta, tau, params: TendonParams, passive: bool, cost_mask):
-    """The digit's frames flattened: (:class:`~handdyn.stage2.layout.Frames` of B frames, leading shape,
+    """The digit's frames flattened: (:class:`~handdyn.stage2.qp_layout.Frames` of B frames, leading shape,
     moment arms (..., 4, 11) m, passive torque (..., 3) N m).  Row parameters in the network's order
     (chi_rb, chi_ub, keps_ub, keps_rb: ``DIGIT_NETWORK_STRUCTURE.parameter_names``)."""
     th = jnp.asarray(theta, dtype=float)

@@ -286,7 +286,7 @@ def finger_network(params: TendonParams, objective=("fdp", "fds", "lum", "ri", "
         ub: F5 - a_LE F10 - a_LE F11 - a_LUM F7                             = -K eps_UB
         rb: F6 - a_LE F10 - a_LE F11 - a_LUM F7                             = -K eps_RB
 
-    The term order is the QP's column order within a row (``layout.py``), kept as it was so the solutions
+    The term order is the QP's column order within a row (``qp_layout.py``), kept as it was so the solutions
     are bit-identical.  ``objective``: the default objective set, eq. 2.16 (a ``cost_mask`` of the solver
     overrides it).
     """

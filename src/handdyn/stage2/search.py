@@ -1,6 +1,6 @@
 """The 1-D search over the searched network coefficient a (alpha_LE of the digit) of the printed form.
 
-For a fixed a the problem is a convex QP; over an interval of a its relaxation (``layout.py``, cell layout)
+For a fixed a the problem is a convex QP; over an interval of a its relaxation (``qp_layout.py``, cell layout)
 is a lower bound.  :func:`search_printed` solves the [0, 1] relaxation, takes its implied a as the
 candidate, and where the candidate does not close the gap searches J(a) locally from it (plus anchors) by
 safeguarded secant steps on the envelope derivative dJ/da (:func:`search_local`, :func:`refine_points`);

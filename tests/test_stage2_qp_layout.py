@@ -14,7 +14,7 @@ import pytest
 
 import handdyn
 from handdyn.stage2.forces import DIGIT_PROBLEM, flatten_frames, network_frames
-from handdyn.stage2.layout import make_layout
+from handdyn.stage2.qp_layout import make_layout
 from handdyn.stage2.network import MomentArm, NetworkError, NetworkRow, Term, TendonNetwork, finger_network
 from handdyn.stage2.tendons import tendon_params
 

@@ -13,7 +13,7 @@ axes 0), ``net:<row>`` (the network equations), ``lift:<alpha>:<tendon>`` (F - w
 layouts ``interval:<a>:<tendon>`` (G - p - p' = 0).  Within a row the nonzeros come in the network's term
 order, the interval parts (the p columns) after the rest.
 
-A :class:`Layout` holds structure only (names, indices, float coefficients; hashable, with a repr that
+A :class:`QPLayout` holds structure only (names, indices, float coefficients; hashable, with a repr that
 describes it, so it can be a static argument of a compiled call): it generates the sparsity pairs for
 ``qp.structure`` and the numbers of a :class:`~handdyn.stage2.qp.QPBatch` from a batch of :class:`Frames`,
 the envelope derivative dJ/da, the padding of a point solution to the cell layout and the residuals in
@@ -67,7 +67,7 @@ class Coef:
 
 
 @dataclass(frozen=True, eq=False)
-class Layout:
+class QPLayout:
     """Variables and rows of the QP of one network (module docstring); ``cell``: a in [lo, hi] (else lo = hi).
 
     Fields: variables, rows (names); pairs ((row, col) nonzeros); coefs (one :class:`Coef` per pair);
@@ -340,8 +340,8 @@ def _times(c: float, x):
     return c * x
 
 
-def make_layout(network: TendonNetwork, cell: bool) -> Layout:
-    """The :class:`Layout` of ``network`` (module docstring); ``cell`` adds the interval variables and rows."""
+def make_layout(network: TendonNetwork, cell: bool) -> QPLayout:
+    """The :class:`QPLayout` of ``network`` (module docstring); ``cell`` adds the interval variables and rows."""
     tend = network.tendons
     ti = {t: k for k, t in enumerate(tend)}
     axes = network.axes
@@ -429,15 +429,15 @@ def make_layout(network: TendonNetwork, cell: bool) -> Layout:
         raise NetworkError(f"tendon network: variable(s) {', '.join(map(repr, free))} in no equation (tendon "
                            "crossing no axis and in no network row)")
     del vidx
-    lay = Layout(tuple(variables), tuple(rows), tuple(pairs), tuple(coefs), tuple(rhs), tuple(scale_params),
+    lay = QPLayout(tuple(variables), tuple(rows), tuple(pairs), tuple(coefs), tuple(rhs), tuple(scale_params),
                   len(tend), len(network.joints), len(axes), len(pidx), tuple(lifts),
                   tuple(interval) if cell else tuple((t, -1, -1) for t, _, _ in interval), network.alphas,
                   searched, cell)
-    # interned by its repr, which lists every field: one object per structure (see Layout)
+    # interned by its repr, which lists every field: one object per structure (see QPLayout)
     return _INTERNED.setdefault(repr(lay), lay)
 
 
-_INTERNED: dict[str, Layout] = {}
+_INTERNED: dict[str, QPLayout] = {}
 
 
-__all__ = ["MREF", "Frames", "Coef", "Layout", "make_layout"]
+__all__ = ["MREF", "Frames", "Coef", "QPLayout", "make_layout"]
