@@ -172,10 +172,27 @@ def test_missing_citation_and_duplicate_column(tmp_path):
     with pytest.raises(ModelFileError, match="citation"):
         load_hand_model(p)
     p = tmp_path / "dup.toml"
-    p.write_text(PLANAR2.replace('columns = ["two_a", "two_b"]', 'columns = ["index_mcp", "two_b"]'),
-                 encoding="utf-8")
-    with pytest.raises(ModelFileError, match="index_mcp"):
+    p.write_text(PLANAR2 + PLANAR4.replace('"four_a"', '"two_a"'), encoding="utf-8")
+    with pytest.raises(ModelFileError, match="two_a"):
         load_hand_model(p)
+
+
+def test_declared_chains_replace_the_seed(tmp_path):
+    """A file that declares a chain (a [chains.<name>] table with joints) declares the whole hand: the seed's
+    fingers are left out without enabled = false; tables without joints amend the default chains."""
+    p = tmp_path / "own.toml"
+    p.write_text(PLANAR2, encoding="utf-8")
+    assert load_hand_model(p).chain_names == ("two",)
+    p.write_text(DISABLE_SEED + PLANAR2, encoding="utf-8")          # the explicit form says the same
+    assert load_hand_model(p).chain_names == ("two",)
+    p.write_text("[chains.ring]\nenabled = false\n", encoding="utf-8")
+    assert load_hand_model(p).chain_names == ("index", "middle", "little")
+    p.write_text("[chains.index]\nsign = [1, 1, -1]\n", encoding="utf-8")
+    m = load_hand_model(p)
+    assert m.chain_names == DIGITS and m.chain("index").joints[2].sign == -1
+    import tomllib
+
+    assert load_hand_model(overrides=tomllib.loads(PLANAR2)).chain_names == ("two",)     # the same for a mapping
 
 
 def test_anthropometry_row_must_match_the_joints(tmp_path):

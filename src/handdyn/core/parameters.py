@@ -43,6 +43,23 @@ def _merge(base: dict, over: Mapping, path: str, file: str) -> dict:
     return out
 
 
+def declares_chains(over: Mapping) -> bool:
+    """True when a user's file (or overrides mapping) declares chains of its own: a ``[chains.<name>]`` table
+    that lists ``joints``.  Such a file declares the whole hand: its chains *replace* the default model's
+    (the seed's four fingers) instead of being merged with them.  Chain tables without ``joints`` amend the
+    default chain of that name (``enabled = false``, a changed number), as every other table is merged."""
+    chains = over.get("chains")
+    return isinstance(chains, Mapping) and any(isinstance(t, Mapping) and "joints" in t for t in chains.values())
+
+
+def _merge_file(base: dict, over: Mapping, file: str) -> dict:
+    """``over`` deep-merged over ``base`` (:func:`_merge`), except that a file declaring chains of its own
+    (:func:`declares_chains`) replaces the ``[chains]`` of ``base``."""
+    if declares_chains(over):
+        base = {k: v for k, v in base.items() if k != "chains"}
+    return _merge(base, over, "", file)
+
+
 def _has_numbers(table: Mapping) -> bool:
     return any(isinstance(v, (int, float, list)) and not isinstance(v, bool) for v in table.values())
 
@@ -146,6 +163,9 @@ def _validate(raw: dict, file: str) -> None:
 def load_model(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> ModelParameters:
     """Load the default model, deep-merge a user TOML file and/or a mapping over it, and validate.
 
+    The one exception to the deep merge: a file (or mapping) that declares chains of its own (a
+    ``[chains.<name>]`` table with ``joints``) replaces the default chains (:func:`declares_chains`).
+
     Raises :class:`~handdyn.errors.ModelFileError` naming the file and key for any problem.
     """
     raw = tomllib.loads(_default_text())
@@ -164,11 +184,11 @@ def load_model(path: str | Path | None = None, overrides: Mapping[str, Any] | No
             user = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ModelFileError(f"invalid TOML: {e}", file=p) from None
-        raw = _merge(raw, user, "", str(p))
+        raw = _merge_file(raw, user, str(p))
         sources.append(str(p))
         _validate(raw, str(p))
     if overrides:
-        raw = _merge(raw, overrides, "", "<overrides>")
+        raw = _merge_file(raw, overrides, "<overrides>")
         sources.append("<overrides>")
         _validate(raw, "<overrides>")
     if path is None and not overrides:
