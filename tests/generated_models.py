@@ -1,6 +1,8 @@
 """Generated chains written as model-file text (handdyn.model), shared by the tests of the model file and of
 Stage I on any chain.  Numbers are invented, not measured: they only need to be physical."""
 
+import numpy as np
+
 from handdyn.core.parameters import DIGITS
 
 #: switches the default model's four fingers off, so that a file declares a hand of its own chains
@@ -66,3 +68,42 @@ inertia_kgm2 = [[[1e-9, 0, 0], [0, 1e-9, 0], [0, 0, 1e-9]],
                 [[4e-8, 0, 4e-9], [0, 2.4e-7, 0], [4e-9, 0, 2.6e-7]],
                 [[2e-8, 0, 0], [0, 8e-8, -4e-10], [0, -4e-10, 8.8e-8]]]
 """
+
+
+def batch_chain(chain):
+    """A :class:`~handdyn.core.chain.SerialChain` with a leading chain (digit) axis of 1."""
+    from handdyn.core.chain import SerialChain
+
+    return SerialChain(*(None if a is None else np.asarray(a)[None] for a in chain))
+
+
+def actuator_movement(chain, flex_deg, seed: int, T: float, dt: float):
+    """Known actuator parameters and the movement they drive from rest on one unbatched serial chain of J
+    joints (5 deg at every joint, then ``flex_deg`` (J,) more in ``T`` s), simulated with the production
+    simulator on a grid of ``dt`` s; returns (params (1, 6, J), theta, dtheta, ddtheta (1, n, J)), the
+    accelerations those of the simulated state (tau* by inverse dynamics is then the actuator's torque)."""
+    from handdyn.core import dynamics
+    from handdyn.core.chain import SerialChain
+    from handdyn.core.parameters import load_model
+    from handdyn.stage1.identify import closed_loop_starts
+    from handdyn.stage1.problem import FitData
+    from handdyn.stage1.simulate import Boundary, simulate
+
+    chain1 = batch_chain(chain)
+    J = dynamics.n_joints(chain)
+    th0 = np.radians(np.full((1, J), 5.0))
+    the = th0 + np.radians(np.asarray(flex_deg, float))[None]
+    z = np.zeros((1, J))
+    bd = Boundary(th0, z, the, z, np.full(1, T))
+    nominal = FitData(None, None, None, None, bd, chain1, None, None, None)
+    p = closed_loop_starts(nominal, omegas=(9.0,), zetas=(1.3,), alphas=(14.0,))[:, 0]
+    # the truth is not one of the identification's closed-loop starts
+    p = p * np.exp(np.random.default_rng(seed).normal(0.0, 0.15, p.shape))
+    cfg = load_model().section("stage1")
+    p[:, :4] = np.clip(p[:, :4], 1.5 * cfg["gain_min"], 0.9 * cfg["gain_max"])     # inside the bounds
+    n = int(round(T / dt)) + 1
+    sim = simulate(p, chain1, bd, dt, n)
+    th, dth, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
+    ddth = dynamics.forward_dynamics(th, dth, tau, SerialChain(*(np.asarray(a)[:, None] for a in chain1[:5])))
+    assert np.isfinite(th).all() and np.degrees(np.abs(th[0, -1] - th[0, 0])).min() > 5
+    return p, th, dth, np.asarray(ddth)

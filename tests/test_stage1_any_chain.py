@@ -35,7 +35,7 @@ from handdyn.stage1.identify import ActuatorIdentifier, closed_loop_starts
 from handdyn.stage1.problem import FitData
 from handdyn.stage1.simulate import Boundary, rk4_replay, simulate
 
-from generated_models import DISABLE_SEED, SPATIAL_LIGHT
+from generated_models import DISABLE_SEED, SPATIAL_LIGHT, actuator_movement, batch_chain
 
 DT = 1.0 / 120.0
 T_MOVE = 0.5
@@ -140,35 +140,6 @@ def _spatial() -> SerialChain:
     return SerialChain(origin, axis, mass, com, np.stack(inertia))
 
 
-def _batch(chain: SerialChain) -> SerialChain:
-    """A leading chain (digit) axis of 1."""
-    return SerialChain(*(None if a is None else np.asarray(a)[None] for a in chain))
-
-
-def _movement(chain: SerialChain, flex_deg, seed: int):
-    """Known actuator parameters and the movement they drive from rest, simulated with the production
-    simulator; returns (params (1, 6, J), theta, dtheta, ddtheta (1, n, J))."""
-    chain1 = _batch(chain)
-    J = dynamics.n_joints(chain)
-    th0 = np.radians(np.full((1, J), 5.0))
-    the = th0 + np.radians(np.asarray(flex_deg, float))[None]
-    z = np.zeros((1, J))
-    bd = Boundary(th0, z, the, z, np.full(1, T_MOVE))
-    nominal = FitData(None, None, None, None, bd, chain1, None, None, None)
-    p = closed_loop_starts(nominal, omegas=(9.0,), zetas=(1.3,), alphas=(14.0,))[:, 0]
-    # the truth is not one of the identification's closed-loop starts
-    p = p * np.exp(np.random.default_rng(seed).normal(0.0, 0.15, p.shape))
-    cfg = load_model().section("stage1")
-    p[:, :4] = np.clip(p[:, :4], 1.5 * cfg["gain_min"], 0.9 * cfg["gain_max"])     # inside the bounds
-    n = int(round(T_MOVE / DT)) + 1
-    sim = simulate(p, chain1, bd, DT, n)
-    th, dth, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
-    # the accelerations of the simulated state: tau* (inverse dynamics inside the fit) is then the actuator's
-    ddth = dynamics.forward_dynamics(th, dth, tau, SerialChain(*(np.asarray(a)[:, None] for a in chain1[:5])))
-    assert np.isfinite(th).all() and np.degrees(np.abs(th[0, -1] - th[0, 0])).min() > 5
-    return p, th, dth, np.asarray(ddth)
-
-
 # a 3-D chain declared as model-file text (handdyn.model): the path a user's own model takes
 MODEL_FILE_CHAIN = DISABLE_SEED + SPATIAL_LIGHT
 
@@ -200,9 +171,9 @@ def test_lm_identification_recovers_movement_of_any_chain(name, fast_model):
     build, flex, joints = CHAINS[name]
     chain = build()
     J = dynamics.n_joints(chain)
-    p_true, th, dth, ddth = _movement(chain, flex, seed=len(name))
+    p_true, th, dth, ddth = actuator_movement(chain, flex, len(name), T_MOVE, DT)
     idf = ActuatorIdentifier("lm", model=fast_model, detect_onset=False).fit_arrays(
-        th, dth, ddth, _batch(chain), DT, names=[name], joint_names=joints)
+        th, dth, ddth, batch_chain(chain), DT, names=[name], joint_names=joints)
     f = idf.result_.digits[name]
     assert idf.params_.shape == (1, 6, J) and f.params.shape == (6, J) and f.rmse_deg.shape == (J,)
     assert f.param_cv.shape == (6, J) and f.joints == joints
@@ -212,7 +183,7 @@ def test_lm_identification_recovers_movement_of_any_chain(name, fast_model):
     assert np.all(f.torque_nmse < 0.1), (name, f.torque_nmse)
     # the identified parameters reproduce the measurement in an independent simulation
     bd = Boundary(th[:, 0], dth[:, 0], th[:, -1], dth[:, -1], np.full(1, (th.shape[1] - 1) * DT))
-    sim = simulate(idf.params_, _batch(chain), bd, DT, th.shape[1])
+    sim = simulate(idf.params_, batch_chain(chain), bd, DT, th.shape[1])
     err = np.degrees(np.sqrt(np.mean((np.asarray(sim.theta) - th) ** 2, axis=1)))[0]
     np.testing.assert_allclose(err, f.rmse_deg, rtol=1e-6, atol=1e-9)
 

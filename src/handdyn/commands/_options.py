@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-ModelOpt = typer.Option(None, "--model", help="Model-parameter TOML merged over the defaults.", exists=False)
+ModelOpt = typer.Option(None, "--model", help="Model TOML merged over the defaults; [chains.*] tables that list "
+                        "joints replace the seed's fingers (docs/model-file.md).", exists=False)
 HandLengthOpt = typer.Option(None, "--hand-length", help="Hand length in mm (overrides the JSON sidecar).")
 HandBreadthOpt = typer.Option(None, "--hand-breadth", help="Hand breadth in mm (overrides the sidecar).")
 FillGapsOpt = typer.Option(False, "--fill-gaps", help="Interpolate NaN/empty gaps up to 0.1 s (count reported).")
@@ -19,12 +20,24 @@ OutOpt = typer.Option(..., "-o", "--out", help="Results folder to create.")
 
 
 def load(model: Optional[Path]):
+    """The model parameters (:class:`~handdyn.core.parameters.ModelParameters`) of ``--model``."""
     from ..core.parameters import load_model
 
     return load_model(model)
 
 
-def read(path: Path, hand_length, hand_breadth, fill_gaps):
-    from ..core.io import read_trial
+def load_hand(model: Optional[Path]):
+    """The :class:`~handdyn.model.Model` (chains, joints, segments) of ``--model``; its ``parameters`` are
+    what :func:`load` returns."""
+    from ..model import load_hand_model
 
-    return read_trial(path, hand_length_mm=hand_length, hand_breadth_mm=hand_breadth, fill_gaps=fill_gaps)
+    return load_hand_model(model)
+
+
+def read(path: Path, hand_length, hand_breadth, fill_gaps, layout=None):
+    """A trial file read for ``layout`` (the model's chains and columns; default the seed's hand)."""
+    from ..core.io import read_trial
+    from ..core.layout import SEED_LAYOUT
+
+    return read_trial(path, hand_length_mm=hand_length, hand_breadth_mm=hand_breadth, fill_gaps=fill_gaps,
+                      layout=SEED_LAYOUT if layout is None else layout)

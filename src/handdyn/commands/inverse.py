@@ -16,9 +16,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     import numpy as np
     import pandas as pd
 
-    from ..core.anthropometry import segments_table
-    from ..core.inverse import trial_inverse_dynamics
-    from ..core.parameters import DIGITS, JOINTS
+    from ..core.inverse import no_complete_chain, trial_inverse_dynamics
     from ..core.results import NETCDF_FILL_VALUE, OutputDir, provenance
     from ..errors import InputError
     from ..plots import angles_and_torques
@@ -28,63 +26,69 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     from ..core.results import check_output
 
     check_output(out, force)
-    model = O.load(model_path)
-    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
-    res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)
+    hand = O.load_hand(model_path)
+    model, lay = hand.parameters, hand.layout
+    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
+    res = trial_inverse_dynamics(trial, hand, cut=cut, cutoff_hz=lowpass)
     if not res.digits:
-        raise InputError("no digit has all three joints (MCP, PIP, DIP); inverse dynamics needs them",
-                         file=trial_path)
+        raise no_complete_chain(lay, trial.present, trial_path, "inverse dynamics needs them")
     kin = res.kin
     cols = {"time": kin.time + kin.t_offset}
     for i in res.digits:
-        for k, j in enumerate(JOINTS):
-            cols[f"{DIGITS[i]}_{j}"] = res.tau[:, i, k]
+        for k in range(len(lay.joints[i])):
+            cols[lay.label(i, k)] = res.tau[:, i, k]
     df = pd.DataFrame(cols)
-    peak = {f"{DIGITS[i]}_{j}": float(np.max(np.abs(res.tau[:, i, k]))) for i in res.digits
-            for k, j in enumerate(JOINTS)}
+    peak = {lay.label(i, k): float(np.max(np.abs(res.tau[:, i, k]))) for i in res.digits
+            for k in range(len(lay.joints[i]))}
     summary = {
         "command": "inverse", **provenance(), "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"),
                                                        **trial.metadata()},
         "model": {"sources": list(model.sources)}, "smoothing": kin.info,
         "settings": {"cut": cut, "lowpass_hz": lowpass, "fill_gaps": fill_gaps, "hand_length_mm": hand_length,
                      "hand_breadth_mm": hand_breadth},
-        "digits_modelled": [DIGITS[i] for i in res.digits],
-        "segments": segments_table(res.segments), "peak_abs_torque_Nm": peak,
+        "digits_modelled": [lay.chains[i] for i in res.digits],
+        "segments": hand.segments_table(trial.hand_length_m, trial.hand_breadth_m), "peak_abs_torque_Nm": peak,
         "units": {"time": "s", "torque": "N m", "length": "m", "mass": "kg", "inertia": "kg m^2"},
     }
     ang = {"time": kin.time + kin.t_offset}
-    for i in range(4):
-        for k, j in enumerate(JOINTS):
+    for i in range(lay.n_chains):
+        for k in range(len(lay.joints[i])):
             if kin.present[i, k]:
-                ang[f"{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
+                ang[lay.label(i, k)] = np.degrees(kin.theta[:, i, k])
     with OutputDir(out, force=force) as od:
         od.write_csv("torques.csv", df)
         od.write_csv("angles.csv", pd.DataFrame(ang))
         od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=NETCDF_FILL_VALUE)
         od.write_json("summary.json", summary)
         fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
-                                 theta_raw=trial.angles, time_raw=trial.time,
+                                 theta_raw=trial.angles, time_raw=trial.time, layout=lay,
                                  title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
         od.savefig("angles_torques.png", fig)
     return out
 
 
 def kinematics_dataset(kin, tau, digits):
-    """xarray Dataset (time x digit x joint) of the smoothed kinematics and the torques, SI units."""
+    """xarray Dataset (time x digit x joint) of the smoothed kinematics and the torques, SI units.  ``digit``
+    holds the model's chains (``kin.layout``); ``joint`` the joint names where every chain has the same ones,
+    else the slots ``joint0``, ... with each chain's names in the attribute ``joints_<chain>``."""
     import numpy as np
     import xarray as xr
 
-    from ..core.parameters import DIGITS, JOINTS
     from ..core.results import NETCDF_FILL_VALUE
 
-    coords = {"time": kin.time + kin.t_offset, "digit": list(DIGITS), "joint": list(JOINTS)}
+    lay = kin.layout
+    same = len(set(lay.joints)) == 1
+    joints = list(lay.joints[0]) if same else [f"joint{k}" for k in range(lay.max_joints)]
+    coords = {"time": kin.time + kin.t_offset, "digit": list(lay.chains), "joint": joints}
     dims = ("time", "digit", "joint")
     ds = xr.Dataset(
         {"theta": (dims, kin.theta, {"units": "rad", "long_name": "flexion angle (smoothed)"}),
          "dtheta": (dims, kin.dtheta, {"units": "rad/s"}),
          "ddtheta": (dims, kin.ddtheta, {"units": "rad/s^2"}),
          "tau": (dims, tau, {"units": "N m", "long_name": "inverse-dynamics joint torque"})},
-        coords=coords, attrs={"software": "handdyn", "modelled_digits": ",".join(DIGITS[i] for i in digits)})
+        coords=coords, attrs={"software": "handdyn", "modelled_digits": ",".join(lay.chains[i] for i in digits)})
+    if not same:
+        ds.attrs.update({f"joints_{c}": ",".join(js) for c, js in zip(lay.chains, lay.joints)})
     ds["time"].attrs["units"] = "s"
     ds.attrs["missing_values"] = ("joint not recorded or digit not modelled (netCDF _FillValue "
                                   f"{NETCDF_FILL_VALUE:g})")
@@ -94,7 +98,8 @@ def kinematics_dataset(kin, tau, digits):
 def register(app: typer.Typer) -> None:
     @app.command("inverse")
     def inverse(
-        trial: Path = typer.Argument(..., help="Trial file: CSV (time in s, <digit>_<joint> in deg) or .mot/.sto."),
+        trial: Path = typer.Argument(..., help="Trial file: CSV (time in s, the model's joint columns, default "
+                                               "<digit>_<joint>, in deg) or .mot/.sto."),
         out: Path = O.OutOpt,
         model: Optional[Path] = O.ModelOpt,
         hand_length: Optional[float] = O.HandLengthOpt,
@@ -105,9 +110,10 @@ def register(app: typer.Typer) -> None:
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
-        """Joint torques (N m) of digits 2-5 by inverse dynamics of the smoothed measurement.
+        """Joint torques (N m) of digits 2-5 (or of the chains of --model) by inverse dynamics of the smoothed
+        measurement.
 
-        Writes OUT/torques.csv (time s, <digit>_<joint> N m), OUT/angles.csv (smoothed angles, deg),
+        Writes OUT/torques.csv (time s, <chain>_<joint> N m), OUT/angles.csv (smoothed angles, deg),
         OUT/kinematics.nc (xarray: theta rad, dtheta rad/s, ddtheta rad/s^2, tau N m), OUT/summary.json (smoothing, segment lengths m,
         masses kg, COM m, inertias kg m^2, peak torques) and OUT/angles_torques.png.
         """

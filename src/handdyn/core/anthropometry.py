@@ -23,7 +23,7 @@ import numpy as np
 
 from .planar import ChainParams, array_namespace
 
-from .parameters import DIGITS, ModelParameters
+from .parameters import ModelParameters
 
 
 class Segments(NamedTuple):
@@ -70,37 +70,26 @@ def segments_from_fractions(hand_length_m, length_fractions, radius_fractions, d
     return Segments(length, mass, com, inertia, r1, r2)
 
 
-def hand_segments(model: ModelParameters, hand_length_m: float, hand_breadth_m: float | None = None) -> Segments:
-    """Segments of digits 2-5 for one hand of length ``hand_length_m`` (m, wrist crease to middle fingertip)
-    and optional breadth ``hand_breadth_m`` (m, across the MCP heads)."""
+def thickness_scale(model: ModelParameters, hand_length_m: float, hand_breadth_m: float | None = None) -> float:
+    """The factor on every segment radius for a hand of breadth ``hand_breadth_m`` (m; None: 1.0):
+    ``breadth / (breadth_to_length_ratio * length)`` (see the module docstring)."""
     scale = 1.0
     if hand_breadth_m is not None and np.isfinite(hand_breadth_m):
         ratio = float(model.raw["anthropometry"]["breadth_to_length_ratio"])
         scale = float(hand_breadth_m) / (ratio * float(hand_length_m))
-    return segments_from_fractions(float(hand_length_m), model.length_fractions(), model.radius_fractions(),
-                                   model.density, scale)
+    return scale
 
+
+def hand_segments(model: ModelParameters, hand_length_m: float, hand_breadth_m: float | None = None) -> Segments:
+    """Segments of digits 2-5 for one hand of length ``hand_length_m`` (m, wrist crease to middle fingertip)
+    and optional breadth ``hand_breadth_m`` (m, across the MCP heads)."""
+    return segments_from_fractions(float(hand_length_m), model.length_fractions(), model.radius_fractions(),
+                                   model.density, thickness_scale(model, hand_length_m, hand_breadth_m))
 
 
 def trial_chain(model: ModelParameters, trial) -> tuple[Segments, "ChainParams"]:
-    """The segments of ``trial``'s hand (:func:`hand_segments` from its hand length and breadth) and the
-    inertial chain parameters the dynamics take (:class:`handdyn.core.dynamics.ChainParams`)."""
+    """The seed hand's segments for ``trial`` (:func:`hand_segments` from its hand length and breadth) and the
+    inertial chain parameters the dynamics take (:class:`handdyn.core.dynamics.ChainParams`).  The chains of
+    any model file: :meth:`handdyn.model.Model.chain_groups`."""
     seg = hand_segments(model, trial.hand_length_m, trial.hand_breadth_m)
     return seg, ChainParams.from_segments(seg)
-
-def segments_table(seg: Segments) -> dict:
-    """JSON-ready description of every digit and segment (SI units) for ``summary.json``."""
-    names = ("proximal", "middle", "distal")
-    out: dict = {}
-    for i, d in enumerate(DIGITS):
-        out[d] = {}
-        for k, s in enumerate(names):
-            out[d][s] = {
-                "length_m": float(seg.length[i, k]),
-                "mass_kg": float(seg.mass[i, k]),
-                "com_m": float(seg.com[i, k]),
-                "inertia_kgm2": float(seg.inertia[i, k]),
-                "radius_proximal_m": float(seg.radius_proximal[i, k]),
-                "radius_distal_m": float(seg.radius_distal[i, k]),
-            }
-    return out

@@ -1,4 +1,4 @@
-"""Inverse dynamics of a measured trial: smoothing, segments, torques (the foundation's main job)."""
+"""Inverse dynamics of a measured trial: smoothing, the model's chains, torques (the foundation's main job)."""
 
 from __future__ import annotations
 
@@ -6,32 +6,65 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .anthropometry import Segments, hand_segments
-from .dynamics import ChainParams, inverse_dynamics
+from ..errors import InputError
+from ..model.file import as_model
+from .dynamics import inverse_dynamics
+from .layout import Layout
 from .parameters import ModelParameters
 from .signal import Kinematics, prepare_kinematics
 from .trial import Trial
 
 
 class InverseResult(NamedTuple):
-    """kin: smoothed kinematics; segments: (4, 3) segment properties; tau: (n, 4, 3) N m (NaN for digits
-    with a missing joint); digits: indices of the digits modelled."""
+    """kin: smoothed kinematics (n, C, J) in the model's layout; chains: the model's chains for the trial's
+    hand (:class:`handdyn.model.ChainGroup` s: segments and dynamics); tau: (n, C, J) N m (NaN for chains
+    with a joint that was not recorded, and for the padding of shorter chains); digits: indices of the
+    chains modelled (every joint recorded)."""
 
     kin: Kinematics
-    segments: Segments
+    chains: tuple
     tau: np.ndarray
     digits: list[int]
 
 
-def trial_inverse_dynamics(trial: Trial, model: ModelParameters, *, cut: str = "none", **smooth) -> InverseResult:
-    """Joint torques tau* = M(theta) theta_dd - V(theta, theta_d) (N m) along the smoothed measurement."""
-    kin = prepare_kinematics(trial, model, cut=cut, **smooth)
-    seg = hand_segments(model, trial.hand_length_m, trial.hand_breadth_m)
-    p = ChainParams.from_segments(seg)
+def check_layout(trial: Trial, layout: Layout) -> None:
+    """An :class:`InputError` unless ``trial`` was read for ``layout`` (the model's chains and columns)."""
+    if trial.layout != layout:
+        raise InputError(f"the trial was read for the chains {list(trial.layout.chains)}, the model declares "
+                         f"{list(layout.chains)}", file=trial.source or trial.name,
+                         hint="read it with read_trial(path, layout=model.layout)")
+
+
+def no_complete_chain(layout: Layout, present: np.ndarray, file, needs: str) -> InputError:
+    """The error for a trial none of whose chains has every joint recorded: it names the file and the first
+    missing joint column (``needs``: what needs them, e.g. 'inverse dynamics needs them')."""
+    missing = layout.missing_columns(present)
+    i, k = missing[0] if missing else (0, 0)
+    return InputError(f"no chain of the model has all its joints recorded: the header has no column for joint "
+                      f"{layout.joints[i][k]!r} of chain {layout.chains[i]!r}; {needs}", file=file,
+                      column=layout.columns[i][k],
+                      hint="the model's joint columns are " + ", ".join(layout.all_columns[:8])
+                      + (", ..." if len(layout.all_columns) > 8 else ""))
+
+
+def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", **smooth) -> InverseResult:
+    """Joint torques tau* = M(theta) theta_dd - V(theta, theta_d) (N m) along the smoothed measurement, for
+    every chain of ``model`` (a :class:`handdyn.model.Model`, or :class:`ModelParameters` of a model file)
+    whose joints were all recorded; ``trial`` read for the model's layout."""
+    hand = as_model(model)
+    check_layout(trial, hand.layout)
+    params: ModelParameters = hand.parameters
+    kin = prepare_kinematics(trial, params, cut=cut, **smooth)
+    groups = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
     digits = kin.complete_digits()
     tau = np.full(kin.theta.shape, np.nan)
-    if digits:
-        th = np.nan_to_num(kin.theta)
-        full = np.asarray(inverse_dynamics(th, np.nan_to_num(kin.dtheta), np.nan_to_num(kin.ddtheta), p))
-        tau[:, digits] = full[:, digits]
-    return InverseResult(kin, seg, tau, digits)
+    for g in groups:
+        slots = [k for k, i in enumerate(g.index) if i in digits]
+        if not slots:
+            continue
+        idx, J = list(g.index), g.n_joints
+        th, dth, ddth = (np.nan_to_num(a[:, idx, :J]) for a in (kin.theta, kin.dtheta, kin.ddtheta))
+        full = np.asarray(inverse_dynamics(th, dth, ddth, g.chain))
+        for k in slots:
+            tau[:, idx[k], :J] = full[:, k]
+    return InverseResult(kin, groups, tau, digits)

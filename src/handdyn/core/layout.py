@@ -74,8 +74,17 @@ class Layout:
                 return i, cols.index(column)
         raise KeyError(column)
 
+    def label(self, i: int, k: int) -> str:
+        """``<chain>_<joint>``: how outputs (torque and angle tables, figures) name joint ``k`` of chain ``i``
+        (the seed's trial columns are the same names)."""
+        return f"{self.chains[i]}_{self.joints[i][k]}"
+
     def sign(self, i: int, k: int) -> int:
         return 1 if self.signs is None else int(self.signs[i][k])
+
+    def missing_columns(self, present: np.ndarray) -> list[tuple[int, int]]:
+        """(chain, joint) of every joint that ``present`` (C, J) lacks, chain-major."""
+        return [(i, k) for i, js in enumerate(self.joints) for k in range(len(js)) if not present[i, k]]
 
     def complete_chains(self, present: np.ndarray) -> list[int]:
         """Indices of the chains whose every joint is present in ``present`` (C, J)."""

@@ -2,7 +2,7 @@
 ``[chains]`` tables (:mod:`.file`) and model exchange (:mod:`.export`)."""
 
 from .export import to_mjcf, to_urdf
-from .file import load_hand_model, model_from_parameters
-from .structure import Chain, Joint, Model, Segment
+from .file import as_model, load_hand_model, model_from_parameters
+from .structure import Chain, ChainGroup, Joint, Model, Segment
 
-__all__ = ["Chain", "Joint", "Model", "Segment", "load_hand_model", "model_from_parameters", "to_mjcf", "to_urdf"]
+__all__ = ["Chain", "ChainGroup", "Joint", "Model", "Segment", "as_model", "load_hand_model", "model_from_parameters", "to_mjcf", "to_urdf"]

@@ -233,6 +233,14 @@ def model_from_parameters(params: ModelParameters) -> Model:
     return Model(name=str(meta.get("name", "hand")), chains=tuple(chains), density=density, parameters=params)
 
 
+def as_model(model: Model | ModelParameters | None = None) -> Model:
+    """The :class:`Model` of ``model``: itself, the chains of loaded parameters (:func:`model_from_parameters`)
+    or, for None, the default model file (the seed's hand)."""
+    if isinstance(model, Model):
+        return model
+    return model_from_parameters(load_model() if model is None else model)
+
+
 def load_hand_model(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> Model:
     """Load and validate a model file (deep-merged over the default, as :func:`handdyn.core.parameters.load_model`)
     and return its :class:`Model`.  Raises :class:`~handdyn.errors.ModelFileError` naming file and key."""

@@ -32,11 +32,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Literal, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from ..core.anthropometry import cone_properties
+from ..core.anthropometry import cone_properties, thickness_scale
 from ..core.chain import SerialChain
 from ..core.dynamics import ChainParams
 from ..core.layout import Layout
@@ -142,6 +142,26 @@ class Chain:
         return True
 
 
+class ChainGroup(NamedTuple):
+    """Chains of a model that are computed together (:meth:`Model.chain_groups`): the same number of joints
+    with the same names, and one kind of chain.
+
+    ``index`` -- the chains (indices into ``Model.chains``, i.e. the chain axis of the model's layout);
+    ``joint_names`` (J,); ``chain`` -- their dynamics stacked on a leading axis ``len(index)``: a
+    :class:`~handdyn.core.dynamics.ChainParams` (the closed-form planar digit: every chain of the group
+    :meth:`Chain.is_planar_three_link`) or a :class:`~handdyn.core.chain.SerialChain` (any other chain);
+    ``length`` (len(index), J) m the segment lengths (for drawing)."""
+
+    index: tuple[int, ...]
+    joint_names: tuple[str, ...]
+    chain: object
+    length: np.ndarray
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+
 @dataclass(frozen=True)
 class Model:
     """A hand model: its chains (in file order) and the density of the anthropometry rule (kg/m^3).
@@ -195,9 +215,11 @@ class Model:
         """Numeric segments of one chain for a hand of ``hand_length_m`` (m): ``length`` (J,) m, ``mass`` (J,)
         kg, ``com`` (J, 3) m, ``inertia`` (J, 3, 3) kg m^2 about the COM, ``com_distance`` (J,) m (COM from
         the proximal joint along x) and ``transverse_inertia`` (J,) kg m^2 (about the flexion axis).
-        ``thickness_scale`` multiplies every cone radius (breadth correction)."""
+        ``thickness_scale`` multiplies every cone radius (breadth correction).  ``radius`` (J, 2) m: the
+        cone's proximal and distal radius (NaN for explicit segments)."""
         J = chain.n_joints
         out = {k: np.zeros(J) for k in ("length", "mass", "com_distance", "transverse_inertia")}
+        out["radius"] = np.full((J, 2), np.nan)
         out["com"] = np.zeros((J, 3))
         out["inertia"] = np.zeros((J, 3, 3))
         hl = float(hand_length_m)
@@ -215,6 +237,7 @@ class Model:
                 out["transverse_inertia"][k] = it
                 out["com"][k] = (z, 0.0, 0.0)
                 out["inertia"][k] = np.diag([ia, it, it])
+                out["radius"][k] = (r1, r2)
             else:
                 out["length"][k] = float(s.length or 0.0)
                 out["mass"][k] = float(s.mass)
@@ -249,12 +272,16 @@ class Model:
         return SerialChain(origin=origin, axis=axis, mass=seg["mass"], com=seg["com"], inertia=seg["inertia"],
                            rotation=rotation if any_rotation else None)
 
-    def serial_chains(self, hand_length_m: float, thickness_scale: float = 1.0) -> SerialChain:
-        """All chains stacked on a leading chain axis (C, J, ...); every chain must have the same number of
-        joints J, and either all or none a fixed rotation (group chains by :attr:`joints_per_chain` otherwise)."""
-        if len(set(self.joints_per_chain)) != 1:
+    def serial_chains(self, hand_length_m: float, thickness_scale: float = 1.0,
+                      chains: Sequence[int] | None = None) -> SerialChain:
+        """The chains ``chains`` (indices; default all) stacked on a leading chain axis (C, J, ...); they must
+        have the same number of joints J (group them with :meth:`chain_groups` otherwise).  Where some have a
+        fixed rotation and others not, the others get the identity."""
+        idx = range(self.n_chains) if chains is None else list(chains)
+        sizes = {self.chains[i].n_joints for i in idx}
+        if len(sizes) != 1:
             raise ValueError(f"model {self.name!r}: chains have {self.joints_per_chain} joints; stack them by size")
-        parts = [self.serial_chain(i, hand_length_m, thickness_scale) for i in range(self.n_chains)]
+        parts = [self.serial_chain(i, hand_length_m, thickness_scale) for i in idx]
         rots = [p.rotation for p in parts]
         if any(r is None for r in rots) and not all(r is None for r in rots):
             rots = [np.tile(np.eye(3), (p.axis.shape[0], 1, 1)) if r is None else r for p, r in zip(parts, rots)]
@@ -262,12 +289,62 @@ class Model:
         return SerialChain(*(np.stack([getattr(p, f) for p in parts]) for f in ("origin", "axis", "mass", "com",
                                                                                 "inertia")), rotation=rotation)
 
-    def planar_params(self, hand_length_m: float, thickness_scale: float = 1.0) -> ChainParams:
-        """:class:`~handdyn.core.dynamics.ChainParams` (C, 3) of the closed-form planar kernel; only for a
-        model whose every chain :meth:`Chain.is_planar_three_link`."""
-        if not self.is_planar():
-            bad = [c.name for c in self.chains if not c.is_planar_three_link()]
+    def planar_params(self, hand_length_m: float, thickness_scale: float = 1.0,
+                      chains: Sequence[int] | None = None) -> ChainParams:
+        """:class:`~handdyn.core.dynamics.ChainParams` (C, 3) of the closed-form planar kernel for the chains
+        ``chains`` (indices; default all), each of which must be :meth:`Chain.is_planar_three_link`."""
+        idx = range(self.n_chains) if chains is None else list(chains)
+        bad = [self.chains[i].name for i in idx if not self.chains[i].is_planar_three_link()]
+        if bad:
             raise ValueError(f"model {self.name!r}: chains {bad} are not planar three-link chains")
-        segs = [self.segment_arrays(c, hand_length_m, thickness_scale) for c in self.chains]
+        segs = [self.segment_arrays(self.chains[i], hand_length_m, thickness_scale) for i in idx]
         return ChainParams(*(np.stack([s[k] for s in segs]) for k in ("length", "mass", "com_distance",
                                                                        "transverse_inertia")))
+
+    # --- one subject's hand ---------------------------------------------------------------------
+    def thickness_scale(self, hand_length_m: float, hand_breadth_m: float | None = None) -> float:
+        """The factor on the anthropometry rule's radii for a hand of this length and breadth (m; None: 1)
+        (:func:`handdyn.core.anthropometry.thickness_scale`)."""
+        if self.parameters is None:
+            return 1.0
+        return thickness_scale(self.parameters, hand_length_m, hand_breadth_m)
+
+    def chain_groups(self, hand_length_m: float, hand_breadth_m: float | None = None) -> tuple[ChainGroup, ...]:
+        """The model's chains for a hand of length ``hand_length_m`` and breadth ``hand_breadth_m`` (m), in
+        :class:`ChainGroup` s: chains with the same joint names and the same kind are stacked together, in
+        the order of their first chain.  Planar three-link chains take the closed form (the seed's four
+        fingers are one group, bit for bit the chain parameters of
+        :func:`handdyn.core.anthropometry.trial_chain`), every other chain the generic serial chain."""
+        scale = self.thickness_scale(hand_length_m, hand_breadth_m)
+        keys: dict = {}
+        for i, c in enumerate(self.chains):
+            keys.setdefault((c.is_planar_three_link(), c.joint_names), []).append(i)
+        groups = []
+        for (planar, names), idx in keys.items():
+            chain = (self.planar_params if planar else self.serial_chains)(hand_length_m, scale, idx)
+            length = np.stack([self.segment_arrays(self.chains[i], hand_length_m, scale)["length"] for i in idx])
+            groups.append(ChainGroup(tuple(idx), names, chain, length))
+        return tuple(groups)
+
+    def segments_table(self, hand_length_m: float, hand_breadth_m: float | None = None) -> dict:
+        """JSON-ready segments of every chain for ``summary.json`` (SI units): per chain and segment
+        ``length_m``, ``mass_kg``, and for the anthropometry rule ``com_m`` (from the proximal joint along
+        the segment), ``inertia_kgm2`` (transverse, about the COM) and the cone's ``radius_proximal_m`` and
+        ``radius_distal_m``; for explicit segments ``com_m`` (3,) in the segment frame and ``inertia_kgm2``
+        (3, 3) about the COM."""
+        scale = self.thickness_scale(hand_length_m, hand_breadth_m)
+        out: dict = {}
+        for c in self.chains:
+            a = self.segment_arrays(c, hand_length_m, scale)
+            out[c.name] = {}
+            for k, s in enumerate(c.segments):
+                if s.rule == "anthropometry":
+                    rec = {"length_m": float(a["length"][k]), "mass_kg": float(a["mass"][k]),
+                           "com_m": float(a["com_distance"][k]), "inertia_kgm2": float(a["transverse_inertia"][k]),
+                           "radius_proximal_m": float(a["radius"][k, 0]), "radius_distal_m": float(a["radius"][k, 1])}
+                else:
+                    rec = {"length_m": float(a["length"][k]), "mass_kg": float(a["mass"][k]),
+                           "com_m": [float(v) for v in a["com"][k]],
+                           "inertia_kgm2": [[float(v) for v in row] for row in a["inertia"][k]]}
+                out[c.name][s.name] = rec
+        return out
