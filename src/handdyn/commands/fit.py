@@ -11,11 +11,27 @@ import typer
 from . import _options as O
 
 
-def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None) -> dict:
-    from ..core.parameters import DIGITS
+def _fitted(fits) -> list[int]:
+    """The chains (layout indices, in order) fitted by identifiers [(group, identifier)]."""
+    return sorted(i for _, idf in fits for i in idf.digits_)
+
+
+def _by_chain(fits) -> dict:
+    """{chain name: the identifier that fitted it} of identifiers [(group, identifier)]."""
+    return {idf.digit_names_[i]: idf for _, idf in fits for i in idf.digits_}
+
+
+def _summary(trial, trial_path, model, kin, sel, info, fits, hf, method, drift=None) -> dict:
     from ..core.results import provenance
 
-    r = ident.result_
+    lay = kin.layout
+    r = hf.result_
+    fitted = _fitted(fits)
+    by = _by_chain(fits)
+    strokes = {}
+    for _, idf in fits:
+        if hasattr(idf, "strokes_summary"):
+            strokes.update(idf.strokes_summary())
     return {
         "command": "fit", **provenance(),
         "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
@@ -25,66 +41,73 @@ def _summary(trial, trial_path, model, kin, sel, info, ident, method, drift=None
         "selection": {d: {"qualifies": s.ok, "reasons": s.reasons} for d, s in sel.items()},
         "method": method, "wall_time_s": r.wall_time_s, "success": r.success, "message": r.message,
         "settings": {"method": method, "window": info.get("status"), "lowpass_hz": kin.info.get("lowpass_hz"),
-                     "digits_fitted": [DIGITS[i] for i in ident.digits_]},
+                     "digits_fitted": [lay.chains[i] for i in fitted]},
         "n_simulations": r.n_simulations,
         "digits": {d: f.as_dict() for d, f in r.digits.items()},
-        "rmse_deg": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.rmse_deg)} for d, f in r.digits.items()},
-        "torque_nmse": {d: {j: float(v) for j, v in zip(("mcp", "pip", "dip"), f.torque_nmse)}
-                        for d, f in r.digits.items()},
+        "rmse_deg": {d: {j: float(v) for j, v in zip(f.joints, f.rmse_deg)} for d, f in r.digits.items()},
+        "torque_nmse": {d: {j: float(v) for j, v in zip(f.joints, f.torque_nmse)} for d, f in r.digits.items()},
         "inverse_simulation": drift,
-        # free parameters (inputs) each digit's fit used: 18 for the source's actuator, 5 more per stroke
-        "n_inputs": {d: int(getattr(ident, "n_inputs_", {}).get(d, 18)) for d in r.digits},
-        "strokes": ident.strokes_summary() if hasattr(ident, "strokes_summary") else None,
+        # free parameters (inputs) each digit's fit used: 6 per joint for the source's actuator (18 for a
+        # finger), more per stroke
+        "n_inputs": {d: int(getattr(by[d], "n_inputs_", {}).get(d, 6 * len(f.joints))) for d, f in r.digits.items()},
+        "strokes": strokes if any(hasattr(idf, "strokes_summary") for _, idf in fits) else None,
         "units": {"angles": "deg", "torque": "N m", "time": "s", "kp": "N m/rad", "kd": "N m s/rad",
                   "alpha": "1/s", "beta": "1"},
-        "not_fitted": [d for i, d in enumerate(DIGITS) if i not in ident.digits_],
+        "not_fitted": [d for i, d in enumerate(lay.chains) if i not in fitted],
     }
 
 
 def _simulated_frame(hf, kin, digits):
-    """simulated.csv: time (s, trial clock), simulated angles (deg) and torques (N m); before a digit's onset
-    the model is not running: angles hold the onset state, torques are 0 and ``active_<digit>`` is 0."""
+    """simulated.csv: time (s, trial clock), simulated angles (deg) and torques (N m), columns
+    ``<chain>_<joint>`` of the model's layout; before a chain's onset the model is not running: angles hold
+    the onset state, torques are 0 and ``active_<chain>`` is 0."""
     import numpy as np
     import pandas as pd
 
-    from ..core.parameters import DIGITS, JOINTS
-
+    lay = kin.layout
     cols = {"time": hf.time + kin.t_offset}
     theta, tau, tau_flex, tau_ext = hf.whole_window(digits)
     for i in digits:
-        d = DIGITS[i]
+        d = lay.chains[i]
+        J = range(len(lay.joints[i]))
         on = int(hf.onset_index_[i])
         act = np.zeros(hf.time.size); act[on:] = 1
         cols[f"active_{d}"] = act
-        for k, j in enumerate(JOINTS):
-            cols[f"{d}_{j}"] = np.degrees(theta[:, i, k])
+        for k in J:
+            cols[lay.label(i, k)] = np.degrees(theta[:, i, k])
         for pre, arr in (("tau", tau), ("tau_flex", tau_flex), ("tau_ext", tau_ext)):
-            for k, j in enumerate(JOINTS):
-                cols[f"{pre}_{d}_{j}"] = arr[:, i, k]
-        for k, j in enumerate(JOINTS):
-            cols[f"tau_star_{d}_{j}"] = hf.tau_star_[:, i, k]
+            for k in J:
+                cols[f"{pre}_{lay.label(i, k)}"] = arr[:, i, k]
+        for k in J:
+            cols[f"tau_star_{lay.label(i, k)}"] = hf.tau_star_[:, i, k]
     return pd.DataFrame(cols)
 
 
-def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, method, seg, figures=True):
+def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, method, groups, figures=True):
+    """Write one trial's fit (``fits``: [(group, fitted identifier)], one per chain group) into ``od`` under
+    ``prefix``; returns the :class:`HandFit` on the model's layout."""
     from ..stage1.diagnostics import inverse_simulation_drift
-    from ..stage1.identify import hand_fit_from
+    from ..stage1.hand import hand_fit
 
     import numpy as np
 
-    from ..core.anthropometry import segments_table
     from ..core.io import write_mot
-    from ..core.parameters import DIGITS, JOINTS
 
-    hf = hand_fit_from(ident, kin)
-    drift = inverse_simulation_drift(ident)
-    summary = _summary(trial, trial_path, model, kin, sel, info, ident, method, drift)
-    summary.setdefault("segments", segments_table(seg))
+    model, lay = hand.parameters, kin.layout
+    hf = hand_fit(kin, fits)
+    drift = {}
+    for _, idf in fits:
+        drift.update(inverse_simulation_drift(idf))
+    drift = {d: drift[d] for d in lay.chains if d in drift}
+    summary = _summary(trial, trial_path, model, kin, sel, info, fits, hf, method, drift)
+    summary.setdefault("segments", hand.segments_table(trial.hand_length_m, trial.hand_breadth_m))
     # A digit whose simulation is not finite after its onset (diverged) is reported, never written as NaN:
     # its columns are left out of the tables and its status says why.
-    written = [i for i in ident.digits_ if all(np.isfinite(a[int(hf.onset_index_[i]):, i]).all()
-                                               for a in (hf.theta_sim_, hf.tau_, hf.tau_flex_, hf.tau_ext_))]
-    diverged = [DIGITS[i] for i in ident.digits_ if i not in written]
+    size = [len(j) for j in lay.joints]
+    fitted = _fitted(fits)
+    written = [i for i in fitted if all(np.isfinite(a[int(hf.onset_index_[i]):, i, :size[i]]).all()
+                                        for a in (hf.theta_sim_, hf.tau_, hf.tau_flex_, hf.tau_ext_))]
+    diverged = [lay.chains[i] for i in fitted if i not in written]
     for d in diverged:
         rec = summary["digits"][d]
         rec.update(success=False, status=f"{rec['status']}; simulation-not-finite",
@@ -97,23 +120,25 @@ def _write_trial(od, prefix, trial, trial_path, model, kin, sel, info, ident, me
     frame = _simulated_frame(hf, kin, written)
     # the smoothed measurement beside the simulation (report animation, users' own plots)
     for i in written:
-        for k, j in enumerate(JOINTS):
-            frame[f"measured_{DIGITS[i]}_{j}"] = np.degrees(kin.theta[:, i, k])
+        for k in range(size[i]):
+            frame[f"measured_{lay.label(i, k)}"] = np.degrees(kin.theta[:, i, k])
     od.write_csv(f"{prefix}simulated.csv", frame)
     # OpenSim: simulated coordinates (deg) and net joint torques (N m)
-    angle_cols = {f"{DIGITS[i]}_{j}": frame[f"{DIGITS[i]}_{j}"].to_numpy() for i in written for j in JOINTS}
+    labels = [lay.label(i, k) for i in written for k in range(size[i])]
+    angle_cols = {c: frame[c].to_numpy() for c in labels}
     write_mot(od.path(f"{prefix}simulated.mot"), frame["time"].to_numpy(), angle_cols, in_degrees=True,
               name="handdyn simulated kinematics", force=True)
-    tau_cols = {f"{DIGITS[i]}_{j}_moment": frame[f"tau_{DIGITS[i]}_{j}"].to_numpy() for i in written
-                for j in JOINTS}
+    tau_cols = {f"{c}_moment": frame[f"tau_{c}"].to_numpy() for c in labels}
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
     if figures:
         from ..stage1 import figures as F
 
-        od.savefig(f"{prefix}trajectories.png", F.trajectories_figure(hf, seg.length, title=f"{trial.name}: flexion plane"))
-        od.savefig(f"{prefix}angles.png", F.angles_figure(hf, title=f"{trial.name}: measured vs simulated"))
-        od.savefig(f"{prefix}torque_components.png", F.torque_components_figure(hf, title=f"{trial.name}: torques"))
+        od.savefig(f"{prefix}trajectories.png", F.trajectories_figure(hf, groups, layout=lay,
+                                                                     title=f"{trial.name}: flexion plane"))
+        od.savefig(f"{prefix}angles.png", F.angles_figure(hf, layout=lay, title=f"{trial.name}: measured vs simulated"))
+        od.savefig(f"{prefix}torque_components.png", F.torque_components_figure(hf, layout=lay,
+                                                                               title=f"{trial.name}: torques"))
     return hf
 
 
@@ -147,9 +172,11 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     labels, without the trial) unless ``map_path`` (a controller.json) is given; a single file needs
     ``map_path``.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
     information criterion; :mod:`handdyn.stage1.strokes`)."""
-    from ..core.anthropometry import trial_chain
+    from ..core.inverse import no_complete_chain
+    from ..core.layout import SEED_LAYOUT
     from ..core.results import OutputDir
     from ..errors import InputError
+    from ..stage1.hand import fit_model_hand
     from ..stage1.selection import fit_window
 
     if cut not in ("auto", "none"):
@@ -173,44 +200,42 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     from ..core.results import check_output
 
     check_output(out, force)
-    model = O.load(model_path)
+    hand = O.load_hand(model_path)
+    model, lay = hand.parameters, hand.layout
+    if central is not None and lay != SEED_LAYOUT:
+        raise InputError("the central controller (Ch. V) maps the seed hand's four fingers; the model declares "
+                         f"the chains {', '.join(lay.chains)}", file=model_path,
+                         hint="fit with --controller full")
     if Path(trial_path).is_dir():
-        return _run_dir(Path(trial_path), out, model=model, method=method, hand_length=hand_length,
+        return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
                         select=(True if select is None else select) if central is None else False, force=force,
                         quiet=quiet, central=central, glob=glob, limit=limit, strokes=strokes)
-    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
+    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
     if central is not None:
         if central[1] is None:
             raise InputError("--controller central on one trial needs --map controller.json (written by a folder "
                              "run with --controller central)")
         return _run_central_file(trial, Path(trial_path), out, model, cut, lowpass, central, force)
     kin, sel, info = fit_window(trial, model, cut, lowpass)
-    digits = [i for i in kin.complete_digits() if (not select or sel[_dn(i)].ok)]
+    if not kin.complete_digits():
+        raise no_complete_chain(lay, kin.present, trial_path, "the fit needs them")
+    digits = [i for i in kin.complete_digits() if (not select or sel[lay.chains[i]].ok)]
     if not digits:
-        raise InputError("no digit to fit" + (" passes the selection" if select else " has all three joints"),
-                         file=trial_path)
-    seg, chain = trial_chain(model, trial)
-    ident = _identifier(method, model, strokes).fit(kin, chain, digits=digits)
+        raise InputError("no digit to fit passes the selection", file=trial_path)
+    groups = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
+    fits = fit_model_hand(kin, groups, digits, lambda: _identifier(method, model, strokes))
     with OutputDir(out, force=force) as od:
-        _write_trial(od, "", trial, trial_path, model, kin, sel, info, ident, method, seg)
+        _write_trial(od, "", trial, trial_path, hand, kin, sel, info, fits, method, groups)
     return out
 
 
-def _dn(i):
-    from ..core.parameters import DIGITS
-
-    return DIGITS[i]
-
-
-def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
+def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
              force, quiet, chunk: int = 8, central=None, glob="*", limit=None, strokes="1") -> Path:
     import numpy as np
     import pandas as pd
 
-    from ..core.anthropometry import trial_chain
     from ..core.io import file_sha256, find_trials
-    from ..core.parameters import DIGITS, JOINTS
     from ..core.results import OutputDir, blank_missing, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
@@ -218,6 +243,7 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     from ..stage1.selection import fit_window
     from ..stage1.strokes import fit_strokes_group
 
+    model, lay = hand.parameters, hand.layout
     files = [p for p in find_trials(folder) if glob == "*" or p.match(glob)]
     if limit:
         files = files[: int(limit)]
@@ -228,40 +254,54 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
     with OutputDir(out, force=force) as od, Progress(len(files), "fitting trials", progress_mode(quiet)) as pb:
         for f in files:
             try:
-                trial = O.read(f, hand_length, hand_breadth, fill_gaps)
+                trial = O.read(f, hand_length, hand_breadth, fill_gaps, lay)
                 kin, sel, info = fit_window(trial, model, cut, lowpass)
             except HanddynError as e:
                 skipped[f.name] = str(e); pb.advance(1, f.name, "skipped"); continue
             selection[trial.name] = {d: {"qualifies": s.ok, "reasons": s.reasons} for d, s in sel.items()}
-            digits = [i for i in kin.complete_digits() if (not select or sel[DIGITS[i]].ok)]
+            digits = [i for i in kin.complete_digits() if (not select or sel[lay.chains[i]].ok)]
             if not digits:
                 skipped[f.name] = "no digit passes the selection" if select else "no complete digit"
                 pb.advance(1, f.name, "skipped"); continue
             prepared.append((f, trial, kin, sel, info, digits))
         rows, full_params = [], {}
+        group = fit_group if strokes == "1" else fit_strokes_group
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
-            idents = [_identifier(method, model, strokes) for _ in part]
-            chains = [trial_chain(model, p[1]) for p in part]
-            group = fit_group if strokes == "1" else fit_strokes_group
-            group(idents, [p[2] for p in part], [ch for _, ch in chains], [p[5] for p in part])
-            for (f, trial, kin, sel, info, digits), idf, (seg, _) in zip(part, idents, chains):
-                _write_trial(od, f"{trial.name}/", trial, f, model, kin, sel, info, idf, method, seg, figures=False)
-                full_params[trial.name] = (idf.params_, idf.onset_index_)
-                for d, fit in idf.result_.digits.items():
+            groups = [hand.chain_groups(p[1].hand_length_m, p[1].hand_breadth_m) for p in part]
+            fits = [[] for _ in part]
+            # one batch per chain group (chains of one size and joint names) over the chunk's trials
+            for gi in range(len(groups[0]) if groups else 0):
+                members = [(k, *groups[k][gi].take(p[5])) for k, p in enumerate(part)]
+                members = [m for m in members if m[1]]
+                if not members:
+                    continue
+                idents = [_identifier(method, model, strokes) for _ in members]
+                group(idents, [part[k][2] for k, _, _ in members], [ch for _, _, ch in members],
+                      [idx for _, idx, _ in members])
+                for (k, _, _), idf in zip(members, idents):
+                    fits[k].append((groups[k][gi], idf))
+            for (f, trial, kin, sel, info, digits), fit_list, gs in zip(part, fits, groups):
+                hf = _write_trial(od, f"{trial.name}/", trial, f, hand, kin, sel, info, fit_list, method, gs,
+                                  figures=False)
+                full_params[trial.name] = (hf.params_, hf.onset_index_)
+                by = _by_chain(fit_list)
+                for d, fit in hf.result_.digits.items():
+                    idf = by[d]
                     rows.append({"trial": trial.name, "subject": trial.subject, "digit": d,
-                                 **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
-                                 **{f"nmse_{j}": float(v) for j, v in zip(JOINTS, fit.torque_nmse)},
-                                 "n_strokes": int(getattr(idf, "n_strokes_", np.ones(4, int))[DIGITS.index(d)]),
-                                 "n_inputs": int(getattr(idf, "n_inputs_", {}).get(d, 18)),
+                                 **{f"rmse_{j}": float(v) for j, v in zip(fit.joints, fit.rmse_deg)},
+                                 **{f"nmse_{j}": float(v) for j, v in zip(fit.joints, fit.torque_nmse)},
+                                 "n_strokes": int(getattr(idf, "n_strokes_", np.ones(lay.n_chains, int))[
+                                     lay.chains.index(d)]),
+                                 "n_inputs": int(getattr(idf, "n_inputs_", {}).get(d, 6 * len(fit.joints))),
                                  "success": fit.success, "status": fit.status})
                 pb.advance(1, f.name)
         df = pd.DataFrame(rows)
-        table = table_2_2(df)
+        table = table_2_2(df, lay)
         if len(df):
             od.write_csv("fits.csv", blank_missing(df))  # a diverged fit: empty cells
             od.write_csv("table_rmse.csv", table["frame"])
-        n_dt = 4 * (len(selection))
+        n_dt = lay.n_chains * (len(selection))
         od.write_json("summary.json", {
             "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files),
                                                         "sha256": {f.name: file_sha256(f) for f in files}},
@@ -269,7 +309,8 @@ def _run_dir(folder: Path, out: Path, *, model, method, hand_length, hand_breadt
             "method": method, "strokes": strokes, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),
-                                 "per_digit": {d: int(sum(s[d]["qualifies"] for s in selection.values())) for d in DIGITS}},
+                                 "per_digit": {d: int(sum(s[d]["qualifies"] for s in selection.values()))
+                                               for d in lay.chains}},
             "selection": selection, "skipped": skipped, "n_digit_fits": len(df),
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
@@ -397,29 +438,35 @@ def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, forc
     return out
 
 
-def table_2_2(df) -> dict:
+def table_2_2(df, layout=None) -> dict:
     """Mean and SD of RMSE (deg) per digit and joint over the fitted digit-trials whose RMSE is finite, and
     the grand mean over them; a diverged fit (non-finite RMSE) is counted (``n_not_finite``), never averaged
-    in, so it cannot take the other trials' cell with it.  Cells without a value are left empty."""
+    in, so it cannot take the other trials' cell with it.  Cells without a value are left empty.  Columns:
+    the chains of ``layout`` (default the seed's digits), rows: their joint names, distal first (the
+    source's Table 2.2: DIP, PIP, MCP); a chain without a row's joint has n = 0 there."""
     import numpy as np
     import pandas as pd
 
-    from ..core.parameters import DIGITS, JOINTS
+    from ..core.layout import SEED_LAYOUT
     from ..core.results import blank_missing
 
+    lay = SEED_LAYOUT if layout is None else layout
+    joints = list(dict.fromkeys(j for js in lay.joints for j in js))
     rows, js = [], {}
-    for j in JOINTS[::-1]:
+    for j in joints[::-1]:
         row = {"joint": j.upper()}
-        for d in DIGITS:
-            v = df.loc[df["digit"] == d, f"rmse_{j}"].to_numpy(float) if len(df) else np.zeros(0)
-            bad = int(np.sum(~np.isfinite(v)))
+        col = f"rmse_{j}"
+        for d in lay.chains:
+            v = df.loc[df["digit"] == d, col].to_numpy(float) if len(df) and col in df else np.zeros(0)
+            bad = int(np.sum(~np.isfinite(v))) if j in lay.joints[lay.chains.index(d)] else 0
             v = v[np.isfinite(v)]
             m, s = (float(np.mean(v)), float(np.std(v, ddof=1)) if v.size > 1 else float("nan")) if v.size else (float("nan"),) * 2
             row[f"{d}_mean"], row[f"{d}_sd"], row[f"{d}_n"] = m, s, int(v.size)
             js.setdefault(d, {})[j] = {"mean": m if np.isfinite(m) else None, "sd": s if np.isfinite(s) else None,
                                        "n": int(v.size), "n_not_finite": bad}
         rows.append(row)
-    allv = df[[f"rmse_{j}" for j in JOINTS]].to_numpy(float).ravel() if len(df) else np.zeros(0)
+    cols = [f"rmse_{j}" for j in joints if len(df) and f"rmse_{j}" in df]
+    allv = df[cols].to_numpy(float).ravel() if cols else np.zeros(0)
     allv = allv[np.isfinite(allv)]
     frame = blank_missing(pd.DataFrame(rows))
     return {"frame": frame, "json": js, "grand_mean": float(np.mean(allv)) if allv.size else None}

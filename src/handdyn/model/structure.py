@@ -38,7 +38,7 @@ import numpy as np
 
 from ..core.anthropometry import cone_properties, thickness_scale
 from ..core.chain import SerialChain
-from ..core.dynamics import ChainParams
+from ..core.dynamics import ChainParams, take_chains
 from ..core.layout import Layout
 
 SegmentRule = Literal["anthropometry", "explicit"]
@@ -160,6 +160,13 @@ class ChainGroup(NamedTuple):
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)
+
+    def take(self, digits) -> tuple[list[int], object]:
+        """The group's chains among ``digits`` (layout indices): (those indices in the group's order, their
+        dynamics stacked in that order, numpy fields)."""
+        want = set(int(i) for i in digits)
+        pos = [k for k, i in enumerate(self.index) if i in want]
+        return [self.index[k] for k in pos], take_chains(self.chain, pos)
 
 
 @dataclass(frozen=True)

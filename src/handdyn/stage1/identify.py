@@ -49,7 +49,8 @@ import numpy as np
 
 from .._jitcache import cached_jit
 from ..core.dynamics import Chain, ChainParams, inverse_dynamics, mass_matrix, n_joints, take_chains
-from ..core.parameters import DIGITS, JOINTS, ModelParameters, load_model
+from ..core.layout import SEED_LAYOUT
+from ..core.parameters import ModelParameters, load_model
 from ..errors import InputError
 from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint_labels, n_params, params_table,
                        regressors)
@@ -438,7 +439,7 @@ class DigitFit(NamedTuple):
     pre_onset_frames: int = 0
     pre_onset_motion_deg: float = 0.0
     torque_onset_s: float = 0.0
-    joints: tuple = JOINTS
+    joints: tuple = SEED_LAYOUT.joints[0]
 
     def as_dict(self) -> dict:
         joints = self.joints
@@ -547,18 +548,32 @@ class ActuatorIdentifier:
         return dict(self.onsets_)
 
     def prepare(self, kin, chain, digits, cfg) -> np.ndarray:
-        """Prepare the fit without fitting: the digits ``digits`` (default every complete one) of ``kin`` with
-        the hand's chains ``chain`` (leading axis 4) under configuration ``cfg`` (:meth:`config`).  Sets
-        ``problem_`` (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``; returns the
-        onset frame index of each prepared digit."""
+        """Prepare the fit without fitting: the chains ``digits`` (indices into ``kin.layout``'s chains;
+        default every complete one) of ``kin`` under configuration ``cfg`` (:meth:`config`).  ``chain`` holds
+        their dynamics with a leading chain axis: either every chain of the layout (the seed: 4 digits) or
+        the chains ``digits`` in that order; the chains fitted together share the number of joints J and
+        their names (a :class:`handdyn.model.ChainGroup`).  Results are named by the layout's chain and joint
+        names.  Sets ``problem_`` (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``;
+        returns the onset frame index of each prepared digit."""
+        lay = kin.layout
         dt = float(kin.time[1] - kin.time[0])
         digits = list(kin.complete_digits() if digits is None else digits)
         if not digits:
-            raise InputError("no digit has all three joints recorded; nothing to identify")
-        th = np.asarray(kin.theta)[:, digits].transpose(1, 0, 2)
-        dth = np.asarray(kin.dtheta)[:, digits].transpose(1, 0, 2)
-        ddth = np.asarray(kin.ddtheta)[:, digits].transpose(1, 0, 2)
-        return self._prepare(th, dth, ddth, take_chains(chain, digits), dt, cfg, digits, DIGITS, JOINTS)
+            raise InputError("no chain has all its joints recorded; nothing to identify")
+        J = n_joints(chain)
+        names = {lay.joints[i] for i in digits}
+        if len(names) != 1 or len(lay.joints[digits[0]]) != J:
+            raise InputError(f"chains fitted together need the same {J} joints; chains "
+                             f"{[lay.chains[i] for i in digits]} have {sorted(names)}")
+        lead = int(np.shape(jax.tree.leaves(chain)[0])[0])
+        if lead == lay.n_chains:
+            chain = take_chains(chain, digits)
+        elif lead != len(digits):
+            raise InputError(f"{lead} chains given for {len(digits)} fitted chains of a layout of {lay.n_chains}")
+        th = np.asarray(kin.theta)[:, digits, :J].transpose(1, 0, 2)
+        dth = np.asarray(kin.dtheta)[:, digits, :J].transpose(1, 0, 2)
+        ddth = np.asarray(kin.ddtheta)[:, digits, :J].transpose(1, 0, 2)
+        return self._prepare(th, dth, ddth, chain, dt, cfg, digits, lay.chains, lay.joints[digits[0]])
 
     def prepare_arrays(self, theta, dtheta, ddtheta, chain: Chain, dt: float, cfg, *, names=None,
                        joint_names=None) -> np.ndarray:
@@ -640,15 +655,16 @@ class ActuatorIdentifier:
 
 
 def chain_labels(n_chains: int, names=None) -> tuple[str, ...]:
-    """Names of the chains of a fit in result tables: ``names`` when given, else the seed's digit names for
-    4 chains and ``chain0`` ... otherwise."""
+    """Names of the chains of a fit from arrays in result tables: ``names`` when given, else the seed hand's
+    digit names (:data:`~handdyn.core.layout.SEED_LAYOUT`) for 4 chains and ``chain0`` ... otherwise.  (A
+    fit of kinematics takes its names from ``kin.layout``.)"""
     D = int(n_chains)
     if names is not None:
         names = tuple(str(n) for n in names)
         if len(names) != D or len(set(names)) != D:
             raise InputError(f"{D} distinct chain names needed, got {list(names)}")
         return names
-    return DIGITS if D == len(DIGITS) else tuple(f"chain{k}" for k in range(D))
+    return SEED_LAYOUT.chains if D == SEED_LAYOUT.n_chains else tuple(f"chain{k}" for k in range(D))
 
 
 def fit_group(idents, kins, chains, digit_lists):

@@ -2,9 +2,11 @@
 
 The source fitted trials with a bell-shaped joint velocity and a single- or double-peaked acceleration.
 Rule used here, per digit, on the MCP and the PIP inside the flexion window (the DIP is not used: gloves
-such as the reach-to-grasp CyberGlove derive it from the PIP):
+such as the reach-to-grasp CyberGlove derive it from the PIP).  A chain of another model is judged on the
+joints ``[phase_cut] joints`` names (the seed: MCP and PIP) where it has them all, else on its two
+proximal joints (:func:`judged_joints`):
 
-1. all three joints recorded and finite in the window;
+1. all joints of the chain recorded and finite in the window;
 2. the flexion velocity peaks at least ``min_peak_velocity_deg_s`` (the joint really flexes);
 3. at most ``max_velocity_peaks`` velocity peaks above ``peak_fraction`` of the largest (and at least that
    prominent): one bell, or two merged bells;
@@ -22,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.signal import find_peaks
 
-from ..core.parameters import DIGITS, ModelParameters, load_model
+from ..core.parameters import ModelParameters, load_model
 
 
 class Selection(NamedTuple):
@@ -44,13 +46,25 @@ def _peaks(x, frac):
     return n
 
 
-def select_digit(dtheta: np.ndarray, ddtheta: np.ndarray, present_ok: bool, cfg: dict) -> Selection:
-    """Apply the rule to one digit: ``dtheta`` (n, 3) rad/s and ``ddtheta`` (n, 3) rad/s^2 in the window."""
+def judged_joints(joint_names, phase_joints=("mcp", "pip")) -> tuple[tuple[int, str], ...]:
+    """(index, name) of the joints of a chain (names ``joint_names``) that the selection judges: those of
+    ``phase_joints`` (the ``[phase_cut] joints`` the flexion-phase rule sums) where the chain has them all,
+    else its two proximal joints (all of them for a shorter chain)."""
+    names = tuple(joint_names)
+    if all(n in names for n in phase_joints):
+        return tuple((names.index(n), n) for n in phase_joints)
+    return tuple((k, n) for k, n in enumerate(names[:2]))
+
+
+def select_digit(dtheta: np.ndarray, ddtheta: np.ndarray, present_ok: bool, cfg: dict,
+                 joints=((0, "mcp"), (1, "pip"))) -> Selection:
+    """Apply the rule to one digit: ``dtheta`` (n, J) rad/s and ``ddtheta`` (n, J) rad/s^2 in the window,
+    judged on ``joints`` ((index, name) pairs, :func:`judged_joints`; the seed's MCP and PIP by default)."""
     reasons, metrics = [], {}
     if not present_ok or not (np.isfinite(dtheta).all() and np.isfinite(ddtheta).all()):
         return Selection(False, ["missing joint data"], metrics)
     frac = float(cfg["peak_fraction"])
-    for k, jn in ((0, "mcp"), (1, "pip")):
+    for k, jn in joints:
         v = np.degrees(dtheta[:, k]); a = np.degrees(ddtheta[:, k])
         vp = float(v.max())
         nv = _peaks(v, frac)
@@ -98,7 +112,9 @@ def digit_rest(kin, model: ModelParameters | None = None) -> dict[int, np.ndarra
     vmax = np.radians(float(cfg["rest_speed_deg_s"]))
     min_frames = int(round(float(cfg["rest_min_s"]) * kin.fs))
     dth = np.asarray(kin.dtheta)
-    return {i: rest_runs(np.linalg.norm(dth[:, i], axis=-1), vmax, min_frames) for i in kin.complete_digits()}
+    size = [len(j) for j in kin.layout.joints]
+    return {i: rest_runs(np.linalg.norm(dth[:, i, :size[i]], axis=-1), vmax, min_frames)
+            for i in kin.complete_digits()}
 
 
 def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int, int, dict]:
@@ -117,7 +133,8 @@ def flexion_window(kin, model: ModelParameters | None = None) -> tuple[int, int,
     i0, i1, info = cut_flexion_phase(kin.time, kin.theta, kin.present,
                                      search_window_s=float(pc["search_window_s"]),
                                      lower_fraction=float(pc["lower_fraction"]),
-                                     upper_fraction=float(pc["upper_fraction"]))
+                                     upper_fraction=float(pc["upper_fraction"]), layout=kin.layout,
+                                     joints=tuple(pc.get("joints", ("mcp", "pip"))))
     pre = int(round(float(model.section("stage1")["onset"]["pre_onset_s"]) * kin.fs))
     # not inside the filter's edge transient at the record start (spurious torque), but never after the cut
     edge = filter_edge_frames(kin.fs, float(kin.info.get("lowpass_hz", 5.0)))
@@ -140,6 +157,7 @@ def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None =
     ``rest_time_s`` is None)."""
     th = np.asarray(kin.theta)
     t = np.asarray(kin.time)
+    lay = kin.layout
     out = {}
     for i, rest in digit_rest(kin, model).items():
         before = np.flatnonzero(rest[: i_start + 1])
@@ -148,10 +166,10 @@ def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None =
         for side, idx, ref, bound in (("before", before[-1] if before.size else None, i_start, 0),
                                       ("after", after[0] if after.size else None, i_end, t.size - 1)):
             a, b = sorted((int(bound if idx is None else idx), int(ref)))
-            seg = th[a:b + 1, i]
+            seg = th[a:b + 1, i, :len(lay.joints[i])]
             rec[side] = {"rest_time_s": None if idx is None else float(t[idx]),
                          "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i]))))}
-        out[DIGITS[i]] = rec
+        out[lay.chains[i]] = rec
     return out
 
 
@@ -184,10 +202,14 @@ def slice_kinematics(kin, i0: int, i1: int):
 
 
 def select_trial(kin_window, model: ModelParameters | None = None) -> dict:
-    """{digit: :class:`Selection`} for windowed kinematics."""
-    cfg = (model or load_model()).section("stage1")["selection"]
+    """{chain: :class:`Selection`} for windowed kinematics (every chain of ``kin_window.layout``)."""
+    model = model or load_model()
+    cfg = model.section("stage1")["selection"]
+    phase = tuple(model.phase_cut.get("joints", ("mcp", "pip")))
+    lay = kin_window.layout
     out = {}
-    for i, d in enumerate(DIGITS):
-        out[d] = select_digit(np.asarray(kin_window.dtheta)[:, i], np.asarray(kin_window.ddtheta)[:, i],
-                              bool(kin_window.present[i].all()), cfg)
+    for i, d in enumerate(lay.chains):
+        J = len(lay.joints[i])
+        out[d] = select_digit(np.asarray(kin_window.dtheta)[:, i, :J], np.asarray(kin_window.ddtheta)[:, i, :J],
+                              bool(kin_window.present[i, :J].all()), cfg, judged_joints(lay.joints[i], phase))
     return out

@@ -115,11 +115,13 @@ class ForceResult(NamedTuple):
         return {**out, NOT_COMPUTED_NAME: skipped} if skipped else out
 
 
-def embed_digits(result: ForceResult, digits, n_digits: int, *, reason: str = "a joint was not recorded") -> ForceResult:
+def embed_digits(result: ForceResult, digits, n_digits: int, *, reason="a joint was not recorded",
+                 names=None) -> ForceResult:
     """The :class:`ForceResult` of frames (n, len(digits)) solved for the digits ``digits`` (indices), placed
     into the full layout (n, n_digits): the other digits come out as not computed (status ``NOT_COMPUTED``,
     forces and every number NaN, ``kkt_ok`` False), never as a solved movement; ``message`` names them with
-    ``reason``.  ``success`` keeps its meaning (every solved frame optimal)."""
+    ``reason`` (one string, or {index: reason} per digit; ``names`` the chains' names, default the indices).
+    ``success`` keeps its meaning (every solved frame optimal)."""
     sel = np.asarray(digits, int)
     n = np.asarray(result.status).shape[0]
     missing = [d for d in range(int(n_digits)) if d not in set(sel.tolist())]
@@ -131,8 +133,12 @@ def embed_digits(result: ForceResult, digits, n_digits: int, *, reason: str = "a
         return out
 
     msg = result.message
-    if missing:
+    if missing and isinstance(reason, str) and names is None:
         msg += f"; digit(s) {missing} not computed ({reason})"
+    elif missing:
+        label = (lambda d: str(d)) if names is None else (lambda d: str(names[d]))
+        why = (lambda d: reason) if isinstance(reason, str) else (lambda d: reason.get(d, "not solved"))
+        msg += "; not computed: " + "; ".join(f"{label(d)} ({why(d)})" for d in missing)
     return result._replace(forces=full(result.forces, np.nan), alpha=full(result.alpha, np.nan),
                            objective=full(result.objective, np.nan),
                            status=full(result.status, NOT_COMPUTED, int),

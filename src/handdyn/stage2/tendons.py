@@ -172,6 +172,32 @@ def tendon_params(model: ModelParameters) -> TendonParams:
         keps_rb=np.full(4, k_n * eps_rb), passive=np.tile(passive, (4, 1)))
 
 
+def network_chains(model, digits) -> tuple[list[int], dict[int, str]]:
+    """Which chains of ``model`` (a :class:`handdyn.model.Model`) Stage II solves, among the chains ``digits``
+    (layout indices of the chains whose joints were all recorded): those whose model file gives them the
+    ``finger`` tendon network and whose name is one of the seed's digits (the ``[tendons]`` tables hold the
+    parameters of those four fingers).  Returns (their indices, {index: why not} for every other chain)."""
+    solve, why = [], {}
+    have = set(int(i) for i in digits)
+    for i, c in enumerate(model.chains):
+        if c.tendon_network is None:
+            why[i] = "the model gives the chain no tendon network"
+        elif c.name not in DIGITS:
+            why[i] = (f"the {c.tendon_network!r} network's parameters ([tendons]) are tabled for the chains "
+                      f"{', '.join(DIGITS)} only")
+        elif i not in have:
+            why[i] = "a joint was not recorded"
+        else:
+            solve.append(i)
+    return solve, why
+
+
+def chain_tendon_params(params: TendonParams, names) -> TendonParams:
+    """The rows of a four-digit :func:`tendon_params` set for the chains ``names`` (seed digit names), in order."""
+    rows = [DIGITS.index(n) for n in names]
+    return TendonParams(*[np.asarray(f)[rows] for f in params])
+
+
 def excursion_g(theta):
     """g(theta) of the flexor tendon-excursion model (dimensionless; theta in rad): m = d + y g(theta).
 
@@ -234,4 +260,4 @@ def moment_arm_columns() -> list[str]:
 
 __all__ = ["TENDONS", "ROWS", "MUSCLES", "MOMENT_MASK", "TendonParams", "tendon_names", "tendon_params",
            "finger_length_ratios", "objective_mask", "excursion_g", "moment_arms", "passive_torque",
-           "moment_arm_columns", "JOINTS"]
+           "moment_arm_columns", "network_chains", "chain_tendon_params", "JOINTS"]
