@@ -37,6 +37,7 @@ _API = {
     "solve_tendon_forces": ("handdyn.stage2.forces", "solve_tendon_forces"),
     "tendon_params": ("handdyn.stage2.tendons", "tendon_params"),
     "make_example_trial": ("handdyn.examples", "make_example_trial"),
+    "load_hand_model": ("handdyn.model", "load_hand_model"),
 }
 
 

@@ -184,7 +184,7 @@ def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_pat
         get_family(f)
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
-    model = O.load(model_path)
+    model = O.seed_hand_only(model_path, "handdyn compare-time-functions").parameters
     t0 = time.perf_counter()
     with OutputDir(out, force=force) as od:
         prepared, skipped = prepare_folder(Path(folder), model, hand_length=hand_length, hand_breadth=hand_breadth,

@@ -1,4 +1,8 @@
-"""``handdyn forces``: tendon forces of digits 2-5 from joint torques (Stage II, source eq. 2.10-2.16)."""
+"""``handdyn forces``: tendon forces of digits 2-5 from joint torques (Stage II, source eq. 2.10-2.16).
+
+With ``--model``: the model's chains that have the ``finger`` tendon network (the seed's fingers) are
+solved; every other chain is reported as not computed, with the reason (``summary.json`` ``not_computed``),
+never solved as a zero-torque movement."""
 
 from __future__ import annotations
 
@@ -11,19 +15,22 @@ import typer
 from . import _options as O
 
 
-def read_torque_table(path: Path):
-    """Read a Stage I ``simulated.csv`` (``time`` s, ``<digit>_<joint>`` deg, ``tau_<digit>_<joint>`` N m).
+def read_torque_table(path: Path, layout=None):
+    """Read a Stage I ``simulated.csv`` (``time`` s, ``<chain>_<joint>`` deg, ``tau_<chain>_<joint>`` N m, the
+    chains and joints of ``layout``: the model's, default the seed's digits).
 
-    Returns (time (n,), theta (n, 4, 3) rad, tau (n, 4, 3) N m, digits with all six columns).  Raises
+    Returns (time (n,), theta (n, C, J) rad, tau (n, C, J) N m, chains with all their columns).  Raises
     :class:`~handdyn.errors.InputError` naming the file and the column for a missing or non-numeric column.
     """
     import numpy as np
     import pandas as pd
 
     from ..core.io import ANGLE_RANGE_DEG, validate_angles
-    from ..core.parameters import DIGITS, JOINTS
+    from ..core.layout import SEED_LAYOUT
     from ..errors import InputError
 
+    lay = SEED_LAYOUT if layout is None else layout
+    labels = [[lay.label(i, k) for k in range(len(js))] for i, js in enumerate(lay.joints)]
     path = Path(path)
     if not path.is_file():
         raise InputError("torque file not found", file=path)
@@ -33,29 +40,29 @@ def read_torque_table(path: Path):
         raise InputError(f"not a readable CSV table ({type(e).__name__})", file=path) from None
     cols = [str(c).strip() for c in df.columns]
     df.columns = cols
+    hint = "expected time, <chain>_<joint> (deg) and tau_<chain>_<joint> (N m)"
     if "time" not in cols:
-        raise InputError("missing column", file=path, column="time",
-                         hint="expected time, <digit>_<joint> (deg) and tau_<digit>_<joint> (N m)")
-    known = {"time"} | {f"{p}{d}_{j}" for p in ("", "tau_") for d in DIGITS for j in JOINTS}
+        raise InputError("missing column", file=path, column="time", hint=hint)
+    flat = [c for ls in labels for c in ls]
+    known = {"time"} | {f"{p}{c}" for p in ("", "tau_") for c in flat}
     # the other columns ``handdyn fit`` writes into simulated.csv (not used here, but not an error either)
-    known |= {f"active_{d}" for d in DIGITS} | {f"{p}{d}_{j}" for p in ("tau_flex_", "tau_ext_", "tau_star_",
-                                                                       "measured_") for d in DIGITS for j in JOINTS}
+    known |= {f"active_{d}" for d in lay.chains} | {f"{p}{c}" for p in ("tau_flex_", "tau_ext_", "tau_star_",
+                                                                       "measured_") for c in flat}
     for c in cols:
         if c not in known and not c.startswith("status"):
-            raise InputError("unexpected column", file=path, column=c,
-                             hint="expected time, <digit>_<joint> (deg) and tau_<digit>_<joint> (N m)")
+            raise InputError("unexpected column", file=path, column=c, hint=hint)
     digits = []
-    for i, d in enumerate(DIGITS):
-        need = [f"{d}_{j}" for j in JOINTS] + [f"tau_{d}_{j}" for j in JOINTS]
+    for i, ls in enumerate(labels):
+        need = list(ls) + [f"tau_{c}" for c in ls]
         have = [c in cols for c in need]
         if all(have):
             digits.append(i)
         elif any(have):
             missing = need[have.index(False)]
-            raise InputError("missing column (a digit needs all three angles and all three torques)",
+            raise InputError("missing column (a chain needs all its angles and all its torques)",
                              file=path, column=missing)
     if not digits:
-        raise InputError("no digit has its angle and torque columns", file=path, column="tau_index_mcp")
+        raise InputError("no chain has its angle and torque columns", file=path, column=f"tau_{labels[0][0]}")
     n = len(df)
     if n == 0:
         raise InputError("no rows", file=path)
@@ -74,14 +81,14 @@ def read_torque_table(path: Path):
     if np.any(np.diff(t) <= 0):
         raise InputError("time must be strictly increasing", file=path, column="time",
                          row=int(np.where(np.diff(t) <= 0)[0][0]) + 3)
-    theta = np.full((n, 4, 3), np.nan)
-    tau = np.full((n, 4, 3), np.nan)
+    theta = np.full((n,) + lay.shape, np.nan)
+    tau = np.full((n,) + lay.shape, np.nan)
     angles = {}
     for i in digits:
-        for k, j in enumerate(JOINTS):
-            angles[f"{DIGITS[i]}_{j}"] = numeric(f"{DIGITS[i]}_{j}")
-            theta[:, i, k] = np.radians(angles[f"{DIGITS[i]}_{j}"])
-            tau[:, i, k] = numeric(f"tau_{DIGITS[i]}_{j}")
+        for k, c in enumerate(labels[i]):
+            angles[c] = numeric(c)
+            theta[:, i, k] = np.radians(angles[c])
+            tau[:, i, k] = numeric(f"tau_{c}")
     # the same plausibility rules as a trial file: degrees, physiological range (catches radians, 1e300)
     validate_angles(t, angles, path, ANGLE_RANGE_DEG)
     return t, theta, tau, digits
@@ -124,13 +131,13 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     import pandas as pd
 
     from ..core.io import file_sha256
-    from ..core.parameters import DIGITS, JOINTS
+    from ..core.parameters import DIGITS
     from ..core.results import OutputDir, provenance
     from ..errors import InputError
     from ..stage2 import figures
-    from ..stage2.forces import OPTIMAL, STATUS_NAMES, TendonForceSolver
-    from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, objective_mask, tendon_names,
-                                  tendon_params)
+    from ..stage2.forces import NOT_COMPUTED, NOT_COMPUTED_NAME, OPTIMAL, STATUS_NAMES, TendonForceSolver
+    from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, chain_tendon_params, network_chains,
+                                  objective_mask, tendon_names, tendon_params)
 
     if form not in ("printed", "variant"):
         raise InputError(f"--form must be 'printed' or 'variant', not {form!r}")
@@ -139,7 +146,8 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     from ..core.results import check_output
 
     check_output(out, force)
-    model = O.load(model_path)
+    hand = O.load_hand(model_path)
+    model, lay = hand.parameters, hand.layout
     params = tendon_params(model)
     mask = objective_mask(model)
     trial_path = Path(trial_path)
@@ -148,74 +156,80 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     source = {}
     if from_fit is not None:
         table, fit_info = _fit_folder_table(Path(from_fit), file_sha256(trial_path))
-        t, theta, tau, digits = read_torque_table(table)
+        t, theta, tau, complete = read_torque_table(table, lay)
         source = {"torques": "stage I fit", "file": str(table), "sha256": file_sha256(table), **fit_info}
         meta = {"file": str(trial_path), "sha256": file_sha256(trial_path)}
         smoothing = None
     else:
-        from ..core.inverse import trial_inverse_dynamics
+        from ..core.inverse import no_complete_chain, trial_inverse_dynamics
 
-        trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
-        res = trial_inverse_dynamics(trial, model, cut=cut, cutoff_hz=lowpass)
-        digits = list(res.digits)
-        if not digits:
-            raise InputError("no digit has all three joints (MCP, PIP, DIP); tendon forces need them",
-                             file=trial_path)
+        trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
+        res = trial_inverse_dynamics(trial, hand, cut=cut, cutoff_hz=lowpass)
+        complete = list(res.digits)
+        if not complete:
+            raise no_complete_chain(lay, trial.present, trial_path, "tendon forces need them")
         t = res.kin.time + res.kin.t_offset
         theta, tau = res.kin.theta, res.tau
         source = {"torques": "inverse dynamics of the smoothed measurement"}
         meta = {"file": str(trial_path), "sha256": trial.extra.get("sha256") or file_sha256(trial_path),
                 **trial.metadata()}
         smoothing = res.kin.info
-    sel = np.asarray(digits)
-    sub = type(params)(*[np.asarray(f)[sel] for f in params])
-    t0 = _time.perf_counter()
-    solver = TendonForceSolver(sub, form=form, passive=passive, cost_mask=mask,
-                               compare_variant=(form == "printed")).fit(theta[:, sel], tau[:, sel])
-    wall = _time.perf_counter() - t0
-    r = solver.result_
+    # Stage II solves the chains with a tendon network; every other chain is reported, never solved as zeros
+    digits, why = network_chains(hand, complete)
+    not_computed = {lay.chains[i]: {"status": NOT_COMPUTED_NAME, "message": w} for i, w in why.items()}
+    names = [lay.chains[i] for i in digits]
+    sel = np.asarray(digits, int)
     n = t.size
-    F = np.full((n, 4, N_TENDONS), np.nan)
-    F[:, sel] = r.forces
-    status = np.full((n, 4), -1)
-    status[:, sel] = r.status
+    C = lay.n_chains
+    F = np.full((n, C, N_TENDONS), np.nan)
+    status = np.full((n, C), NOT_COMPUTED)
+    solver = r = None
+    wall = 0.0
+    if digits:
+        sub = chain_tendon_params(params, names)
+        t0 = _time.perf_counter()
+        solver = TendonForceSolver(sub, form=form, passive=passive, cost_mask=mask,
+                                   compare_variant=(form == "printed")).fit(theta[:, sel, :3], tau[:, sel, :3])
+        wall = _time.perf_counter() - t0
+        r = solver.result_
+        F[:, sel] = r.forces
+        status[:, sel] = r.status
 
     # ---- tables ---------------------------------------------------------------------------------
     fcols = {"time": t}
     for i in digits:
-        names = tendon_names(DIGITS[i])
+        tn = tendon_names(lay.chains[i])
         for k in range(N_TENDONS):
             v = F[:, i, k]
             # a failed frame has no forces: its cells stay empty and the status column says why
-            fcols[f"{DIGITS[i]}_{names[k]}"] = v if np.isfinite(v).all() else \
+            fcols[f"{lay.chains[i]}_{tn[k]}"] = v if np.isfinite(v).all() else \
                 pd.Series(v).astype(object).where(np.isfinite(v), "")
     frame_status = []
     for row in status[:, sel]:
-        bad = [f"{DIGITS[digits[j]]}:{STATUS_NAMES[int(s)]}" for j, s in enumerate(row) if s != OPTIMAL]
-        frame_status.append("optimal" if not bad else ";".join(bad))
+        bad = [f"{names[j]}:{STATUS_NAMES[int(s)]}" for j, s in enumerate(row) if s != OPTIMAL]
+        frame_status.append(NOT_COMPUTED_NAME if not digits else "optimal" if not bad else ";".join(bad))
     df = pd.DataFrame(fcols)
     df.insert(1, "status", frame_status)
     mcols = {"time": t}
     for j, i in enumerate(digits):
-        names = tendon_names(DIGITS[i])
+        tn = tendon_names(lay.chains[i])
         for k in range(N_TENDONS):
             for rr, row in enumerate(ROWS):
                 if MOMENT_MASK[rr, k]:
-                    mcols[f"{DIGITS[i]}_{names[k]}_{row}"] = r.moment_arms[:, j, rr, k]
+                    mcols[f"{lay.chains[i]}_{tn[k]}_{row}"] = r.moment_arms[:, j, rr, k]
     dma = pd.DataFrame(mcols)
 
     # ---- summary ----------------------------------------------------------------------------------
     per_digit = {}
     peak = {}
     for j, i in enumerate(digits):
-        d = DIGITS[i]
-        names = tendon_names(d)
+        d = lay.chains[i]
+        tn = tendon_names(d)
         st = r.status[:, j]
         per_digit[d] = {STATUS_NAMES[c]: int(np.sum(st == c)) for c in STATUS_NAMES}
         for k in range(N_TENDONS):
             v = r.forces[:, j, k]
-            peak[f"{d}_{names[k]}"] = float(np.nanmax(v)) if np.isfinite(v).any() else None
-    ok = r.status == OPTIMAL
+            peak[f"{d}_{tn[k]}"] = float(np.nanmax(v)) if np.isfinite(v).any() else None
     gap = getattr(solver, "form_gap_", None)
 
     def stats(v):
@@ -223,8 +237,6 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         return None if v.size == 0 else {"min": float(v.min()), "median": float(np.median(v)),
                                          "max": float(v.max())}
 
-    infeasible = [{"time": float(t[a]), "digit": DIGITS[digits[b]], "status": STATUS_NAMES[int(r.status[a, b])],
-                   "residual": float(r.residual[a, b])} for a, b in zip(*np.where(~ok))][:50]
     tens = model.raw["tendons"]
     summary = {
         "command": "forces", **provenance(),
@@ -233,30 +245,52 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         "settings": {"form": form, "passive_mcp_torque": passive,
                      "objective_set": [n_ for n_, m_ in zip(tendon_names("index"), mask) if m_],
                      "specific_tension_N_cm2": tens["pcsa"]["specific_tension_n_cm2"],
-                     "alpha_le_grid": solver.grid, "digits_modelled": [DIGITS[i] for i in digits]},
-        "status_counts": r.status_counts(), "status_counts_per_digit": per_digit,
-        "success": r.success, "message": r.message,
-        "failed_frames": infeasible,
-        "peak_force_N": peak,
-        "objective_Pa2": {"sum": float(np.nansum(r.objective)), "per_frame": stats(r.objective)},
-        "max_equation_residual": float(np.nanmax(np.where(ok, r.residual, np.nan))) if ok.any() else None,
-        "max_network_residual": float(np.nanmax(np.where(ok, r.network_residual, np.nan))) if ok.any() else None,
-        "certified_gap": stats(r.certified_gap),
-        "printed_vs_variant_relative_gap": stats(gap) if gap is not None else None,
-        "frames_where_forms_differ": int(np.sum(np.asarray(gap) > 1e-6)) if gap is not None else None,
-        "alpha_where_active": {nm: stats(r.alpha[..., q]) for q, nm in enumerate(("ui", "lum", "le"))},
-        "convex_qps_solved": r.n_qp, "solve_wall_s": wall,
-        "units": {"time": "s", "force": "N", "moment_arm": "m", "objective": "Pa^2 (sum of squared stress)",
-                  "residual": "N m (moment rows)", "network_residual": "N (eq. 2.12-2.15 rows)"},
+                     "alpha_le_grid": None if solver is None else solver.grid, "digits_modelled": names},
+        "not_computed": not_computed,
     }
+    if r is not None:
+        ok = r.status == OPTIMAL
+        infeasible = [{"time": float(t[a]), "digit": names[b], "status": STATUS_NAMES[int(r.status[a, b])],
+                       "residual": float(r.residual[a, b])} for a, b in zip(*np.where(~ok))][:50]
+        summary.update({
+            "status_counts": r.status_counts(), "status_counts_per_digit": per_digit,
+            "success": r.success, "message": r.message,
+            "failed_frames": infeasible,
+            "peak_force_N": peak,
+            "objective_Pa2": {"sum": float(np.nansum(r.objective)), "per_frame": stats(r.objective)},
+            "max_equation_residual": float(np.nanmax(np.where(ok, r.residual, np.nan))) if ok.any() else None,
+            "max_network_residual": float(np.nanmax(np.where(ok, r.network_residual, np.nan))) if ok.any() else None,
+            "certified_gap": stats(r.certified_gap),
+            "printed_vs_variant_relative_gap": stats(gap) if gap is not None else None,
+            "frames_where_forms_differ": int(np.sum(np.asarray(gap) > 1e-6)) if gap is not None else None,
+            "alpha_where_active": {nm: stats(r.alpha[..., q]) for q, nm in enumerate(("ui", "lum", "le"))},
+            "convex_qps_solved": r.n_qp, "solve_wall_s": wall,
+        })
+    else:
+        summary.update({
+            "status_counts": {NOT_COMPUTED_NAME: int(n * C)}, "status_counts_per_digit": {},
+            "success": False,
+            "message": "no chain was solved: Stage II solves the chains with a tendon network (" + "; ".join(
+                f"{d}: {w['message']}" for d, w in not_computed.items()) + ")",
+            "failed_frames": [], "peak_force_N": {}, "convex_qps_solved": 0, "solve_wall_s": wall,
+        })
+    summary["units"] = {"time": "s", "force": "N", "moment_arm": "m",
+                        "objective": "Pa^2 (sum of squared stress)", "residual": "N m (moment rows)",
+                        "network_residual": "N (eq. 2.12-2.15 rows)"}
     with OutputDir(out, force=force) as od:
         od.write_csv("forces.csv", df)
         od.write_csv("moment_arms.csv", dma)
         od.write_json("summary.json", summary)
-        title = f"{trial_path.stem}: tendon forces ({form} eq. 2.13, passive {'on' if passive else 'off'})"
-        if 0 in digits:
-            od.savefig("forces_index.png", figures.digit_forces(t, F[:, 0], 0, title=title))
-        od.savefig("forces_digits.png", figures.all_digit_forces(t, F, digits, title=title))
+        if digits:
+            # the figures are drawn on the seed's four digits (the chains Stage II solves carry their names)
+            F4 = np.full((n, len(DIGITS), N_TENDONS), np.nan)
+            for i in digits:
+                F4[:, DIGITS.index(lay.chains[i])] = F[:, i]
+            seed_digits = [DIGITS.index(d) for d in names]
+            title = f"{trial_path.stem}: tendon forces ({form} eq. 2.13, passive {'on' if passive else 'off'})"
+            if 0 in seed_digits:
+                od.savefig("forces_index.png", figures.digit_forces(t, F4[:, 0], 0, title=title))
+            od.savefig("forces_digits.png", figures.all_digit_forces(t, F4, seed_digits, title=title))
     return out
 
 

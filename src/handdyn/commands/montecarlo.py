@@ -29,14 +29,24 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
                            model_path=None, hand_length=None, hand_breadth=None, fill_gaps=False,
                            cut: str = "auto", lowpass=None, force: bool = False, quiet: bool = True,
                            form: str = "printed", workers: int | None = None, scheduler: str | None = None) -> Path:
-    """Library entry point of the command: sample, solve, write OUT; returns OUT."""
+    """Library entry point of the command: sample, solve, write OUT; returns OUT.  ``digit``: a chain of the
+    model with the finger tendon network (the seed's fingers)."""
+    import numpy as np
+
     from ..analysis.probabilistic import MonteCarloTendonForces
-    from ..core.parameters import DIGITS
     from ..core.signal import prepare_kinematics
     from ..errors import InputError
+    from ..stage2.tendons import network_chains
 
-    if digit not in DIGITS:
-        raise InputError(f"--digit must be one of {', '.join(DIGITS)}, not {digit!r}")
+    hand = O.load_hand(model_path)
+    model, lay = hand.parameters, hand.layout
+    if digit not in lay.chains:
+        raise InputError(f"--digit must be one of the model's chains {', '.join(lay.chains)}, not {digit!r}")
+    di = lay.chains.index(digit)
+    _, why = network_chains(hand, [di])
+    if di in why:
+        # the probabilistic model samples the seed finger's anthropometry and tendon parameters
+        raise InputError(f"chain {digit!r} is not computed by Stage II: {why[di]}", file=model_path)
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if samples is not None and samples < 2:
@@ -47,11 +57,11 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
     from ..core.results import check_output
 
     check_output(out, force)      # fail before minutes of sampling, not after
-    model = O.load(model_path)
-    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps)
-    di = DIGITS.index(digit)
-    if not trial.present[di].all():
-        raise InputError(f"the {digit} finger needs all three joints (MCP, PIP, DIP)", file=trial_path)
+    trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
+    if not trial.present[di, :3].all():
+        k = int(np.flatnonzero(~trial.present[di, :3])[0])
+        raise InputError(f"the {digit} finger needs all three joints (MCP, PIP, DIP)", file=trial_path,
+                         column=lay.columns[di][k])
     kin = prepare_kinematics(trial, model, cut=cut, cutoff_hz=lowpass)
     # finished chunks are kept beside OUT until the results are written: an interrupted run (Ctrl-C, a
     # killed job) resumes from them with identical numbers
@@ -60,7 +70,7 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
                                  form=form, workers=workers, scheduler=scheduler, checkpoint=ckpt)
     hb = None if trial.hand_breadth_m is None else trial.hand_breadth_m * 1e3
     if quiet:
-        est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
+        est.fit(kin.time, kin.theta[:, di, :3], kin.dtheta[:, di, :3], kin.ddtheta[:, di, :3],
                 hand_length_mm=trial.hand_length_m * 1e3, hand_breadth_mm=hb)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -68,7 +78,7 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
         with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
                       TimeElapsedColumn(), TimeRemainingColumn(), transient=True) as bar:
             task = bar.add_task("solve", total=None)
-            est.fit(kin.time, kin.theta[:, di], kin.dtheta[:, di], kin.ddtheta[:, di],
+            est.fit(kin.time, kin.theta[:, di, :3], kin.dtheta[:, di, :3], kin.ddtheta[:, di, :3],
                     hand_length_mm=trial.hand_length_m * 1e3, hand_breadth_mm=hb,
                     progress=lambda d, t: bar.update(task, completed=d, total=t))
     from ..errors import InternalError

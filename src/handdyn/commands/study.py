@@ -126,7 +126,8 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if central_inputs is not None and int(central_inputs) < 0:   # bad input fails now, not as a failed extra
         raise InputError(f"--central-inputs must be a whole number >= 0, not {central_inputs!r}")
-    O.load(model_path)  # a bad model file is one error now, not one failed record per trial
+    # a bad model file is one error now, not one failed record per trial
+    O.seed_hand_only(model_path, "handdyn study (Ch. III: synergies and invariants across digits 2-5)")
     settings = {"method": method, "cut": cut, "passive": passive, "model": str(model_path) if model_path else None,
                 "hand_length_mm": hand_length, "name_pattern": name_pattern,
                 "model_sha256": file_sha256(model_path) if model_path else None}

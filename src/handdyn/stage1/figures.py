@@ -95,8 +95,10 @@ def torque_components_figure(hf, *, title: str = "", layout=SEED_LAYOUT):
             ax.plot(hf.time, hf.tau_ext_[:, i, k], "C0", lw=1, label="extensor")
             ax.set_title(f"{layout.chains[i]} {layout.joints[i][k]}", fontsize=8)
             ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
-    for ax in axes[-1]:
-        ax.set_xlabel("time (s)")
+    for i in range(C):
+        last = axes[len(layout.joints[i]) - 1, i]           # the lowest panel of each chain's column
+        last.set_xlabel("time (s)")
+        last.xaxis.set_tick_params(labelbottom=True)
     for ax in axes[:, 0]:
         ax.set_ylabel("torque (N m)")
     axes[0, 0].legend(fontsize=6)

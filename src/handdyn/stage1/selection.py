@@ -166,9 +166,10 @@ def window_motion(kin, i_start: int, i_end: int, model: ModelParameters | None =
         for side, idx, ref, bound in (("before", before[-1] if before.size else None, i_start, 0),
                                       ("after", after[0] if after.size else None, i_end, t.size - 1)):
             a, b = sorted((int(bound if idx is None else idx), int(ref)))
-            seg = th[a:b + 1, i, :len(lay.joints[i])]
+            J = len(lay.joints[i])
+            seg = th[a:b + 1, i, :J]
             rec[side] = {"rest_time_s": None if idx is None else float(t[idx]),
-                         "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i]))))}
+                         "motion_deg": float(np.degrees(np.max(np.abs(seg - th[ref, i, :J]))))}
         out[lay.chains[i]] = rec
     return out
 
