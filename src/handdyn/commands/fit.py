@@ -500,6 +500,9 @@ def register(app: typer.Typer) -> None:
     ):
         """Identify the Stage I actuator (18 parameters per digit) so that forward dynamics track the trial.
 
+        With --model, the model's chains (6 parameters per joint), read from the columns it names; outputs
+        are labelled <chain>_<joint>.
+
         With --strokes N or auto the actuator's target moves through N strokes (5 more inputs per stroke);
         summary.json then reports per digit the N used, the criterion values and RMSE per N, and n_inputs.
 

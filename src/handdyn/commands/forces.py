@@ -320,6 +320,9 @@ def register(app: typer.Typer) -> None:
     ):
         """Forces (N) of the 11 tendons of each digit from joint torques (Stage II).
 
+        With --model, the model's chains with the finger tendon network are solved; every other chain is
+        listed in summary.json not_computed (status "not computed" and why), never solved as zeros.
+
         Writes OUT/forces.csv (time s, status, <digit>_<tendon> N), OUT/moment_arms.csv
         (<digit>_<tendon>_<joint> m), OUT/summary.json and figures forces_index.png, forces_digits.png.
         Frames without a non-negative solution are reported as infeasible (empty force cells).
