@@ -35,8 +35,11 @@ from handdyn.stage1.identify import ActuatorIdentifier, closed_loop_starts
 from handdyn.stage1.problem import FitData
 from handdyn.stage1.simulate import Boundary, rk4_replay, simulate
 
-from generated_models import DISABLE_SEED, SPATIAL_LIGHT
-from generated_movements import DT, T_MOVE, batch as _batch, movement as _movement, planar as _planar
+from generated_models import DISABLE_SEED, SPATIAL_LIGHT, actuator_movement, batch_chain, planar_serial as _planar
+
+DT = 1.0 / 120.0
+T_MOVE = 0.5
+
 
 @pytest.fixture(scope="module")
 def seed_chain():
@@ -156,9 +159,9 @@ def test_lm_identification_recovers_movement_of_any_chain(name, fast_model):
     build, flex, joints = CHAINS[name]
     chain = build()
     J = dynamics.n_joints(chain)
-    p_true, th, dth, ddth = _movement(chain, flex, seed=len(name))
+    p_true, th, dth, ddth = actuator_movement(chain, flex, len(name), T_MOVE, DT)
     idf = ActuatorIdentifier("lm", model=fast_model, detect_onset=False).fit_arrays(
-        th, dth, ddth, _batch(chain), DT, names=[name], joint_names=joints)
+        th, dth, ddth, batch_chain(chain), DT, names=[name], joint_names=joints)
     f = idf.result_.digits[name]
     assert idf.params_.shape == (1, 6, J) and f.params.shape == (6, J) and f.rmse_deg.shape == (J,)
     assert f.param_cv.shape == (6, J) and f.joints == joints
@@ -168,7 +171,7 @@ def test_lm_identification_recovers_movement_of_any_chain(name, fast_model):
     assert np.all(f.torque_nmse < 0.1), (name, f.torque_nmse)
     # the identified parameters reproduce the measurement in an independent simulation
     bd = Boundary(th[:, 0], dth[:, 0], th[:, -1], dth[:, -1], np.full(1, (th.shape[1] - 1) * DT))
-    sim = simulate(idf.params_, _batch(chain), bd, DT, th.shape[1])
+    sim = simulate(idf.params_, batch_chain(chain), bd, DT, th.shape[1])
     err = np.degrees(np.sqrt(np.mean((np.asarray(sim.theta) - th) ** 2, axis=1)))[0]
     np.testing.assert_allclose(err, f.rmse_deg, rtol=1e-6, atol=1e-9)
 

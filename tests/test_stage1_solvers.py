@@ -24,7 +24,14 @@ from handdyn.stage1.identify import ActuatorIdentifier, fit_metrics
 from handdyn.stage1.parameterisation import SINGLE, residual_function, run_starts, simulate_actuator
 from handdyn.stage1.solvers import BoundedTrustRegion, LevenbergMarquardt
 
-from generated_movements import DT, batch, movement, planar
+from generated_models import actuator_movement, batch_chain as batch, planar_serial as planar
+
+DT = 1.0 / 120.0
+T_MOVE = 0.5
+
+
+def movement(chain, flex_deg, seed: int):
+    return actuator_movement(chain, flex_deg, seed, T_MOVE, DT)
 
 T = np.linspace(0.0, 1.0, 40)
 Y = 2.0 * np.exp(-1.5 * T) + 0.01 * np.sin(17 * T)
