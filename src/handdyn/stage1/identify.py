@@ -95,10 +95,12 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
     return jax.vmap(one_digit)(params, data)
 
 
-@cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
 def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
-    """Simulate one parameter set per digit (D, 6, J); returns the SimResult (D, n, J) fields."""
-    return jax.vmap(lambda p, d: simulate_actuator(p, d, dt, n, family, n_sub, n_grade))(params, data)
+    """Simulate one parameter set per digit (D, 6, J), single stroke; returns the SimResult (D, n, J)
+    fields (:func:`simulate_digits` without sub-movements)."""
+    D, J = params.shape[0], params.shape[-1]
+    return simulate_digits(params, jnp.zeros((D, 0, 2 + J)), data, dt, n=n, family=family, n_sub=n_sub,
+                           n_grade=n_grade)
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
@@ -145,6 +147,21 @@ def box_lsq(G, c, e, lo, hi):
     return jnp.take_along_axis(x, k[..., None, None], axis=-2)[..., 0, :], jnp.take_along_axis(cost, k[..., None], -1)[..., 0]
 
 
+def fit_gains(A, y, gmin, gmax):
+    """The equation-error step shared by every start of Stage I (SPEC 5.3): the bound-constrained linear
+    least-squares fit of each joint's 4 gains to the torque ``y`` (..., n, J) (N m, masked frames zero) given
+    the actuator's regressors ``A`` (..., n, J, 4) (masked alike), gains within [gmin, gmax] (N m/rad, N m
+    s/rad).  Solved on gains scaled by gmax (conditioning), exactly (:func:`box_lsq`).  Returns gains
+    (..., J, 4) and the normalized torque misfit (..., J) = ||A g - y||^2 / ||y||^2."""
+    A = A * gmax                                                          # scaled gains x = g / gmax
+    G = jnp.einsum("...njk,...njl->...jkl", A, A)
+    G = G + 1e-12 * jnp.trace(G, axis1=-2, axis2=-1)[..., None, None] * jnp.eye(4)
+    c = jnp.einsum("...njk,...nj->...jk", A, y)
+    e = jnp.einsum("...nj,...nj->...j", y, y)
+    x, cost = box_lsq(G, c, e, gmin / gmax, 1.0)
+    return x * gmax, cost / jnp.maximum(e, 1e-300)
+
+
 @cached_jit(static_argnames=("family",))
 def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family: str):
     """Equation-error fit of each joint's 4 gains to tau* for every (alpha, beta) of the grid.
@@ -158,14 +175,7 @@ def equation_error_grid(data: FitData, dt, alphas, betas, gmin, gmax, *, family:
     def per(alpha, beta):
         A = regressors(t[None, :, None], bd.T[:, None, None], data.theta, data.dtheta, bd.theta_end[:, None],
                        bd.dtheta_end[:, None], alpha, beta, family)        # (D, n, J, 4)
-        A = A * data.mask[..., None, None] * gmax                         # scaled gains x = g / gmax
-        y = data.tau_star * data.mask[..., None]
-        G = jnp.einsum("dnjk,dnjl->djkl", A, A)
-        G = G + 1e-12 * jnp.trace(G, axis1=-2, axis2=-1)[..., None, None] * jnp.eye(4)
-        c = jnp.einsum("dnjk,dnj->djk", A, y)
-        e = jnp.einsum("dnj,dnj->dj", y, y)
-        x, cost = box_lsq(G, c, e, gmin / gmax, 1.0)
-        return x * gmax, cost / jnp.maximum(e, 1e-300)
+        return fit_gains(A * data.mask[..., None, None], data.tau_star * data.mask[..., None], gmin, gmax)
 
     f = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))
     g, c = f(alphas, betas)                                               # (A, B, D, J, 4), (A, B, D, J)

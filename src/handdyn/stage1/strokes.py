@@ -59,7 +59,7 @@ from ..core.parameters import JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
                        reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
-from .identify import (ActuatorIdentifier, IdentificationResult, box_lsq, fit_group, fit_metrics,
+from .identify import (ActuatorIdentifier, IdentificationResult, fit_gains, fit_group, fit_metrics,
                        simulate_digits, simulate_fit, stage1_solver)  # simulate_digits: re-exported
 from .parameterisation import StrokeActuator, cost_batch, residual_function, run_starts
 from .model_selection import effective_samples, information_criteria
@@ -170,18 +170,13 @@ def equation_error_strokes(data: FitData, dt, cands, alphas, betas, gmin, gmax, 
 
     def per_digit(th, dth, ts, mk, the, dthe, T, cs):
         y = ts * mk[:, None]
-        e = jnp.einsum("nj,nj->j", y, y)
 
         def per_cand(st):
             ref, dref = reference(t[:, None], the, dthe, st)                      # (n, J)
 
             def per(alpha, beta):
-                A = regressors(t[:, None], T, th, dth, ref, dref, alpha, beta, family) * mk[:, None, None] * gmax
-                G = jnp.einsum("njk,njl->jkl", A, A)
-                G = G + 1e-12 * jnp.trace(G, axis1=-2, axis2=-1)[..., None, None] * jnp.eye(4)
-                c = jnp.einsum("njk,nj->jk", A, y)
-                x, cost = box_lsq(G, c, e, gmin / gmax, 1.0)
-                return x * gmax, cost / jnp.maximum(e, 1e-300)
+                A = regressors(t[:, None], T, th, dth, ref, dref, alpha, beta, family) * mk[:, None, None]
+                return fit_gains(A, y, gmin, gmax)
 
             g, c = jax.vmap(jax.vmap(per, in_axes=(None, 0)), in_axes=(0, None))(alphas, betas)
             flat = c.reshape(nA * nB, nj)
