@@ -45,6 +45,25 @@ def run_main(*args) -> int:
     return 0
 
 
+_MODULES_RUN = [0]
+RELEASE_EVERY = 3     # test modules between releases: ~15 s of reloads per release in a full run, see below
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """After every RELEASE_EVERY-th test module, drop the process's traces and compiled executables.  A
+    pytest-xdist worker lives for the whole suite and would otherwise keep every kernel it ever compiled;
+    XLA's CPU backend allocates their code from a bounded section-memory pool and aborts the process when it
+    runs out (seen as a worker crash ~10 min into a full run).  The persistent compilation cache serves the
+    next module's compiles from disk; releasing after every module cost ~8 % of the run."""
+    yield
+    _MODULES_RUN[0] += 1
+    if _MODULES_RUN[0] % RELEASE_EVERY == 0:
+        from handdyn._jitcache import forget_traces
+
+        forget_traces()
+
+
 @pytest.fixture
 def cli(capsys):
     """Run ``handdyn ARGS`` in-process (:func:`run_main`), with its stdout and stderr captured."""
