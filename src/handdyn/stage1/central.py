@@ -304,10 +304,10 @@ def _prepare_each(kins, chains, model=None, onsets=None):
     for i, (kin, chain) in enumerate(zip(kins, chains)):
         idf = ActuatorIdentifier("lm", model=model)
         on = idf.prepare(kin, chain, None, cfg)
-        if len(idf.digits_) != 4:
-            raise InputError("the central controller drives all four digits; this trial lacks "
-                             + ", ".join(d for k, d in enumerate(("index", "middle", "ring", "little"))
-                                         if k not in idf.digits_))
+        names = idf.digit_names_
+        if len(idf.digits_) != len(names):
+            raise InputError(f"the central controller drives all {len(names)} chains of the hand; this trial "
+                             "lacks " + ", ".join(d for k, d in enumerate(names) if k not in idf.digits_))
         preps.append(idf.problem_)
         ons.append(np.asarray(onsets[i]) if onsets is not None else on)
     return preps, ons, cfg
