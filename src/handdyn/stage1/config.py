@@ -13,7 +13,6 @@ code that reads a setting by its TOML name keeps working; new code uses the attr
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import typing
 from collections.abc import Mapping
@@ -27,7 +26,7 @@ class Section(Mapping):
     """A frozen configuration table that also reads as a mapping of its TOML keys."""
 
     def __getitem__(self, key):
-        if key in self._keys():
+        if key in self.__dataclass_fields__:
             return getattr(self, key)
         raise KeyError(key)
 
@@ -39,7 +38,7 @@ class Section(Mapping):
 
     @classmethod
     def _keys(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
+        return tuple(cls.__dataclass_fields__)
 
 
 @dataclass(frozen=True)

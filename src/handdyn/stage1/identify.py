@@ -61,7 +61,7 @@ from .actuator import (PARAM_NAMES, PARAM_UNITS, bounds_array, get_family, joint
                        regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem, build_fit_data, padded_length  # noqa: F401  (re-exported)
-from .parameterisation import SINGLE, cost_batch, residual_function, run_starts, simulate_actuator  # noqa: F401
+from .parameterisation import SINGLE, cost_batch, run_starts, simulate_actuator
 from .simulate import Boundary, simulate_one
 from .solvers import BoundedTrustRegion, LevenbergMarquardt
 from .config import Stage1Config, stage1_config  # noqa: F401  (stage1_config re-exported)
@@ -720,12 +720,13 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     nsim = K + sol.n_evaluations.sum(axis=1) + 1 + spent[:, 0]
     njac = sol.n_jacobians.sum(axis=1) + spent[:, 1]
     nit = sol.n_iterations[ar, best] + spent[:, 2]
-    name = {"lm": "Levenberg-Marquardt", "trf": "trust-region reflective"}[ident.method]
     status = [f"{ident.method}-done; onset moved {k}x" if k else f"{ident.method}-done" for k in n_moves]
-    runs = (f"{int(solver.iterations)} {name} iterations" if ident.method == "lm"
-            else f"{name} (scipy.optimize.least_squares; best start: {{}})")
-    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x "
-           + (runs if ident.method == "lm" else runs.format(sol.message[d][best[d]]))
+
+    def runs(d):
+        if ident.method == "lm":
+            return f"{int(solver.iterations)} Levenberg-Marquardt iterations"
+        return f"trust-region reflective (scipy.optimize.least_squares; best start: {sol.message[d][best[d]]})"
+    msg = [f"{S} of {K} screened starts (equation-error grid and closed-loop) x {runs(d)}"
            + (f"; onset moved by {k} search(es) (SPEC 5.4)" if k else "") for d, k in enumerate(n_moves)]
     return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes
 
@@ -756,7 +757,7 @@ def _screen_one(Ps, on, z, cfg, weights, fit_kw):
                                  n=int(data.theta.shape[1]), **fit_kw))[:, 0]
 
 
-def _lm_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
+def _solve_one(Ps, on, z, cfg, zlo, zhi, weights, solver, fit_kw):
     """One run of ``solver`` per digit from ``z`` (D, 6J) on ``Ps`` from onsets ``on`` within log-bounds
     ``zlo``/``zhi`` (6J,); returns (z (D, 6J), cost (D,), J^T J (D, 6J, 6J), work (D, 3): simulations,
     Jacobians, iterations, the solver's FitStatus code (D,))."""
@@ -807,7 +808,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw)
         if not cand:
             break
         dd = np.array(sorted(cand)); cc = np.array([cand[d][0] for d in dd])
-        zn, cn, Hn, wn, kn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _lm_one(
+        zn, cn, Hn, wn, kn = P.take(dd).by_padded_length(cc, int(cfg["pad_frames"]), lambda Ps, on, idx: _solve_one(
             Ps, on, z[dd[idx]], cfg, zlo, zhi, weights, solver, fit_kw))
         better = np.isfinite(cn) & (cn < cost[dd])
         active[:] = False

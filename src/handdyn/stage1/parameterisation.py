@@ -184,15 +184,16 @@ def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, d
         code = np.where(np.isfinite(cost), FitStatus.CONVERGED, FitStatus.NON_FINITE).astype(int)
         return StartsResult(z, cost, jtj, evals, np.full((U, S), it + 1), np.full((U, S), it), msg, code)
     lo_h, hi_h = np.broadcast_to(np.asarray(lo, float), (U, P)), np.broadcast_to(np.asarray(hi, float), (U, P))
-    unit = lambda tree, u: jax.tree_util.tree_map(lambda a: a[u:u + 1], tree)
+    # each unit's data (a leading axis of 1: one compiled kernel serves every unit), sliced once, not per call
+    units = [jax.tree_util.tree_map(lambda a: a[u:u + 1], (data, aux, jnp.asarray(hi_h))) for u in range(U)]
 
     def residuals(u, x):
-        return residual_batch(param, jnp.asarray(x)[None], unit(data, u), unit(aux, u), dt, angle_scale, torque_w,
-                              **kw)[0]
+        d, a, _ = units[u]
+        return residual_batch(param, jnp.asarray(x)[None], d, a, dt, angle_scale, torque_w, **kw)[0]
 
     def jacobians(u, x):
-        return jacobian_batch(param, jnp.asarray(x)[None], unit(data, u), unit(aux, u),
-                              jnp.asarray(hi_h[u:u + 1]), dt, angle_scale, torque_w, **kw)[0]
+        d, a, h = units[u]
+        return jacobian_batch(param, jnp.asarray(x)[None], d, a, h, dt, angle_scale, torque_w, **kw)[0]
     parts = [solver.minimize_host(residuals, jacobians, z0[:, s], lo_h, hi_h) for s in range(S)]
     st = lambda f: np.concatenate([getattr(p, f) for p in parts], axis=1)
     msg = [[p.message[u][0] for p in parts] for u in range(U)]

@@ -510,20 +510,19 @@ def add_strokes_to(idents, cfg, fam: str, n_fit: int, auto: bool, crit: str, *, 
     ``params_`` and ``onset_index_`` set), as one batch per padded window length; ``cutoff_hz`` the low-pass
     cut-off of the angles.  Sets each identifier's stroke results; returns ``idents``."""
     ident = idents[0]
-    cutoff = cutoff_hz
     t0 = time.perf_counter()
     P = FitProblem.concat([idf.problem_ for idf in idents])
     onset = np.concatenate([idf.onset_index_[idf.digits_] for idf in idents])
     params1 = np.concatenate([idf.params_[idf.digits_] for idf in idents])
     # one batch per padded window length, as in Stage I (a digit's fit must not depend on its batch-mates)
     fits = P.by_padded_length(onset, int(cfg["pad_frames"]), lambda Ps, on, idx: (
-        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff, joint_names=ident.joint_names_,
+        add_strokes(Ps, on, params1[idx], cfg, fam, n_fit, cutoff_hz=cutoff_hz, joint_names=ident.joint_names_,
                     method="lm" if ident.method == "gps" else ident.method),))[0]
     wall = (time.perf_counter() - t0) / len(idents)
     k = 0
     for idf in idents:
         Dn = len(idf.digits_)
-        idf._finish_strokes(cfg, fits[k:k + Dn], auto, crit, n_fit, cutoff, wall)
+        idf._finish_strokes(cfg, fits[k:k + Dn], auto, crit, n_fit, cutoff_hz, wall)
         k += Dn
     return idents
 
