@@ -208,3 +208,33 @@ def test_forces_solves_the_finger_and_reports_the_other_chain(tmp_path, cli):
     assert res.forces.shape[1:] == (2, 11) and (res.status[:, 1] == NOT_COMPUTED).all()
     assert np.isnan(res.forces[:, 1]).all() and (res.status[:, 0] == OPTIMAL).mean() > 0.9
     assert "two" in res.message
+
+
+def test_study_runs_on_the_models_chains(tmp_path):
+    """``handdyn study --model``: Stage I fits every chain, Stage II solves the finger and reports the other
+    chain not computed, the angle invariants span every fitted joint of both chains, and Table 3.1 names the
+    model's chains and joints."""
+    from handdyn.commands.study import run_study
+
+    folder = tmp_path / "trials"
+    for k in range(2):
+        mp, tp, _ = write_case(tmp_path / f"c{k}", "index+planar2")
+        folder.mkdir(exist_ok=True)
+        (folder / f"t{k}.csv").write_bytes(tp.read_bytes())
+        (folder / f"t{k}.json").write_bytes(tp.with_suffix(".json").read_bytes())
+    s = run_study(folder, tmp_path / "study", model_path=mp, cut="none", mode="quiet")
+    assert s["n_ok"] == 2, s.get("failed")
+    rec = json.loads((tmp_path / "study" / "trials" / "t0.json").read_text())
+    assert rec["layout"] == {"chains": ["index", "two"], "joints": {"index": ["mcp", "pip", "dip"],
+                                                                    "two": ["a", "b"]}}
+    assert set(rec["rmse_deg"]) == {"index_mcp", "index_pip", "index_dip", "two_a", "two_b"}
+    assert max(rec["rmse_deg"].values()) < 1.0, rec["rmse_deg"]
+    assert "tendon network" in rec["force_not_computed"]["two"] and set(rec["peak_force_N"]) == {"index"}
+    ang = rec["invariants"]["angles"]
+    assert len(ang["pvaf"]) == 5 and not ang["dropped_features"]          # 3 + 2 joints, no padding slot
+    assert ang["correlations_defined"] + ang["correlations_undefined"] == 0   # no joint name in common
+    assert len(rec["invariants"]["forces"]["pvaf"]) >= 1
+    t31 = pd.read_csv(tmp_path / "study" / "table_3_1_rmse.csv")
+    assert list(t31.columns[-2:]) == ["digit 2 (index)", "two"]
+    assert set(t31["joint"]) == {"DIP", "PIP", "MCP", "A", "B"}
+    assert (t31.set_index("joint").loc["A", "digit 2 (index)"] == "-")        # the finger has no joint a

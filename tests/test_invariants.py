@@ -408,3 +408,24 @@ def test_real_reach_to_grasp_angle_invariants():
         assert np.all(np.diff(rec["residual_variance"]) <= 1e-12)
         assert rec["pvaf_leading"] >= 90.0, (f.name, rec["pvaf"][:3])
         assert 0.0 < rec["mean_abs_r"] <= 1.0 and rec["correlations_undefined"] == 0
+
+
+def test_features_and_correlation_of_chains_with_their_own_joints():
+    """A model whose chains differ (a 2-joint 'thumb' beside a 3-joint finger, padded to J = 3): the padding
+    slot is no feature, and the cross-chain correlation pairs joints by name only."""
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(60, 3, 3)).cumsum(axis=0)
+    x[:, 2, 2] = np.nan                                   # the thumb's padding slot
+    x[:, 1, 0] = 2.0 * x[:, 0, 0] + 1.0                   # middle mcp follows index mcp exactly
+    names = [["mcp", "pip", "dip"], ["mcp", "pip", "dip"], ["cmc", "ip"]]
+    feats, cols = angle_features(x, names, ["index", "middle", "thumb"])
+    assert cols == ["index_mcp", "index_pip", "index_dip", "middle_mcp", "middle_pip", "middle_dip",
+                    "thumb_cmc", "thumb_ip"] and feats.shape == (60, 8) and np.isfinite(feats).all()
+    c = cross_digit_correlation(x, names, ["index", "middle", "thumb"])
+    assert c.features == ["mcp", "pip", "dip", "cmc", "ip"]
+    assert c.n_defined == 3 and c.n_undefined == 0      # only index-middle shares joint names
+    assert c.pair_r[0, 0] == pytest.approx(1.0, abs=1e-12) and np.isnan(c.pair_r[1:]).all()
+    with pytest.raises(InputError):
+        angle_features(x, names[:2], ["index", "middle", "thumb"])
+    rec = trial_invariants(x, chain_names=["index", "middle", "thumb"], joint_names=names)
+    assert len(rec["angles"]["pvaf"]) == 8 and not rec["angles"]["dropped_features"]

@@ -75,25 +75,55 @@ _CONSTANT_RTOL = 1e-9  # a column whose SD is below this fraction of the largest
 # --------------------------------------------------------------------------------------------------------
 # feature matrices
 
-def digit_major_features(x: np.ndarray, feature_names: Sequence[str]) -> tuple[np.ndarray, list[str]]:
-    """Flatten ``x`` of shape ``(n, 4, m)`` into ``(n, 4 m)`` with columns ``<digit>_<feature>``, digit-major."""
+FeatureNames = Sequence[str] | Sequence[Sequence[str]]
+
+
+def _per_chain(feature_names: FeatureNames, n_chains: int, m: int) -> list[list[str]]:
+    """Per-chain feature names from ``feature_names``: one sequence shared by every chain (its length is the
+    array's last axis) or one sequence per chain (a chain with fewer names than ``m`` has padding slots)."""
+    names = list(feature_names)
+    if names and not isinstance(names[0], str):
+        per = [list(f) for f in names]
+        if len(per) != n_chains or any(len(f) > m for f in per):
+            raise InputError(f"per-chain feature names must be {n_chains} lists of at most {m} names")
+        return per
+    if len(names) != m:
+        raise InputError(f"expected {m} feature names, got {len(names)}")
+    return [names] * n_chains
+
+
+def chain_major_features(x: np.ndarray, feature_names: FeatureNames,
+                         chain_names: Sequence[str] = DIGITS) -> tuple[np.ndarray, list[str]]:
+    """Flatten ``x`` of shape ``(n, C, m)`` into ``(n, p)`` with columns ``<chain>_<feature>``, chain-major.
+
+    ``feature_names``: the m names every chain shares (the seed's fingers: joints or tendons), or per chain
+    its own names (a model whose chains differ, e.g. a thumb beside fingers); a chain's slots beyond its own
+    names are layout padding, not features, and are left out (so p = the sum of the chains' names)."""
     x = np.asarray(x, dtype=float)
-    if x.ndim != 3 or x.shape[1] != len(DIGITS) or x.shape[2] != len(feature_names):
-        raise InputError(f"expected an array of shape (n, {len(DIGITS)}, {len(feature_names)}), got {x.shape}")
-    names = [f"{d}_{f}" for d in DIGITS for f in feature_names]
-    return x.reshape(x.shape[0], -1), names
+    C = len(chain_names)
+    if x.ndim != 3 or x.shape[1] != C:
+        raise InputError(f"expected an array of shape (n, {C}, m), got {x.shape}")
+    per = _per_chain(feature_names, C, x.shape[2])
+    cols = [(i, k) for i, f in enumerate(per) for k in range(len(f))]
+    names = [f"{chain_names[i]}_{per[i][k]}" for i, k in cols]
+    if len(cols) == C * x.shape[2]:
+        return x.reshape(x.shape[0], -1), names
+    return np.stack([x[:, i, k] for i, k in cols], axis=1), names
 
 
-def angle_features(angles: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """``(n, 12)`` joint-angle matrix and its column names (``index_mcp`` ...) from ``(n, 4, 3)`` angles (any
-    angle unit; PVAF does not depend on it).  Absent joints (all-NaN columns) are kept here and dropped by
-    :func:`pca`."""
-    return digit_major_features(angles, JOINTS)
+def angle_features(angles: np.ndarray, joint_names: FeatureNames = JOINTS,
+                   chain_names: Sequence[str] = DIGITS) -> tuple[np.ndarray, list[str]]:
+    """Joint-angle matrix ``(n, p)`` and its column names (``index_mcp`` ...) from angles ``(n, C, J)`` (any
+    angle unit; PVAF does not depend on it); the seed's hand: ``(n, 4, 3)`` -> ``(n, 12)``.  Absent joints
+    (all-NaN columns) are kept here and dropped by :func:`pca`."""
+    return chain_major_features(angles, joint_names, chain_names)
 
 
-def force_features(forces: np.ndarray, tendon_names: Sequence[str] = TENDONS) -> tuple[np.ndarray, list[str]]:
-    """``(n, 44)`` tendon-force matrix (columns ``index_FDP`` ...) from ``(n, 4, 11)`` forces (N)."""
-    return digit_major_features(forces, tendon_names)
+def force_features(forces: np.ndarray, tendon_names: FeatureNames = TENDONS,
+                   chain_names: Sequence[str] = DIGITS) -> tuple[np.ndarray, list[str]]:
+    """Tendon-force matrix (columns ``index_FDP`` ...) from forces ``(n, C, T)`` (N); the seed's hand:
+    ``(n, 4, 11)`` -> ``(n, 44)``."""
+    return chain_major_features(forces, tendon_names, chain_names)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -290,29 +320,40 @@ class CrossDigitCorrelation(NamedTuple):
         return out
 
 
-def cross_digit_correlation(x: np.ndarray, feature_names: Sequence[str] | None = None) -> CrossDigitCorrelation:
-    """Mean |r| across the 6 digit pairs of ``x`` ``(n, 4, m)`` (angles: m = 3 joints; forces: m = 11 tendons),
-    matching the same feature in both digits.  A series that is absent (NaN) or constant has no correlation;
-    such entries are undefined and left out of the mean."""
+def cross_digit_correlation(x: np.ndarray, feature_names: FeatureNames | None = None,
+                            chain_names: Sequence[str] = DIGITS) -> CrossDigitCorrelation:
+    """Mean |r| across the chain pairs of ``x`` ``(n, C, m)`` (the seed's hand: the 6 pairs of 4 digits;
+    angles m = 3 joints, forces m = 11 tendons), matching the same feature in both chains.  With per-chain
+    ``feature_names`` a feature matches the one of the same name in the other chain (a thumb's joints match
+    no finger's unless named alike); shared names match by position.  A series that is absent (NaN) or
+    constant has no correlation; such entries are undefined and left out of the mean.  ``pair_r`` has one
+    column per name of the union (first-seen order)."""
     x = np.asarray(x, dtype=float)
-    if x.ndim != 3 or x.shape[1] != len(DIGITS):
-        raise InputError(f"expected an array of shape (n, 4, m), got {x.shape}")
+    C = len(chain_names)
+    if x.ndim != 3 or x.shape[1] != C:
+        raise InputError(f"expected an array of shape (n, {C}, m), got {x.shape}")
     m = x.shape[2]
-    feats = list(feature_names) if feature_names is not None else [str(j) for j in range(m)]
-    finite = np.all(np.isfinite(x), axis=0)                          # (4, m) usable series
+    per = _per_chain(feature_names if feature_names is not None else [str(j) for j in range(m)], C, m)
+    feats = list(dict.fromkeys(f for names in per for f in names))
+    finite = np.all(np.isfinite(x), axis=0)                          # (C, m) usable series
     sd = np.zeros(finite.shape)
     sd[finite] = x[:, finite].std(axis=0)
     usable = finite & (sd > _CONSTANT_RTOL * (sd.max() if sd.size and sd.max() > 0 else 1.0))
-    pairs = list(combinations(range(len(DIGITS)), 2))
-    r = np.full((len(pairs), m), np.nan)
+    slot = [{f: k for k, f in enumerate(names)} for names in per]
+    pairs = list(combinations(range(C), 2))
+    r = np.full((len(pairs), len(feats)), np.nan)
     for row, (a, b) in enumerate(pairs):
-        for j in range(m):
-            if usable[a, j] and usable[b, j]:
-                r[row, j] = np.corrcoef(x[:, a, j], x[:, b, j])[0, 1]
+        for j, f in enumerate(feats):
+            ka, kb = slot[a].get(f), slot[b].get(f)
+            if ka is None or kb is None:
+                continue   # not a feature of both chains: no pair entry, neither defined nor undefined
+            if usable[a, ka] and usable[b, kb]:
+                r[row, j] = np.corrcoef(x[:, a, ka], x[:, b, kb])[0, 1]
     ok = np.isfinite(r)
+    both = np.array([[f in slot[a] and f in slot[b] for f in feats] for a, b in pairs], bool).reshape(r.shape)
     mean = float(np.mean(np.abs(r[ok]))) if ok.any() else float("nan")
-    return CrossDigitCorrelation(mean, r, [(DIGITS[a], DIGITS[b]) for a, b in pairs], feats, int(ok.sum()),
-                                 int((~ok).sum()))
+    return CrossDigitCorrelation(mean, r, [(chain_names[a], chain_names[b]) for a, b in pairs], feats,
+                                 int(ok.sum()), int((both & ~ok).sum()))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -320,19 +361,24 @@ def cross_digit_correlation(x: np.ndarray, feature_names: Sequence[str] | None =
 
 def trial_invariants(angles: np.ndarray, forces: np.ndarray | None = None, *,
                      standardize: Standardize = "covariance", min_ratio: float = DEFAULT_MIN_RATIO,
-                     n_leading: int = 3) -> dict:
-    """JSON-ready invariants of one trial from its angles ``(n, 4, 3)`` (any unit) and optional tendon forces
-    ``(n, 4, 11)`` (N): for each level ``"angles"``/``"forces"``: ``pvaf`` (percent, per component),
-    ``residual_variance``, ``n_invariants``, ``knee_found``, ``knee_message``, ``pvaf_leading`` (sum of the
-    ``n_leading`` first), ``mean_abs_r`` (cross-digit), ``dropped_features``, ``standardize``."""
+                     n_leading: int = 3, chain_names: Sequence[str] = DIGITS, joint_names: FeatureNames = JOINTS,
+                     force_chain_names: Sequence[str] | None = None,
+                     tendon_names: FeatureNames = TENDONS) -> dict:
+    """JSON-ready invariants of one trial from its angles ``(n, C, J)`` (any unit; chains ``chain_names``,
+    joints ``joint_names`` shared or per chain; the seed's hand ``(n, 4, 3)``) and optional tendon forces
+    ``(n, C', T)`` (N; chains ``force_chain_names``, default ``chain_names``; tendons ``tendon_names``): for
+    each level ``"angles"``/``"forces"``: ``pvaf`` (percent, per component), ``residual_variance``,
+    ``n_invariants``, ``knee_found``, ``knee_message``, ``pvaf_leading`` (sum of the ``n_leading`` first),
+    ``mean_abs_r`` (cross-chain), ``dropped_features``, ``standardize``."""
     out: dict = {}
-    levels = [("angles", angles, JOINTS)]
+    levels = [("angles", angles, joint_names, chain_names)]
     if forces is not None:
-        levels.append(("forces", forces, TENDONS))
-    for level, arr, feats in levels:
-        x, names = digit_major_features(arr, feats)
+        levels.append(("forces", forces, tendon_names,
+                       chain_names if force_chain_names is None else force_chain_names))
+    for level, arr, feats, chains in levels:
+        x, names = chain_major_features(arr, feats, chains)
         res = pca(x, standardize=standardize, feature_names=names, min_ratio=min_ratio)
-        corr = cross_digit_correlation(arr, feats)
+        corr = cross_digit_correlation(arr, feats, chains)
         out[level] = {
             "pvaf": [float(v) for v in res.pvaf_],
             "residual_variance": [float(v) for v in res.residual_variance_],

@@ -12,7 +12,9 @@ Record schema (keys other than these are kept and ignored here)::
       "message": "...",                          # why it failed, or a note
       "labels": {"subject": "s1", "object": "screwdriver", ...},   # any grouping columns (strings)
       "config_hash": "...",                      # fingerprint of the settings that produced it
-      "rmse_deg": {"index_mcp": 1.2, ...},       # Stage I fit RMSE per joint (deg); null for absent joints
+      "layout": {"chains": ["index", ...], "joints": {"index": ["mcp", "pip", "dip"], ...}},
+                                                 # the model's chains and joints (absent: the seed's hand)
+      "rmse_deg": {"index_mcp": 1.2, ...},       # Stage I fit RMSE per <chain>_<joint> (deg); null: not fitted
       "invariants": {"angles": {...}, "forces": {...}}              # output of trial_invariants
     }
 
@@ -188,17 +190,44 @@ def _ok(records: Sequence[Mapping]) -> list[Mapping]:
     return [r for r in records if r.get("status") == "ok"]
 
 
+def record_layout(rec: Mapping) -> tuple[list[str], dict[str, list[str]]]:
+    """(chain names, {chain: its joint names}) of a study record: its ``layout`` (any model's chains), or the
+    seed's four fingers x MCP, PIP, DIP for records written before records carried one."""
+    lay = rec.get("layout")
+    if lay:
+        return list(lay["chains"]), {c: list(j) for c, j in lay["joints"].items()}
+    return list(DIGITS), {d: list(JOINTS) for d in DIGITS}
+
+
+def _study_layout(records: Sequence[Mapping]) -> tuple[list[str], list[str]]:
+    """The chains and the joint names (union, first-seen order) of a study's records."""
+    chains: dict[str, None] = {}
+    joints: dict[str, None] = {}
+    for r in records:
+        cs, js = record_layout(r)
+        for c in cs:
+            chains.setdefault(c)
+            for j in js.get(c, []):
+                joints.setdefault(j)
+    return list(chains), list(joints)
+
+
 def rmse_table(records: Sequence[Mapping], group: str = "movement") -> pd.DataFrame:
-    """Table 3.1, tidy: per group, joint (DIP, PIP, MCP as the source prints them) and digit, the mean, SD and
-    count of the per-trial RMSE (deg) over the successful records.  Columns:
+    """Table 3.1, tidy: per group, joint (distal first, as the source prints DIP, PIP, MCP) and digit (chain),
+    the mean, SD and count of the per-trial RMSE (deg) over the successful records.  The chains and joints
+    are the records' own (:func:`record_layout`); a joint a chain does not have gets no row.  Columns:
     ``<group>, joint, digit, mean_deg, sd_deg, n``."""
     rows = []
     recs = _ok(records)
+    chains, joints = _study_layout(recs)
+    has = {(c, j) for r in recs for c, js in record_layout(r)[1].items() for j in js}
     groups = sorted({str(_label(r, group)) for r in recs})
     for g in groups:
         sub = [r for r in recs if str(_label(r, group)) == g]
-        for joint in reversed(JOINTS):
-            for digit in DIGITS:
+        for joint in reversed(joints):
+            for digit in chains:
+                if (digit, joint) not in has:
+                    continue
                 v = np.array([_num((r.get("rmse_deg") or {}).get(f"{digit}_{joint}")) for r in sub])
                 v = v[np.isfinite(v)]
                 rows.append({group: g, "joint": joint.upper(), "digit": digit,
@@ -214,13 +243,19 @@ def _fmt(mean: float, sd: float, digits: int = 2) -> str:
 
 
 def format_rmse_table(tidy: pd.DataFrame, group: str = "movement") -> pd.DataFrame:
-    """Table 3.1 laid out as the source prints it: rows (group, joint), columns digits 2-5, cells
-    ``mean(SD)`` in degrees."""
+    """Table 3.1 laid out as the source prints it: rows (group, joint), columns the digits (chains; the
+    seed's named ``digit 2 (index)`` ... as in the source), cells ``mean(SD)`` in degrees."""
     out = tidy.assign(cell=[_fmt(m, s) for m, s in zip(tidy.mean_deg, tidy.sd_deg)])
     wide = out.pivot_table(index=[group, "joint"], columns="digit", values="cell", aggfunc="first", sort=False)
-    wide = wide[[d for d in DIGITS if d in wide.columns]]
-    wide.columns = [f"digit {DIGITS.index(d) + 2} ({d})" for d in wide.columns]
-    return wide.reset_index()
+    # the chains in the model's order: rows run joint by joint, distal first, each joint's chains in order;
+    # reading the joints from the proximal end lists every chain in order
+    order: dict[str, None] = {}
+    for joint in reversed(list(dict.fromkeys(tidy["joint"]))):
+        for d in tidy.loc[tidy["joint"] == joint, "digit"]:
+            order.setdefault(d)
+    wide = wide[[d for d in order if d in wide.columns]]
+    wide.columns = [f"digit {DIGITS.index(d) + 2} ({d})" if d in DIGITS else d for d in wide.columns]
+    return wide.reset_index().fillna("-")
 
 
 def invariants_table(records: Sequence[Mapping], group: str = "movement") -> pd.DataFrame:

@@ -31,33 +31,47 @@ def _labels_for(path: Path, trial, pattern: str | None, table: dict | None) -> d
 
 def study_trial(task: dict) -> dict:
     """One trial of a study (runs in a worker): read, smooth and cut, fit (Stage I), forces (Stage II),
-    invariants.  Returns a JSON-ready record (``handdyn.analysis.study`` schema)."""
+    invariants.  Returns a JSON-ready record (``handdyn.analysis.study`` schema).
+
+    Any model's chains (``task["model"]``): Stage I fits every complete chain (one identifier per chain
+    group, :mod:`handdyn.stage1.hand`), Stage II solves the fitted chains with a tendon network
+    (:func:`handdyn.stage2.tendons.network_chains`; every other chain is listed in ``force_not_computed``),
+    and the invariants take the angles of every fitted joint (the angle space of all modelled joints) and the
+    forces of the solved chains.  The record's ``layout`` names the chains and joints its keys use."""
     import numpy as np
 
     from ..analysis.invariants import trial_invariants
-    from ..core.anthropometry import trial_chain
     from ..core.io import read_trial
-    from ..core.parameters import DIGITS, JOINTS, load_model
-    from ..stage1.identify import fit_hand
+    from ..model import load_hand_model
+    from ..stage1.hand import fit_model_hand, hand_fit
+    from ..stage1.identify import ActuatorIdentifier
     from ..stage1.selection import fit_window
     from ..stage2.forces import embed_digits, solve_tendon_forces
-    from ..stage2.tendons import tendon_params
+    from ..stage2.tendons import chain_tendon_params, network_chains, tendon_params
 
     path = Path(task["path"])
-    model = load_model(task.get("model"))
-    trial = read_trial(path, hand_length_mm=task.get("hand_length_mm"), fill_gaps=task.get("fill_gaps", False))
+    hand = load_hand_model(task.get("model"))
+    model, lay = hand.parameters, hand.layout
+    trial = read_trial(path, hand_length_mm=task.get("hand_length_mm"), fill_gaps=task.get("fill_gaps", False),
+                       layout=lay)
     labels = _labels_for(path, trial, task.get("name_pattern"), task.get("labels_table"))
     # the analysis window of ``handdyn fit`` (opens at rest before the flexion-phase cut)
     kin, _, _ = fit_window(trial, model, task.get("cut", "auto"))
-    hf = fit_hand(kin, trial_chain(model, trial)[1], task.get("method", "lm"), model=model)
-    digits = [i for i in range(4) if np.isfinite(hf.rmse_deg_[i]).all()]
+    groups = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
+    method = task.get("method", "lm")
+    hf = hand_fit(kin, fit_model_hand(kin, groups, kin.complete_digits(),
+                                      lambda: ActuatorIdentifier(method, model=model)))
+    C = lay.n_chains
+    digits = [i for i in range(C) if np.isfinite(hf.rmse_deg_[i, :len(lay.joints[i])]).all()]
+    joints = {lay.chains[i]: list(lay.joints[i]) for i in range(C)}
     rec = {"name": path.stem, "status": "ok", "message": "", "labels": labels,
            "config_hash": task["config_hash"], "file": str(path), "n_frames": int(kin.time.size),
-           "rmse_deg": {f"{DIGITS[i]}_{j}": (float(hf.rmse_deg_[i, k]) if i in digits else None)
-                        for i in range(4) for k, j in enumerate(JOINTS)},
-           "torque_nmse": {f"{DIGITS[i]}_{j}": (float(hf.torque_nmse_[i, k]) if i in digits else None)
-                           for i in range(4) for k, j in enumerate(JOINTS)},
-           "fit_success": {DIGITS[i]: bool(hf.result_.digits[DIGITS[i]].success) for i in digits},
+           "layout": {"chains": list(lay.chains), "joints": joints},
+           "rmse_deg": {lay.label(i, k): (float(hf.rmse_deg_[i, k]) if i in digits else None)
+                        for i in range(C) for k in range(len(lay.joints[i]))},
+           "torque_nmse": {lay.label(i, k): (float(hf.torque_nmse_[i, k]) if i in digits else None)
+                           for i in range(C) for k in range(len(lay.joints[i]))},
+           "fit_success": {lay.chains[i]: bool(hf.result_.digits[lay.chains[i]].success) for i in digits},
            "smoothing": kin.info}
     if len(digits) < 2:
         rec.update(status="failed", message="fewer than two digits could be fitted")
@@ -66,23 +80,36 @@ def study_trial(task: dict) -> dict:
     # holds the onset posture with zero torque, as in the fit metrics and simulated.csv.  (It used to take
     # only the frames after every digit's onset, leaving out the early digits' motion before the last onset.)
     theta_w, tau_w, _, _ = hf.whole_window(digits)
-    ok = np.isfinite(theta_w[:, digits]).all(axis=(1, 2)) & np.isfinite(tau_w[:, digits]).all(axis=(1, 2))
+    # a chain's padding slots (joints it does not have) are NaN by design: only its own joints must be finite
+    own = np.asarray(lay.exists)
+    ok = np.ones(theta_w.shape[0], bool)
+    for i in digits:
+        ok &= np.isfinite(theta_w[:, i, own[i]]).all(axis=1) & np.isfinite(tau_w[:, i, own[i]]).all(axis=1)
     th, tau = theta_w[ok], tau_w[ok]
-    # only the fitted digits are solved; the others come out as not computed (never as a zero-torque movement)
-    params = tendon_params(model)
-    sub = type(params)(*[np.asarray(f)[digits] for f in params])
-    fr = embed_digits(solve_tendon_forces(th[:, digits], tau[:, digits], sub, passive=task.get("passive", False)),
-                      digits, 4, reason="not fitted")
-    forces = np.asarray(fr.forces)
-    good = np.isfinite(forces[:, digits]).all(axis=(1, 2))
-    rec["force_status"] = fr.status_counts()
-    rec["force_frames"] = int(good.sum())   # of n_frames: the frames whose forces enter the invariants
-    if good.sum() < 10:
-        rec.update(status="failed", message=f"only {int(good.sum())} frames with feasible tendon forces")
-        return rec
-    inv = trial_invariants(th[good][:, digits], forces[good][:, digits])
+    solve, why = network_chains(hand, digits)
+    fitted_names = [lay.chains[i] for i in digits]
+    rec["force_not_computed"] = {lay.chains[i]: w for i, w in why.items() if i in digits}
+    inv_kw = {"chain_names": fitted_names, "joint_names": [joints[c] for c in fitted_names]}
+    if solve:
+        # only the fitted chains with a network are solved; the others come out as not computed (never as a
+        # zero-torque movement)
+        sub = chain_tendon_params(tendon_params(model), [lay.chains[i] for i in solve])
+        fr = embed_digits(solve_tendon_forces(th[:, solve, :3], tau[:, solve, :3], sub,
+                                              passive=task.get("passive", False)),
+                          solve, C, reason="not fitted")
+        forces = np.asarray(fr.forces)
+        good = np.isfinite(forces[:, solve]).all(axis=(1, 2))
+        rec["force_status"] = fr.status_counts()
+        rec["force_frames"] = int(good.sum())   # of n_frames: the frames whose forces enter the invariants
+        if good.sum() < 10:
+            rec.update(status="failed", message=f"only {int(good.sum())} frames with feasible tendon forces")
+            return rec
+        inv = trial_invariants(th[good][:, digits], forces[good][:, solve], **inv_kw,
+                               force_chain_names=[lay.chains[i] for i in solve])
+        rec["peak_force_N"] = {lay.chains[i]: float(np.max(forces[good][:, i])) for i in solve}
+    else:
+        inv = trial_invariants(th[:, digits], **inv_kw)
     rec["invariants"] = inv
-    rec["peak_force_N"] = {f"{DIGITS[i]}": float(np.max(forces[good][:, i])) for i in digits}
     return rec
 
 
@@ -128,7 +155,7 @@ def run_study(folder: Path, out: Path, *, model_path=None, method="lm", cut="aut
     if central_inputs is not None and int(central_inputs) < 0:   # bad input fails now, not as a failed extra
         raise InputError(f"--central-inputs must be a whole number >= 0, not {central_inputs!r}")
     # a bad model file is one error now, not one failed record per trial
-    O.seed_hand_only(model_path, "handdyn study (Ch. III: synergies and invariants across digits 2-5)")
+    O.load_hand(model_path)
     settings = {"method": method, "cut": cut, "passive": passive, "model": str(model_path) if model_path else None,
                 "hand_length_mm": hand_length, "name_pattern": name_pattern,
                 "model_sha256": file_sha256(model_path) if model_path else None}
@@ -278,6 +305,9 @@ def register(app: typer.Typer) -> None:
         quiet: bool = O.QuietOpt,
     ):
         """Fit, solve forces and analyse invariants for every trial; resumable (finished trials are skipped).
+
+        With --model: the model's chains (forces for those with a tendon network; the angle invariants over
+        every fitted joint).
 
         Writes OUT/trials/<name>.json per trial, OUT/table_3_1_rmse.csv (RMSE deg per group, digit, joint),
         OUT/table_3_2_invariants.csv, OUT/per_trial.csv, figures and OUT/summary.json.  Opt-in:
