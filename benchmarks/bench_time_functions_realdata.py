@@ -25,7 +25,8 @@ import pandas as pd
 import handdyn  # noqa: F401
 from handdyn.commands.compare_time_functions import DEFAULT_FAMILIES, compare_families, family_table, prepare_folder
 from handdyn.core.atomic import atomic_write
-from handdyn.core.parameters import DIGITS, JOINTS, load_model
+from handdyn.core.parameters import DIGITS, JOINTS
+from handdyn.model import load_hand_model
 from handdyn.stage1.model_selection import criteria_from_rmse
 
 HAND_LENGTH_MM = 181.4  # KINE-ADL mean; the data give none (as the other real-data benchmarks)
@@ -78,9 +79,10 @@ def main() -> None:
     a = ap.parse_args()
     if not a.data.is_dir():
         raise SystemExit(f"{a.data}: no such folder (the reach-to-grasp data are needed)")
-    model = load_model()
+    hand = load_hand_model()
+    model = hand.parameters
     fams = [f.strip() for f in a.families.split(",") if f.strip()]
-    prepared, skipped = prepare_folder(a.data, model, hand_length=HAND_LENGTH_MM, cut="auto", select=False,
+    prepared, skipped = prepare_folder(a.data, hand, hand_length=HAND_LENGTH_MM, cut="auto", select=False,
                                        glob=a.glob)
     lowpass = float(model.section("preprocessing")["lowpass_hz"])
     a.work.mkdir(parents=True, exist_ok=True)

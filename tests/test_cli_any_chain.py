@@ -64,8 +64,11 @@ axis = [[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0]]
 anthropometry = "index"
 tendon_network = "finger"
 """
+# a second chain with the planar 2-joint chain's joints (one chain group with it: the central controller's hand)
+DUO = PLANAR2.replace("[chains.two]", "[chains.duo]").replace('"two_a", "two_b"', '"duo_a", "duo_b"')
 CASES = {"planar2": (PLANAR2, [(40.0, 30.0)]), "planar4": (PLANAR4, [(35.0, 35.0, 25.0, 15.0)]),
-         "index+planar2": (INDEX + PLANAR2, [(45.0, 45.0, 27.0), (40.0, 30.0)])}
+         "index+planar2": (INDEX + PLANAR2, [(45.0, 45.0, 27.0), (40.0, 30.0)]),
+         "two+duo": (PLANAR2 + DUO, [(40.0, 30.0), (30.0, 35.0)])}
 
 
 def _serial(hand, i, hand_length_m):
@@ -78,10 +81,12 @@ def _serial(hand, i, hand_length_m):
     return hand.serial_chain(i, hand_length_m)
 
 
-def write_case(folder, name: str, drop: str | None = None):
-    """Model file, trial CSV (+ sidecar) of case ``name`` in ``folder``; ``drop``: a column left out.
+def write_case(folder, name: str, drop: str | None = None, scale: float = 1.0):
+    """Model file, trial CSV (+ sidecar) of case ``name`` in ``folder``; ``drop``: a column left out;
+    ``scale``: the case's flexions scaled (another movement of the same model).
     Returns (model path, trial path, generating angles per chain (n, J) rad in the model's convention)."""
     text, flex = CASES[name]
+    flex = [tuple(scale * v for v in fl) for fl in flex]
     folder.mkdir(parents=True, exist_ok=True)
     mp = folder / "model.toml"
     mp.write_text(text + FAST, encoding="utf-8")
@@ -160,6 +165,18 @@ def test_fit_recovers_the_generating_actuator_and_names_the_joints(tmp_path, cli
     for f in ("simulated.mot", "torques.sto", "angles.png", "trajectories.png", "torque_components.png"):
         assert (out / f).is_file(), f
     assert "two_a_moment" in (out / "torques.sto").read_text()
+    # the report animates the model's chain: measured and simulated, J + 1 points per chain and frame
+    import re
+
+    from handdyn.report import build_report
+
+    page = build_report(out)
+    anim = json.loads(re.search(r"<script type='application/json' id='anim-data'>(.*?)</script>", page).group(1))
+    assert anim["digits"] == ["two"] and set(anim["series"]) == {"measured", "simulated"}
+    pts = np.asarray(anim["series"]["simulated"])
+    assert pts.shape == (len(anim["time"]), 1, 3, 2)
+    reach = np.linalg.norm(pts[:, 0, -1], axis=-1)           # the tip's distance from the first joint (mm)
+    assert reach.max() <= 80.0 + 1e-6 and reach.min() > 0      # segments 50 + 30 mm
 
 
 def test_forces_reports_chains_without_a_tendon_network_not_computed(tmp_path, cli):
@@ -238,3 +255,65 @@ def test_study_runs_on_the_models_chains(tmp_path):
     assert list(t31.columns[-2:]) == ["digit 2 (index)", "two"]
     assert set(t31["joint"]) == {"DIP", "PIP", "MCP", "A", "B"}
     assert (t31.set_index("joint").loc["A", "digit 2 (index)"] == "-")        # the finger has no joint a
+
+
+def test_compare_time_functions_on_the_models_chains(tmp_path, cli):
+    """``handdyn compare-time-functions --model``: every chain of every family fitted, one row per chain with
+    its own joints, the criteria counting 6 parameters per joint."""
+    mp, tp, _ = write_case(tmp_path / "case", "index+planar2")
+    out = tmp_path / "tf"
+    r = cli("compare-time-functions", tp.parent, "--model", mp, "-o", out, "--families", "gamma,minjerk",
+            "--cut", "none", "--all-digits", "-q")
+    assert r.code == 0, r
+    fits = pd.read_csv(out / "fits.csv")
+    assert sorted(fits["digit"]) == ["index", "index", "two", "two"]
+    two = fits[fits["digit"] == "two"]
+    assert two[["rmse_a", "rmse_b"]].notna().all().all() and two[["rmse_mcp", "rmse_pip"]].isna().all().all()
+    assert (two["rmse_mean"] < 1.0).all(), two
+    tab = pd.read_csv(out / "table_time_functions.csv")
+    assert list(tab["n_digit_trials"]) == [2, 2] and np.isfinite(tab["torque_nmse_median"]).all()
+    # 6 parameters per joint: BIC - AIC = p (ln n_eff - 2) with p = 12 for the 2-joint chain, 18 for the finger
+    # (the CSV keeps 10 significant digits)
+    g = fits[fits["family"] == "gamma"].set_index("digit")
+    for c, p in (("two", 12), ("index", 18)):
+        assert g.loc[c, "bic"] - g.loc[c, "aic"] == pytest.approx(p * (np.log(g.loc[c, "n_eff"]) - 2), rel=1e-7)
+
+
+def test_central_controller_on_the_models_chains(tmp_path):
+    """``handdyn fit --controller central`` on a model whose two chains share their joints (one chain
+    group): maps learned leave-one-trial-out over the model's 2 x 6 x 2 = 24 parameters, fits named by the
+    model's chains; a single trial with the folder's map; a hand of two groups is refused."""
+    from handdyn.commands.fit import run_fit
+    from handdyn.errors import InputError
+
+    folder = tmp_path / "trials"
+    folder.mkdir()
+    for k, sc in enumerate((0.8, 1.0, 1.2)):
+        mp, tp, _ = write_case(tmp_path / f"c{k}", "two+duo", scale=sc)
+        (folder / f"t{k}.csv").write_bytes(tp.read_bytes())
+        (folder / f"t{k}.json").write_bytes(tp.with_suffix(".json").read_bytes())
+    out = tmp_path / "central"
+    run_fit(folder, out, cut="none", controller="central", inputs=1, model_path=mp)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["central"]["n_trials"] == 3 and s["central"]["cross_validation"] == "leave-one-trial-out"
+    df = pd.read_csv(out / "central" / "fits.csv")
+    assert sorted(set(df["digit"])) == ["duo", "two"] and len(df) == 6
+    assert np.isfinite(df[["rmse_a", "rmse_b"]].to_numpy()).all()
+    ctl = json.loads((out / "controller.json").read_text())
+    assert len(ctl["map"]["mean"]) == 24 and ctl["chains"] == ["two", "duo"] and ctl["joints"] == ["a", "b"]
+    one = tmp_path / "one"
+    run_fit(folder / "t1.csv", one, cut="none", controller="central", inputs=1, map_path=out / "controller.json",
+            model_path=mp)
+    s1 = json.loads((one / "summary.json").read_text())
+    assert set(s1["rmse_deg"]) == {"two", "duo"} and set(s1["rmse_deg"]["two"]) == {"a", "b"}
+    assert {"two_a", "tau_duo_b", "measured_two_b"} <= set(pd.read_csv(one / "simulated.csv").columns)
+    # a map of another hand (the seed's 72 parameters) is refused for this model
+    bad = tmp_path / "seedmap.json"
+    bad.write_text(json.dumps({"map": {**ctl["map"], "shape": [4, 6, 3], "mean": [0.0] * 72,
+                                       "components": [[0.0]] * 72}}))
+    with pytest.raises(InputError, match="2 chains x 2 joints"):
+        run_fit(folder / "t1.csv", tmp_path / "x", cut="none", controller="central", inputs=1, map_path=bad,
+                model_path=mp)
+    mp2, _, _ = write_case(tmp_path / "mixed", "index+planar2")
+    with pytest.raises(InputError, match="one chain group"):
+        run_fit(folder, tmp_path / "y", cut="none", controller="central", inputs=1, model_path=mp2)

@@ -117,32 +117,50 @@ def _table_html(df: pd.DataFrame, caption: str) -> str:
     return f"<h4>{html.escape(caption)}</h4>" + df.to_html(index=False, float_format=lambda x: f"{x:.4g}", border=0)
 
 
-def _segment_lengths(summary: dict) -> np.ndarray | None:
+def _segment_lengths(summary: dict) -> dict[str, np.ndarray] | None:
+    """{chain: its segment lengths (m), proximal first} from a summary's ``segments`` (any model's chains, in
+    the model's order), or the seed's fingers from the hand length of older summaries."""
     seg = summary.get("segments")
-    if isinstance(seg, dict):
+    if isinstance(seg, dict) and seg:
         try:
-            return np.array([[float(seg[d][s]["length_m"]) for s in ("proximal", "middle", "distal")]
-                             for d in DIGITS])
-        except (KeyError, TypeError, ValueError):
+            return {c: np.array([float(v["length_m"]) for v in segs.values()]) for c, segs in seg.items()}
+        except (AttributeError, KeyError, TypeError, ValueError):
             pass
     hl = (summary.get("input") or {}).get("hand_length_mm")
     if isinstance(hl, (int, float)) and hl > 0:
-        return np.asarray(load_model().length_fractions()) * hl * 1e-3
+        return dict(zip(DIGITS, np.asarray(load_model().length_fractions()) * hl * 1e-3))
     return None
 
 
-def _angles(df: pd.DataFrame, prefix: str = "") -> np.ndarray | None:
-    cols = [f"{prefix}{d}_{j}" for d in DIGITS for j in JOINTS]
-    if not all(c in df.columns for c in cols):
-        return None
-    return np.radians(df[cols].to_numpy(float).reshape(-1, 4, 3))
+def _chain_columns(df: pd.DataFrame, chain: str, n_joints: int, prefix: str = "") -> list[str] | None:
+    """The angle columns of ``chain`` (``<prefix><chain>_<joint>``, in the file's order) when the file has
+    exactly one per joint; the seed's ``<chain>_mcp|pip|dip`` first (a chain named like another's prefix
+    cannot take its columns then)."""
+    seed = [f"{prefix}{chain}_{j}" for j in JOINTS]
+    if n_joints == len(JOINTS) and all(c in df.columns for c in seed):
+        return seed
+    head = f"{prefix}{chain}_"
+    cols = [c for c in df.columns if c.startswith(head) and "_" not in c[len(head):]]
+    return cols if len(cols) == n_joints else None
+
+
+def _angles(df: pd.DataFrame, lengths: dict[str, np.ndarray], prefix: str = "") -> dict[str, np.ndarray] | None:
+    """{chain: angles (n, J) rad} of every chain of ``lengths`` the file has all joints of; None if none."""
+    out = {}
+    for c, L in lengths.items():
+        cols = _chain_columns(df, c, len(L), prefix)
+        if cols is not None:
+            out[c] = np.radians(df[cols].to_numpy(float))
+    return out or None
 
 
 def _positions(theta: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Joint and tip positions (n, J + 1, 2) of a chain drawn in the plane of its joint angles (n, J) rad:
+    exact for a planar chain (the seed's fingers), a schematic for one with non-parallel axes."""
     phi = np.cumsum(theta, axis=-1)
     seg = np.stack([lengths * np.cos(phi), -lengths * np.sin(phi)], axis=-1)
     pts = np.cumsum(seg, axis=-2)
-    return np.concatenate([np.zeros_like(pts[..., :1, :]), pts], axis=-2)  # (n, 4, 4 points, 2)
+    return np.concatenate([np.zeros_like(pts[..., :1, :]), pts], axis=-2)
 
 
 def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
@@ -150,7 +168,6 @@ def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
     if lengths is None:
         return None
     series = {}
-    time = None
     for name, label, prefix in (("angles.csv", "measured", ""), ("simulated.csv", "simulated", ""),
                                 ("simulated.csv", "measured", "measured_")):
         p = folder / name
@@ -158,26 +175,32 @@ def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
             continue
         try:
             df = pd.read_csv(p)
-            th = _angles(df, prefix)
+            th = _angles(df, lengths, prefix)
             if th is None or "time" not in df or label in series:
                 continue
             t = df["time"].to_numpy(float)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError, TypeError):
             continue  # a damaged file: its table says "not shown", and it gives no animation
-        if not (np.isfinite(th).all() and np.isfinite(t).all()) or t.size < 2 or (np.diff(t) <= 0).any():
+        if not (all(np.isfinite(v).all() for v in th.values()) and np.isfinite(t).all()) or t.size < 2 \
+                or (np.diff(t) <= 0).any():
             continue
-        time = t if time is None else time
         series[label] = (t, th)
     if not series:
+        return None
+    # the chains every series has, in the model's order
+    chains = [c for c in lengths if all(c in th for _, th in series.values())]
+    if not chains:
         return None
     t_all = series[next(iter(series))][0]
     step = max(1, int(np.ceil(len(t_all) / MAX_ANIM_FRAMES)))
     frames_t = t_all[::step]
-    out = {"time": np.round(frames_t, 4).tolist(), "digits": list(DIGITS), "series": {}}
+    out = {"time": np.round(frames_t, 4).tolist(), "digits": chains, "series": {}}
     for label, (t, th) in series.items():
-        thi = np.stack([np.interp(frames_t, t, th[:, i, k]) for i in range(4) for k in range(3)], -1)
-        pos = _positions(thi.reshape(-1, 4, 3), lengths) * 1e3  # mm
-        out["series"][label] = np.round(pos, 2).tolist()
+        per = []
+        for c in chains:
+            thi = np.stack([np.interp(frames_t, t, th[c][:, k]) for k in range(th[c].shape[1])], -1)
+            per.append(np.round(_positions(thi, lengths[c]) * 1e3, 2))     # mm, (frames, J + 1, 2)
+        out["series"][label] = [[per[i][f].tolist() for i in range(len(chains))] for f in range(frames_t.size)]
     return out
 
 
@@ -188,7 +211,7 @@ _JS = r"""
   const status = document.getElementById('anim-frame');
   const colors = {measured: '#1f77b4', simulated: '#d62728'};
   const n = data.time.length; let k = 0; let last = 0;
-  const W = cv.width / 4, H = cv.height, scale = 1.6;
+  const W = cv.width / Math.max(data.digits.length, 1), H = cv.height, scale = 1.6;
   function draw(){
     ctx.clearRect(0, 0, cv.width, cv.height);
     data.digits.forEach(function(d, i){
@@ -266,10 +289,13 @@ def build_report(folder: str | Path) -> str:
     anim_html = ""
     if anim is not None:
         legend = " vs ".join(anim["series"])
+        width = max(1200, 300 * len(anim["digits"]))
         anim_html = ("<section><h2>Digits in their flexion planes (" + html.escape(legend) + ")</h2>"
-                     "<canvas id='anim' width='1200' height='330'></canvas>"
-                     "<p class='note'>frame <span id='anim-frame' data-frame='-1'>-</span>; MCP at the origin, "
-                     "flexion turns the finger down; blue measured, red simulated.</p>"
+                     f"<canvas id='anim' width='{width}' height='330'></canvas>"
+                     "<p class='note'>frame <span id='anim-frame' data-frame='-1'>-</span>; each chain's first "
+                     "joint at the origin, flexion turns it down; blue measured, red simulated.  Each chain is "
+                     "drawn in the plane of its joint angles: exact for planar chains (the seed's fingers), a "
+                     "schematic for a chain with non-parallel axes.</p>"
                      "<script type='application/json' id='anim-data'>" + json.dumps(anim) + "</script>"
                      "<script>" + _JS + "</script></section>")
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>handdyn report</title>"

@@ -41,18 +41,3 @@ def read(path: Path, hand_length, hand_breadth, fill_gaps, layout=None):
 
     return read_trial(path, hand_length_mm=hand_length, hand_breadth_mm=hand_breadth, fill_gaps=fill_gaps,
                       layout=SEED_LAYOUT if layout is None else layout)
-
-
-def seed_hand_only(model_path: Optional[Path], what: str):
-    """The model of ``--model`` (:func:`load_hand`) for a command that analyses the seed hand's four fingers
-    only (``what``: the command and why); an :class:`~handdyn.errors.InputError` naming the model file when
-    it declares other chains."""
-    from ..core.layout import SEED_LAYOUT
-    from ..errors import InputError
-
-    hand = load_hand(model_path)
-    if hand.layout != SEED_LAYOUT:
-        raise InputError(f"{what} works on the seed hand's four fingers (index, middle, ring, little x MCP, PIP, "
-                         f"DIP); the model declares the chains {', '.join(hand.layout.chains)}", file=model_path,
-                         hint="handdyn inverse, fit and forces take any model's chains")
-    return hand

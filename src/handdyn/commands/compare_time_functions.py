@@ -14,16 +14,16 @@ from . import _options as O
 DEFAULT_FAMILIES = ("gamma", "lognormal", "minjerk")
 
 
-def prepare_folder(folder: Path, model, *, hand_length=None, hand_breadth=None, fill_gaps=False, cut="auto",
+def prepare_folder(folder: Path, hand, *, hand_length=None, hand_breadth=None, fill_gaps=False, cut="auto",
                    select=True, glob="*", limit=None):
-    """Read, smooth and cut every trial of a folder: list of (file, trial, kin, selection, digits, (seg, chain))
-    and {file name: reason} of the skipped ones."""
+    """Read, smooth and cut every trial of a folder for the model ``hand`` (a :class:`handdyn.model.Model`):
+    list of (file, trial, kin, selection, digits (layout indices), chain groups) and {file name: reason} of
+    the skipped ones."""
     from ..core.io import find_trials
-    from ..core.parameters import DIGITS
     from ..errors import HanddynError, InputError
-    from ..core.anthropometry import trial_chain
     from ..stage1.selection import fit_window
 
+    lay = hand.layout
     files = find_trials(folder)
     if glob != "*":
         files = [p for p in files if p.match(glob)]
@@ -35,53 +35,55 @@ def prepare_folder(folder: Path, model, *, hand_length=None, hand_breadth=None, 
     prepared, skipped = [], {}
     for f in files:
         try:
-            trial = O.read(f, hand_length, hand_breadth, fill_gaps)
-            kin, sel, _ = fit_window(trial, model, cut, None)
+            trial = O.read(f, hand_length, hand_breadth, fill_gaps, lay)
+            kin, sel, _ = fit_window(trial, hand.parameters, cut, None)
         except HanddynError as e:
             skipped[f.name] = str(e)
             continue
-        digits = [i for i in kin.complete_digits() if (not select or sel[DIGITS[i]].ok)]
+        digits = [i for i in kin.complete_digits() if (not select or sel[lay.chains[i]].ok)]
         if not digits:
             skipped[f.name] = "no digit passes the selection" if select else "no complete digit"
             continue
-        prepared.append((f, trial, kin, sel, digits, trial_chain(model, trial)))
+        prepared.append((f, trial, kin, sel, digits, hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)))
     return prepared, skipped
 
 
 def compare_families(prepared, model, families, *, chunk: int = 4, progress=None) -> "pd.DataFrame":
-    """Fit every prepared trial with every family; one row per (family, trial, digit) with rmse_<joint> (deg),
-    nmse_<joint>, duration_s (the whole analysis window), aic, bic (18 parameters per digit) and success."""
+    """Fit every prepared trial (:func:`prepare_folder`) with every family; one row per (family, trial, digit)
+    with rmse_<joint> (deg), nmse_<joint> (the chain's own joints), duration_s (the whole analysis window),
+    aic, bic (6 parameters per joint: 18 for a finger) and success."""
     import numpy as np
     import pandas as pd
 
-    from ..core.parameters import JOINTS
+    from ..stage1.hand import fit_model_hands
     from ..stage1.identify import ActuatorIdentifier, fit_group
     from ..stage1.model_selection import criteria_from_rmse
-
-    from ..core.parameters import DIGITS
 
     rows = []
     for fam in families:
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
-            ids = [ActuatorIdentifier("lm", model=model, family=fam) for _ in part]
-            fit_group(ids, [p[2] for p in part], [p[5][1] for p in part], [p[4] for p in part])
-            for (f, trial, kin, sel, digits, _), idf in zip(part, ids):
-                dt = idf.problem_.dt
-                cut = float(kin.info["lowpass_hz"])
-                for di in idf.digits_:
-                    fit = idf.result_.digits[DIGITS[di]]
-                    # the RMSE covers the whole analysis window (pre-onset frames included), so does n_eff
-                    frames = int(idf.problem_.frames[idf.digits_.index(di)])
-                    dur = (frames - 1) * dt
-                    ic = criteria_from_rmse(fit.rmse_deg[None], [frames], dt, cut, 18)
-                    rows.append({"family": fam, "trial": trial.name, "subject": trial.subject, "digit": fit.digit,
-                                 **{f"rmse_{j}": float(v) for j, v in zip(JOINTS, fit.rmse_deg)},
-                                 **{f"nmse_{j}": float(v) for j, v in zip(JOINTS, fit.torque_nmse)},
-                                 "rmse_mean": float(np.mean(fit.rmse_deg)), "nmse_max": float(np.max(fit.torque_nmse)),
-                                 "duration_s": dur, "n_eff": float(ic["n_eff"]), "aic": float(ic["aic"]),
-                                 "bic": float(ic["bic"]),
-                                 "success": bool(fit.success)})
+            fits = fit_model_hands([p[2] for p in part], [p[5] for p in part], [p[4] for p in part],
+                                   lambda: ActuatorIdentifier("lm", model=model, family=fam), fit_group)
+            for (f, trial, kin, sel, digits, _), fit_list in zip(part, fits):
+                for _, idf in fit_list:
+                    dt = idf.problem_.dt
+                    cut = float(kin.info["lowpass_hz"])
+                    for di in idf.digits_:
+                        fit = idf.result_.digits[idf.digit_names_[di]]
+                        # the RMSE covers the whole analysis window (pre-onset frames included), so does n_eff
+                        frames = int(idf.problem_.frames[idf.digits_.index(di)])
+                        dur = (frames - 1) * dt
+                        ic = criteria_from_rmse(fit.rmse_deg[None], [frames], dt, cut, 6 * len(fit.joints))
+                        rows.append({"family": fam, "trial": trial.name, "subject": trial.subject,
+                                     "digit": fit.digit,
+                                     **{f"rmse_{j}": float(v) for j, v in zip(fit.joints, fit.rmse_deg)},
+                                     **{f"nmse_{j}": float(v) for j, v in zip(fit.joints, fit.torque_nmse)},
+                                     "rmse_mean": float(np.mean(fit.rmse_deg)),
+                                     "nmse_max": float(np.max(fit.torque_nmse)),
+                                     "duration_s": dur, "n_eff": float(ic["n_eff"]), "aic": float(ic["aic"]),
+                                     "bic": float(ic["bic"]),
+                                     "success": bool(fit.success)})
             if progress is not None:
                 progress(fam, min(c + chunk, len(prepared)), len(prepared))
     return pd.DataFrame(rows)
@@ -98,7 +100,9 @@ def family_table(df, tol: float) -> "pd.DataFrame":
 
     fams = list(dict.fromkeys(df["family"]))
     key = ["trial", "digit"]
-    num = [c for c in df.columns if c.startswith(("rmse_", "nmse_")) or c in ("aic", "bic")]
+    # rmse_mean and nmse_max are NaN when any of the chain's own joints diverged; per-joint columns of joints
+    # other chains have are empty in this row and say nothing about its fit
+    num = ["rmse_mean", "nmse_max", "aic", "bic"]
     finite = pd.Series(np.isfinite(df[num].to_numpy(float)).all(axis=1), index=df.index)
     common = df[finite].groupby(key)["family"].nunique()
     common = common[common == len(fams)].index
@@ -112,7 +116,8 @@ def family_table(df, tol: float) -> "pd.DataFrame":
         aic, bic = float(g["aic"].sum()), float(g["bic"].sum())
         if ref is None:
             ref = (aic, bic)
-        nm = g[nm_cols].to_numpy()
+        nm = g[nm_cols].to_numpy(float)
+        nm = nm[np.isfinite(nm)]     # the chains' own joints (a compared fit has them all finite)
         rows.append({"family": f, "n_digit_trials": int(len(g)), "rmse_mean_deg": float(g["rmse_mean"].mean()),
                      "rmse_sd_deg": float(g["rmse_mean"].std(ddof=1)) if len(g) > 1 else 0.0,
                      "rmse_median_deg": float(g["rmse_mean"].median()),
@@ -184,10 +189,11 @@ def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_pat
         get_family(f)
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
-    model = O.seed_hand_only(model_path, "handdyn compare-time-functions").parameters
+    hand = O.load_hand(model_path)
+    model = hand.parameters
     t0 = time.perf_counter()
     with OutputDir(out, force=force) as od:
-        prepared, skipped = prepare_folder(Path(folder), model, hand_length=hand_length, hand_breadth=hand_breadth,
+        prepared, skipped = prepare_folder(Path(folder), hand, hand_length=hand_length, hand_breadth=hand_breadth,
                                            fill_gaps=fill_gaps, cut=cut, select=select, glob=glob, limit=limit)
         if not prepared:
             raise InputError("no trial has a digit to fit", file=folder)
@@ -203,8 +209,9 @@ def run_compare(folder: Path, out: Path, *, families=DEFAULT_FAMILIES, model_pat
                              "selection": "qualifying digits" if select else "every complete digit"},
                    "families": {f: get_family(f).description for f in families},
                    "information_criterion": "AIC/BIC on kinematic residuals over the whole analysis window, n_eff "
-                                            "= 2 x low-pass cut-off x window per digit, its three joints one "
-                                            "series (handdyn.stage1.model_selection); 18 parameters per digit; "
+                                            "= 2 x low-pass cut-off x window per digit, its joints one "
+                                            "series (handdyn.stage1.model_selection); 6 parameters per joint "
+                                            "(18 per finger); "
                                             "sums over digit-trials fitted by every family",
                    "table": tab.to_dict("records"), "skipped": skipped, "wall_time_s": time.perf_counter() - t0,
                    "units": {"rmse": "deg", "torque_nmse": "1", "duration": "s"}}

@@ -173,7 +173,6 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     ``map_path``.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
     information criterion; :mod:`handdyn.stage1.strokes`)."""
     from ..core.inverse import no_complete_chain
-    from ..core.layout import SEED_LAYOUT
     from ..core.results import OutputDir
     from ..errors import InputError
     from ..stage1.hand import fit_model_hand
@@ -191,7 +190,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         if inputs is None or int(inputs) < 0:
             raise InputError("--controller central needs --inputs K (K >= 0 inputs)")
         if select:
-            raise InputError("the central controller drives all four digits: do not combine it with --select")
+            raise InputError("the central controller drives all the hand's chains: do not combine it with --select")
         central = (int(inputs), _load_map(map_path) if map_path is not None else None)
     elif inputs is not None or map_path is not None:
         raise InputError("--inputs and --map apply to --controller central only")
@@ -203,9 +202,11 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     check_output(out, force)
     hand = O.load_hand(model_path)
     model, lay = hand.parameters, hand.layout
-    if central is not None and lay != SEED_LAYOUT:
-        raise InputError("the central controller (Ch. V) maps the seed hand's four fingers; the model declares "
-                         f"the chains {', '.join(lay.chains)}", file=model_path,
+    if central is not None and len(hand.group_index()) != 1:
+        # one map generates one stacked problem: chains of different joints (or kinds) do not stack
+        raise InputError("the central controller (Ch. V) maps chains that share their joints (one chain group); "
+                         "the model's chains form the groups " + "; ".join(
+                             ", ".join(lay.chains[i] for i in g) for g in hand.group_index()), file=model_path,
                          hint="fit with --controller full")
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
@@ -217,7 +218,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         if central[1] is None:
             raise InputError("--controller central on one trial needs --map controller.json (written by a folder "
                              "run with --controller central)")
-        return _run_central_file(trial, Path(trial_path), out, model, cut, lowpass, central, force)
+        return _run_central_file(trial, Path(trial_path), out, hand, cut, lowpass, central, force)
     kin, sel, info = fit_window(trial, model, cut, lowpass)
     if not kin.complete_digits():
         raise no_complete_chain(lay, kin.present, trial_path, "the fit needs them")
@@ -240,6 +241,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
     from ..core.results import OutputDir, blank_missing, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
+    from ..stage1.hand import fit_model_hands
     from ..stage1.identify import fit_group
     from ..stage1.selection import fit_window
     from ..stage1.strokes import fit_strokes_group
@@ -270,18 +272,8 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
         for c in range(0, len(prepared), chunk):
             part = prepared[c:c + chunk]
             groups = [hand.chain_groups(p[1].hand_length_m, p[1].hand_breadth_m) for p in part]
-            fits = [[] for _ in part]
-            # one batch per chain group (chains of one size and joint names) over the chunk's trials
-            for gi in range(len(groups[0]) if groups else 0):
-                members = [(k, *groups[k][gi].take(p[5])) for k, p in enumerate(part)]
-                members = [m for m in members if m[1]]
-                if not members:
-                    continue
-                idents = [_identifier(method, model, strokes) for _ in members]
-                group(idents, [part[k][2] for k, _, _ in members], [ch for _, _, ch in members],
-                      [idx for _, idx, _ in members])
-                for (k, _, _), idf in zip(members, idents):
-                    fits[k].append((groups[k][gi], idf))
+            fits = fit_model_hands([p[2] for p in part], groups, [p[5] for p in part],
+                                   lambda: _identifier(method, model, strokes), group)
             for (f, trial, kin, sel, info, digits), fit_list, gs in zip(part, fits, groups):
                 hf = _write_trial(od, f"{trial.name}/", trial, f, hand, kin, sel, info, fit_list, method, gs,
                                   figures=False)
@@ -315,7 +307,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
             "selection": selection, "skipped": skipped, "n_digit_fits": len(df),
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
-            **({"controller": "central", "central": _central_dir(od, prepared, full_params, model, central, chunk)}
+            **({"controller": "central", "central": _central_dir(od, prepared, full_params, hand, central, chunk)}
                if central is not None else {"controller": "full"}),
         })
     return out
@@ -334,23 +326,29 @@ def _load_map(path):
     return CentralMap.from_dict(d.get("map", d))
 
 
-def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
+def _hand_chain(hand, trial):
+    """The dynamics of all the chains of a one-group model (the central controller's hand) for ``trial``."""
+    (group,) = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
+    return group.chain
+
+
+def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     """The central pass of a folder run: maps (given, or learned leave-one-subject-out from the folder's
-    full fits), k-input fits of every trial with four fitted digits, OUT/central/fits.csv and
+    full fits), k-input fits of every trial with all the model's chains fitted, OUT/central/fits.csv and
     OUT/controller.json (the map learned from every trial, for later single-trial fits)."""
     import numpy as np
     import pandas as pd
 
-    from ..core.anthropometry import trial_chain
-    from ..core.parameters import DIGITS, JOINTS
     from ..core.results import blank_missing
     from ..errors import InputError
     from ..stage1.central import CentralIdentifier, CentralMap
 
+    model, lay = hand.parameters, hand.layout
     k, given = central
     hands = [p for p in prepared if p[1].name in full_params and np.isfinite(full_params[p[1].name][0]).all()]
     if len(hands) < (1 if given is not None else 3):
-        raise InputError(f"the central controller needs trials with all four digits fitted; {len(hands)} found")
+        raise InputError(f"the central controller needs trials with all {lay.n_chains} chains "
+                         f"({', '.join(lay.chains)}) fitted; {len(hands)} found")
     names = [p[1].name for p in hands]
     subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
     P = np.stack([full_params[n][0] for n in names])
@@ -361,26 +359,28 @@ def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
         group = subj if by_subject else names
         maps = [CentralMap().fit(P[[g != group[i] for g in group]]) for i in range(len(hands))]
         scheme = "leave-one-subject-out" if by_subject else "leave-one-trial-out"
+    joints = lay.joints[0]
     rows, zs = [], {}
     for c in range(0, len(hands), chunk):
         sl = slice(c, c + chunk)
         part = hands[sl]
         starts = np.stack([m.project(p, k) for m, p in zip(maps[sl], P[sl])])[:, None, :] if k else None
-        fits = CentralIdentifier(k, model=model).fit_many([p[2] for p in part], [trial_chain(model, p[1])[1] for p in part],
+        fits = CentralIdentifier(k, model=model).fit_many([p[2] for p in part], [_hand_chain(hand, p[1]) for p in part],
                                                           maps=maps[sl], starts=starts,
                                                           onsets=[full_params[p[1].name][1] for p in part])
         for p, ci in zip(part, fits):
             zs[p[1].name] = ci.z_.tolist()
-            for i, d in enumerate(DIGITS):
+            for i, d in enumerate(lay.chains):
                 rows.append({"trial": p[1].name, "subject": p[1].subject, "digit": d,
-                             **{f"rmse_{j}": float(ci.rmse_deg_[i, m]) for m, j in enumerate(JOINTS)},
-                             **{f"nmse_{j}": float(ci.torque_nmse_[i, m]) for m, j in enumerate(JOINTS)}})
+                             **{f"rmse_{j}": float(ci.rmse_deg_[i, m]) for m, j in enumerate(joints)},
+                             **{f"nmse_{j}": float(ci.torque_nmse_[i, m]) for m, j in enumerate(joints)}})
     df = pd.DataFrame(rows)
     od.write_csv("central/fits.csv", blank_missing(df))      # a diverged k-input fit: empty cells
     full_map = given if given is not None else CentralMap(k).fit(P)
-    od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names})
-    rm = df[[f"rmse_{j}" for j in JOINTS]].to_numpy(float)
-    nm = df[[f"nmse_{j}" for j in JOINTS]].to_numpy(float)
+    od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names,
+                                      "chains": list(lay.chains), "joints": list(joints)})
+    rm = df[[f"rmse_{j}" for j in joints]].to_numpy(float)
+    nm = df[[f"nmse_{j}" for j in joints]].to_numpy(float)
     fin = np.isfinite(rm).all(axis=1) & np.isfinite(nm).all(axis=1)
     # over the digit-trials whose k-input fit is finite: one diverged fit does not void the others' numbers
     return {"inputs": k, "cross_validation": scheme, "n_trials": len(hands),
@@ -390,22 +390,27 @@ def _central_dir(od, prepared, full_params, model, central, chunk) -> dict:
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
-def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, force) -> Path:
+def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force) -> Path:
     import jax
     import numpy as np
     import pandas as pd
 
-    from ..core.anthropometry import trial_chain
-    from ..core.parameters import DIGITS, JOINTS
-    from ..stage1.selection import fit_window
     from ..core.results import OutputDir, provenance
+    from ..errors import InputError
     from ..stage1.actuator import params_table
     from ..stage1.central import CentralIdentifier, prepare_hands
     from ..stage1.identify import simulate_fit, stage1_config
+    from ..stage1.selection import fit_window
 
+    model, lay = hand.parameters, hand.layout
     k, cmap = central
+    want = (lay.n_chains, 6, len(lay.joints[0]))
+    if tuple(cmap.layout_) != want:
+        raise InputError(f"the controller map is for hands of {cmap.layout_[0]} chains x {cmap.layout_[2]} joints; "
+                         f"the model has {want[0]} chains x {want[2]} joints", hint="learn a map for this model "
+                         "with a folder run of --controller central")
     kin, sel, info = fit_window(trial, model, cut, lowpass)
-    seg, chain = trial_chain(model, trial)
+    chain = _hand_chain(hand, trial)
     ci = CentralIdentifier(k, cmap, model=model).fit(kin, chain)
     cfg = stage1_config(model)
     data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_])
@@ -415,13 +420,14 @@ def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, forc
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     cols = {"time": kin.time + kin.t_offset}
     N = kin.time.size
-    for i, d in enumerate(DIGITS):
+    joints = lay.joints[0]
+    for i, d in enumerate(lay.chains):
         on = int(ons[0, i]); L = N - on
-        for m, j in enumerate(JOINTS):
+        for m, j in enumerate(joints):
             th = np.full(N, np.asarray(sim.theta)[i, 0, m]); th[on:] = np.asarray(sim.theta)[i, :L, m]
             tq = np.zeros(N); tq[on:] = np.asarray(sim.tau)[i, :L, m]
-            cols[f"{d}_{j}"] = np.degrees(th); cols[f"tau_{d}_{j}"] = tq
-            cols[f"measured_{d}_{j}"] = np.degrees(kin.theta[:, i, m])
+            cols[lay.label(i, m)] = np.degrees(th); cols[f"tau_{lay.label(i, m)}"] = tq
+            cols[f"measured_{lay.label(i, m)}"] = np.degrees(kin.theta[:, i, m])
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
         od.write_json("summary.json", {
@@ -429,11 +435,12 @@ def _run_central_file(trial, trial_path, out, model, cut, lowpass, central, forc
             "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
             "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
                     "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()},
-            "z": ci.z_.tolist(), "params": params_table(ci.params_),
-            "rmse_deg": {d: {j: float(ci.rmse_deg_[i, m]) for m, j in enumerate(JOINTS)} for i, d in enumerate(DIGITS)},
-            "torque_nmse": {d: {j: float(ci.torque_nmse_[i, m]) for m, j in enumerate(JOINTS)}
-                            for i, d in enumerate(DIGITS)},
-            "onset_s": {d: float(ons[0, i] * dt) for i, d in enumerate(DIGITS)},
+            "z": ci.z_.tolist(), "params": params_table(ci.params_, lay.chains, joints),
+            "rmse_deg": {d: {j: float(ci.rmse_deg_[i, m]) for m, j in enumerate(joints)}
+                         for i, d in enumerate(lay.chains)},
+            "torque_nmse": {d: {j: float(ci.torque_nmse_[i, m]) for m, j in enumerate(joints)}
+                            for i, d in enumerate(lay.chains)},
+            "onset_s": {d: float(ons[0, i] * dt) for i, d in enumerate(lay.chains)},
             "success": bool(ci.result_.success), "message": ci.result_.message,
             "units": {"angles": "deg", "torque": "N m", "time": "s", "z": "1 (log-parameter units)"}})
     return out

@@ -316,6 +316,15 @@ class Model:
             return 1.0
         return thickness_scale(self.parameters, hand_length_m, hand_breadth_m)
 
+    def group_index(self) -> tuple[tuple[int, ...], ...]:
+        """The chains (indices) of each of :meth:`chain_groups`' groups, without building their dynamics:
+        chains with the same joint names and the same kind (planar three-link or generic), in the order of
+        each group's first chain."""
+        keys: dict = {}
+        for i, c in enumerate(self.chains):
+            keys.setdefault((c.is_planar_three_link(), c.joint_names), []).append(i)
+        return tuple(tuple(idx) for idx in keys.values())
+
     def chain_groups(self, hand_length_m: float, hand_breadth_m: float | None = None) -> tuple[ChainGroup, ...]:
         """The model's chains for a hand of length ``hand_length_m`` and breadth ``hand_breadth_m`` (m), in
         :class:`ChainGroup` s: chains with the same joint names and the same kind are stacked together, in
@@ -323,12 +332,10 @@ class Model:
         fingers are one group, bit for bit the chain parameters of
         :func:`handdyn.core.anthropometry.trial_chain`), every other chain the generic serial chain."""
         scale = self.thickness_scale(hand_length_m, hand_breadth_m)
-        keys: dict = {}
-        for i, c in enumerate(self.chains):
-            keys.setdefault((c.is_planar_three_link(), c.joint_names), []).append(i)
         groups = []
-        for (planar, names), idx in keys.items():
-            chain = (self.planar_params if planar else self.serial_chains)(hand_length_m, scale, idx)
+        for idx in self.group_index():
+            planar, names = self.chains[idx[0]].is_planar_three_link(), self.chains[idx[0]].joint_names
+            chain = (self.planar_params if planar else self.serial_chains)(hand_length_m, scale, list(idx))
             length = np.stack([self.segment_arrays(self.chains[i], hand_length_m, scale)["length"] for i in idx])
             groups.append(ChainGroup(tuple(idx), names, chain, length))
         return tuple(groups)

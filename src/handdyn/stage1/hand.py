@@ -33,6 +33,29 @@ def fit_model_hand(kin, groups, digits, make_identifier) -> list[tuple[object, o
     return [(g, make_identifier().fit(kin, chain, digits=idx)) for g, idx, chain in group_digits(groups, digits)]
 
 
+def fit_model_hands(kins, groups, digits, make_identifier, fit_batch) -> list[list[tuple[object, object]]]:
+    """Fit several trials' hands as batches, one batch per chain group across the trials (chains of one size
+    and joint names share one compiled problem): ``kins``, ``groups`` (each trial's
+    :meth:`handdyn.model.Model.chain_groups`, the same model so the same groups in the same order) and
+    ``digits`` (each trial's layout indices to fit) are per trial; ``make_identifier()`` returns a fresh
+    estimator and ``fit_batch(identifiers, kins, chains, digit_lists)`` fits them as one batch
+    (:func:`handdyn.stage1.identify.fit_group`, :func:`handdyn.stage1.strokes.fit_strokes_group`).  Returns
+    per trial [(group, fitted identifier)] in the groups' order (a group none of whose chains the trial
+    fits is absent)."""
+    fits: list[list[tuple[object, object]]] = [[] for _ in kins]
+    for gi in range(len(groups[0]) if groups else 0):
+        members = [(k, *groups[k][gi].take(digits[k])) for k in range(len(kins))]
+        members = [m for m in members if m[1]]
+        if not members:
+            continue
+        idents = [make_identifier() for _ in members]
+        fit_batch(idents, [kins[k] for k, _, _ in members], [ch for _, _, ch in members],
+                  [idx for _, idx, _ in members])
+        for (k, _, _), idf in zip(members, idents):
+            fits[k].append((groups[k][gi], idf))
+    return fits
+
+
 def combine_hand_fits(fits, kin) -> HandFit:
     """One :class:`HandFit` on the layout of ``kin`` from the :class:`HandFit` s of identifiers fitted group
     by group (``fits``: [(group, HandFit)]): arrays (n, C, J) with J the longest chain's joints (NaN for the
