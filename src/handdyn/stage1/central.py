@@ -1,4 +1,4 @@
-"""A centralized, minimum-input controller for the four digits of a hand (source Ch. V, "future work").
+"""A centralized, minimum-input controller for the chains of a hand (source Ch. V, "future work").
 
 The source's Stage I is decentralized: 6 parameters per joint, 18 per digit, 72 per hand, every digit
 identified on its own.  Here all 72 parameters of a hand are generated from k inputs ``z``::
