@@ -89,8 +89,11 @@ def read_torque_table(path: Path, layout=None):
             angles[c] = numeric(c)
             theta[:, i, k] = np.radians(angles[c])
             tau[:, i, k] = numeric(f"tau_{c}")
-    # the same plausibility rules as a trial file: degrees, physiological range (catches radians, 1e300)
-    validate_angles(t, angles, path, ANGLE_RANGE_DEG)
+    # the same plausibility rules as a trial file: degrees, physiological range (catches radians, 1e300);
+    # these angles are in the model's convention, so a model's ranges apply as declared (no sign undone)
+    ranges = ANGLE_RANGE_DEG if lay.ranges_deg is None else {
+        labels[i][k]: lay.ranges_deg[i][k] for i in digits for k in range(len(labels[i]))}
+    validate_angles(t, angles, path, ranges)
     return t, theta, tau, digits
 
 

@@ -139,7 +139,8 @@ def _check_header(header: list[str], file, *, allow_extra: bool, layout: Layout 
     known = layout.all_columns
     joints = [h for h in header if h in known]
     for h in header:
-        if h == "time" or h in known:
+        # the model's read-but-not-modelled columns (layout.unmodelled) are accepted and not used
+        if h == "time" or h in known or h in layout.unmodelled:
             continue
         guess = difflib.get_close_matches(h.lower(), known, n=1, cutoff=0.75)
         if guess:
@@ -202,19 +203,23 @@ def _validate_time(t: np.ndarray, file) -> None:
 
 
 def validate_angles(t, cols: dict[str, np.ndarray], file, angle_range) -> None:
-    lo, hi = angle_range
+    """Reject radians and angles outside the plausibility range: ``angle_range`` (lower, upper) deg for
+    every column, or a mapping {column: (lower, upper)} (a model's per-joint ranges)."""
     values = np.concatenate([v for v in cols.values()])
     span = max(float(np.nanmax(v) - np.nanmin(v)) for v in cols.values())
     if np.nanmax(np.abs(values)) <= math.pi + 1e-9 and span > 0.1 and span < 2 * math.pi:
         raise InputError("all angles lie within +-pi and vary by less than a few units: they look like radians",
                          file=file, column=next(iter(cols)),
                          hint="trial files hold degrees; convert with deg = rad * 180 / pi")
+    per_column = isinstance(angle_range, Mapping)
     for c, v in cols.items():
+        lo, hi = angle_range[c] if per_column else angle_range
         bad = np.flatnonzero((v < lo) | (v > hi))
         if bad.size:
             k = int(bad[0])
+            what = "the model's plausibility range of this column" if per_column else "physiological flexion range"
             hint = ("values beyond 360 deg suggest a unit mix-up (degrees converted twice?)"
-                    if abs(v[k]) > 360 else f"physiological flexion range is {lo:g}..{hi:g} deg")
+                    if abs(v[k]) > 360 else f"{what} is {lo:g}..{hi:g} deg")
             raise InputError(f"angle {v[k]:.4g} deg outside {lo:g}..{hi:g} deg", file=file, column=c,
                              row=k + 1, time=float(t[k]), hint=hint)
 
@@ -232,13 +237,27 @@ def _check_length(value, key: str, rng, file) -> float | None:
     return float(value)
 
 
+def layout_angle_ranges(layout: Layout, columns) -> dict[str, tuple[float, float]] | tuple[float, float]:
+    """The plausibility ranges the reader applies to ``columns`` of a trial read for ``layout``: the model's
+    per-joint ranges as recorded ({column: (lower, upper)} deg, :meth:`Layout.column_range_deg`), or
+    :data:`ANGLE_RANGE_DEG` for every column when the layout has none (the seed)."""
+    if layout.ranges_deg is None:
+        return ANGLE_RANGE_DEG
+    return {c: layout.column_range_deg(c) for c in columns}
+
+
 def build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length_mm, hand_breadth_mm=None,
-                 file="<array>", fill_gaps=False, angle_range=ANGLE_RANGE_DEG, subject=None, movement=None,
+                 file="<array>", fill_gaps=False, angle_range=None, subject=None, movement=None,
                  side=None, source=None, name=None, extra=None, layout: Layout = SEED_LAYOUT) -> Trial:
+    """A validated :class:`Trial` from time (s) and {column: deg}.  ``angle_range``: (lower, upper) deg for
+    every joint column, or None: the layout's per-joint ranges (:func:`layout_angle_ranges`).  Columns the
+    layout names ``unmodelled`` are accepted and left out (their names in ``extra['unmodelled_columns']``)."""
     _validate_time(time, file)
     filled = 0
     clean = {}
     known = set(layout.all_columns)
+    skipped = [c for c in cols if c in layout.unmodelled]
+    cols = {c: v for c, v in cols.items() if c not in layout.unmodelled}
     for c, v in cols.items():
         if c not in known:
             raise InputError("unknown joint column", file=file, column=c)
@@ -253,7 +272,7 @@ def build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length
             v, k = _fill_gaps(time, v, file, c)
             filled += k
         clean[c] = v
-    validate_angles(time, clean, file, angle_range)
+    validate_angles(time, clean, file, layout_angle_ranges(layout, clean) if angle_range is None else angle_range)
     if hand_length_mm is None:
         raise InputError("missing hand length", file=file,
                          hint="give hand_length_mm in the JSON sidecar or --hand-length MM")
@@ -269,6 +288,8 @@ def build_trial(time: np.ndarray, cols: Mapping[str, np.ndarray], *, hand_length
                 present[i, k] = True
     ex = dict(extra or {})
     ex["filled_samples"] = filled
+    if skipped:
+        ex["unmodelled_columns"] = skipped
     return Trial(time=time, angles=angles, present=present, hand_length_m=hl * 1e-3,
                  hand_breadth_m=None if hb is None else hb * 1e-3, subject=None if subject is None else str(subject),
                  movement=movement, side=side, source=source, name=name or Path(str(file)).stem, extra=ex,
@@ -323,10 +344,13 @@ def read_sidecar(path: Path) -> dict:
 # --- public readers ---------------------------------------------------------------------------------------
 def read_trial(path: str | Path, *, hand_length_mm: float | None = None, hand_breadth_mm: float | None = None,
                subject=None, movement=None, side=None, fill_gaps: bool = False,
-               angle_range=ANGLE_RANGE_DEG, layout: Layout = SEED_LAYOUT) -> Trial:
+               angle_range=None, layout: Layout = SEED_LAYOUT) -> Trial:
     """Read a trial from a CSV (``time`` + ``<digit>_<joint>`` in deg, JSON sidecar) or OpenSim .mot/.sto file.
 
-    ``layout`` names the columns the model reads (default: the seed's hand).  Arguments override the sidecar.  ``fill_gaps`` linearly interpolates NaN/empty runs up to 0.1 s and
+    ``layout`` names the columns the model reads (default: the seed's hand), those it reads but does not
+    model (``layout.unmodelled``: accepted, not used) and the joints' plausibility ranges (``angle_range``
+    None: the layout's, :func:`layout_angle_ranges`; a pair (lower, upper) deg: that range for every joint
+    column).  Arguments override the sidecar.  ``fill_gaps`` linearly interpolates NaN/empty runs up to 0.1 s and
     records the count in ``trial.extra['filled_samples']``.  Raises :class:`InputError` for every bad input.
     """
     p = Path(path)
@@ -371,7 +395,7 @@ def _read_csv(p: Path, layout: Layout = SEED_LAYOUT):
         raise InputError(f"malformed CSV: {e}", file=p, row=reader.line_num - 1) from None
     if table["time"].size == 0:
         raise InputError("header but no data rows", file=p)
-    return table["time"], {c: table[c] for c in joints}
+    return table["time"], {c: table[c] for c in joints + [h for h in header if h in layout.unmodelled]}
 
 
 def _read_opensim(p: Path, layout: Layout = SEED_LAYOUT):
@@ -432,7 +456,7 @@ def trial_from_dataframe(df, *, hand_length_mm: float, hand_breadth_mm: float | 
     joints = _check_header(header, "<DataFrame>", allow_extra=False, layout=layout)
     try:
         t = df["time"].to_numpy(dtype=float)
-        cols = {c: df[c].to_numpy(dtype=float) for c in joints}
+        cols = {c: df[c].to_numpy(dtype=float) for c in joints + [h for h in header if h in layout.unmodelled]}
     except (TypeError, ValueError) as e:
         raise InputError(f"non-numeric data: {e}", file="<DataFrame>") from None
     return build_trial(t, cols, hand_length_mm=hand_length_mm, hand_breadth_mm=hand_breadth_mm,

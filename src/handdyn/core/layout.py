@@ -10,11 +10,15 @@ The layout is the part of a model (:class:`handdyn.model.Model`, ``Model.layout`
 smoothing a trial need; it lives here, below the model, so that the input layer does not depend on the
 dynamics.  :data:`SEED_LAYOUT` is the seed's hand (digits 2-5 x MCP, PIP, DIP, columns ``<digit>_<joint>``),
 the default everywhere a layout is not given.
+
+A layout may also name columns that a trial file holds but the model does not model (``unmodelled``: read,
+accepted, not used, e.g. a glove's palm-arch and wrist channels) and the plausibility range of each joint's
+model angle (``ranges_deg``; None: the reader's fixed default, :data:`handdyn.core.io.ANGLE_RANGE_DEG`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,12 +26,19 @@ import numpy as np
 @dataclass(frozen=True)
 class Layout:
     """Chains (C names), their joints (names per chain) and each joint's trial column and sign (+1/-1:
-    model angle = sign x column angle)."""
+    model angle = sign x column angle).
+
+    ``unmodelled``: trial columns that are read but not modelled (accepted in a trial file, not used).
+    ``ranges_deg``: per chain and joint the plausibility range (lower, upper) of the model angle in degrees,
+    or None (every joint: the reader's default range)."""
 
     chains: tuple[str, ...]
     joints: tuple[tuple[str, ...], ...]
     columns: tuple[tuple[str, ...], ...]
     signs: tuple[tuple[int, ...], ...] | None = None
+    # not part of the hand's structure: a layout equals the seed's (SEED_LAYOUT) whatever they hold
+    unmodelled: tuple[str, ...] = field(default=(), compare=False)
+    ranges_deg: tuple[tuple[tuple[float, float], ...], ...] | None = field(default=None, compare=False)
 
     def __post_init__(self):
         if len(self.joints) != len(self.chains) or len(self.columns) != len(self.chains):
@@ -40,6 +51,13 @@ class Layout:
             raise ValueError("a trial column is read by two joints")
         if self.signs is not None and [len(s) for s in self.signs] != [len(j) for j in self.joints]:
             raise ValueError("a layout needs one sign per joint")
+        if self.ranges_deg is not None and [len(r) for r in self.ranges_deg] != [len(j) for j in self.joints]:
+            raise ValueError("a layout needs one range per joint")
+        if len(set(self.unmodelled)) != len(self.unmodelled):
+            raise ValueError("an unmodelled column is named twice")
+        both = sorted(set(self.unmodelled) & (set(flat) | {"time"}))
+        if both:
+            raise ValueError(f"column {both[0]!r} is both read by a joint (or the time) and unmodelled")
 
     @property
     def n_chains(self) -> int:
@@ -81,6 +99,15 @@ class Layout:
 
     def sign(self, i: int, k: int) -> int:
         return 1 if self.signs is None else int(self.signs[i][k])
+
+    def column_range_deg(self, column: str) -> tuple[float, float] | None:
+        """The plausibility range (lower, upper) of a joint column *as recorded* (deg; the model angle's range
+        with the joint's sign undone), or None when the layout has no ranges (the reader's default applies)."""
+        if self.ranges_deg is None:
+            return None
+        i, k = self.slot(column)
+        lo, hi = self.ranges_deg[i][k]
+        return (lo, hi) if self.sign(i, k) == 1 else (-hi, -lo)
 
     def missing_columns(self, present: np.ndarray) -> list[tuple[int, int]]:
         """(chain, joint) of every joint that ``present`` (C, J) lacks, chain-major."""

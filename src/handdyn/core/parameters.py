@@ -24,6 +24,28 @@ JOINTS: tuple[str, ...] = SEED_LAYOUT.joints[0]
 JOINT_COLUMNS: tuple[str, ...] = SEED_LAYOUT.all_columns
 
 
+#: Model files shipped with handdyn, loadable by name wherever a model file is taken (``--model whole-hand``,
+#: ``load_model("whole-hand")``, ``handdyn.load_hand_model("whole-hand")``).
+BUNDLED_MODELS: dict[str, str] = {"whole-hand": "data/whole_hand.toml"}
+
+
+def bundled_model_path(name: str) -> Path:
+    """The path of a bundled model file (:data:`BUNDLED_MODELS`), e.g. ``bundled_model_path("whole-hand")``."""
+    if name not in BUNDLED_MODELS:
+        raise ModelFileError(f"no bundled model named {name!r}", file=name,
+                             hint="bundled models: " + ", ".join(BUNDLED_MODELS))
+    return Path(str(resources.files("handdyn").joinpath(BUNDLED_MODELS[name])))
+
+
+def resolve_model_path(path: str | Path) -> Path:
+    """``path`` as a file path, or the bundled model of that name (:data:`BUNDLED_MODELS`) when ``path`` is
+    exactly such a name and no file of that name exists (a file always wins)."""
+    p = Path(path)
+    if str(path) in BUNDLED_MODELS and not p.exists():
+        return bundled_model_path(str(path))
+    return p
+
+
 def _default_text() -> str:
     return resources.files("handdyn").joinpath("data/model.toml").read_text(encoding="utf-8")
 
@@ -161,7 +183,8 @@ def _validate(raw: dict, file: str) -> None:
 
 
 def load_model(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> ModelParameters:
-    """Load the default model, deep-merge a user TOML file and/or a mapping over it, and validate.
+    """Load the default model, deep-merge a user TOML file and/or a mapping over it, and validate.  ``path``
+    may name a bundled model file instead (:data:`BUNDLED_MODELS`: ``"whole-hand"``).
 
     The one exception to the deep merge: a file (or mapping) that declares chains of its own (a
     ``[chains.<name>]`` table with ``joints``) replaces the default chains (:func:`declares_chains`).
@@ -171,7 +194,7 @@ def load_model(path: str | Path | None = None, overrides: Mapping[str, Any] | No
     raw = tomllib.loads(_default_text())
     sources = ["<default>"]
     if path is not None:
-        p = Path(path)
+        p = resolve_model_path(path)
         try:
             text = p.read_bytes().decode("utf-8")
         except FileNotFoundError:

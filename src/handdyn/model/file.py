@@ -16,9 +16,16 @@ with the user's ``--model`` file) with one table per chain, in the order the han
 Optional keys, each a list with one entry per joint: ``sign`` (+1/-1, default +1), ``origin_m`` or
 ``origin_fraction`` (3-vectors in the parent frame; default: the parent segment's distal end),
 ``rotation_rpy_rad``, ``range_deg`` ([lower, upper]; default the ``[preprocessing]`` plausibility range) and
-``actuator`` (default ``"two-component"``); per chain ``base_origin_m`` and ``base_rotation_rpy_rad``, and
-``enabled = false`` to leave a chain of the defaults out.  Instead of ``anthropometry``, explicit segments:
-``mass_kg`` (J,), ``com_m`` (J, 3), ``inertia_kgm2`` (J, 3, 3) about the COM, ``length_m`` (J,).
+``actuator`` (default ``"two-component"``); an empty entry ``[]`` in ``origin_m``, ``origin_fraction`` or
+``rotation_rpy_rad`` keeps that joint's default.  Per chain ``base_origin_m`` or ``base_origin_fraction``
+(of the hand length) and ``base_rotation_rpy_rad``, ``massless_segments`` (names of zero-length, massless
+links: the link between two axes of one joint; the anthropometry row then lists the other segments only),
+and ``enabled = false`` to leave a chain of the defaults out.  Instead of ``anthropometry``, explicit
+segments: ``mass_kg`` (J,), ``com_m`` (J, 3), ``inertia_kgm2`` (J, 3, 3) about the COM, ``length_m`` (J,).
+
+The model's ``[hand]`` table: ``unmodelled_columns``, trial columns that are read but not modelled (a
+glove's palm-arch and wrist channels): a trial may hold them, nothing uses them, and every other column the
+model does not name stays an error.
 
 Every error names the file and the key (``chains.index.axis[1]``) and says what was expected.
 """
@@ -39,7 +46,9 @@ ACTUATORS = ("two-component",)
 TENDON_NETWORKS = ("finger",)
 _CHAIN_KEYS = {"citation", "joints", "segments", "columns", "axis", "anthropometry", "tendon_network", "sign",
                "origin_m", "origin_fraction", "rotation_rpy_rad", "range_deg", "actuator", "base_origin_m",
-               "base_rotation_rpy_rad", "enabled", "mass_kg", "com_m", "inertia_kgm2", "length_m"}
+               "base_rotation_rpy_rad", "enabled", "mass_kg", "com_m", "inertia_kgm2", "length_m",
+               "base_origin_fraction", "massless_segments"}
+_HAND_KEYS = {"citation", "unmodelled_columns"}
 
 
 def _file(params: ModelParameters) -> str:
@@ -74,14 +83,19 @@ class _Reader:
             self.fail(key, f"= {value!r} must not be negative")
         return float(value)
 
-    def vectors(self, key: str, n: int, dim: int, default=None) -> list:
+    def vectors(self, key: str, n: int, dim: int, default=None, allow_empty: bool = False) -> list:
+        """One ``dim``-vector per joint; with ``allow_empty`` an entry ``[]`` is None (the joint's default)."""
         v = self.t.get(key, default)
         if v is default and default is None:
             return [None] * n
         if not isinstance(v, list) or len(v) != n:
-            self.fail(key, f"must be a list of {n} entries (one per joint), each [{', '.join(['x'] * dim)}]")
+            self.fail(key, f"must be a list of {n} entries (one per joint), each [{', '.join(['x'] * dim)}]"
+                      + (" or [] for the default" if allow_empty else ""))
         out = []
         for i, e in enumerate(v):
+            if allow_empty and e == []:
+                out.append(None)
+                continue
             if not isinstance(e, list) or len(e) != dim:
                 self.fail(f"{key}[{i}]", f"must be a list of {dim} numbers")
             out.append(tuple(self.number(x, f"{key}[{i}]") for x in e))
@@ -116,11 +130,11 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
     for i, s in enumerate(signs):
         if s not in (1, -1) or isinstance(s, bool):
             r.fail(f"sign[{i}]", f"= {s!r} must be 1 or -1")
-    origin_m = r.vectors("origin_m", J, 3)
-    origin_f = r.vectors("origin_fraction", J, 3)
+    origin_m = r.vectors("origin_m", J, 3, allow_empty=True)
+    origin_f = r.vectors("origin_fraction", J, 3, allow_empty=True)
     if "origin_m" in t and "origin_fraction" in t:
         r.fail("origin_fraction", "and 'origin_m' both given; give one")
-    rot = r.vectors("rotation_rpy_rad", J, 3)
+    rot = r.vectors("rotation_rpy_rad", J, 3, allow_empty=True)
     pp = params.raw.get("preprocessing", {})
     default_range = (float(pp.get("min_angle_deg", -90.0)), float(pp.get("max_angle_deg", 150.0)))
     ranges = r.per_joint("range_deg", J, list(default_range))
@@ -145,6 +159,18 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
 
     # segments
     segs = []
+    massless = t.get("massless_segments", [])
+    if not isinstance(massless, list) or not all(isinstance(x, str) for x in massless):
+        r.fail("massless_segments", "must be a list of segment names")
+    for x in massless:
+        if x not in segments:
+            r.fail("massless_segments", f"names {x!r}, which is not one of the chain's segments "
+                                        f"({', '.join(segments)})")
+    if len(set(massless)) != len(massless):
+        r.fail("massless_segments", "has a repeated name")
+    if massless and segments[-1] in massless:
+        r.fail("massless_segments", f"names the last segment {segments[-1]!r}; a massless link lies between two "
+                                    "joint axes, so a segment with mass must follow it")
     anth = t.get("anthropometry")
     explicit = [k for k in ("mass_kg", "com_m", "inertia_kgm2", "length_m") if k in t]
     if anth is not None and explicit:
@@ -157,17 +183,29 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
             r.fail("anthropometry", f"= {anth!r} has no row in [anthropometry.segment_length_fraction] and "
                                     "[anthropometry.radius_fraction]")
         ar = _Reader({}, "anthropometry", file)
-        if not isinstance(lf, list) or len(lf) != J:
-            ar.fail(f"segment_length_fraction.{anth}", f"must list {J} lengths (one per segment of chain {name})")
-        if not isinstance(rf, list) or len(rf) != J + 1:
-            ar.fail(f"radius_fraction.{anth}", f"must list {J + 1} radii (joint ends and tip of chain {name})")
-        for k in range(J):
-            segs.append(Segment(segments[k], "anthropometry",
+        # the row covers the segments with mass, in order (a massless link between two axes has no row entry)
+        Jm = J - len(massless)
+        extra = f" (the {Jm} segments of chain {name} with mass)" if massless else f" (one per segment of chain {name})"
+        if not isinstance(lf, list) or len(lf) != Jm:
+            ar.fail(f"segment_length_fraction.{anth}", f"must list {Jm} lengths{extra}")
+        if not isinstance(rf, list) or len(rf) != Jm + 1:
+            ar.fail(f"radius_fraction.{anth}", f"must list {Jm + 1} radii (joint ends and tip of chain {name})")
+        k = 0
+        for seg_name in segments:
+            if seg_name in massless:
+                segs.append(Segment(seg_name, "massless", length=0.0, mass=0.0, com=(0.0, 0.0, 0.0),
+                                    inertia=((0.0, 0.0, 0.0),) * 3))
+                continue
+            segs.append(Segment(seg_name, "anthropometry",
                                 length_fraction=ar.number(lf[k], f"segment_length_fraction.{anth}[{k}]", positive=True),
                                 radius_fraction=(ar.number(rf[k], f"radius_fraction.{anth}[{k}]", positive=True),
                                                  ar.number(rf[k + 1], f"radius_fraction.{anth}[{k + 1}]",
                                                            positive=True))))
+            k += 1
     else:
+        if massless:
+            r.fail("massless_segments", "needs an 'anthropometry' row; explicit segments give a massless link as "
+                                        "mass_kg 0, com_m [0, 0, 0] and a zero inertia_kgm2")
         missing = [k for k in ("mass_kg", "com_m", "inertia_kgm2") if k not in t]
         if missing:
             r.fail(missing[0], "is required when the chain gives no 'anthropometry' row",
@@ -192,10 +230,13 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
                                              "the triangle inequality)")
             segs.append(Segment(segments[k], "explicit", length=L, mass=m, com=coms[k],
                                 inertia=tuple(tuple(float(x) for x in row) for row in I)))
+    if "base_origin_m" in t and "base_origin_fraction" in t:
+        r.fail("base_origin_fraction", "and 'base_origin_m' both given; give one")
     base_o = t.get("base_origin_m", [0.0, 0.0, 0.0])
+    base_f = t.get("base_origin_fraction")
     base_r = t.get("base_rotation_rpy_rad", [0.0, 0.0, 0.0])
-    for key, v in (("base_origin_m", base_o), ("base_rotation_rpy_rad", base_r)):
-        if not isinstance(v, list) or len(v) != 3:
+    for key, v in (("base_origin_m", base_o), ("base_rotation_rpy_rad", base_r), ("base_origin_fraction", base_f)):
+        if v is not None and (not isinstance(v, list) or len(v) != 3):
             r.fail(key, "must be a list of 3 numbers")
     js = tuple(Joint(name=joints[k], column=columns[k], axis=axes[k], sign=int(signs[k]), origin=origin_m[k],
                      origin_fraction=origin_f[k], rotation_rpy=rot[k], range_deg=rng[k], actuator=acts[k])
@@ -203,7 +244,27 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
     return Chain(name=name, joints=js, segments=tuple(segs), tendon_network=network,
                  base_origin=tuple(r.number(x, "base_origin_m") for x in base_o),
                  base_rotation_rpy=tuple(r.number(x, "base_rotation_rpy_rad") for x in base_r),
+                 base_origin_fraction=None if base_f is None else tuple(r.number(x, "base_origin_fraction")
+                                                                        for x in base_f),
                  citation=str(t.get("citation", "")))
+
+
+def _unmodelled_columns(params: ModelParameters, file: str, joint_columns) -> tuple[str, ...]:
+    """``[hand] unmodelled_columns``: trial columns read but not modelled (validated names)."""
+    h = params.raw.get("hand", {})
+    if not isinstance(h, Mapping):
+        raise ModelFileError("'hand' must be a table", file=file)
+    r = _Reader(h, "hand", file)
+    unknown = sorted(set(h) - _HAND_KEYS)
+    if unknown:
+        r.fail(unknown[0], "is not a key of [hand]", hint="keys: " + ", ".join(sorted(_HAND_KEYS)))
+    if "unmodelled_columns" not in h:
+        return ()
+    cols = r.names("unmodelled_columns")
+    for c in cols:
+        if c == "time" or c in joint_columns:
+            r.fail("unmodelled_columns", f"names {c!r}, which a joint reads (or the time column)")
+    return cols
 
 
 def model_from_parameters(params: ModelParameters) -> Model:
@@ -228,9 +289,11 @@ def model_from_parameters(params: ModelParameters) -> Model:
     dup = sorted({c for c in cols if cols.count(c) > 1})
     if dup:
         raise ModelFileError(f"trial column {dup[0]!r} is read by two joints", file=file)
+    unmodelled = _unmodelled_columns(params, file, set(cols))
     meta = params.raw.get("meta", {})
     density = float(params.raw.get("anthropometry", {}).get("density_kg_m3", 1100.0))
-    return Model(name=str(meta.get("name", "hand")), chains=tuple(chains), density=density, parameters=params)
+    return Model(name=str(meta.get("name", "hand")), chains=tuple(chains), density=density, parameters=params,
+                 unmodelled_columns=unmodelled)
 
 
 def as_model(model: Model | ModelParameters | None = None) -> Model:

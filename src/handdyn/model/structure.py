@@ -24,6 +24,9 @@ Segment inertia comes from one of two rules:
   R1^3))`` about x (the solid frustum; ``m R^2 / 2`` for a cylinder).
 * ``explicit`` -- mass (kg), COM (m, segment frame) and the inertia tensor about the COM (kg m^2) given in the
   file (generated chains, measured or imaged segments).
+* ``massless`` -- a zero-length link without mass (the model file's ``massless_segments``): the link
+  between two axes of one joint (a 2-axis MCP, the thumb's two carpometacarpal axes), whose own inertia the
+  distal segments carry.
 
 Units: SI (m, kg, kg m^2, rad) except where a name says otherwise (``range_deg``).
 """
@@ -39,9 +42,10 @@ import numpy as np
 from ..core.anthropometry import cone_properties, thickness_scale
 from ..core.chain import SerialChain
 from ..core.dynamics import ChainParams, take_chains
+from ..core.io import ANGLE_RANGE_DEG
 from ..core.layout import Layout
 
-SegmentRule = Literal["anthropometry", "explicit"]
+SegmentRule = Literal["anthropometry", "explicit", "massless"]
 
 
 def rpy_matrix(rpy) -> np.ndarray:
@@ -110,6 +114,18 @@ class Chain:
     base_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_rotation_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     citation: str = ""
+    base_origin_fraction: Optional[tuple[float, float, float]] = None
+
+    def base_position(self, hand_length_m: float) -> np.ndarray:
+        """The base origin (3,) m in the hand frame for a hand of ``hand_length_m`` (m): ``base_origin_fraction``
+        x the hand length where the file gives it, else ``base_origin``."""
+        if self.base_origin_fraction is not None:
+            return float(hand_length_m) * np.asarray(self.base_origin_fraction, float)
+        return np.asarray(self.base_origin, float)
+
+    def base_rotation(self) -> np.ndarray:
+        """The base frame's rotation (3, 3) in the hand frame (columns: the base axes in hand coordinates)."""
+        return rpy_matrix(self.base_rotation_rpy)
 
     @property
     def n_joints(self) -> int:
@@ -137,6 +153,8 @@ class Chain:
             if j.origin is not None or j.origin_fraction is not None:
                 return False
         for s in self.segments:
+            if s.rule == "massless":
+                return False
             if s.rule == "explicit" and (s.com is None or s.com[1] != 0.0 or s.com[2] != 0.0):
                 return False
         return True
@@ -180,6 +198,7 @@ class Model:
     chains: tuple[Chain, ...]
     density: float
     parameters: object = field(default=None, repr=False, compare=False)
+    unmodelled_columns: tuple[str, ...] = ()
 
     # --- structure ------------------------------------------------------------------------------
     @property
@@ -201,11 +220,17 @@ class Model:
 
     @property
     def layout(self) -> Layout:
-        """The (chain, joint) layout of the model's arrays and trial columns (:mod:`handdyn.core.layout`)."""
+        """The (chain, joint) layout of the model's arrays and trial columns (:mod:`handdyn.core.layout`), with
+        the columns read but not modelled and the joints' plausibility ranges (None where every joint has
+        the reader's default range, as the seed's: its reading is then the same as without a model)."""
         signs = tuple(tuple(j.sign for j in c.joints) for c in self.chains)
+        ranges = tuple(tuple((float(j.range_deg[0]), float(j.range_deg[1])) for j in c.joints) for c in self.chains)
+        default = tuple(float(v) for v in ANGLE_RANGE_DEG)
         return Layout(chains=self.chain_names, joints=tuple(c.joint_names for c in self.chains),
                       columns=tuple(c.columns for c in self.chains),
-                      signs=None if all(s == 1 for ss in signs for s in ss) else signs)
+                      signs=None if all(s == 1 for ss in signs for s in ss) else signs,
+                      unmodelled=tuple(self.unmodelled_columns),
+                      ranges_deg=None if all(r == default for rr in ranges for r in rr) else ranges)
 
     def chain(self, name: str) -> Chain:
         for c in self.chains:
@@ -245,6 +270,8 @@ class Model:
                 out["com"][k] = (z, 0.0, 0.0)
                 out["inertia"][k] = np.diag([ia, it, it])
                 out["radius"][k] = (r1, r2)
+            elif s.rule == "massless":
+                pass                                # zero length, mass, COM and inertia (the arrays' zeros)
             else:
                 out["length"][k] = float(s.length or 0.0)
                 out["mass"][k] = float(s.mass)
@@ -349,7 +376,7 @@ class Model:
                     rec = {"length_m": float(a["length"][k]), "mass_kg": float(a["mass"][k]),
                            "com_m": float(a["com_distance"][k]), "inertia_kgm2": float(a["transverse_inertia"][k]),
                            "radius_proximal_m": float(a["radius"][k, 0]), "radius_distal_m": float(a["radius"][k, 1])}
-                else:
+                else:                       # explicit and massless segments
                     rec = {"length_m": float(a["length"][k]), "mass_kg": float(a["mass"][k]),
                            "com_m": [float(v) for v in a["com"][k]],
                            "inertia_kgm2": [[float(v) for v in row] for row in a["inertia"][k]]}
