@@ -53,18 +53,19 @@ class SyntheticTrial(NamedTuple):
     strokes: np.ndarray | None = None
 
 
-def _draw(rng, inertia_diag, T):
+def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2)):
     """Parameters (..., 6, 3) drawn through closed-loop properties at the end of the movement: natural
-    frequency omega in [8, 16] / T (rad/s) per digit, damping ratio zeta in [0.8, 2.5] per joint, split
+    frequency omega in [8, 16] / T (rad/s; ``omega_T``) per digit, damping ratio zeta in [0.8, 2.5] per joint, split
     between the flexor and the extensor (q ~ 1 and s = beta at u = 1) by uniform fractions in [0.2, 0.95];
     alpha ~ U[6, 30] 1/s per digit; joints of a digit within +-20 % of the digit's omega and alpha;
-    beta ~ U[1, 20] per joint.  ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`."""
+    beta ~ U[1, 20] per joint; gains clipped to ``gain_bounds`` (the source's 1e-6..1e-2 N m/rad, N m s/rad).
+    ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`."""
     shape = inertia_diag.shape
     T = np.asarray(T)[..., None]
     # frequency and activation rate shared by the joints of a digit (within +-20 %): joints with very
     # different timing throw the distal segment backwards through the inertial coupling.
     jit = lambda: rng.uniform(0.8, 1.2, shape)
-    omega = rng.uniform(8.0, 16.0, shape[:-1] + (1,)) / T * jit()
+    omega = rng.uniform(*omega_T, shape[:-1] + (1,)) / T * jit()
     zeta = rng.uniform(0.8, 2.5, shape)
     alpha = rng.uniform(6.0, 30.0, shape[:-1] + (1,)) * jit()
     beta = rng.uniform(1.0, 20.0, shape)
@@ -72,7 +73,7 @@ def _draw(rng, inertia_diag, T):
     d = 2.0 * zeta * np.sqrt(k * inertia_diag)
     f1, f2 = rng.uniform(0.2, 0.95, shape), rng.uniform(0.2, 0.95, shape)
     gains = np.stack([k * f1, k * (1 - f1) / beta, d * f2, d * (1 - f2) / beta], axis=-2)
-    gains = np.clip(gains, 1e-6, 1e-2)
+    gains = np.clip(gains, *gain_bounds)
     return np.concatenate([gains, alpha[..., None, :], beta[..., None, :]], axis=-2)
 
 
@@ -194,6 +195,109 @@ def synthetic_kinematics(st: SyntheticTrial, model: ModelParameters | None = Non
     i1 = int(round((st.onset_s + st.T) * kin.fs))
     i0 = min(filter_edge_frames(kin.fs, float(kin.info["lowpass_hz"])), int(round(st.onset_s * kin.fs)))
     return slice_kinematics(kin, i0, min(i1, kin.time.size - 1))
+
+
+# ------------------------------------------------------------------------- any model's hand
+#: Start posture and net movement (deg, model angles) of a generated joint when the caller names none:
+#: the seed's draws (start U[-5, 20]; net U[25, 75], the last joint of a chain x 0.6).
+DEFAULT_START_DEG = (-5.0, 20.0)
+DEFAULT_NET_DEG = (25.0, 75.0)
+
+
+def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: float = 190.0,
+                      noise_deg: float = 0.5, fs: float = 120.0, pre_s: float = 0.3, post_s: float = 0.3,
+                      T_range=(0.8, 1.4), family: str = "gamma", start_deg=None, net_deg=None,
+                      omega_T=(8.0, 16.0), max_rounds: int = 40, batch: int = 64) -> list[SyntheticTrial]:
+    """``n_trials`` synthetic trials of any :class:`handdyn.model.Model` (the whole hand, a user's chains):
+    every chain of the model driven from rest by drawn actuator parameters (:func:`_draw`, the same
+    closed-loop rule as :func:`make_synthetic_trials`), kept by the same :func:`plausible` filter, sampled at
+    ``fs`` Hz with ``noise_deg`` of Gaussian noise and written under the model's columns as recorded
+    (column = sign x model angle; the reader undoes the sign), ``pre_s`` s of rest before the onset and
+    ``post_s`` s held after T.  Deterministic for a ``seed``.
+
+    ``start_deg`` and ``net_deg`` map joint names to (low, high) deg: the start posture is U[low, high]; the
+    net movement's magnitude is U[low, high] with the sign of ``high`` (both positive: flexion), or, for a
+    name in ``net_deg`` with ``low < 0 < high``, a magnitude U[10, min(-low, high)] of random sign (a joint
+    that moves either way, such as ab/adduction; 10 deg is the filter's least net movement).  Joints not
+    named take :data:`DEFAULT_START_DEG` and :data:`DEFAULT_NET_DEG` (the last joint of a chain x 0.6).
+    ``omega_T``: the range of natural frequency x T of :func:`_draw`; the gains are clipped to the model's
+    ``[stage1]`` gain bounds (so that the identification can reach the truth).
+
+    Returns :class:`SyntheticTrial` s with ``params`` (C, 6, J), ``theta_true`` and ``tau_true`` (n_T, C, J)
+    in the model's layout (NaN in the padding of shorter chains)."""
+    start_deg, net_deg = dict(start_deg or {}), dict(net_deg or {})
+    rng = np.random.default_rng(seed)
+    lay = model.layout
+    C, J = lay.shape
+    groups = model.chain_groups(hand_length_mm / 1e3)
+    cfg = model.parameters.section("stage1") if model.parameters is not None else {}
+    gain_bounds = (float(cfg.get("gain_min", 1e-6)), float(cfg.get("gain_max", 1e-2)))
+    dt = 1.0 / 120.0
+    out: list[SyntheticTrial] = []
+    for _ in range(max_rounds):
+        if len(out) >= n_trials:
+            break
+        T = float(np.round(rng.uniform(*T_range) * 120.0) / 120.0)
+        n_T = int(round(T * 120)) + 1
+        n = n_T + int(round(post_s * 120))
+        per_chain = {}
+        for g in groups:
+            Cg, Jg = len(g.index), g.n_joints
+            lo0 = np.array([start_deg.get(j, DEFAULT_START_DEG)[0] for j in g.joint_names])
+            hi0 = np.array([start_deg.get(j, DEFAULT_START_DEG)[1] for j in g.joint_names])
+            th0 = np.radians(rng.uniform(lo0, hi0, (batch, Cg, Jg)))
+            net = np.empty((batch, Cg, Jg))
+            for k, j in enumerate(g.joint_names):
+                lo, hi = net_deg.get(j, DEFAULT_NET_DEG)
+                if lo < 0 < hi:
+                    net[..., k] = rng.uniform(10.0, min(-lo, hi), (batch, Cg)) * rng.choice([-1.0, 1.0], (batch, Cg))
+                else:
+                    scale = 0.6 if (j not in net_deg and k == Jg - 1) else 1.0
+                    net[..., k] = rng.uniform(abs(lo), abs(hi), (batch, Cg)) * np.sign(hi) * scale
+            th_end = th0 + np.radians(net)
+            params = _draw(rng, effective_inertia(g.chain, th0, th_end), np.full((batch, Cg), T), omega_T,
+                           gain_bounds)
+            z = jnp.zeros_like(jnp.asarray(th0))
+            sim = simulate(params, g.chain, Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T), dt, n,
+                           family=family)
+            theta, dtheta, tau = (np.asarray(a) for a in (sim.theta, sim.dtheta, sim.tau))
+            ok = plausible(theta, dtheta, th0, th_end, n_T)            # (batch, Cg)
+            for c_pos, i in enumerate(g.index):
+                keep = np.flatnonzero(ok[:, c_pos])
+                per_chain[i] = [(theta[b, c_pos], tau[b, c_pos], params[b, c_pos]) for b in keep]
+        for k in range(min(len(v) for v in per_chain.values())):
+            if len(out) >= n_trials:
+                break
+            th = np.full((C, n, J), np.nan)
+            tq = np.full((C, n, J), np.nan)
+            pr = np.full((C, 6, J), np.nan)
+            for i, v in per_chain.items():
+                Jg = v[k][0].shape[-1]
+                th[i, :, :Jg], tq[i, :, :Jg], pr[i, :, :Jg] = v[k]
+            out.append(_to_model_trial(len(out), lay, th, tq, pr, T, dt, noise_deg, fs, pre_s, hand_length_mm,
+                                       rng, seed))
+    if len(out) < n_trials:
+        raise RuntimeError(f"only {len(out)} plausible synthetic trials after {max_rounds} rounds")
+    return out
+
+
+def _to_model_trial(k, lay, theta, tau, params, T, dt, noise_deg, fs, pre_s, hand_length_mm, rng, seed):
+    from scipy.interpolate import CubicSpline
+
+    th = np.transpose(theta, (1, 0, 2))                          # (n, C, J) model angles, rad
+    tq = np.transpose(tau, (1, 0, 2))
+    t_sim = np.arange(th.shape[0]) * dt
+    t_out = np.arange(-pre_s, t_sim[-1] + 1e-9, 1.0 / fs)
+    ex = lay.exists
+    cs = CubicSpline(t_sim, th[:, ex], axis=0)
+    ang = np.where(t_out[:, None] < 0, th[0, ex][None], cs(np.clip(t_out, 0, t_sim[-1])))
+    signs = np.array([lay.sign(i, j) for i in range(lay.n_chains) for j in range(len(lay.joints[i]))], float)
+    cols = signs * np.degrees(ang) + rng.normal(0.0, noise_deg, ang.shape)     # as a recording holds them
+    trial = trial_from_arrays(t_out - t_out[0], cols, hand_length_mm=hand_length_mm, layout=lay,
+                              subject=f"synthetic-{seed}", movement="flexion", source="synthetic",
+                              name=f"synthetic_{seed}_{k:03d}")
+    n_T = int(round(T / dt)) + 1
+    return SyntheticTrial(trial, params, pre_s, T, th[:n_T], tq[:n_T], dt)
 
 
 # ------------------------------------------------------------------------- latent (centralized) hands

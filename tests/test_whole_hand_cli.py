@@ -1,0 +1,206 @@
+"""The whole hand through the reader and the commands (issue 20, items 1-2 of the delivery).
+
+1. The trial reader, for the whole-hand model: a 23-channel file is read (the 20 joint columns; palm arch and
+   wrist, which the model declares read but not modelled, accepted and named in ``extra``); a column nobody
+   declares is still an error naming it; a joint's value outside the model's plausibility range
+   (``range_deg``) is an error naming file, column and row; the seed's reader is unchanged (it rejects the
+   glove's extra columns).
+2. ``handdyn inverse``, ``fit`` (single actuator and ``--strokes auto``) and ``forces`` with
+   ``--model whole-hand`` on a generated whole-hand trial (made here by
+   :func:`handdyn.stage1.synthetic.make_model_trials`, 0.5 deg noise, written with all 23 columns): inverse
+   equals the model's inverse dynamics; the fit follows the movement below 1 deg RMSE at every degree of
+   freedom (the light variant of the acceptance check; ``benchmarks/whole_hand_synthetic.py`` fits 10
+   trials with the default settings); forces reports every chain "not computed" (no tendon network for
+   a 4-joint chain yet), exit 0, no zero forces.
+3. The same commands on a real 23-channel reach-to-grasp recording (skipped without ../shared/data).
+
+Kept fast: the fits use fewer starts and iterations (set in the test's model file; the defaults in the
+benchmark).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from handdyn.core import dynamics
+from handdyn.core.io import read_trial
+from handdyn.core.parameters import bundled_model_path
+from handdyn.core.signal import prepare_kinematics
+from handdyn.errors import InputError
+from handdyn.model import load_hand_model
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reach-to-grasp-whole-hand"
+HAND_MM = 185.0
+UNMODELLED = ("palm_arch", "wrist_pitch", "wrist_yaw")
+FAST = {"stage1": {"pad_frames": 8, "lm": {"grid_alpha": 4, "grid_beta": 4, "n_starts": 2, "iterations": 10,
+                                           "equation_error_candidates": 2},
+                   "gps": {"max_onset_moves": 0}, "strokes": {"max_strokes": 2, "n_starts": 2, "iterations": 8}}}
+
+
+def _toml(d: dict, prefix: str = "") -> str:
+    """TOML text of a parsed model file (tables, strings, numbers, booleans, lists): enough for a model file."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else str(v)
+
+    lines = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    for k, v in d.items():
+        if isinstance(v, dict):
+            name = f"{prefix}.{k}" if prefix else k
+            lines += ["", f"[{name}]", _toml(v, name)]
+    return "\n".join(lines)
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+@pytest.fixture(scope="module")
+def fast_model(tmp_path_factory):
+    """The bundled whole-hand model file with the fast identification settings merged in."""
+    raw = tomllib.loads(bundled_model_path("whole-hand").read_text(encoding="utf-8"))
+    p = tmp_path_factory.mktemp("model") / "whole_fast.toml"
+    p.write_text(_toml(_merge(raw, FAST)), encoding="utf-8")
+    assert load_hand_model(p).chains == load_hand_model("whole-hand").chains
+    return p
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """One generated whole-hand trial written as a 23-column glove file (+ sidecar): (path, SyntheticTrial)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from whole_hand_synthetic import generate
+
+    hand = load_hand_model("whole-hand")
+    st = generate(hand, 1, seed=7)[0]
+    folder = tmp_path_factory.mktemp("trial")
+    cols = st.trial.angles_deg_table()                      # as recorded (the model's signs undone)
+    t = st.trial.time
+    # the glove's other channels: slow made-up waves (read, not modelled)
+    cols.update({c: 10 * np.sin(2 * np.pi * (0.3 + 0.1 * k) * t) for k, c in enumerate(UNMODELLED)})
+    pd.DataFrame({"time": t, **cols}).to_csv(folder / "glove.csv", index=False, float_format="%.6f")
+    (folder / "glove.json").write_text(json.dumps({"hand_length_mm": HAND_MM, "subject": "gen"}), encoding="utf-8")
+    return folder / "glove.csv", st
+
+
+# ------------------------------------------------------------------------------------------------- reader
+def test_reader_accepts_the_unmodelled_columns(generated):
+    path, st = generated
+    hand = load_hand_model("whole-hand")
+    tr = read_trial(path, layout=hand.layout)
+    assert tr.angles.shape[1:] == (5, 4) and tr.present.all()
+    assert tr.extra["unmodelled_columns"] == list(UNMODELLED)
+    assert np.allclose(tr.angles, st.trial.angles, atol=1e-5)
+
+
+def test_reader_still_rejects_unknown_columns_and_implausible_angles(generated, tmp_path):
+    path, _ = generated
+    hand = load_hand_model("whole-hand")
+    df = pd.read_csv(path)
+    df.assign(elbow_flexion=0.0).to_csv(tmp_path / "extra.csv", index=False)
+    with pytest.raises(InputError) as e:
+        read_trial(tmp_path / "extra.csv", hand_length_mm=HAND_MM, layout=hand.layout)
+    assert "elbow_flexion" in str(e.value) and "unknown column" in str(e.value)
+    bad = df.copy()
+    bad.loc[5, "ring_abd"] = 75.0                           # the model's ab/adduction range is -60..60 deg
+    bad.to_csv(tmp_path / "range.csv", index=False)
+    with pytest.raises(InputError) as e:
+        read_trial(tmp_path / "range.csv", hand_length_mm=HAND_MM, layout=hand.layout)
+    msg = str(e.value)
+    assert "ring_abd" in msg and "range.csv" in msg and "row 6" in msg and "-60..60" in msg
+    # 75 deg is a plausible flexion: the seed's reader takes it (its range is -90..150 deg)
+    seed_cols = ["time"] + list(load_hand_model().columns)
+    ok = df[seed_cols].copy()
+    ok.loc[5, "ring_pip"] = 75.0
+    ok.to_csv(tmp_path / "seed.csv", index=False)
+    read_trial(tmp_path / "seed.csv", hand_length_mm=HAND_MM)
+    # and the seed rejects the glove's other columns, as before
+    with pytest.raises(InputError) as e:
+        read_trial(path, hand_length_mm=HAND_MM)
+    assert "thumb_rot" in str(e.value)
+
+
+# ----------------------------------------------------------------------------------------------- commands
+def test_inverse_on_the_whole_hand(generated, tmp_path, cli):
+    path, _ = generated
+    out = tmp_path / "inv"
+    r = cli("inverse", path, "--model", "whole-hand", "-o", out, "-q")
+    assert r.code == 0, r
+    hand = load_hand_model("whole-hand")
+    lay = hand.layout
+    trial = read_trial(path, layout=lay)
+    kin = prepare_kinematics(trial, hand.parameters)
+    tq = pd.read_csv(out / "torques.csv")
+    labels = [lay.label(i, k) for i in range(5) for k in range(4)]
+    assert list(tq.columns) == ["time"] + labels
+    for i in range(5):
+        tau = dynamics.inverse_dynamics(kin.theta[:, i], kin.dtheta[:, i], kin.ddtheta[:, i],
+                                        hand.serial_chain(i, trial.hand_length_m))
+        np.testing.assert_allclose(tq[labels[4 * i:4 * i + 4]].to_numpy(), tau, rtol=1e-8,
+                                   atol=1e-9 * np.abs(tau).max())
+    s = json.loads((out / "summary.json").read_text())
+    assert s["digits_modelled"] == list(lay.chains)
+
+
+def test_forces_reports_every_chain_not_computed(generated, tmp_path, cli):
+    path, _ = generated
+    out = tmp_path / "forces"
+    r = cli("forces", path, "--model", "whole-hand", "-o", out, "-q")
+    assert r.code == 0, r
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["not_computed"]) == ["thumb", "index", "middle", "ring", "little"]
+    assert all(v["status"] == "not computed" and "tendon network" in v["message"] for v in s["not_computed"].values())
+    f = pd.read_csv(out / "forces.csv")
+    assert list(f.columns) == ["time", "status"] and set(f["status"]) == {"not computed"}
+
+
+@pytest.mark.parametrize("strokes", ["1", "auto"])
+def test_fit_on_the_whole_hand_below_one_degree(generated, fast_model, tmp_path, cli, strokes):
+    path, st = generated
+    out = tmp_path / f"fit{strokes}"
+    r = cli("fit", path, "--model", fast_model, "--strokes", strokes, "-o", out, "-q")
+    assert r.code == 0, r
+    s = json.loads((out / "summary.json").read_text())
+    hand = load_hand_model("whole-hand")
+    assert set(s["rmse_deg"]) == set(hand.chain_names)
+    worst = max(v for c in s["rmse_deg"].values() for v in c.values())
+    assert worst < 1.0, s["rmse_deg"]
+    for c in hand.chains:
+        assert set(s["rmse_deg"][c.name]) == set(c.joint_names)
+    sim = pd.read_csv(out / "simulated.csv")
+    assert {"thumb_cmc_fe", "tau_thumb_cmc_aa", "index_mcp_aa", "active_little"} <= set(sim.columns)
+
+
+# ---------------------------------------------------------------------------------------------- real data
+@pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data/reach-to-grasp-whole-hand not present")
+def test_every_command_on_a_real_23_channel_recording(fast_model, tmp_path, cli):
+    path = DATA / "s5_o2-ziptie_r1.csv"
+    assert len(pd.read_csv(path, nrows=1).columns) == 24
+    for cmd, extra in (("inverse", []), ("forces", []), ("fit", ["--model", str(fast_model)]),
+                       ("fit", ["--model", str(fast_model), "--strokes", "auto"])):
+        out = tmp_path / f"{cmd}{len(extra)}"
+        args = [cmd, path, "--hand-length", "190", "-o", out, "-q"] + (extra or ["--model", "whole-hand"])
+        r = cli(*args)
+        assert r.code == 0, (cmd, r)
+        s = json.loads((out / "summary.json").read_text())
+        if cmd == "fit":
+            assert set(s["rmse_deg"]) == {"thumb", "index", "middle", "ring", "little"}
+            assert all(np.isfinite(v) for c in s["rmse_deg"].values() for v in c.values())
+        if cmd == "forces":
+            assert len(s["not_computed"]) == 5
