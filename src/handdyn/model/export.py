@@ -105,6 +105,11 @@ def to_urdf(chain: SerialChain, *, name: str = "chain", joint_names: Sequence[st
     return f'<?xml version="1.0"?><robot name="{name}">' + "".join(['<link name="base"/>'] + links + joints) + "</robot>"
 
 
+def _anchor(x) -> str:
+    # a hinge at the body origin is written as before the massless links existed ("0 0 0")
+    return "0 0 0" if not np.any(x) else _v(x)
+
+
 def _massless(chain: SerialChain, k: int) -> bool:
     return float(chain.mass[k]) == 0.0 and not np.any(np.asarray(chain.inertia[k]))
 
@@ -132,7 +137,7 @@ def _mjcf_bodies(chain: SerialChain, bodies_n: list[str], joints_n: list[str]) -
             anchors.append((point, R @ _unit(chain.axis[j])))
             p, R = point, R @ rot[j]
         hinges = "".join(
-            f'<joint name="{joints_n[j]}" type="hinge" pos="{_v(R.T @ (pt - p))}" axis="{_v(R.T @ ax)}" '
+            f'<joint name="{joints_n[j]}" type="hinge" pos="{_anchor(R.T @ (pt - p))}" axis="{_v(R.T @ ax)}" '
             'damping="0" armature="0" frictionloss="0"/>' for j, (pt, ax) in zip(run, anchors))
         i = np.asarray(chain.inertia[k])
         opened.append(
