@@ -57,8 +57,9 @@ def fit_one(hand, st):
         for k in range(J):
             if hand.layout.exists[i, k]:
                 truth[:, i, k] = np.interp(t_trial[inside], t_true, st.theta_true[:, i, k])
+    # the simulation starts at each chain's fitted onset (NaN before it): compare where it exists
     err = np.degrees(np.asarray(hf.theta_sim_)[inside] - truth)
-    return np.asarray(hf.rmse_deg_), np.sqrt(np.mean(err**2, axis=0)), time.perf_counter() - t0
+    return np.asarray(hf.rmse_deg_), np.sqrt(np.nanmean(err**2, axis=0)), time.perf_counter() - t0
 
 
 def main(argv=None) -> int:

@@ -8,14 +8,13 @@
 2. ``handdyn inverse``, ``fit`` (single actuator and ``--strokes auto``) and ``forces`` with
    ``--model whole-hand`` on a generated whole-hand trial (made here by
    :func:`handdyn.stage1.synthetic.make_model_trials`, 0.5 deg noise, written with all 23 columns): inverse
-   equals the model's inverse dynamics; the fit follows the movement below 1 deg RMSE at every degree of
-   freedom (the light variant of the acceptance check; ``benchmarks/whole_hand_synthetic.py`` fits 10
-   trials with the default settings); forces reports every chain "not computed" (no tendon network for
-   a 4-joint chain yet), exit 0, no zero forces.
+   equals the model's inverse dynamics; the single-actuator fit (default settings) follows the movement
+   below 1 deg RMSE at every degree of freedom (the light variant of the acceptance check: one trial;
+   ``benchmarks/whole_hand_synthetic.py`` fits 10); ``--strokes auto`` runs on every chain; forces
+   reports every chain "not computed" (no tendon network for a 4-joint chain yet), exit 0, no zero forces.
 3. The same commands on a real 23-channel reach-to-grasp recording (skipped without ../shared/data).
 
-Kept fast: the fits use fewer starts and iterations (set in the test's model file; the defaults in the
-benchmark).
+The stroke search and the real recording use fewer starts and iterations (set in the test's model file).
 """
 
 from __future__ import annotations
@@ -170,24 +169,40 @@ def test_forces_reports_every_chain_not_computed(generated, tmp_path, cli):
     assert list(f.columns) == ["time", "status"] and set(f["status"]) == {"not computed"}
 
 
-@pytest.mark.parametrize("strokes", ["1", "auto"])
-def test_fit_on_the_whole_hand_below_one_degree(generated, fast_model, tmp_path, cli, strokes):
+@pytest.mark.slow
+def test_fit_on_the_whole_hand_below_one_degree(generated, tmp_path, cli):
+    """The single actuator with the default identification settings (the model file's): every degree of
+    freedom of the generated trial within 1 deg RMSE of the smoothed measurement."""
     path, st = generated
-    out = tmp_path / f"fit{strokes}"
-    r = cli("fit", path, "--model", fast_model, "--strokes", strokes, "-o", out, "-q")
+    out = tmp_path / "fit"
+    r = cli("fit", path, "--model", "whole-hand", "-o", out, "-q")
     assert r.code == 0, r
     s = json.loads((out / "summary.json").read_text())
     hand = load_hand_model("whole-hand")
-    assert set(s["rmse_deg"]) == set(hand.chain_names)
+    assert {c: set(v) for c, v in s["rmse_deg"].items()} == {c.name: set(c.joint_names) for c in hand.chains}
     worst = max(v for c in s["rmse_deg"].values() for v in c.values())
     assert worst < 1.0, s["rmse_deg"]
-    for c in hand.chains:
-        assert set(s["rmse_deg"][c.name]) == set(c.joint_names)
     sim = pd.read_csv(out / "simulated.csv")
     assert {"thumb_cmc_fe", "tau_thumb_cmc_aa", "index_mcp_aa", "active_little"} <= set(sim.columns)
 
 
+@pytest.mark.slow
+def test_fit_strokes_auto_on_the_whole_hand(generated, fast_model, tmp_path, cli):
+    """--strokes auto runs on every chain of the whole hand (fast settings: it is the single-actuator fit
+    plus the stroke search, which the test above and the seed's stroke tests check for accuracy) and
+    reports each chain's stroke count and finite per-joint RMSE."""
+    path, _ = generated
+    out = tmp_path / "fitauto"
+    r = cli("fit", path, "--model", fast_model, "--strokes", "auto", "-o", out, "-q")
+    assert r.code == 0, r
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["strokes"]) == {"thumb", "index", "middle", "ring", "little"}, s["strokes"]
+    assert all(np.isfinite(v) for c in s["rmse_deg"].values() for v in c.values())
+
+
 # ---------------------------------------------------------------------------------------------- real data
+@pytest.mark.slow
+@pytest.mark.shared_data
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data/reach-to-grasp-whole-hand not present")
 def test_every_command_on_a_real_23_channel_recording(fast_model, tmp_path, cli):
     path = DATA / "s5_o2-ziptie_r1.csv"
