@@ -20,6 +20,7 @@ The stroke search and the real recording use fewer starts and iterations (set in
 from __future__ import annotations
 
 import json
+import os
 import tomllib
 from pathlib import Path
 
@@ -35,6 +36,10 @@ from handdyn.errors import InputError
 from handdyn.model import load_hand_model
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "reach-to-grasp-whole-hand"
+# A whole-hand fit takes 3-5 min on 2 cores (20 DOF on the generic chain): the fit tests would add ~8 min to
+# a 6.5 min suite, so they run on request; benchmarks/whole_hand_synthetic.py is the 10-trial check.
+FITS = pytest.mark.skipif(os.environ.get("HANDDYN_WHOLE_HAND_FITS") != "1",
+                          reason="whole-hand fits take minutes: set HANDDYN_WHOLE_HAND_FITS=1 to run them")
 HAND_MM = 185.0
 UNMODELLED = ("palm_arch", "wrist_pitch", "wrist_yaw")
 FAST = {"stage1": {"pad_frames": 8, "lm": {"grid_alpha": 4, "grid_beta": 4, "n_starts": 2, "iterations": 10,
@@ -170,6 +175,7 @@ def test_forces_reports_every_chain_not_computed(generated, tmp_path, cli):
 
 
 @pytest.mark.slow
+@FITS
 def test_fit_on_the_whole_hand_below_one_degree(generated, tmp_path, cli):
     """The single actuator with the default identification settings (the model file's): every degree of
     freedom of the generated trial within 1 deg RMSE of the smoothed measurement."""
@@ -187,6 +193,7 @@ def test_fit_on_the_whole_hand_below_one_degree(generated, tmp_path, cli):
 
 
 @pytest.mark.slow
+@FITS
 def test_fit_strokes_auto_on_the_whole_hand(generated, fast_model, tmp_path, cli):
     """--strokes auto runs on every chain of the whole hand (fast settings: it is the single-actuator fit
     plus the stroke search, which the test above and the seed's stroke tests check for accuracy) and
@@ -203,6 +210,7 @@ def test_fit_strokes_auto_on_the_whole_hand(generated, fast_model, tmp_path, cli
 # ---------------------------------------------------------------------------------------------- real data
 @pytest.mark.slow
 @pytest.mark.shared_data
+@FITS
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data/reach-to-grasp-whole-hand not present")
 def test_every_command_on_a_real_23_channel_recording(fast_model, tmp_path, cli):
     path = DATA / "s5_o2-ziptie_r1.csv"
