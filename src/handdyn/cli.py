@@ -23,7 +23,8 @@ app = typer.Typer(
 )
 
 # Command modules; a module that is missing (stage not built yet) is simply not offered.
-_COMMANDS = ("inverse", "fit", "compare_time_functions", "forces", "montecarlo", "study", "report", "demo")
+_COMMANDS = ("inverse", "fit", "compare_time_functions", "forces", "montecarlo", "study", "synergies", "report",
+             "demo")
 
 
 def _register_all() -> None:
