@@ -98,3 +98,32 @@ def test_backend_swap_digit():
     big = np.max(F1, axis=-1, keepdims=True)
     assert np.all(np.abs(F2 - F1) <= 1e-6 * big), np.max(np.abs(F2 - F1) / big)
     np.testing.assert_allclose(dual.objective[both], ipm.objective[both], rtol=1e-8)
+
+
+def test_abduction_torque_network_reproduces_the_digit_and_balances_a_given_moment():
+    """The finger network with its MCP ab/adduction axis as a joint (issue 20): with a zero ab/adduction
+    torque it is the source's problem (the same forces as the digit's solver, printed form, passive MCP
+    torque included); with a nonzero one the solved forces balance it through the abd moment arms."""
+    from handdyn.stage2.forces import solve_abduction_forces
+    from handdyn.stage2.tendons import moment_arms
+
+    p = tendon_params(handdyn.load_model())
+    rng = np.random.default_rng(8)
+    th = np.radians(rng.uniform([0, 5, 5], [70, 90, 60], (12, 4, 3)))
+    tau = 10 ** rng.uniform(-4, np.log10(3e-3), (12, 4, 3))           # flexion torques, N m
+    seed = solve_tendon_forces(th, tau, p)
+    th4 = np.concatenate([th, np.zeros_like(th[..., :1])], axis=-1)
+    zero = solve_abduction_forces(th4, np.concatenate([tau, np.zeros_like(tau[..., :1])], axis=-1), p)
+    ok = (seed.status == OPTIMAL) & (zero.status == OPTIMAL)
+    assert ok.mean() > 0.9, ok.mean()
+    big = np.max(seed.forces[ok], axis=-1, keepdims=True)
+    assert np.all(np.abs(zero.forces[ok] - seed.forces[ok]) <= 1e-6 * big)
+    # a given ab/adduction torque (ulnar +) is balanced: the abd row of M F equals it
+    t_abd = rng.choice([-1.0, 1.0], (12, 4)) * 10 ** rng.uniform(-5, -3.5, (12, 4))
+    res = solve_abduction_forces(th4, np.concatenate([tau, t_abd[..., None]], axis=-1), p)
+    good = res.status == OPTIMAL
+    assert good.mean() > 0.8, good.mean()
+    M = np.asarray(moment_arms(th, p))                                # (12, 4, 4, 11), rows mcp pip dip abd
+    mom = np.einsum("...rk,...k->...r", M, res.forces)
+    np.testing.assert_allclose(mom[good][:, 3], t_abd[good], atol=1e-7)
+    np.testing.assert_allclose(mom[good][:, :3], (tau - np.asarray(res.tau_passive)[..., :3])[good], atol=1e-7)

@@ -11,7 +11,7 @@
    equals the model's inverse dynamics; the single-actuator fit (default settings) follows the movement
    below 1 deg RMSE at every degree of freedom (the light variant of the acceptance check: one trial;
    ``benchmarks/whole_hand_synthetic.py`` fits 10); ``--strokes auto`` runs on every chain; forces
-   reports every chain "not computed" (no tendon network for a 4-joint chain yet), exit 0, no zero forces.
+   solves digits 2-5 with their ab/adduction torque and reports the thumb "not computed" (no network).
 3. The same commands on a real 23-channel reach-to-grasp recording (skipped without ../shared/data).
 
 The stroke search and the real recording use fewer starts and iterations (set in the test's model file).
@@ -162,16 +162,39 @@ def test_inverse_on_the_whole_hand(generated, tmp_path, cli):
     assert s["digits_modelled"] == list(lay.chains)
 
 
-def test_forces_reports_every_chain_not_computed(generated, tmp_path, cli):
+def test_forces_balances_the_ab_adduction_torque_and_reports_the_thumb(generated, tmp_path, cli):
+    """Stage II on the whole hand: digits 2-5 through the source's network with the MCP ab/adduction moment
+    balancing the inverse-dynamics mcp_aa torque (sign -1: the network's ulnar +), the thumb not computed
+    (no network); ``hd.forces`` gives the same forces and its moments balance the torques."""
+    import handdyn as hd
+    from handdyn.stage2.forces import NOT_COMPUTED, OPTIMAL
+    from handdyn.stage2.tendons import chain_tendon_params, moment_arms, tendon_params
+
     path, _ = generated
     out = tmp_path / "forces"
     r = cli("forces", path, "--model", "whole-hand", "-o", out, "-q")
     assert r.code == 0, r
     s = json.loads((out / "summary.json").read_text())
-    assert list(s["not_computed"]) == ["thumb", "index", "middle", "ring", "little"]
-    assert all(v["status"] == "not computed" and "tendon network" in v["message"] for v in s["not_computed"].values())
+    assert list(s["not_computed"]) == ["thumb"] and "tendon network" in s["not_computed"]["thumb"]["message"]
+    assert s["settings"]["digits_modelled"] == ["index", "middle", "ring", "little"]
     f = pd.read_csv(out / "forces.csv")
-    assert list(f.columns) == ["time", "status"] and set(f["status"]) == {"not computed"}
+    assert "index_fdp" in f.columns and not any(c.startswith("thumb") for c in f.columns)
+    hand = load_hand_model("whole-hand")
+    trial = read_trial(path, layout=hand.layout)
+    res = hd.forces(trial, model=hand, passive=True)
+    assert (res.status[:, 0] == NOT_COMPUTED).all() and np.isnan(res.forces[:, 0]).all()
+    ok = res.status[:, 1:] == OPTIMAL
+    assert ok.mean() > 0.9, ok.mean()
+    inv = hd.inverse(trial, hand, cut="none")                 # hd.forces' torques
+    th, tau = np.asarray(inv.kin.theta), np.asarray(inv.tau)
+    params = tendon_params(hand.parameters)
+    for i in range(1, 5):
+        M = np.asarray(moment_arms(th[:, i, 1:4], chain_tendon_params(params, [hand.chains[i].name])))  # (n, 4, 11)
+        mom = np.einsum("nrk,nk->nr", M, res.forces[:, i])
+        g = ok[:, i - 1]
+        # ab/adduction: the network's moment is -1 x the chain's mcp_aa torque (no passive term about it)
+        np.testing.assert_allclose(mom[g, 3], -tau[g, i, 0], atol=1e-7)
+        np.testing.assert_allclose(mom[g, 1:3], tau[g, i, 2:4], atol=1e-7)     # PIP, DIP: no passive torque
 
 
 @pytest.mark.slow
@@ -226,4 +249,4 @@ def test_every_command_on_a_real_23_channel_recording(fast_model, tmp_path, cli)
             assert set(s["rmse_deg"]) == {"thumb", "index", "middle", "ring", "little"}
             assert all(np.isfinite(v) for c in s["rmse_deg"].values() for v in c.values())
         if cmd == "forces":
-            assert len(s["not_computed"]) == 5
+            assert list(s["not_computed"]) == ["thumb"]

@@ -51,8 +51,8 @@ def forces(trial: Trial, *, model: Model | ModelParameters | None = None, cut: s
     solved as a zero-torque movement."""
     from .core.inverse import no_complete_chain, trial_inverse_dynamics
     from .errors import InputError
-    from .stage2.forces import embed_digits, solve_tendon_forces
-    from .stage2.tendons import chain_tendon_params, network_chains, tendon_params
+    from .stage2.forces import embed_digits, solve_abduction_forces, solve_tendon_forces
+    from .stage2.tendons import chain_tendon_params, network_chains, network_inputs, tendon_params
 
     hand = as_model(model)
     inv = trial_inverse_dynamics(trial, hand, cut=cut)
@@ -64,7 +64,8 @@ def forces(trial: Trial, *, model: Model | ModelParameters | None = None, cut: s
                          + "; ".join(f"{hand.chains[i].name}: {w}" for i, w in why.items()), file=trial.name)
     sel = np.asarray(solve)
     sub = chain_tendon_params(tendon_params(hand.parameters), [hand.chains[i].name for i in solve])
-    res = solve_tendon_forces(inv.kin.theta[:, sel, :3], inv.tau[:, sel, :3], sub, passive=passive, **kw)
+    th, tq, abd = network_inputs(hand, solve, inv.kin.theta, inv.tau)
+    res = (solve_abduction_forces if abd else solve_tendon_forces)(th, tq, sub, passive=passive, **kw)
     reasons = set(why.values())
     if len(reasons) <= 1:
         return embed_digits(res, sel, hand.n_chains, **({"reason": reasons.pop()} if reasons else {}))

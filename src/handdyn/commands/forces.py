@@ -140,6 +140,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     from ..stage2 import figures
     from ..stage2.forces import NOT_COMPUTED, NOT_COMPUTED_NAME, OPTIMAL, STATUS_NAMES, TendonForceSolver
     from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, chain_tendon_params, network_chains,
+                                  network_inputs,
                                   objective_mask, tendon_names, tendon_params)
 
     if form not in ("printed", "variant"):
@@ -191,8 +192,9 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     if digits:
         sub = chain_tendon_params(params, names)
         t0 = _time.perf_counter()
-        solver = TendonForceSolver(sub, form=form, passive=passive, cost_mask=mask,
-                                   compare_variant=(form == "printed")).fit(theta[:, sel, :3], tau[:, sel, :3])
+        th_n, tau_n, abd = network_inputs(hand, digits, theta, tau)
+        solver = TendonForceSolver(sub, form=form, passive=passive, cost_mask=mask, abduction_torque=abd,
+                                   compare_variant=(form == "printed")).fit(th_n, tau_n)
         wall = _time.perf_counter() - t0
         r = solver.result_
         F[:, sel] = r.forces

@@ -46,8 +46,8 @@ def study_trial(task: dict) -> dict:
     from ..stage1.hand import fit_model_hand, hand_fit
     from ..stage1.identify import ActuatorIdentifier
     from ..stage1.selection import fit_window
-    from ..stage2.forces import embed_digits, solve_tendon_forces
-    from ..stage2.tendons import chain_tendon_params, network_chains, tendon_params
+    from ..stage2.forces import embed_digits, solve_abduction_forces, solve_tendon_forces
+    from ..stage2.tendons import chain_tendon_params, network_chains, network_inputs, tendon_params
 
     path = Path(task["path"])
     hand = load_hand_model(task.get("model"))
@@ -94,8 +94,9 @@ def study_trial(task: dict) -> dict:
         # only the fitted chains with a network are solved; the others come out as not computed (never as a
         # zero-torque movement)
         sub = chain_tendon_params(tendon_params(model), [lay.chains[i] for i in solve])
-        fr = embed_digits(solve_tendon_forces(th[:, solve, :3], tau[:, solve, :3], sub,
-                                              passive=task.get("passive", False)),
+        th_n, tau_n, abd = network_inputs(hand, solve, th, tau)
+        fr = embed_digits((solve_abduction_forces if abd else solve_tendon_forces)(
+                              th_n, tau_n, sub, passive=task.get("passive", False)),
                           solve, C, reason="not fitted")
         forces = np.asarray(fr.forces)
         good = np.isfinite(forces[:, solve]).all(axis=(1, 2))

@@ -43,11 +43,13 @@ from ..errors import ModelFileError
 from .structure import Chain, Joint, Model, Segment
 
 ACTUATORS = ("two-component",)
-TENDON_NETWORKS = ("finger",)
+TENDON_NETWORKS = ("finger", "finger-abduction")
+#: the axes of each network, in the order of its frames' columns (Stage II), and its default chain mapping
+NETWORK_AXES = {"finger": ("mcp", "pip", "dip"), "finger-abduction": ("mcp", "pip", "dip", "abd")}
 _CHAIN_KEYS = {"citation", "joints", "segments", "columns", "axis", "anthropometry", "tendon_network", "sign",
                "origin_m", "origin_fraction", "rotation_rpy_rad", "range_deg", "actuator", "base_origin_m",
                "base_rotation_rpy_rad", "enabled", "mass_kg", "com_m", "inertia_kgm2", "length_m",
-               "base_origin_fraction", "massless_segments"}
+               "base_origin_fraction", "massless_segments", "network_joints", "network_signs"}
 _HAND_KEYS = {"citation", "unmodelled_columns"}
 
 
@@ -156,6 +158,18 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
                hint="known: " + ", ".join(TENDON_NETWORKS))
     if network == "finger" and J != 3:
         r.fail("tendon_network", f"'finger' crosses three flexion joints; the chain has {J}")
+    net_joints, net_signs = None, None
+    if network is not None:
+        net_axes = NETWORK_AXES[network]
+        net_joints = t.get("network_joints", list(net_axes) if J == len(net_axes) else None)
+        if not isinstance(net_joints, list) or sorted(net_joints) != sorted(net_axes) or len(net_joints) != J:
+            r.fail("network_joints", f"must name, per joint, the {network!r} network's axis it is "
+                   f"({', '.join(net_axes)}), each once")
+        net_signs = t.get("network_signs", [1] * J)
+        if not isinstance(net_signs, list) or len(net_signs) != J or any(v not in (1, -1) for v in net_signs):
+            r.fail("network_signs", "must be a list of +1/-1, one per joint (network angle = sign x joint angle)")
+    elif "network_joints" in t or "network_signs" in t:
+        r.fail("network_joints", "given without a tendon_network")
 
     # segments
     segs = []
@@ -242,6 +256,8 @@ def _chain(name: str, t: Mapping[str, Any], params: ModelParameters, file: str) 
                      origin_fraction=origin_f[k], rotation_rpy=rot[k], range_deg=rng[k], actuator=acts[k])
                for k in range(J))
     return Chain(name=name, joints=js, segments=tuple(segs), tendon_network=network,
+                 network_joints=None if net_joints is None else tuple(net_joints),
+                 network_signs=None if net_signs is None else tuple(int(v) for v in net_signs),
                  base_origin=tuple(r.number(x, "base_origin_m") for x in base_o),
                  base_rotation_rpy=tuple(r.number(x, "base_rotation_rpy_rad") for x in base_r),
                  base_origin_fraction=None if base_f is None else tuple(r.number(x, "base_origin_fraction")

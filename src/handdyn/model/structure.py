@@ -115,6 +115,17 @@ class Chain:
     base_rotation_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     citation: str = ""
     base_origin_fraction: Optional[tuple[float, float, float]] = None
+    #: per joint, the axis of the tendon network it is (``tendon_network``'s axes, each once) and its sign
+    network_joints: Optional[tuple[str, ...]] = None
+    network_signs: Optional[tuple[int, ...]] = None
+
+    def network_slots(self, axes) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """For the network axes ``axes`` (in the network's frame-column order): the chain's joint index that
+        is each axis, and its sign (network angle and torque = sign x the joint's)."""
+        names = self.network_joints or tuple(axes)
+        signs = self.network_signs or (1,) * len(names)
+        idx = tuple(names.index(a) for a in axes)
+        return idx, tuple(int(signs[k]) for k in idx)
 
     def base_position(self, hand_length_m: float) -> np.ndarray:
         """The base origin (3,) m in the hand frame for a hand of ``hand_length_m`` (m): ``base_origin_fraction``

@@ -393,6 +393,24 @@ def solve_network_forces(theta, tau, network: TendonNetwork, *, tau_passive=None
                         **options)
 
 
+def solve_abduction_forces(theta, tau, params: TendonParams, *, passive: bool = True, form: str = "printed",
+                           cost_mask=None, problem: Problem | None = None, **options) -> ForceResult:
+    """Tendon forces of digits whose MCP ab/adduction torque is given (the whole hand; issue 20): theta,
+    tau (..., 4) rad, N m in the order (mcp, pip, dip, abd), abd positive ulnar (the sign of the ``abd``
+    moment arms, :func:`handdyn.stage2.network.finger_network`).  The source's network with its ab/adduction
+    axis balancing ``tau[..., 3]`` instead of zero (:func:`solve_network_forces`); ``passive``: the MCP
+    passive torque of eq. 4.3 subtracted as in :func:`solve_tendon_forces` (none about ab/adduction).
+    With a zero ab/adduction torque it solves the source's problem (tests: the same forces)."""
+    th = jnp.asarray(theta, dtype=float)
+    tp = None
+    if passive:
+        p3 = passive_torque(th[..., :3], params)
+        tp = jnp.concatenate([p3, jnp.zeros_like(p3[..., :1])], axis=-1)
+    net = finger_network(params, abduction_torque=True)
+    return solve_network_forces(th, tau, net, tau_passive=tp, cost_mask=cost_mask, form=form, problem=problem,
+                                **options)
+
+
 class TendonForceSolver:
     """scikit-learn-style wrapper of :func:`solve_tendon_forces`.
 
@@ -404,8 +422,10 @@ class TendonForceSolver:
     """
 
     def __init__(self, params: TendonParams, *, form: str = "printed", passive: bool = True, cost_mask=None,
-                 compare_variant: bool = False, grid: int = 11, certify: bool = True, threads: int = DEFAULT_THREADS):
+                 compare_variant: bool = False, grid: int = 11, certify: bool = True, threads: int = DEFAULT_THREADS,
+                 abduction_torque: bool = False):
         self.params = params
+        self.abduction_torque = abduction_torque
         self.form = form
         self.passive = passive
         self.cost_mask = cost_mask
@@ -416,14 +436,15 @@ class TendonForceSolver:
 
     def fit(self, theta, tau) -> "TendonForceSolver":
         kw = dict(cost_mask=self.cost_mask, passive=self.passive, threads=self.threads)
-        res = solve_tendon_forces(theta, tau, self.params, form=self.form, grid=self.grid,
-                                  certify=self.certify, **kw)
+        # abduction_torque: theta, tau (..., 4) with the MCP ab/adduction torque (solve_abduction_forces)
+        solve = solve_abduction_forces if self.abduction_torque else solve_tendon_forces
+        res = solve(theta, tau, self.params, form=self.form, grid=self.grid, certify=self.certify, **kw)
         self.result_ = res
         self.forces_, self.alpha_, self.objective_ = res.forces, res.alpha, res.objective
         self.status_, self.residual_, self.certified_gap_ = res.status, res.residual, res.certified_gap
         self.success_, self.message_ = res.success, res.message
         if self.compare_variant and self.form == "printed":
-            var = solve_tendon_forces(theta, tau, self.params, form="variant", **kw)
+            var = solve(theta, tau, self.params, form="variant", **kw)
             self.variant_result_ = var
             self.variant_objective_ = var.objective
             with np.errstate(invalid="ignore", divide="ignore"):

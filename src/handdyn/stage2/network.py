@@ -273,8 +273,13 @@ class TendonNetwork:
             raise err(f"tendon(s) {', '.join(map(repr, loose))} cross no joint and enter no row")
 
 
-def finger_network(params: TendonParams, objective=("fdp", "fds", "lum", "ri", "ui", "eip")) -> TendonNetwork:
+def finger_network(params: TendonParams, objective=("fdp", "fds", "lum", "ri", "ui", "eip"), *,
+                   abduction_torque: bool = False) -> TendonNetwork:
     """Today's 11-tendon digit (``tendons.TENDONS``) with the numbers of ``params`` (leading axes kept).
+
+    ``abduction_torque``: the MCP ab/adduction axis is a joint whose moment balances a given torque (the
+    frames' fourth column, after mcp, pip, dip; N m, positive in the sense of positive ``abd`` moment arms:
+    ulnar, since the radial interosseous has a negative arm), instead of the source's zero-moment axis.
 
     Moment arms (``tendons.moment_arms``): FDP at MCP, PIP, DIP and FDS at MCP, PIP follow the excursion
     model (d, y = ``flex_d``, ``flex_y``); TE (DIP), ES, UB, RB (PIP) have constant -r (``ext_r``); LUM, RI, UI,
@@ -320,7 +325,8 @@ def finger_network(params: TendonParams, objective=("fdp", "fds", "lum", "ri", "
                           Term("lum", 0.0, "a_lum", -1.0)), ((-1.0, "keps_rb"),)),
     )
     params_ = {k: np.asarray(getattr(params, k), float) for k in ("chi_rb", "chi_ub", "keps_ub", "keps_rb")}
-    return TendonNetwork(tendons=T, joints=ROWS[:3], zero_moment_axes=(ROWS[3],), arms=tuple(arms),
+    joints, zero = (ROWS, ()) if abduction_torque else (ROWS[:3], (ROWS[3],))
+    return TendonNetwork(tendons=T, joints=joints, zero_moment_axes=zero, arms=tuple(arms),
                          pcsa=np.asarray(params.pcsa, float), fmax=np.asarray(params.fmax, float),
                          objective=tuple(objective), rows=rows, alphas=("a_ui", "a_lum", "a_le"),
                          parameters=params_, balance_order=("dip", "pip", "mcp", "abd"))

@@ -174,22 +174,51 @@ def tendon_params(model: ModelParameters) -> TendonParams:
 
 def network_chains(model, digits) -> tuple[list[int], dict[int, str]]:
     """Which chains of ``model`` (a :class:`handdyn.model.Model`) Stage II solves, among the chains ``digits``
-    (layout indices of the chains whose joints were all recorded): those whose model file gives them the
-    ``finger`` tendon network and whose name is one of the seed's digits (the ``[tendons]`` tables hold the
-    parameters of those four fingers).  Returns (their indices, {index: why not} for every other chain)."""
+    (layout indices of the chains whose joints were all recorded): those whose model file gives them a
+    tendon network (``finger``, or ``finger-abduction``: the same network with the MCP ab/adduction moment
+    balancing the chain's ab/adduction torque) and whose name is one of the seed's digits (the ``[tendons]``
+    tables hold the parameters of those four fingers).  One solve takes one network kind: the first
+    network chain's; a chain of another kind is reported.  Returns (their indices, {index: why not} for
+    every other chain)."""
     solve, why = [], {}
     have = set(int(i) for i in digits)
+    kinds = [c.tendon_network for c in model.chains if c.tendon_network is not None]
+    kind = kinds[0] if kinds else None
     for i, c in enumerate(model.chains):
         if c.tendon_network is None:
             why[i] = "the model gives the chain no tendon network"
         elif c.name not in DIGITS:
             why[i] = (f"the {c.tendon_network!r} network's parameters ([tendons]) are tabled for the chains "
                       f"{', '.join(DIGITS)} only")
+        elif c.tendon_network != kind:
+            why[i] = (f"one Stage II solve takes one network kind: the hand's is {kind!r}, this chain's "
+                      f"{c.tendon_network!r}")
         elif i not in have:
             why[i] = "a joint was not recorded"
         else:
             solve.append(i)
     return solve, why
+
+
+def network_inputs(model, chains, theta, tau) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The Stage II inputs of the chains ``chains`` (layout indices, one network kind: :func:`network_chains`)
+    from per-joint arrays theta (rad) and tau (N m) (..., C, J) on the model's layout: (theta, tau)
+    (..., len(chains), A) in the network's axes order (mcp, pip, dip[, abd]) with the chain's
+    ``network_signs`` applied, and whether the network balances an ab/adduction torque (``finger-abduction``).
+    The seed's fingers are their first three slots, unchanged."""
+    from ..model.file import NETWORK_AXES
+
+    th, tq = np.asarray(theta), np.asarray(tau)
+    sel = np.asarray(chains, int)
+    kind = model.chains[int(sel[0])].tendon_network if sel.size else "finger"
+    axes = NETWORK_AXES[kind]
+    slots = [model.chains[int(i)].network_slots(axes) for i in sel]
+    if all(idx == tuple(range(len(axes))) and all(v == 1 for v in sg) for idx, sg in slots):
+        return th[..., sel, :len(axes)], tq[..., sel, :len(axes)], kind == "finger-abduction"
+    idx = np.array([i for i, _ in slots])                      # (chains, A)
+    sg = np.array([g for _, g in slots], float)
+    take = lambda x: np.take_along_axis(x[..., sel, :], np.broadcast_to(idx, x.shape[:-2] + idx.shape), -1) * sg
+    return take(th), take(tq), kind == "finger-abduction"
 
 
 def chain_tendon_params(params: TendonParams, names) -> TendonParams:
