@@ -152,6 +152,9 @@ BAD = [
     ('colour = "red"', "chains.two.colour"),
     ('range_deg = [[10.0, -10.0], [0.0, 90.0]]', "chains.two.range_deg[0]"),
     ('tendon_network = "finger"', "chains.two.tendon_network"),
+    # the 2-joint chain has no 'finger-abduction' mapping of its own, and a mapping needs a network
+    ('tendon_network = "finger-abduction"', "chains.two.network_joints"),
+    ('network_joints = ["mcp", "pip"]', "chains.two.network_joints"),
 ]
 
 

@@ -62,7 +62,13 @@ def test_loads_by_name_and_by_path(hand):
     assert hand.chain("index").joint_names == ("mcp_aa", "mcp", "pip", "dip")
     for c in hand.chains:
         assert [s.rule for s in c.segments] == ["massless", "anthropometry", "anthropometry", "anthropometry"]
-        assert c.tendon_network is None and not c.is_planar_three_link()
+        assert not c.is_planar_three_link()
+        # Stage II: digits 2-5 through the finger network with their ab/adduction torque, the thumb has none
+        if c.name == "thumb":
+            assert c.tendon_network is None
+        else:
+            assert c.tendon_network == "finger-abduction" and c.network_joints == ("abd", "mcp", "pip", "dip")
+            assert c.network_signs == (-1, 1, 1, 1)
     with pytest.raises(ModelFileError, match="whole-hand"):
         bundled_model_path("no-such-hand")
 
