@@ -250,3 +250,12 @@ def test_every_command_on_a_real_23_channel_recording(fast_model, tmp_path, cli)
             assert all(np.isfinite(v) for c in s["rmse_deg"].values() for v in c.values())
         if cmd == "forces":
             assert list(s["not_computed"]) == ["thumb"]
+
+
+def test_montecarlo_refuses_a_whole_hand_finger(generated, tmp_path, cli):
+    """The probabilistic model's priors are the planar finger's: a whole-hand finger (four joints, the
+    finger-abduction network) is refused with one line naming the network, not solved on the wrong joints."""
+    path, _ = generated
+    r = cli("montecarlo", path, "--model", "whole-hand", "--digit", "index", "--samples", "4", "-o",
+            tmp_path / "mc", "-q")
+    assert r.code == 2 and "finger-abduction" in r.err and "Traceback" not in r.err, r

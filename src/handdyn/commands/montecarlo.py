@@ -47,6 +47,10 @@ def run_montecarlo_command(trial_path: Path, out: Path, *, samples: int | None =
     if di in why:
         # the probabilistic model samples the seed finger's anthropometry and tendon parameters
         raise InputError(f"chain {digit!r} is not computed by Stage II: {why[di]}", file=model_path)
+    if hand.chains[di].tendon_network != "finger":
+        # its priors are the planar finger's (three flexion joints, no ab/adduction torque)
+        raise InputError(f"the probabilistic model samples the planar finger (tendon_network 'finger'); chain "
+                         f"{digit!r} has the {hand.chains[di].tendon_network!r} network", file=model_path)
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     if samples is not None and samples < 2:
