@@ -25,6 +25,7 @@ import numpy as np
 
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import ModelFileError
+from ..model.file import NETWORK_AXES
 
 TENDONS: tuple[str, ...] = ("fdp", "fds", "te", "es", "ub", "rb", "lum", "ri", "ui", "edc", "eip")
 N_TENDONS = 11
@@ -206,8 +207,6 @@ def network_inputs(model, chains, theta, tau) -> tuple[np.ndarray, np.ndarray, b
     (..., len(chains), A) in the network's axes order (mcp, pip, dip[, abd]) with the chain's
     ``network_signs`` applied, and whether the network balances an ab/adduction torque (``finger-abduction``).
     The seed's fingers are their first three slots, unchanged."""
-    from ..model.file import NETWORK_AXES
-
     th, tq = np.asarray(theta), np.asarray(tau)
     sel = np.asarray(chains, int)
     kind = model.chains[int(sel[0])].tendon_network if sel.size else "finger"
