@@ -140,8 +140,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     from ..stage2 import figures
     from ..stage2.forces import NOT_COMPUTED, NOT_COMPUTED_NAME, OPTIMAL, STATUS_NAMES, TendonForceSolver
     from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, chain_tendon_params, network_chains,
-                                  network_inputs,
-                                  objective_mask, tendon_names, tendon_params)
+                                  network_inputs, objective_mask, tendon_names, tendon_params)
 
     if form not in ("printed", "variant"):
         raise InputError(f"--form must be 'printed' or 'variant', not {form!r}")

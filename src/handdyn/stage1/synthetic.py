@@ -230,8 +230,8 @@ def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: fl
     lay = model.layout
     C, J = lay.shape
     groups = model.chain_groups(hand_length_mm / 1e3)
-    cfg = model.parameters.section("stage1") if model.parameters is not None else {}
-    gain_bounds = (float(cfg.get("gain_min", 1e-6)), float(cfg.get("gain_max", 1e-2)))
+    cfg = stage1_config(model.parameters)        # the model file's bounds (its own default when it has none)
+    gain_bounds = (cfg.gain_min, cfg.gain_max)
     dt = 1.0 / 120.0
     out: list[SyntheticTrial] = []
     for _ in range(max_rounds):

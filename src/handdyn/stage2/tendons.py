@@ -206,16 +206,14 @@ def network_inputs(model, chains, theta, tau) -> tuple[np.ndarray, np.ndarray, b
     from per-joint arrays theta (rad) and tau (N m) (..., C, J) on the model's layout: (theta, tau)
     (..., len(chains), A) in the network's axes order (mcp, pip, dip[, abd]) with the chain's
     ``network_signs`` applied, and whether the network balances an ab/adduction torque (``finger-abduction``).
-    The seed's fingers are their first three slots, unchanged."""
+    The seed's fingers are their first three slots (values unchanged: the identity mapping, signs +1)."""
     th, tq = np.asarray(theta), np.asarray(tau)
     sel = np.asarray(chains, int)
     kind = model.chains[int(sel[0])].tendon_network if sel.size else "finger"
     axes = NETWORK_AXES[kind]
     slots = [model.chains[int(i)].network_slots(axes) for i in sel]
-    if all(idx == tuple(range(len(axes))) and all(v == 1 for v in sg) for idx, sg in slots):
-        return th[..., sel, :len(axes)], tq[..., sel, :len(axes)], kind == "finger-abduction"
-    idx = np.array([i for i, _ in slots])                      # (chains, A)
-    sg = np.array([g for _, g in slots], float)
+    idx = np.array([i for i, _ in slots], int).reshape(len(slots), len(axes))      # (chains, A)
+    sg = np.array([g for _, g in slots], float).reshape(idx.shape)
     take = lambda x: np.take_along_axis(x[..., sel, :], np.broadcast_to(idx, x.shape[:-2] + idx.shape), -1) * sg
     return take(th), take(tq), kind == "finger-abduction"
 
