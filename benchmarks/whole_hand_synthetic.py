@@ -20,20 +20,10 @@ import time
 
 import numpy as np
 
-#: generated movement of the joints that move either way (ab/adduction) and their start postures (deg),
-#: and the closed-loop frequency range (x T) of the drawn actuators: the movement settles by T (the
-#: generator's plausibility filter asks for its end within 0.25 deg), which 4-joint chains reach more
-#: rarely at the seed's 8-16
-AA_NET = (-20.0, 20.0)
-AA_START = (-5.0, 5.0)
-OMEGA_T = (16.0, 24.0)
-
-
 def generate(hand, n: int, seed: int):
-    from handdyn.stage1.synthetic import make_model_trials
+    from handdyn.examples import make_whole_hand_trials
 
-    return make_model_trials(hand, n, seed=seed, net_deg={"mcp_aa": AA_NET, "cmc_aa": AA_NET},
-                             start_deg={"mcp_aa": AA_START, "cmc_aa": AA_START}, omega_T=OMEGA_T, batch=256)
+    return make_whole_hand_trials(hand, n, seed=seed)
 
 
 def fit_one(hand, st):

@@ -49,6 +49,10 @@ def test_report_renders_in_headless_chromium(demo_report, tmp_path):
     frame = re.search(r'id="anim-frame" data-frame="(-?\d+)"', dom.stdout)
     assert frame is not None, "animation element missing"
     assert int(frame.group(1)) > 0, "the animation did not advance"
+    # the 3-D view: the whole hand of the demo (five chains, measured and simulated), turning frames
+    frame3d = re.search(r'id="hand3d-frame" data-frame="(-?\d+)"', dom.stdout)
+    assert frame3d is not None, "3-D view missing"
+    assert int(frame3d.group(1)) > 0, "the 3-D animation did not advance"
     errors = re.search(r'id="js-errors">([^<]*)<', dom.stdout)
     assert errors is not None and errors.group(1).strip() == "", errors.group(1) if errors else None
     console_errors = [ln for ln in dom.stderr.splitlines() if "CONSOLE" in ln and ("Uncaught" in ln or "Error" in ln)]
@@ -61,6 +65,34 @@ def test_report_renders_in_headless_chromium(demo_report, tmp_path):
     keep = Path(__file__).resolve().parents[1] / "docs" / "report-screenshot.png"
     if os.environ.get("HANDDYN_UPDATE_DOCS") == "1" and keep.parent.is_dir():
         shutil.copyfile(shot, keep)
+
+
+def test_report_shows_the_whole_hand_in_3d(demo_report):
+    """The demo's 3-D view is its whole-hand fit (the view with a simulation and the most chains), embedded
+    as data the inline script draws."""
+    import json
+
+    text = demo_report.read_text()
+    m = re.search(r"<script type='application/json' id='hand3d-data'>(.*?)</script>", text, re.S)
+    assert m is not None
+    view = json.loads(m.group(1))
+    assert view["chains"] == ["thumb", "index", "middle", "ring", "little"]
+    assert set(view["series"]) == {"measured", "simulated"}
+    assert len(view["time"]) == len(view["series"]["simulated"]) >= 2
+
+
+def test_report_drops_a_damaged_3d_file(tmp_path):
+    from handdyn.report import build_report
+
+    folder = tmp_path / "res"
+    folder.mkdir()
+    (folder / "summary.json").write_text('{"command": "inverse"}')
+    (folder / "hand3d.json").write_text('{"time": [0, 1], "chains": ["a"], "series": {"measured": [[null], [[1, 2]]]}}')
+    assert "hand3d-data" not in build_report(folder)
+    (folder / "hand3d.json").write_text('{"time": [0, 1], "chains": ["a</script>"], "palm": [], '
+                                        '"series": {"measured": [[null], [[[0, 0, 0], [1, 2, 3]]]]}}')
+    text = build_report(folder)
+    assert "hand3d-data" in text and "a</script>" not in text
 
 
 def test_report_refuses_non_results_folder(cli, tmp_path):

@@ -86,13 +86,10 @@ def fast_model(tmp_path_factory):
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory):
     """One generated whole-hand trial written as a 23-column glove file (+ sidecar): (path, SyntheticTrial)."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from whole_hand_synthetic import generate
+    from handdyn.examples import make_whole_hand_trials
 
     hand = load_hand_model("whole-hand")
-    st = generate(hand, 1, seed=7)[0]
+    st = make_whole_hand_trials(hand, 1, seed=7)[0]
     folder = tmp_path_factory.mktemp("trial")
     cols = st.trial.angles_deg_table()                      # as recorded (the model's signs undone)
     t = st.trial.time

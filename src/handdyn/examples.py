@@ -50,3 +50,53 @@ def make_example_trial(seed: int = 7, *, duration_s: float = 2.0, quantum_deg: f
             cols[f"{d}_{j}"] = np.round(held / quantum_deg) * quantum_deg
     return trial_from_arrays(t, cols, hand_length_mm=hand_length_mm, subject="synthetic-1", movement="grasp",
                              side="right", source="handdyn.examples.make_example_trial", name="example_grasp")
+
+
+# ------------------------------------------------------------------------------------------- whole hand
+#: The generator's settings for whole-hand trials (:func:`make_whole_hand_trials`): the joints that move
+#: either way (ab/adduction) get a net movement of 10-20 deg of random sign from a start within +-5 deg; the
+#: drawn actuators' closed-loop natural frequency x T is 16-24 (4-joint chains settle by T, which the
+#: generator's plausibility filter asks for, more rarely at the seed's 8-16).
+WHOLE_HAND_NET_DEG = {"mcp_aa": (-20.0, 20.0), "cmc_aa": (-20.0, 20.0)}
+WHOLE_HAND_START_DEG = {"mcp_aa": (-5.0, 5.0), "cmc_aa": (-5.0, 5.0)}
+WHOLE_HAND_OMEGA_T = (16.0, 24.0)
+#: the glove's channels that the whole-hand model reads but does not model
+GLOVE_UNMODELLED = ("palm_arch", "wrist_pitch", "wrist_yaw")
+
+
+def make_whole_hand_trials(hand, n: int, seed: int = 0, **kw) -> list:
+    """``n`` generated trials of a whole-hand model ``hand`` (:class:`handdyn.model.Model`): every chain driven
+    from rest by drawn actuators (:func:`handdyn.stage1.synthetic.make_model_trials`, 0.5 deg noise, 120 Hz)
+    with the whole-hand settings above; ``kw`` passes on to it.  Returns its
+    :class:`~handdyn.stage1.synthetic.SyntheticTrial` s."""
+    from .stage1.synthetic import make_model_trials
+
+    kw = {"net_deg": WHOLE_HAND_NET_DEG, "start_deg": WHOLE_HAND_START_DEG, "omega_T": WHOLE_HAND_OMEGA_T,
+          "batch": 256, **kw}
+    return make_model_trials(hand, n, seed=seed, **kw)
+
+
+def glove_table(st, seed: int = 0) -> dict[str, np.ndarray]:
+    """The columns of a 23-channel glove file for a generated whole-hand trial ``st``: ``time`` (s), the
+    model's 20 joint columns as recorded (column = sign x model angle, deg) and the three channels the
+    model does not model (palm arch, wrist pitch and yaw, deg: slow waves with 0.5 deg noise, made up)."""
+    rng = np.random.default_rng(seed)
+    t = st.trial.time
+    cols = {"time": t, **st.trial.angles_deg_table()}
+    for k, c in enumerate(GLOVE_UNMODELLED):
+        cols[c] = 10.0 * np.sin(2 * np.pi * (0.3 + 0.1 * k) * t) + rng.normal(0.0, 0.5, t.size)
+    return cols
+
+
+def make_whole_hand_example(seed: int = 5, hand_length_mm: float = 185.0):
+    """The bundled whole-hand example (``data/example_whole_hand.csv``): one generated movement of the bundled
+    whole-hand model (thumb CMC flexion/extension and ab/adduction, MCP, IP; digits 2-5 MCP ab/adduction and
+    flexion, PIP, DIP), every chain moving from rest to a drawn posture under drawn actuators, with the
+    glove's unmodelled channels beside it (:func:`glove_table`).  Returns (columns, metadata)."""
+    from .model import load_hand_model
+
+    hand = load_hand_model("whole-hand")
+    st = make_whole_hand_trials(hand, 1, seed=seed, hand_length_mm=hand_length_mm)[0]
+    meta = {"name": "example_whole_hand", "subject": "synthetic-2", "movement": "grasp", "side": "right",
+            "source": f"handdyn.examples.make_whole_hand_example(seed={seed})", "hand_length_mm": hand_length_mm}
+    return glove_table(st, seed), meta

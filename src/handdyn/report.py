@@ -1,8 +1,9 @@
 """Self-contained HTML reports of results folders (inverse, fit, forces, montecarlo, study, demo).
 
 One HTML file, no network: figures are embedded as base64 PNG, tables as HTML, the settings and versions
-from every ``summary.json``, and an animation of the four digits in their flexion planes (measured vs
-simulated where a fit exists) drawn on a canvas by a small inline script.  Only regular files *inside* the
+from every ``summary.json``, a rotatable 3-D view of the whole hand moving (measured vs simulated where a fit
+exists; from the folder's ``hand3d.json``) and an animation of each chain in the plane of its joint angles,
+both drawn on canvases by small inline scripts (no library, nothing loaded from a network).  Only regular files *inside* the
 results folder are read (symbolic links or paths that leave it are skipped), and nothing from them is
 executed: JSON is parsed strictly and CSV cells are HTML-escaped.
 """
@@ -204,6 +205,102 @@ def _animation_data(folder: Path, root: Path, summary: dict) -> dict | None:
     return out
 
 
+def _hand3d_data(folder: Path, root: Path) -> dict | None:
+    """The 3-D view of a results folder (its ``hand3d.json``, written by inverse and fit:
+    :func:`handdyn.model.kinematics.hand_view`), checked for shape and finiteness; None when absent or
+    malformed (a damaged file gives no view, never a script error)."""
+    try:
+        v = _read_json(root, folder / "hand3d.json")
+    except InputError:
+        return None
+    if not v:
+        return None
+
+    def point(p):
+        return isinstance(p, list) and len(p) == 3 and all(isinstance(x, (int, float)) and np.isfinite(x) for x in p)
+    try:
+        t, chains, series = v["time"], v["chains"], v["series"]
+        ok = (isinstance(t, list) and len(t) >= 2 and all(isinstance(x, (int, float)) for x in t)
+              and isinstance(chains, list) and chains and all(isinstance(c, str) for c in chains)
+              and isinstance(series, dict) and series
+              and all(isinstance(p, list) and all(point(q) for q in p) for p in [v.get("palm", [])]))
+        for frames in series.values():
+            ok = ok and isinstance(frames, list) and len(frames) == len(t) and all(
+                isinstance(fr, list) and len(fr) == len(chains)
+                and all(c is None or (isinstance(c, list) and len(c) >= 2 and all(point(q) for q in c)) for c in fr)
+                for fr in frames)
+    except (KeyError, TypeError):
+        return None
+    if not ok:
+        return None
+    step = max(1, int(np.ceil(len(t) / MAX_ANIM_FRAMES)))
+    return {"time": t[::step], "chains": chains, "palm": v.get("palm", []),
+            "series": {k: fr[::step] for k, fr in series.items()}, "model": str(v.get("model", ""))}
+
+
+_JS3D = r"""
+(function(){
+  const data = JSON.parse(document.getElementById('hand3d-data').textContent);
+  const cv = document.getElementById('hand3d'); const ctx = cv.getContext('2d');
+  const status = document.getElementById('hand3d-frame');
+  const slider = document.getElementById('hand3d-time'); const play = document.getElementById('hand3d-play');
+  const colors = {measured: '#1f77b4', simulated: '#d62728'};
+  const n = data.time.length; let k = 0, last = 0, running = true;
+  let yaw = -0.6, pitch = -1.0, zoom = 1.0, drag = null;
+  // the box around every point of every frame: the view is centred on it and fits it at zoom 1
+  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  function grow(p){ for (let i = 0; i < 3; i++){ lo[i] = Math.min(lo[i], p[i]); hi[i] = Math.max(hi[i], p[i]); } }
+  data.palm.forEach(grow);
+  Object.values(data.series).forEach(function(fr){ fr.forEach(function(f){ f.forEach(function(c){ if (c) c.forEach(grow); }); }); });
+  const mid = [0, 1, 2].map(function(i){ return 0.5 * (lo[i] + hi[i]); });
+  const span = Math.max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1);
+  slider.max = String(n - 1);
+  function proj(p){   // orthographic: turn about the hand's z (yaw), then about the screen's x (pitch)
+    const x = p[0] - mid[0], y = p[1] - mid[1], z = p[2] - mid[2];
+    const cy = Math.cos(yaw), sy = Math.sin(yaw), cp = Math.cos(pitch), sp = Math.sin(pitch);
+    const x1 = cy * x - sy * y, y1 = sy * x + cy * y;
+    const y2 = cp * y1 - sp * z;
+    const s = zoom * 0.8 * Math.min(cv.width, cv.height) / span;
+    return [cv.width / 2 + s * x1, cv.height / 2 - s * y2];
+  }
+  function line(pts, color, width){
+    ctx.strokeStyle = color; ctx.lineWidth = width; ctx.beginPath();
+    pts.forEach(function(p, j){ const q = proj(p); if (j === 0) ctx.moveTo(q[0], q[1]); else ctx.lineTo(q[0], q[1]); });
+    ctx.stroke();
+  }
+  function draw(){
+    ctx.clearRect(0, 0, cv.width, cv.height);
+    if (data.palm.length > 2){ line(data.palm.concat([data.palm[0]]), '#bbb', 2); }
+    // the hand frame's axes (20 mm): x red-ish, y green-ish, z grey
+    [[20, 0, 0, '#c88'], [0, 20, 0, '#8c8'], [0, 0, 20, '#888']].forEach(function(a){
+      line([[lo[0], lo[1], lo[2]], [lo[0] + a[0], lo[1] + a[1], lo[2] + a[2]]], a[3], 1); });
+    Object.keys(data.series).sort().forEach(function(lab){   // 'measured' under 'simulated'
+      data.series[lab][k].forEach(function(c){
+        if (!c) return;
+        line(c, colors[lab] || '#555', lab === 'measured' ? 7 : 3);
+        ctx.fillStyle = '#222';
+        c.forEach(function(p){ const q = proj(p); ctx.fillRect(q[0] - 1.5, q[1] - 1.5, 3, 3); });
+      });
+    });
+    ctx.fillStyle = '#333'; ctx.font = '14px sans-serif';
+    ctx.fillText('t = ' + Number(data.time[k]).toFixed(3) + ' s', 10, cv.height - 10);
+    status.textContent = String(k); status.setAttribute('data-frame', String(k)); slider.value = String(k);
+  }
+  cv.addEventListener('mousedown', function(e){ drag = [e.clientX, e.clientY, yaw, pitch]; });
+  window.addEventListener('mouseup', function(){ drag = null; });
+  window.addEventListener('mousemove', function(e){
+    if (!drag) return;
+    yaw = drag[2] + (e.clientX - drag[0]) * 0.01; pitch = drag[3] + (e.clientY - drag[1]) * 0.01; draw(); });
+  cv.addEventListener('wheel', function(e){ e.preventDefault(); zoom *= Math.exp(-e.deltaY * 0.001); draw(); },
+                      {passive: false});
+  slider.addEventListener('input', function(){ k = Number(slider.value); running = false; play.textContent = 'play'; draw(); });
+  play.addEventListener('click', function(){ running = !running; play.textContent = running ? 'pause' : 'play'; });
+  function tick(ts){ if (running && ts - last > 1000 / 30) { last = ts; k = (k + 1) % n; draw(); } requestAnimationFrame(tick); }
+  draw(); requestAnimationFrame(tick);
+})();
+"""
+
+
 _JS = r"""
 (function(){
   const data = JSON.parse(document.getElementById('anim-data').textContent);
@@ -240,7 +337,7 @@ img{max-width:100%;border:1px solid #eee}pre{background:#f6f6f6;padding:1em;over
 .bad{background:#fdd;color:#900;font-weight:bold}tr.ok td:nth-child(2){color:#070}"""
 
 
-def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None]:
+def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None, dict | None]:
     summary = _read_json(root, folder / "summary.json") or {}
     rel = folder.relative_to(root).as_posix() or "."
     parts = [f"<section><h2>{html.escape(rel)} — {html.escape(str(summary.get('command', 'results')))}</h2>"]
@@ -263,16 +360,28 @@ def _section(folder: Path, root: Path, depth: int = 0) -> tuple[str, dict | None
         parts.append("<details><summary>settings, versions and checksums (summary.json)</summary><pre>"
                      + html.escape(json.dumps(summary, indent=2)) + "</pre></details>")
     anim = _animation_data(folder, root, summary) if summary else None
+    view = _hand3d_data(folder, root) if summary else None
     for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.is_symlink() and not p.name.startswith(".")):
-        text, sub_anim = _section(sub, root, depth + 1)
+        text, sub_anim, sub_view = _section(sub, root, depth + 1)
         parts.append(text)
-        if anim is None and sub_anim is not None:
-            anim = sub_anim
-        elif anim is not None and sub_anim is not None and "simulated" in sub_anim["series"] \
-                and "simulated" not in anim["series"]:
-            anim = sub_anim
+        anim = _preferred(anim, sub_anim)
+        view = _preferred(view, sub_view, key=lambda v: ("simulated" in v["series"], len(v["chains"])))
     parts.append("</section>")
-    return "\n".join(parts), anim
+    return "\n".join(parts), anim, view
+
+
+def _preferred(a: dict | None, b: dict | None, key=lambda v: "simulated" in v["series"]) -> dict | None:
+    """The animation to show of two (either may be None): the first, unless the second ranks higher by ``key``
+    (default: only the second has a simulation; the 3-D view also prefers more chains, so a folder with the
+    whole hand shows the whole hand)."""
+    if a is None:
+        return b
+    return b if b is not None and key(b) > key(a) else a
+
+
+def _script_json(obj) -> str:
+    """JSON text safe inside a <script> element: no "</" (a name in a results file cannot close the element)."""
+    return json.dumps(obj).replace("</", "<\\/")
 
 
 def build_report(folder: str | Path) -> str:
@@ -283,7 +392,7 @@ def build_report(folder: str | Path) -> str:
     root = root.resolve()
     if not any(root.rglob("summary.json")):
         raise InputError("no summary.json found: not a handdyn results folder", file=root)
-    body, anim = _section(root, root)
+    body, anim, view = _section(root, root)
     from . import __version__
 
     anim_html = ""
@@ -296,8 +405,21 @@ def build_report(folder: str | Path) -> str:
                      "joint at the origin, flexion turns it down; blue measured, red simulated.  Each chain is "
                      "drawn in the plane of its joint angles: exact for planar chains (the seed's fingers), a "
                      "schematic for a chain with non-parallel axes.</p>"
-                     "<script type='application/json' id='anim-data'>" + json.dumps(anim) + "</script>"
+                     "<script type='application/json' id='anim-data'>" + _script_json(anim) + "</script>"
                      "<script>" + _JS + "</script></section>")
+    view_html = ""
+    if view is not None:
+        legend = " vs ".join(view["series"])
+        view_html = ("<section><h2>The hand in 3-D (" + html.escape(legend) + ")</h2>"
+                     "<canvas id='hand3d' width='900' height='600' style='border:1px solid #ddd;cursor:grab'></canvas>"
+                     "<p><button id='hand3d-play' type='button'>pause</button> "
+                     "<input id='hand3d-time' type='range' min='0' max='0' value='0' style='width:600px'></p>"
+                     "<p class='note'>frame <span id='hand3d-frame' data-frame='-1'>-</span>; drag to turn the hand, "
+                     "wheel to zoom; blue measured, red simulated, grey the palm (wrist point and chain bases) and "
+                     "the hand frame's axes; joints and fingertips as dots, positions in mm from the model's forward "
+                     "kinematics (" + html.escape(view["model"]) + ").</p>"
+                     "<script type='application/json' id='hand3d-data'>" + _script_json(view) + "</script>"
+                     "<script>" + _JS3D + "</script></section>")
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>handdyn report</title>"
             f"<style>{_CSS}</style>"
             "<script>window.__errors=[];window.addEventListener('error',function(e){window.__errors.push(String(e.message));"
@@ -305,4 +427,4 @@ def build_report(folder: str | Path) -> str:
             f"</head><body><h1>handdyn report: {html.escape(root.name)}</h1>"
             f"<p class='note'>handdyn {__version__}; folder {html.escape(str(root))}</p>"
             "<p class='note'>script errors: <span id='js-errors'></span></p>"
-            + anim_html + body + "</body></html>")
+            + view_html + anim_html + body + "</body></html>")

@@ -75,7 +75,7 @@ def trial(tmp_path_factory):
 def test_inverse_twice_identical(cli, tmp_path, trial):
     for k in ("a", "b"):
         assert cli("-q", "inverse", trial, "-o", tmp_path / k).code == 0
-    assert _compare(tmp_path / "a", tmp_path / "b") == 4
+    assert _compare(tmp_path / "a", tmp_path / "b") == 5        # torques, angles, kinematics.nc, summary and hand3d.json
     assert_provenance(json.loads((tmp_path / "a" / "summary.json").read_text()), {"trial": trial})
 
 

@@ -92,6 +92,7 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
     import numpy as np
 
     from ..core.io import write_mot
+    from ..model.kinematics import hand_view
 
     model, lay = hand.parameters, kin.layout
     hf = hand_fit(kin, fits)
@@ -123,6 +124,12 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
         for k in range(size[i]):
             frame[f"measured_{lay.label(i, k)}"] = np.degrees(kin.theta[:, i, k])
     od.write_csv(f"{prefix}simulated.csv", frame)
+    # joint and fingertip positions in 3-D (the report's rotatable view)
+    theta_sim = hf.whole_window(written)[0]
+    od.write_json(f"{prefix}hand3d.json", hand_view(
+        hand, trial.hand_length_m, trial.hand_breadth_m, frame["time"].to_numpy(),
+        {"measured": {i: kin.theta[:, i, :size[i]] for i in written},
+         "simulated": {i: theta_sim[:, i, :size[i]] for i in written}}))
     # OpenSim: simulated coordinates (deg) and net joint torques (N m)
     labels = [lay.label(i, k) for i in written for k in range(size[i])]
     angle_cols = {c: frame[c].to_numpy() for c in labels}

@@ -19,6 +19,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     from ..core.inverse import no_complete_chain, trial_inverse_dynamics
     from ..core.results import NETCDF_FILL_VALUE, OutputDir, provenance
     from ..errors import InputError
+    from ..model.kinematics import hand_view
     from ..plots import angles_and_torques
 
     if cut not in ("auto", "none"):
@@ -60,6 +61,9 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         od.write_csv("angles.csv", pd.DataFrame(ang))
         od.write_netcdf("kinematics.nc", kinematics_dataset(kin, res.tau, res.digits), fill_value=NETCDF_FILL_VALUE)
         od.write_json("summary.json", summary)
+        od.write_json("hand3d.json", hand_view(hand, trial.hand_length_m, trial.hand_breadth_m, ang["time"],
+                                               {"measured": {i: kin.theta[:, i, :len(lay.joints[i])]
+                                                             for i in res.digits}}))
         fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
                                  theta_raw=trial.angles, time_raw=trial.time, layout=lay,
                                  title=f"{trial.name}: smoothed angles and inverse-dynamics torques")

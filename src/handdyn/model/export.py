@@ -164,7 +164,10 @@ def to_mjcf(chain: SerialChain, gravity=None, *, name: str = "chain",
     return _mjcf_document(name, gravity, _mjcf_bodies(chain, [f"seg{k}" for k in range(n)], jn))
 
 
-def _hand_chains(model, hand_length_m: float, hand_breadth_m: float | None):
+def placed_chains(model, hand_length_m: float, hand_breadth_m: float | None = None):
+    """Every chain of ``model`` for a hand of ``hand_length_m`` (and breadth) m, placed in the hand frame at its
+    base (:func:`placed_chain`): yields (the model's :class:`~handdyn.model.Chain`, its placed
+    :class:`~handdyn.core.chain.SerialChain`), in the model's order."""
     scale = model.thickness_scale(hand_length_m, hand_breadth_m)
     for i, c in enumerate(model.chains):
         sc = model.serial_chain(i, hand_length_m, scale)
@@ -177,7 +180,7 @@ def hand_to_urdf(model, hand_length_m: float, hand_breadth_m: float | None = Non
     (:meth:`~handdyn.model.Chain.base_position`, :meth:`~handdyn.model.Chain.base_rotation`); links
     ``<chain>_<segment>``, joints ``<chain>_<joint>`` (the layout's labels), in the model's order."""
     links, joints = ['<link name="palm"/>'], []
-    for c, pc in _hand_chains(model, hand_length_m, hand_breadth_m):
+    for c, pc in placed_chains(model, hand_length_m, hand_breadth_m):
         lk, jt = _urdf_parts(pc, "palm", [f"{c.name}_{s.name}" for s in c.segments],
                              [f"{c.name}_{j.name}" for j in c.joints])
         links += lk
@@ -190,5 +193,5 @@ def hand_to_mjcf(model, hand_length_m: float, hand_breadth_m: float | None = Non
     each chain a branch of bodies ``<chain>_<segment>`` with hinges ``<chain>_<joint>``); ``gravity`` (3,)
     m/s^2 in the hand frame or None."""
     body = "".join(_mjcf_bodies(pc, [f"{c.name}_{s.name}" for s in c.segments], [f"{c.name}_{j.name}" for j in c.joints])
-                   for c, pc in _hand_chains(model, hand_length_m, hand_breadth_m))
+                   for c, pc in placed_chains(model, hand_length_m, hand_breadth_m))
     return _mjcf_document(model.name, gravity, body)
