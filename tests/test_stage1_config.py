@@ -39,6 +39,7 @@ def test_default_configuration_is_typed_and_complete():
     ({"lm": {"iterations": 2.5}}, "stage1.lm.iterations: an integer is needed"),
     ({"gain_min": 1.0}, "stage1.gain_min: must be positive and below gain_max"),
     ({"strokes": {"criterion": "hqc"}}, "stage1.strokes.criterion: 'bic' or 'aic'"),
+    ({"lm": {"onset_search": "sometimes"}}, "stage1.lm.onset_search: one of 'torque-tolerance', 'always'"),
     ({"lm": {"closed_loop": {"omegas": []}}}, "stage1.lm.closed_loop.omegas: a non-empty list"),
     ({"onset": {"motion_tolerance_deg": float("nan")}}, "stage1.onset.motion_tolerance_deg: a finite number"),
 ])

@@ -227,6 +227,24 @@ def test_fit_strokes_auto_on_the_whole_hand(generated, fast_model, tmp_path, cli
     assert all(np.isfinite(v) for c in s["rmse_deg"].values() for v in c.values())
 
 
+@pytest.mark.slow
+@FITS
+def test_ten_generated_whole_hand_trials_below_one_degree():
+    """The acceptance check on ten generated whole-hand trials (0.5 deg noise; about 15 s each on 2 cores):
+    every degree of freedom of every trial within 1 deg RMSE of the smoothed measurement, with the default
+    identification (``benchmarks/whole_hand_synthetic.py``'s fit, the model file's settings)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from whole_hand_synthetic import fit_one, generate
+
+    hand = load_hand_model("whole-hand")
+    trials = generate(hand, 10, seed=20)
+    assert len(trials) == 10
+    worst = [float(np.nanmax(fit_one(hand, st)[0])) for st in trials]
+    assert max(worst) < 1.0, worst
+
+
 # ---------------------------------------------------------------------------------------------- real data
 @pytest.mark.slow
 @pytest.mark.shared_data

@@ -127,6 +127,7 @@ class LMConfig(Section):
     start_gain_floor: float
     equation_error_candidates: int
     closed_loop_start: bool
+    onset_search: str
     closed_loop: ClosedLoopStarts
     trf: TrustRegionConfig
 
@@ -186,6 +187,11 @@ class Stage1Config(Section):
     lm: LMConfig
     selection: SelectionConfig
     strokes: StrokesConfig
+
+
+#: when the least-squares methods search the onset (``[stage1.lm] onset_search``): only for digits whose
+#: torque NMSE exceeds the tolerance (SPEC 5.4, the source's rule) or for every digit
+ONSET_SEARCHES = ("torque-tolerance", "always")
 
 
 def _value(tp, v, where: str, file: str):
@@ -248,6 +254,8 @@ def _check(c: Stage1Config, file: str) -> None:
     need(c.onset.motion_tolerance_deg > 0, "onset.motion_tolerance_deg", "must be positive")
     need(c.onset.min_simulated_frames >= 2, "onset.min_simulated_frames", "must be at least 2")
     need(c.gps.max_iterations >= 0 and c.gps.max_onset_moves >= 0, "gps.max_iterations", "must not be negative")
+    need(c.lm.onset_search in ONSET_SEARCHES, "lm.onset_search",
+         f"one of {', '.join(repr(v) for v in ONSET_SEARCHES)}, not {c.lm.onset_search!r}")
     need(c.strokes.criterion in ("bic", "aic"), "strokes.criterion", f"'bic' or 'aic', not {c.strokes.criterion!r}")
     need(c.strokes.max_strokes >= 1, "strokes.max_strokes", "must be at least 1")
 
@@ -261,5 +269,5 @@ def stage1_config(model: ModelParameters | None = None) -> Stage1Config:
     return cfg
 
 
-__all__ = ["ClosedLoopStarts", "GPSConfig", "InitialGuess", "LMConfig", "OnsetConfig", "Section",
+__all__ = ["ONSET_SEARCHES", "ClosedLoopStarts", "GPSConfig", "InitialGuess", "LMConfig", "OnsetConfig", "Section",
            "SelectionConfig", "Stage1Config", "StrokesConfig", "TrustRegionConfig", "stage1_config"]

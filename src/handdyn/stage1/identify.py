@@ -700,10 +700,11 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     ar = np.arange(D)
     zb, cb, Hb = sol.z[ar, best], sol.cost[ar, best], sol.jtj[ar, best]
     rmse, nmse = _final_metrics(P, onset, np.exp(zb).reshape(D, 6, J), cfg, sim_kw)
-    # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again
+    # SPEC 5.4: while the torque NMSE exceeds the tolerance, move the onset and search again (or, with
+    # [stage1.lm] onset_search = "always", for every digit)
+    need = ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])) | (lmc["onset_search"] == "always")
     onset, zb, cb, Hb, n_moves, spent, codes = _move_onsets(P, cfg, onset, zb, cb, Hb, sol.code[ar, best],
-                                                     ~(nmse.max(axis=1) < float(cfg["torque_nmse_tol"])),
-                                                     weights, solver, fit_kw)
+                                                     need, weights, solver, fit_kw)
     params = np.exp(zb).reshape(D, 6, J)
     if n_moves.any():
         rmse, nmse = _final_metrics(P, onset, params, cfg, sim_kw)
