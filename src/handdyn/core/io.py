@@ -237,6 +237,17 @@ def _check_length(value, key: str, rng, file) -> float | None:
     return float(value)
 
 
+def hand_size_m(hand_length_mm, hand_breadth_mm=None, source=None) -> tuple[float, float | None]:
+    """Hand length and breadth given in mm (the breadth may be None), checked against the plausible ranges
+    (:data:`HAND_LENGTH_RANGE_MM`, :data:`HAND_BREADTH_RANGE_MM`), in m; an InputError naming ``source`` (a
+    file, or an option) otherwise."""
+    if hand_length_mm is None:
+        raise InputError("a hand length is needed (mm)", file=source, hint="give --hand-length MM")
+    hl = _check_length(hand_length_mm, "hand_length_mm", HAND_LENGTH_RANGE_MM, source)
+    hb = _check_length(hand_breadth_mm, "hand_breadth_mm", HAND_BREADTH_RANGE_MM, source)
+    return hl / 1e3, (None if hb is None else hb / 1e3)
+
+
 def layout_angle_ranges(layout: Layout, columns) -> dict[str, tuple[float, float]] | tuple[float, float]:
     """The plausibility ranges the reader applies to ``columns`` of a trial read for ``layout``: the model's
     per-joint ranges as recorded ({column: (lower, upper)} deg, :meth:`Layout.column_range_deg`), or

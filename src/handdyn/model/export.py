@@ -114,12 +114,13 @@ def _massless(chain: SerialChain, k: int) -> bool:
     return float(chain.mass[k]) == 0.0 and not np.any(np.asarray(chain.inertia[k]))
 
 
-def _mjcf_bodies(chain: SerialChain, bodies_n: list[str], joints_n: list[str]) -> str:
+def _mjcf_bodies(chain: SerialChain, bodies_n: list[str], joints_n: list[str], ranges_rad=None) -> str:
     """Nested MJCF bodies of one chain.  MuJoCo rejects a moving body without mass, so a massless link (the
     link between two axes of one joint) is no body of its own: its joint goes into the next body with mass,
     as a second hinge, its anchor and axis expressed in that body's frame at q = 0 (MuJoCo applies a body's
     joints one after the other, each about its anchor in the body frame the previous ones have turned: the
-    product of exponentials of the serial chain)."""
+    product of exponentials of the serial chain).  ``ranges_rad`` (J pairs) are written as each hinge's
+    ``range``, not enforced (``limited="false"``: the dynamics do not see them)."""
     rot = chain_rotations(chain)
     n = len(joints_n)
     if _massless(chain, n - 1):
@@ -136,9 +137,11 @@ def _mjcf_bodies(chain: SerialChain, bodies_n: list[str], joints_n: list[str]) -
             point = p + R @ np.asarray(chain.origin[j], float)
             anchors.append((point, R @ _unit(chain.axis[j])))
             p, R = point, R @ rot[j]
+        rng = (lambda j: "") if ranges_rad is None else (
+            lambda j: f'range="{_f(ranges_rad[j][0])} {_f(ranges_rad[j][1])}" limited="false" ')
         hinges = "".join(
             f'<joint name="{joints_n[j]}" type="hinge" pos="{_anchor(R.T @ (pt - p))}" axis="{_v(R.T @ ax)}" '
-            'damping="0" armature="0" frictionloss="0"/>' for j, (pt, ax) in zip(run, anchors))
+            + rng(j) + 'damping="0" armature="0" frictionloss="0"/>' for j, (pt, ax) in zip(run, anchors))
         i = np.asarray(chain.inertia[k])
         opened.append(
             f'<body name="{bodies_n[k]}" pos="{_v(p)}" xyaxes="{_v(R[:, :2].T)}">' + hinges +
@@ -148,12 +151,29 @@ def _mjcf_bodies(chain: SerialChain, bodies_n: list[str], joints_n: list[str]) -
     return "".join(opened) + "</body>" * len(opened)
 
 
-def _mjcf_document(name: str, gravity, worldbody: str) -> str:
+def _mjcf_document(name: str, gravity, worldbody: str, actuators: str = "", comment: str = "") -> str:
     g = np.zeros(3) if gravity is None else np.asarray(gravity, float)
-    return (f'<mujoco model="{name}"><compiler angle="radian" inertiafromgeom="false" balanceinertia="false" '
+    return (f'<mujoco model="{_attr(name)}">' + (f"<!-- {_comment(comment)} -->" if comment else "")
+            + '<compiler angle="radian" inertiafromgeom="false" balanceinertia="false" '
             'boundmass="0" boundinertia="0"/>'
             f'<option gravity="{_v(g)}"><flag contact="disable"/></option>'
-            "<worldbody>" + worldbody + "</worldbody></mujoco>")
+            "<worldbody>" + worldbody + "</worldbody>"
+            + (f"<actuator>{actuators}</actuator>" if actuators else "") + "</mujoco>")
+
+
+def _attr(text: str) -> str:
+    """``text`` safe in an XML attribute or element."""
+    from xml.sax.saxutils import escape
+
+    return escape(str(text), {'"': "&quot;"})
+
+
+def _comment(text: str) -> str:
+    """``text`` safe in an XML comment (no "--", no trailing "-")."""
+    out = str(text)
+    while "--" in out:
+        out = out.replace("--", "- -")
+    return out.rstrip("-")
 
 
 def to_mjcf(chain: SerialChain, gravity=None, *, name: str = "chain",
@@ -174,24 +194,124 @@ def placed_chains(model, hand_length_m: float, hand_breadth_m: float | None = No
         yield c, placed_chain(sc, c.base_position(hand_length_m), c.base_rotation())
 
 
-def hand_to_urdf(model, hand_length_m: float, hand_breadth_m: float | None = None) -> str:
+def _ranges_rad(chain) -> list[tuple[float, float]]:
+    return [(float(np.radians(j.range_deg[0])), float(np.radians(j.range_deg[1]))) for j in chain.joints]
+
+
+def hand_to_urdf(model, hand_length_m: float, hand_breadth_m: float | None = None, *, comment: str = "") -> str:
     """URDF text of a whole :class:`~handdyn.model.Model` for a hand of ``hand_length_m`` (and breadth) m: a
     fixed link ``palm`` (the hand frame) and every chain as a branch placed at its base
     (:meth:`~handdyn.model.Chain.base_position`, :meth:`~handdyn.model.Chain.base_rotation`); links
-    ``<chain>_<segment>``, joints ``<chain>_<joint>`` (the layout's labels), in the model's order."""
+    ``<chain>_<segment>``, joints ``<chain>_<joint>`` (the layout's labels), in the model's order, with the
+    joints' ``range_deg`` as their limits (rad); ``comment`` (the provenance) as an XML comment."""
     links, joints = ['<link name="palm"/>'], []
     for c, pc in placed_chains(model, hand_length_m, hand_breadth_m):
         lk, jt = _urdf_parts(pc, "palm", [f"{c.name}_{s.name}" for s in c.segments],
-                             [f"{c.name}_{j.name}" for j in c.joints])
+                             [f"{c.name}_{j.name}" for j in c.joints], _ranges_rad(c))
         links += lk
         joints += jt
-    return f'<?xml version="1.0"?><robot name="{model.name}">' + "".join(links + joints) + "</robot>"
+    head = f"<!-- {_comment(comment)} -->" if comment else ""
+    return f'<?xml version="1.0"?>{head}<robot name="{_attr(model.name)}">' + "".join(links + joints) + "</robot>"
 
 
-def hand_to_mjcf(model, hand_length_m: float, hand_breadth_m: float | None = None, gravity=None) -> str:
+def hand_to_mjcf(model, hand_length_m: float, hand_breadth_m: float | None = None, gravity=None, *,
+                 actuators: bool = False, comment: str = "") -> str:
     """MJCF text of a whole :class:`~handdyn.model.Model` (as :func:`hand_to_urdf`: the world body is the palm,
-    each chain a branch of bodies ``<chain>_<segment>`` with hinges ``<chain>_<joint>``); ``gravity`` (3,)
-    m/s^2 in the hand frame or None."""
-    body = "".join(_mjcf_bodies(pc, [f"{c.name}_{s.name}" for s in c.segments], [f"{c.name}_{j.name}" for j in c.joints])
-                   for c, pc in placed_chains(model, hand_length_m, hand_breadth_m))
-    return _mjcf_document(model.name, gravity, body)
+    each chain a branch of bodies ``<chain>_<segment>`` with hinges ``<chain>_<joint>``, their ``range_deg``
+    as ranges that are not enforced); ``gravity`` (3,) m/s^2 in the hand frame or None; ``actuators``: one
+    torque motor ``<chain>_<joint>_torque`` per hinge (gear 1: ctrl is the joint torque in N m, unlimited);
+    ``comment`` (the provenance) as an XML comment."""
+    parts, motors = [], []
+    for c, pc in placed_chains(model, hand_length_m, hand_breadth_m):
+        jn = [f"{c.name}_{j.name}" for j in c.joints]
+        parts.append(_mjcf_bodies(pc, [f"{c.name}_{s.name}" for s in c.segments], jn, _ranges_rad(c)))
+        motors += [f'<motor name="{j}_torque" joint="{j}" gear="1" ctrllimited="false"/>' for j in jn]
+    return _mjcf_document(model.name, gravity, "".join(parts), "".join(motors) if actuators else "", comment)
+
+
+def xyz_body_fixed(r) -> np.ndarray:
+    """OpenSim's orientation of a frame (rad): body-fixed X-Y-Z Euler angles (a, b, c) of a rotation matrix
+    (3, 3), ``R = Rx(a) Ry(b) Rz(c)``."""
+    r = np.asarray(r, float)
+    return np.array([np.arctan2(-r[1, 2], r[2, 2]), np.arcsin(np.clip(r[0, 2], -1.0, 1.0)),
+                     np.arctan2(-r[0, 1], r[0, 0])])
+
+
+def _z_to(axis) -> np.ndarray:
+    """A rotation (3, 3) whose third column is the unit vector ``axis`` (the frame in which a pin about z is a
+    hinge about ``axis``)."""
+    z = _unit(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = _unit(np.cross(helper, z))
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def hand_to_osim(model, hand_length_m: float, hand_breadth_m: float | None = None, gravity=None, *,
+                 comment: str = "") -> str:
+    """OpenSim model (``.osim``, document version 40000) of a whole :class:`~handdyn.model.Model`: ``ground`` is
+    the palm (the hand frame), one body ``<chain>_<segment>`` per segment (mass, COM, inertia about the
+    COM in the body frame) and one ``PinJoint`` ``<chain>_<joint>`` per joint with its coordinate of the same
+    name (range from ``range_deg``, not clamped), and a ``CoordinateActuator`` ``<chain>_<joint>_torque`` per
+    coordinate (optimal force 1 N m: control = torque).  A PinJoint turns about the z axis of its frames, so
+    the joint's parent frame is the segment's fixed rotation times a rotation taking z onto the joint axis,
+    and its child frame that same alignment in the child body.  ``gravity`` (3,) m/s^2 in the hand frame
+    (default none); ``comment`` (the provenance) goes into the model's ``credits``."""
+    bodies, joints, forces = [], [], []
+    for c, pc in placed_chains(model, hand_length_m, hand_breadth_m):
+        rot = chain_rotations(pc)
+        ranges = _ranges_rad(c)
+        parent = "/ground"
+        for k, (j, sgt) in enumerate(zip(c.joints, c.segments)):
+            body, name = f"{c.name}_{sgt.name}", f"{c.name}_{j.name}"
+            i = np.asarray(pc.inertia[k], float)
+            bodies.append(f'<Body name="{body}"><mass>{_f(pc.mass[k])}</mass><mass_center>{_v(pc.com[k])}'
+                          f'</mass_center><inertia>{_v([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]])}'
+                          "</inertia></Body>")
+            align = _z_to(rot[k].T @ _unit(pc.axis[k]))      # in the segment frame at q = 0
+            joints.append(
+                f'<PinJoint name="{name}"><socket_parent_frame>{name}_parent</socket_parent_frame>'
+                f"<socket_child_frame>{name}_child</socket_child_frame>"
+                f'<coordinates><Coordinate name="{name}"><default_value>0</default_value>'
+                f"<default_speed_value>0</default_speed_value><range>{_f(ranges[k][0])} {_f(ranges[k][1])}</range>"
+                "<clamped>false</clamped><locked>false</locked></Coordinate></coordinates><frames>"
+                f'<PhysicalOffsetFrame name="{name}_parent"><socket_parent>{parent}</socket_parent>'
+                f"<translation>{_v(pc.origin[k])}</translation>"
+                f"<orientation>{_v(xyz_body_fixed(rot[k] @ align))}</orientation></PhysicalOffsetFrame>"
+                f'<PhysicalOffsetFrame name="{name}_child"><socket_parent>/bodyset/{body}</socket_parent>'
+                f"<translation>0 0 0</translation><orientation>{_v(xyz_body_fixed(align))}</orientation>"
+                "</PhysicalOffsetFrame></frames></PinJoint>")
+            forces.append(f'<CoordinateActuator name="{name}_torque"><coordinate>{name}</coordinate>'
+                          "<optimal_force>1</optimal_force><min_control>-Inf</min_control>"
+                          "<max_control>Inf</max_control></CoordinateActuator>")
+            parent = f"/bodyset/{body}"
+    g = np.zeros(3) if gravity is None else np.asarray(gravity, float)
+    return ('<?xml version="1.0" encoding="UTF-8" ?><OpenSimDocument Version="40000">'
+            f'<Model name="{_attr(model.name)}"><credits>{_attr(comment)}</credits>'
+            "<publications>see the model file's citations</publications>"
+            f"<length_units>meters</length_units><force_units>N</force_units><gravity>{_v(g)}</gravity>"
+            '<Ground name="ground"/>'
+            f'<BodySet name="bodyset"><objects>{"".join(bodies)}</objects></BodySet>'
+            f'<JointSet name="jointset"><objects>{"".join(joints)}</objects></JointSet>'
+            f'<ForceSet name="forceset"><objects>{"".join(forces)}</objects></ForceSet>'
+            "</Model></OpenSimDocument>")
+
+
+def stage1_actuators_mjcf(joint_names: Sequence[str], params, theta_end, dtheta_end) -> str:
+    """MJCF ``<actuator>`` children that make MuJoCo apply the Stage I actuator law itself (source eq. 2.3):
+    per joint two affine-gain ``general`` actuators, ``<joint>_flexor`` and ``<joint>_extensor``, each
+    force = ctrl x (-Kp (theta - theta_end) - Kd (dtheta - dtheta_end)) N m, with ctrl the component's
+    activation (the fitted q(t) for the flexor, s(t) for the extensor: unitless, set by the caller every
+    step).  ``params`` (6, J) in the order of :data:`handdyn.stage1.actuator.PARAM_NAMES` (Kp_f, Kp_e, Kd_f,
+    Kd_e in N m/rad and N m s/rad; alpha, beta are the caller's, in the activations); ``theta_end``,
+    ``dtheta_end`` (J,) rad, rad/s: the posture and velocity the actuator pulls toward.  MuJoCo's affine gain
+    is gainprm[0] + gainprm[1] x length + gainprm[2] x velocity, with the joint's angle and velocity as
+    length and velocity (gear 1)."""
+    p = np.asarray(params, float)
+    the, dthe = np.asarray(theta_end, float), np.asarray(dtheta_end, float)
+    out = []
+    for k, j in enumerate(joint_names):
+        for comp, kp, kd in (("flexor", p[0, k], p[2, k]), ("extensor", p[1, k], p[3, k])):
+            out.append(f'<general name="{j}_{comp}" joint="{j}" gear="1" dyntype="none" gaintype="affine" '
+                       f'gainprm="{_f(kp * the[k] + kd * dthe[k])} {_f(-kp)} {_f(-kd)}" biastype="none" '
+                       'ctrllimited="false"/>')
+    return "".join(out)
