@@ -24,7 +24,7 @@ app = typer.Typer(
 
 # Command modules; a module that is missing (stage not built yet) is simply not offered.
 _COMMANDS = ("inverse", "fit", "compare_time_functions", "forces", "montecarlo", "study", "synergies", "report",
-             "model", "demo")
+             "model", "angles", "demo")
 
 
 def _register_all() -> None:

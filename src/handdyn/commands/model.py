@@ -40,8 +40,8 @@ def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=Non
     import datetime as _dt
 
     from .. import __version__
-    from ..core.atomic import atomic_write
     from ..core.io import hand_size_m
+    from ..core.results import write_file
     from ..errors import InputError, OutputError
 
     out = Path(out)
@@ -64,12 +64,7 @@ def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=Non
                + (f", breadth {1e3 * hb:g} mm" if hb else "")
                + "; SI units (m, kg, kg m^2, rad); joints <chain>_<joint> as in handdyn's tables; the palm "
                  "is fixed (the world/ground frame is the hand frame of the model file)")
-    text = export_text(hand, fmt, hl, hb, g, comment)
-    try:
-        atomic_write(out, text)
-    except OSError as e:
-        raise OutputError(f"{out}: cannot write: {e.strerror}") from None
-    return out
+    return write_file(out, export_text(hand, fmt, hl, hb, g, comment), force=force)
 
 
 def register(app: typer.Typer) -> None:

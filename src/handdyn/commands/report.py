@@ -11,19 +11,14 @@ from . import _options as O
 
 
 def write_report(folder: Path, out: Optional[Path] = None, force: bool = False) -> Path:
-    from ..core.atomic import atomic_write
+    from ..core.results import write_file
     from ..errors import OutputError
     from ..report import build_report
 
-    text = build_report(folder)
     target = out or (Path(folder) / "report.html")
-    if target.exists() and not force:
+    if target.exists() and not force:          # before the work
         raise OutputError(f"{target}: exists; use --force to replace it")
-    try:
-        atomic_write(target, text, make_parents=False)
-    except OSError as e:
-        raise OutputError(f"{target}: cannot write: {e.strerror}") from None
-    return target
+    return write_file(target, build_report(folder), force=force, make_parents=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -511,7 +511,8 @@ def write_trial_csv(trial: Trial, path: str | Path, *, force: bool = False, side
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["time", *cols])
     for i in range(trial.n):
-        w.writerow([f"{trial.time[i]:.6f}", *(f"{cols[c][i]:.6f}" for c in cols)])
+        # an angle that is not there (a gap) is an empty cell, the contract's missing value
+        w.writerow([f"{trial.time[i]:.6f}", *(f"{cols[c][i]:.6f}" if np.isfinite(cols[c][i]) else "" for c in cols)])
     _atomic_write_text(p, buf.getvalue())
     if sidecar:
         meta = {k: v for k, v in trial.metadata().items() if k in META_KEYS and v is not None}

@@ -75,6 +75,20 @@ def blank_missing(df):
     return out
 
 
+def write_file(path: str | Path, content, *, force: bool = False, make_parents: bool = True) -> Path:
+    """Write one output file of a command atomically (:func:`handdyn.core.atomic.atomic_write`): an existing
+    file is replaced only with ``force``, and a failed write is an OutputError naming the file."""
+    from .atomic import atomic_write
+
+    p = Path(path)
+    if p.exists() and not force:
+        raise OutputError(f"{p}: exists; use --force to replace it")
+    try:
+        return atomic_write(p, content, make_parents=make_parents)
+    except OSError as e:
+        raise OutputError(f"{p}: cannot write: {e.strerror}") from None
+
+
 def check_output(path: str | Path, force: bool = False) -> None:
     """Fail before the work, not after it: ``path`` exists and ``force`` is not given, or it cannot be a
     folder (a regular file stands at it or at one of its parents)."""

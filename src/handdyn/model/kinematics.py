@@ -10,11 +10,12 @@ for a right hand).
 
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
 from ..core.chain import forward_kinematics
+from ..errors import InputError
 from .export import placed_chains
 from .structure import Model
 
@@ -76,3 +77,215 @@ def hand_view(model: Model, hand_length_m: float, hand_breadth_m: float | None, 
                            for i in chains])
         out["series"][label] = frames
     return out
+
+
+# ------------------------------------------------------------------------------ angles from markers (IK)
+def marker_points(q, chain, seg, r):
+    """Positions (K, 3) m of K markers (segment index ``seg`` (K,), position ``r`` (K, 3) m in that segment's
+    frame) for joint angles ``q`` (J,) rad of one placed chain."""
+    import jax.numpy as jnp
+
+    poses = forward_kinematics(q, chain)
+    return poses.position[seg] + jnp.einsum("kij,kj->ki", poses.rotation[seg], r)
+
+
+def _ik_kernel():
+    import jax
+    import jax.numpy as jnp
+
+    from .._jitcache import cached_jit
+
+    @cached_jit(static_argnames=("iterations",))
+    def solve(q0, targets, visible, chain, seg, r, *, iterations: int):
+        """Frame by frame, warm-started: ``iterations`` damped Gauss-Newton steps per frame from the previous
+        frame's angles; returns (angles (n, J) rad, residual (n, K, 3) m)."""
+        def res(q, x, w):
+            return ((marker_points(q, chain, seg, r) - x) * w[:, None]).ravel()
+
+        def frame(q, xw):
+            x, w = xw
+            x = jnp.where(w[:, None] > 0, x, 0.0)
+
+            def step(q, _):
+                rr = res(q, x, w)
+                J = jax.jacfwd(res)(q, x, w)
+                H = J.T @ J
+                dq = jnp.linalg.solve(H + 1e-9 * jnp.eye(q.size) + 1e-6 * jnp.diag(jnp.diag(H)), J.T @ rr)
+                return q - dq, None
+            q, _ = jax.lax.scan(step, q, None, length=iterations)
+            return q, (q, res(q, x, w).reshape(-1, 3))
+        _, (qs, rs) = jax.lax.scan(frame, q0, (targets, visible))
+        return qs, rs
+    return solve
+
+
+def bridge_gaps(x, time, max_gap_s: float) -> tuple[np.ndarray, int]:
+    """``x`` (n, ...) with its NaN runs of at most ``max_gap_s`` s (with data on both sides) filled by linear
+    interpolation in time, per trailing element; returns (filled copy, number of runs filled)."""
+    x = np.array(x, float, copy=True)
+    flat = x.reshape(x.shape[0], -1)
+    n_filled = 0
+    for k in range(flat.shape[1]):
+        col = flat[:, k]
+        bad = ~np.isfinite(col)
+        if not bad.any() or bad.all():
+            continue
+        edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2]):      # run [a, b)
+            if a == 0 or b == col.size or time[b] - time[a - 1] > max_gap_s + 1e-12:
+                continue
+            col[a:b] = np.interp(time[a:b], [time[a - 1], time[b]], [col[a - 1], col[b]])
+            n_filled += 1
+    return flat.reshape(x.shape), n_filled
+
+
+def kabsch(model_pts, data_pts) -> tuple[np.ndarray, np.ndarray, float]:
+    """The rigid transform (R (3, 3), p (3,)) with data ~ R model + p in least squares (Kabsch 1976), from
+    P >= 3 corresponding points (P, 3); returns R, p and the RMS residual (m)."""
+    a, b = np.asarray(model_pts, float), np.asarray(data_pts, float)
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    p = cb - R @ ca
+    return R, p, float(np.sqrt(np.mean(np.sum((a @ R.T + p - b) ** 2, axis=1))))
+
+
+class MarkerAngles(NamedTuple):
+    """Joint angles from markers: ``time`` (n,) s; ``angles`` (n, C, J) rad in the model's layout (NaN where
+    a chain was not solved); ``solved`` (n, C) bool; ``residual_mm`` {marker: RMS distance of the fitted model
+    marker to the measured one, mm, over the frames it was used}; ``bridged`` {marker: gaps filled};
+    ``unsolved_frames`` {chain: frames left empty}; ``palm_rms_mm`` RMS of the palm's rigid fit (None
+    without palm markers); ``hand_length_m`` used (fitted when scale fitting was asked); ``scale`` its ratio
+    to the given one; ``ignored`` markers of the data the map does not name."""
+
+    time: np.ndarray
+    angles: np.ndarray
+    solved: np.ndarray
+    residual_mm: dict
+    bridged: dict
+    unsolved_frames: dict
+    palm_rms_mm: float | None
+    hand_length_m: float
+    scale: float
+    ignored: tuple
+
+
+def _palm_frames(data, mmap):
+    """Per frame the palm's pose in the lab (R (n, 3, 3), p (n, 3)) from the palm markers (identity when the
+    map has fewer than three), whether it exists (n,), and the RMS residual per frame (m)."""
+    idx = mmap.on("palm")
+    n = data.xyz.shape[0]
+    R, p = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+    ok, rms = np.ones(n, bool), np.full(n, np.nan)
+    if len(idx) < 3:
+        return R, p, ok, rms
+    cols = [data.names.index(mmap.names[k]) for k in idx]
+    model_pts = mmap.position[idx]
+    for i in range(n):
+        x = data.xyz[i, cols]
+        vis = np.isfinite(x).all(axis=1)
+        if vis.sum() < 3:
+            ok[i] = False
+            continue
+        R[i], p[i], rms[i] = kabsch(model_pts[vis], x[vis])
+    return R, p, ok, rms
+
+
+def angles_from_markers(model: Model, data, mmap, hand_length_m: float, hand_breadth_m: float | None = None, *,
+                        max_gap_s: float = 0.1, fit_scale: bool = False, iterations: int = 8) -> MarkerAngles:
+    """Joint angles of ``model`` from marker trajectories ``data`` (:class:`handdyn.core.markers.MarkerData`)
+    with the marker map ``mmap``: marker gaps up to ``max_gap_s`` are bridged linearly; per frame the palm's
+    pose comes from its markers (Kabsch; the lab frame is the hand frame when the map has fewer than three
+    palm markers), the other markers are taken into the hand frame, and each chain's angles are the
+    least-squares fit of its markers' forward kinematics (damped Gauss-Newton, ``iterations`` steps per
+    frame, warm-started from the frame before).  A chain is solved in a frame only when all its markers (and
+    the palm) are seen there: otherwise its joints are left empty and the frame is counted, never invented.
+    ``fit_scale``: the hand length is fitted too (one factor on every segment, golden-section search on the
+    markers' residual over up to 40 frames, within 0.8-1.25 of ``hand_length_m``)."""
+    import jax.numpy as jnp
+
+    missing = [m for m in mmap.names if m not in data.names]
+    if missing:
+        raise InputError(f"marker {missing[0]!r} of the marker map is not in the data", file=data.file,
+                         hint=f"the data has: {', '.join(data.names)}")
+    ignored = tuple(m for m in data.names if m not in mmap.names)
+    cols = [data.names.index(m) for m in mmap.names]
+    xyz, bridged = np.empty((data.time.size, len(cols), 3)), {}
+    for k, c in enumerate(cols):
+        xyz[:, k], bridged[mmap.names[k]] = bridge_gaps(data.xyz[:, c], data.time, max_gap_s)
+    from ..core.markers import MarkerData
+
+    filled = MarkerData(data.time, mmap.names, xyz, data.rate_hz, data.file)
+    R, p, palm_ok, palm_rms = _palm_frames(filled, mmap)
+    local = np.einsum("nji,nkj->nki", R, xyz - p[:, None, :])         # R^T (x - p): the hand frame
+    solve = _ik_kernel()
+    lay = model.layout
+    C, J = lay.shape
+
+    def run(hl, frames=None, want=False):
+        sel = slice(None) if frames is None else frames
+        out = np.full((local[sel].shape[0], C, J), np.nan)
+        solved = np.zeros((local[sel].shape[0], C), bool)
+        res = {}
+        total = 0.0
+        placed = list(placed_chains(model, hl, hand_breadth_m))
+        for i, (c, sc) in enumerate(placed):
+            ks = [k for k, s in enumerate(mmap.segment) if s.startswith(c.name + ".")]
+            if not ks:
+                continue
+            segn = [s.name for s in c.segments]
+            seg = np.array([segn.index(mmap.segment[k].split(".", 1)[1]) for k in ks])
+            x = local[sel][:, ks]
+            vis = np.isfinite(x).all(axis=2) & palm_ok[sel][:, None]
+            full = vis.all(axis=1)
+            q, r = solve(jnp.zeros(c.n_joints), jnp.asarray(np.nan_to_num(x)), jnp.asarray(vis.astype(float)),
+                         jax_chain(sc), jnp.asarray(seg), jnp.asarray(mmap.position[ks]), iterations=int(iterations))
+            q, r = np.array(q), np.array(r)
+            q[~full] = np.nan
+            out[:, i, :c.n_joints] = q
+            solved[:, i] = full
+            d = np.linalg.norm(r, axis=2)[full]
+            total += float(np.sum(d ** 2))
+            if want:
+                for j, k in enumerate(ks):
+                    res[mmap.names[k]] = float(1e3 * np.sqrt(np.mean(d[:, j] ** 2))) if d.size else None
+        return out, solved, res, total
+
+    hl = float(hand_length_m)
+    if fit_scale:
+        frames = np.unique(np.linspace(0, data.time.size - 1, min(40, data.time.size)).astype(int))
+        f = lambda s: run(hl * s, frames)[3]
+        lo, hi = 0.8, 1.25
+        g = (np.sqrt(5) - 1) / 2
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        fa, fb = f(a), f(b)
+        for _ in range(30):
+            if fa < fb:
+                hi, b, fb = b, a, fa
+                a = hi - g * (hi - lo)
+                fa = f(a)
+            else:
+                lo, a, fa = a, b, fb
+                b = lo + g * (hi - lo)
+                fb = f(b)
+        s = 0.5 * (lo + hi)
+    else:
+        s = 1.0
+    angles, solved, res, _ = run(hl * s, want=True)
+    unsolved = {model.chain_names[i]: int((~solved[:, i]).sum()) for i in range(C)
+                if any(seg.startswith(model.chain_names[i] + ".") for seg in mmap.segment)}
+    for i, c in enumerate(model.chains):        # chains without markers: not solved anywhere
+        if c.name not in unsolved:
+            unsolved[c.name] = int(data.time.size)
+    pr = palm_rms[np.isfinite(palm_rms)]
+    return MarkerAngles(np.asarray(data.time), angles, solved, res, bridged, unsolved,
+                        float(1e3 * np.sqrt(np.mean(pr ** 2))) if pr.size else None, hl * s, s, ignored)
+
+
+def jax_chain(sc):
+    """A placed chain's arrays as JAX arrays (the IK kernel's input; one compiled kernel per chain shape)."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(jnp.asarray, sc)

@@ -1,0 +1,87 @@
+"""``handdyn angles``: joint angles of a model from motion-capture markers (``.trc``), as a trial file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from . import _options as O
+
+
+def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, hand_length=None,
+               hand_breadth=None, max_gap_s: float = 0.1, fit_scale: bool = False, force: bool = False) -> Path:
+    """Library entry point of ``handdyn angles``: write the trial ``out`` (CSV, deg, the model's columns as
+    recorded; empty cells where a chain could not be solved), its JSON sidecar, and ``<out stem>.markers.json``
+    (what was done: residual per marker, gaps bridged, frames left empty, fitted scale).  Returns ``out``."""
+    import json
+
+    import numpy as np
+
+    from .. import __version__
+    from ..core.io import build_trial, hand_size_m, write_trial_csv
+    from ..core.markers import read_marker_map, read_trc
+    from ..core.results import jsonable, write_file
+    from ..errors import InputError, OutputError
+    from ..model.kinematics import angles_from_markers
+
+    out = Path(out)
+    if out.suffix.lower() != ".csv":
+        raise InputError(f"{out}: the trial is written as CSV: name it .csv")
+    report = out.with_name(out.stem + ".markers.json")
+    for p in (out, out.with_suffix(".json"), report):
+        if p.exists() and not force:
+            raise OutputError(f"{p}: exists; use --force to replace it")
+    if Path(markers).suffix.lower() != ".trc":
+        raise InputError(f"{markers}: only .trc marker files are read (export .c3d to .trc first)")
+    hl, hb = hand_size_m(hand_length, hand_breadth, "--hand-length/--hand-breadth")
+    hand = O.load_hand(model_path)
+    data = read_trc(markers)
+    mmap = read_marker_map(marker_map, hand)
+    res = angles_from_markers(hand, data, mmap, hl, hb, max_gap_s=max_gap_s, fit_scale=fit_scale)
+    lay = hand.layout
+    cols = {}
+    for i, c in enumerate(hand.chains):
+        if res.solved[:, i].any():
+            for k, j in enumerate(c.joints):
+                cols[j.column] = np.degrees(res.angles[:, i, k]) * j.sign
+    if not cols:
+        raise InputError("no chain could be solved in any frame (every chain lacks a marker somewhere)",
+                         file=markers)
+    trial = build_trial(res.time, cols, hand_length_mm=1e3 * res.hand_length_m,
+                        hand_breadth_mm=None if hb is None else 1e3 * hb, file=str(markers), layout=lay,
+                        name=out.stem, source=f"handdyn {__version__} angles from {Path(markers).name}")
+    write_trial_csv(trial, out, force=True)
+    summary = {"command": "angles", "markers": str(markers), "marker_map": str(marker_map), "model": hand.name,
+               "frames": int(res.time.size), "hand_length_mm": 1e3 * res.hand_length_m,
+               "scale": res.scale, "scale_fitted": bool(fit_scale),
+               "residual_rms_mm": res.residual_mm, "palm_rms_mm": res.palm_rms_mm,
+               "gaps_bridged": res.bridged, "max_gap_s": max_gap_s,
+               "frames_left_empty": res.unsolved_frames, "markers_ignored": list(res.ignored),
+               "method": "palm pose by Kabsch from the palm markers; per chain damped Gauss-Newton on the markers' "
+                         "forward kinematics, frame by frame, warm-started; a chain is solved only in frames "
+                         "where all its markers are seen"}
+    write_file(report, json.dumps(jsonable(summary), indent=2), force=True)
+    return out
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("angles")
+    def angles(markers: Path = typer.Argument(..., help="Marker trajectories (.trc)."),
+               out: Path = typer.Option(..., "-o", "--out", help="Trial file to write (.csv, with its .json sidecar)."),
+               marker_map: Path = typer.Option(..., "--marker-map", help="TOML: which marker sits where (docs/model-exchange.md)."),
+               model: Optional[Path] = O.ModelOpt,
+               hand_length: Optional[float] = typer.Option(None, "--hand-length", help="Hand length in mm (required)."),
+               hand_breadth: Optional[float] = typer.Option(None, "--hand-breadth", help="Hand breadth in mm."),
+               max_gap: float = typer.Option(0.1, "--max-gap", help="Bridge occlusions up to this long (s)."),
+               fit_scale: bool = typer.Option(False, "--fit-scale", help="Fit the hand length to the markers too."),
+               force: bool = typer.Option(False, "--force", help="Replace existing files."),
+               quiet: bool = O.QuietOpt):
+        """Joint angles of the model from 3-D markers: the palm's pose from its markers, each chain's angles by a
+        least-squares fit of its markers' forward kinematics, frame by frame; short occlusions bridged,
+        longer ones left empty and counted.  Writes a trial every other command reads."""
+        path = run_angles(markers, out, marker_map=marker_map, model_path=model, hand_length=hand_length,
+                          hand_breadth=hand_breadth, max_gap_s=max_gap, fit_scale=fit_scale, force=force)
+        if not quiet:
+            typer.echo(str(path))

@@ -1,0 +1,177 @@
+"""Issue 21, item 3 (motion capture in): ``.trc`` markers -> the model's joint angles -> a trial file.
+
+Markers are generated from the model's own forward kinematics (the whole hand: three markers on each
+phalanx and metacarpal, four on the palm), carried by a palm that turns and moves in the lab: without noise
+``handdyn.model.kinematics.angles_from_markers`` recovers every angle exactly; a short occlusion is bridged
+and counted, a long one leaves the chain's joints empty and counted (never invented); the hand length is
+recovered by the scale fit; ``handdyn angles`` writes a trial the other commands read.  The ``.trc`` reader
+names the file, row and marker of bad data.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from handdyn.core.markers import MarkerData, MarkerMap, read_marker_map, read_trc, write_trc
+from handdyn.errors import InputError
+from handdyn.model import load_hand_model
+
+HL = 0.185
+
+
+def _marker_set(hand):
+    names, segs, pos = [], [], []
+    for c in hand.chains:
+        L = hand.segment_arrays(c, HL)["length"]
+        for k, s in enumerate(c.segments):
+            if L[k] == 0:
+                continue                      # a massless link between two axes: nothing to put a marker on
+            for f, side in ((0.15, 1.0), (0.5, -1.0), (0.9, 1.0)):
+                names.append(f"{c.name}_{s.name}_{int(100 * f)}")
+                segs.append(f"{c.name}.{s.name}")
+                pos.append([f * L[k], 0.009, 0.006 * side])
+    for k, p in enumerate([[0.02, 0.03, 0.01], [0.08, 0.03, 0.012], [0.08, -0.03, 0.012], [0.03, -0.03, 0.01]]):
+        names.append(f"palm{k}")
+        segs.append("palm")
+        pos.append(p)
+    return MarkerMap(tuple(names), tuple(segs), np.array(pos))
+
+
+def _generate(hand, mmap, n=60, noise_m=0.0, seed=0):
+    import jax.numpy as jnp
+
+    from handdyn.model.export import placed_chains
+    from handdyn.model.kinematics import marker_points
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 120.0
+    C, J = hand.layout.shape
+    true = np.full((n, C, J), np.nan)
+    for i, c in enumerate(hand.chains):
+        for k, j in enumerate(c.joints):
+            amp = rng.uniform(0.2, 1.2) * (0.25 if j.name.endswith("_aa") else 1.0)
+            true[:, i, k] = rng.uniform(-0.2, 0.2) + amp * (1 - np.cos(np.pi * t / t[-1])) / 2
+    placed = [pc for _, pc in placed_chains(hand, HL)]
+    xyz = np.zeros((n, len(mmap.names), 3))
+    for f in range(n):
+        a = 0.4 * t[f]
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        p = np.array([0.3, 0.1 * t[f], 0.9])
+        for k, (seg, r) in enumerate(zip(mmap.segment, mmap.position)):
+            if seg == "palm":
+                x = r
+            else:
+                cn, sn = seg.split(".")
+                i = hand.chain_names.index(cn)
+                c = hand.chains[i]
+                si = [s.name for s in c.segments].index(sn)
+                x = np.asarray(marker_points(jnp.asarray(true[f, i, :c.n_joints]), placed[i], jnp.array([si]),
+                                              jnp.asarray(r)[None]))[0]
+            xyz[f, k] = R @ x + p
+    xyz += rng.normal(0.0, noise_m, xyz.shape)
+    return MarkerData(t, mmap.names, xyz, 120.0), true
+
+
+@pytest.fixture(scope="module")
+def setup():
+    hand = load_hand_model("whole-hand")
+    mmap = _marker_set(hand)
+    data, true = _generate(hand, mmap)
+    return hand, mmap, data, true
+
+
+def test_noise_free_markers_give_the_angles_back(setup):
+    from handdyn.model.kinematics import angles_from_markers
+
+    hand, mmap, data, true = setup
+    res = angles_from_markers(hand, data, mmap, HL, iterations=12)
+    assert res.solved.all()
+    err = np.degrees(np.abs(res.angles - true))[:, hand.layout.exists]
+    assert np.nanmax(err) < 0.01
+    assert res.palm_rms_mm < 1e-6 and max(res.residual_mm.values()) < 0.01
+
+
+def test_gaps_are_bridged_or_left_empty_never_invented(setup):
+    from handdyn.model.kinematics import angles_from_markers
+
+    hand, mmap, data, true = setup
+    xyz = data.xyz.copy()
+    k_short = mmap.names.index("index_distal_50")
+    k_long = mmap.names.index("ring_middle_90")
+    xyz[20:25, k_short] = np.nan                  # 42 ms: bridged
+    xyz[30:50, k_long] = np.nan                   # 167 ms: the ring finger is left empty there
+    res = angles_from_markers(hand, MarkerData(data.time, data.names, xyz, 120.0), mmap, HL, iterations=12)
+    assert res.bridged["index_distal_50"] == 3 and res.bridged["ring_middle_90"] == 0
+    ring = hand.chain_names.index("ring")
+    assert res.unsolved_frames["ring"] == 20 and np.isnan(res.angles[30:50, ring]).all()
+    assert res.solved[:30, ring].all() and res.solved[50:, ring].all()
+    assert res.unsolved_frames["index"] == 0
+    index = hand.chain_names.index("index")
+    # a linearly bridged marker: the DIP errs by up to about 1 deg over the 42 ms gap of a fast flexion
+    assert np.degrees(np.abs(res.angles[20:25, index] - true[20:25, index])).max() < 1.5
+
+
+def test_the_scale_fit_finds_the_hand_length(setup):
+    from handdyn.model.kinematics import angles_from_markers
+
+    hand, mmap, data, _ = setup
+    res = angles_from_markers(hand, data, mmap, HL * 1.08, fit_scale=True)
+    assert res.hand_length_m == pytest.approx(HL, rel=2e-3)
+
+
+def test_trc_round_trip_and_bad_files(tmp_path, setup):
+    _, _, data, _ = setup
+    xyz = data.xyz.copy()
+    xyz[3, 1] = np.nan
+    p = write_trc(tmp_path / "m.trc", MarkerData(data.time, data.names, xyz, 120.0))
+    back = read_trc(p)
+    assert back.names == data.names and back.rate_hz == 120.0
+    np.testing.assert_allclose(back.xyz, xyz, atol=1e-12)
+    assert np.isnan(back.xyz[3, 1]).all()
+    lines = p.read_text().splitlines()
+    bad = tmp_path / "bad.trc"
+    bad.write_text("\n".join(lines[:7] + [lines[7].replace(lines[7].split("\t")[4], "x", 1)] + lines[8:]))
+    with pytest.raises(InputError, match=r"row 8, marker .*: 'x' is not a number") as e:
+        read_trc(bad)
+    assert "bad.trc" in str(e.value)
+    (tmp_path / "no.trc").write_text("time,x\n0,1\n")
+    with pytest.raises(InputError, match="not a .trc file"):
+        read_trc(tmp_path / "no.trc")
+
+
+def test_marker_map_names_what_is_wrong(tmp_path):
+    hand = load_hand_model("whole-hand")
+    p = tmp_path / "map.toml"
+    p.write_text('[markers]\nA = {segment = "index.proximal", position = [10, 0, 8]}\n'
+                 'B = {segment = "index.knuckle", position = [10, 0, 8]}\n')
+    with pytest.raises(InputError, match=r"markers\.B\.segment: 'index\.knuckle' is not"):
+        read_marker_map(p, hand)
+    p.write_text('[markers]\nA = {segment = "palm", position = [10, 0]}\n')
+    with pytest.raises(InputError, match=r"markers\.A\.position: three finite numbers"):
+        read_marker_map(p, hand)
+    p.write_text('[marker_map]\nunits = "mm"\n[markers]\nA = {segment = "palm", position = [10, 0, 5]}\n')
+    assert read_marker_map(p, hand).position[0].tolist() == pytest.approx([0.01, 0.0, 0.005])
+
+
+def test_angles_command_writes_a_trial_the_other_commands_read(setup, tmp_path, cli):
+    hand, mmap, data, true = setup
+    trc = write_trc(tmp_path / "grasp.trc", data)
+    lines = ["[marker_map]", 'units = "m"', "[markers]"]
+    lines += [f'{n} = {{segment = "{s}", position = [{", ".join(repr(float(v)) for v in r)}]}}'
+              for n, s, r in zip(mmap.names, mmap.segment, mmap.position)]
+    (tmp_path / "map.toml").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "grasp.csv"
+    r = cli("angles", trc, "--marker-map", tmp_path / "map.toml", "--model", "whole-hand", "--hand-length", "185",
+            "-o", out)
+    assert r.code == 0, r
+    rep = json.loads((tmp_path / "grasp.markers.json").read_text())
+    assert rep["frames"] == data.time.size and max(rep["residual_rms_mm"].values()) < 0.01
+    assert json.loads((tmp_path / "grasp.json").read_text())["hand_length_mm"] == pytest.approx(185.0)
+    r = cli("angles", trc, "--marker-map", tmp_path / "map.toml", "--model", "whole-hand", "--hand-length", "185",
+            "-o", out)
+    assert r.code != 0 and "exists; use --force" in r.err
+    r = cli("inverse", out, "--model", "whole-hand", "-o", tmp_path / "inv", "-q")
+    assert r.code == 0, r
