@@ -175,3 +175,58 @@ def test_angles_command_writes_a_trial_the_other_commands_read(setup, tmp_path, 
     assert r.code != 0 and "exists; use --force" in r.err
     r = cli("inverse", out, "--model", "whole-hand", "-o", tmp_path / "inv", "-q")
     assert r.code == 0, r
+
+
+@pytest.mark.parametrize("noise_mm", [0.0, 1.0])
+def test_opensim_inverse_kinematics_agrees(setup, tmp_path, noise_mm):
+    """The peer check of the marker path: markers generated from the model (palm fixed: OpenSim's ground is
+    the palm), written as .trc, solved by ``angles_from_markers`` and by OpenSim's InverseKinematicsTool on
+    the exported .osim with the same markers (``hand_to_osim(markers=...)``), equal weights.  Without noise
+    both recover the generating angles (0.01 deg); with 1 mm noise they agree with each other within 0.05
+    deg RMSE at every joint (both carry the same noise-driven error, which the docs report)."""
+    osim = pytest.importorskip("opensim", reason="the PyPI 'opensim' package (test extra) is not installed")
+    from handdyn.model.export import hand_to_osim
+    from handdyn.model.kinematics import angles_from_markers
+
+    hand, mmap, _, _ = setup
+    data, true = _generate(hand, mmap, n=40, noise_m=noise_mm * 1e-3, seed=3)
+    # undo the generator's lab motion: the markers in the hand frame
+    a = 0.4 * data.time
+    R = np.stack([np.stack([np.cos(a), -np.sin(a), 0 * a], -1), np.stack([np.sin(a), np.cos(a), 0 * a], -1),
+                  np.stack([0 * a, 0 * a, 1 + 0 * a], -1)], 1)
+    p = np.stack([0.3 + 0 * a, 0.1 * data.time, 0.9 + 0 * a], -1)
+    local = np.einsum("nji,nkj->nki", R, data.xyz - p[:, None])
+    keep = [k for k, s in enumerate(mmap.segment) if s != "palm"]        # the palm is ground in both
+    mm = MarkerMap(tuple(mmap.names[k] for k in keep), tuple(mmap.segment[k] for k in keep), mmap.position[keep])
+    md = MarkerData(data.time, mm.names, local[:, keep], 120.0)
+    trc = write_trc(tmp_path / "m.trc", md)
+    model_file = tmp_path / "hand.osim"
+    model_file.write_text(hand_to_osim(hand, HL, markers=mm))
+    ours = angles_from_markers(hand, md, mm, HL, iterations=12).angles
+    om = osim.Model(str(model_file))       # kept referenced: the tool does not own it (a segfault otherwise)
+    ik = osim.InverseKinematicsTool()
+    ik.setModel(om)
+    ik.setMarkerDataFileName(str(trc))
+    ik.setStartTime(float(data.time[0]))
+    ik.setEndTime(float(data.time[-1]))
+    ik.setOutputMotionFileName(str(tmp_path / "ik.mot"))
+    tasks = ik.getIKTaskSet()
+    for n in mm.names:
+        t = osim.IKMarkerTask()
+        t.setName(n)
+        t.setApply(True)
+        t.setWeight(1.0)
+        tasks.cloneAndAppend(t)
+    ik.set_accuracy(1e-8)
+    assert ik.run()
+    table = osim.TimeSeriesTable(str(tmp_path / "ik.mot"))
+    scale = (np.pi / 180) if table.getTableMetaDataAsString("inDegrees") == "yes" else 1.0
+    theirs = np.full(true.shape, np.nan)
+    for i, c in enumerate(hand.chains):
+        for k, j in enumerate(c.joints):
+            theirs[:, i, k] = np.asarray(table.getDependentColumn(f"{c.name}_{j.name}").to_numpy()) * scale
+    ex = hand.layout.exists
+    rms = lambda x: np.sqrt(np.mean(np.degrees(x)[:, ex] ** 2, axis=0)).max()
+    assert rms(ours - theirs) < 0.05
+    if noise_mm == 0.0:
+        assert rms(ours - true) < 0.01 and rms(theirs - true) < 0.02

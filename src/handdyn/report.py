@@ -3,9 +3,10 @@
 One HTML file, no network: figures are embedded as base64 PNG, tables as HTML, the settings and versions
 from every ``summary.json``, a rotatable 3-D view of the whole hand moving (measured vs simulated where a fit
 exists; from the folder's ``hand3d.json``) and an animation of each chain in the plane of its joint angles,
-both drawn on canvases by small inline scripts (no library, nothing loaded from a network).  Only regular files *inside* the
-results folder are read (symbolic links or paths that leave it are skipped), and nothing from them is
-executed: JSON is parsed strictly and CSV cells are HTML-escaped.
+both drawn on canvases by small inline scripts (no library, nothing loaded from a network).  Only regular
+files *inside* the results folder are read (symbolic links or paths that leave it are skipped), and nothing
+from them is executed: JSON is parsed strictly, CSV cells are HTML-escaped and embedded JSON cannot close
+its script element.
 """
 
 from __future__ import annotations

@@ -14,14 +14,17 @@ FORMATS = {".xml": "mjcf", ".mjcf": "mjcf", ".urdf": "urdf", ".osim": "osim"}
 
 
 def export_text(hand, fmt: str, hand_length_m: float, hand_breadth_m: float | None = None, gravity=None,
-                comment: str = "") -> str:
+                comment: str = "", markers=None) -> str:
     """The model ``hand`` (:class:`handdyn.model.Model`) for a hand of ``hand_length_m`` (and breadth) m as
     the text of format ``fmt`` ("mjcf": with one torque motor per hinge; "urdf"; "osim": with one
     CoordinateActuator per coordinate); ``gravity`` (3,) m/s^2 in the hand frame (MJCF and .osim; None:
-    none); ``comment`` the provenance line the file carries."""
+    none); ``comment`` the provenance line the file carries; ``markers`` (a
+    :class:`~handdyn.core.markers.MarkerMap`, .osim only) the marker set for OpenSim's inverse kinematics."""
     from ..errors import InputError
     from ..model.export import hand_to_mjcf, hand_to_osim, hand_to_urdf
 
+    if markers is not None and fmt != "osim":
+        raise InputError("--marker-map is written into .osim files only")
     if fmt == "mjcf":
         return hand_to_mjcf(hand, hand_length_m, hand_breadth_m, gravity, actuators=True, comment=comment)
     if fmt == "urdf":
@@ -29,12 +32,12 @@ def export_text(hand, fmt: str, hand_length_m: float, hand_breadth_m: float | No
             raise InputError("URDF has no gravity: leave --gravity out for a .urdf")
         return hand_to_urdf(hand, hand_length_m, hand_breadth_m, comment=comment)
     if fmt == "osim":
-        return hand_to_osim(hand, hand_length_m, hand_breadth_m, gravity, comment=comment)
+        return hand_to_osim(hand, hand_length_m, hand_breadth_m, gravity, comment=comment, markers=markers)
     raise InputError(f"unknown model format {fmt!r}", hint="use mjcf, urdf or osim")
 
 
 def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=None, fmt: str | None = None,
-               gravity=None, force: bool = False) -> Path:
+               gravity=None, marker_map=None, force: bool = False) -> Path:
     """Library entry point of ``handdyn model export``: write the model file ``out`` (its format from
     ``fmt`` or the suffix); returns ``out``."""
     import datetime as _dt
@@ -58,13 +61,18 @@ def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=Non
         if len(g) != 3:
             raise InputError(f"--gravity takes three numbers (m/s^2, hand frame), got {len(g)}")
     hand = O.load_hand(model_path)
+    markers = None
+    if marker_map is not None:
+        from ..core.markers import read_marker_map
+
+        markers = read_marker_map(marker_map, hand)
     comment = (f"written by handdyn {__version__} on "
                f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}: model {hand.name} "
                f"({'; '.join(hand.parameters.sources)}), hand length {1e3 * hl:g} mm"
                + (f", breadth {1e3 * hb:g} mm" if hb else "")
                + "; SI units (m, kg, kg m^2, rad); joints <chain>_<joint> as in handdyn's tables; the palm "
                  "is fixed (the world/ground frame is the hand frame of the model file)")
-    return write_file(out, export_text(hand, fmt, hl, hb, g, comment), force=force)
+    return write_file(out, export_text(hand, fmt, hl, hb, g, comment, markers), force=force)
 
 
 def register(app: typer.Typer) -> None:
@@ -79,6 +87,8 @@ def register(app: typer.Typer) -> None:
                gravity: Optional[str] = typer.Option(None, "--gravity",
                                                      help="Gravity in the hand frame, m/s^2, as 'gx,gy,gz' "
                                                           "(MJCF and .osim; default none)."),
+               marker_map: Optional[Path] = typer.Option(None, "--marker-map",
+                                                         help="Marker map TOML: its markers go into the .osim."),
                force: bool = typer.Option(False, "--force", help="Replace an existing file."),
                quiet: bool = O.QuietOpt):
         """Write the subject-scaled model (bodies, joints with their axes and ranges, inertial properties, one
@@ -92,7 +102,7 @@ def register(app: typer.Typer) -> None:
             except ValueError:
                 raise InputError(f"--gravity: three numbers separated by commas, got {gravity!r}") from None
         path = run_export(out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth, fmt=fmt,
-                          gravity=g, force=force)
+                          gravity=g, marker_map=marker_map, force=force)
         if not quiet:
             typer.echo(str(path))
 

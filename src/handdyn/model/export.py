@@ -247,7 +247,7 @@ def _z_to(axis) -> np.ndarray:
 
 
 def hand_to_osim(model, hand_length_m: float, hand_breadth_m: float | None = None, gravity=None, *,
-                 comment: str = "") -> str:
+                 comment: str = "", markers=None) -> str:
     """OpenSim model (``.osim``, document version 40000) of a whole :class:`~handdyn.model.Model`: ``ground`` is
     the palm (the hand frame), one body ``<chain>_<segment>`` per segment (mass, COM, inertia about the
     COM in the body frame) and one ``PinJoint`` ``<chain>_<joint>`` per joint with its coordinate of the same
@@ -255,7 +255,9 @@ def hand_to_osim(model, hand_length_m: float, hand_breadth_m: float | None = Non
     coordinate (optimal force 1 N m: control = torque).  A PinJoint turns about the z axis of its frames, so
     the joint's parent frame is the segment's fixed rotation times a rotation taking z onto the joint axis,
     and its child frame that same alignment in the child body.  ``gravity`` (3,) m/s^2 in the hand frame
-    (default none); ``comment`` (the provenance) goes into the model's ``credits``."""
+    (default none); ``comment`` (the provenance) goes into the model's ``credits``; ``markers`` (a
+    :class:`handdyn.core.markers.MarkerMap`) adds a ``MarkerSet`` (``palm`` markers on ground, the others on
+    their segment's body, whose frame is the segment frame), for OpenSim's inverse kinematics."""
     bodies, joints, forces = [], [], []
     for c, pc in placed_chains(model, hand_length_m, hand_breadth_m):
         rot = chain_rotations(pc)
@@ -284,6 +286,17 @@ def hand_to_osim(model, hand_length_m: float, hand_breadth_m: float | None = Non
                           "<optimal_force>1</optimal_force><min_control>-Inf</min_control>"
                           "<max_control>Inf</max_control></CoordinateActuator>")
             parent = f"/bodyset/{body}"
+    marker_set = ""
+    if markers is not None:
+        known = {f"{c.name}.{s.name}" for c in model.chains for s in c.segments}
+        items = []
+        for name, seg, pos in zip(markers.names, markers.segment, markers.position):
+            if seg != "palm" and seg not in known:
+                raise ValueError(f"marker {name!r}: segment {seg!r} is not 'palm' or a <chain>.<segment> of the model")
+            frame = "/ground" if seg == "palm" else "/bodyset/" + seg.replace(".", "_", 1)
+            items.append(f'<Marker name="{_attr(name)}"><socket_parent_frame>{frame}</socket_parent_frame>'
+                         f"<location>{_v(pos)}</location><fixed>false</fixed></Marker>")
+        marker_set = f'<MarkerSet name="markerset"><objects>{"".join(items)}</objects></MarkerSet>'
     g = np.zeros(3) if gravity is None else np.asarray(gravity, float)
     return ('<?xml version="1.0" encoding="UTF-8" ?><OpenSimDocument Version="40000">'
             f'<Model name="{_attr(model.name)}"><credits>{_attr(comment)}</credits>'
@@ -293,7 +306,7 @@ def hand_to_osim(model, hand_length_m: float, hand_breadth_m: float | None = Non
             f'<BodySet name="bodyset"><objects>{"".join(bodies)}</objects></BodySet>'
             f'<JointSet name="jointset"><objects>{"".join(joints)}</objects></JointSet>'
             f'<ForceSet name="forceset"><objects>{"".join(forces)}</objects></ForceSet>'
-            "</Model></OpenSimDocument>")
+            + marker_set + "</Model></OpenSimDocument>")
 
 
 def stage1_actuators_mjcf(joint_names: Sequence[str], params, theta_end, dtheta_end) -> str:

@@ -10,6 +10,7 @@ for a right hand).
 
 from __future__ import annotations
 
+import functools
 from typing import Mapping, NamedTuple
 
 import numpy as np
@@ -89,7 +90,9 @@ def marker_points(q, chain, seg, r):
     return poses.position[seg] + jnp.einsum("kij,kj->ki", poses.rotation[seg], r)
 
 
+@functools.lru_cache(maxsize=1)
 def _ik_kernel():
+    """The compiled IK kernel, made once per process (its inner function is the jit cache's key)."""
     import jax
     import jax.numpy as jnp
 
