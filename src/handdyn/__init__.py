@@ -7,7 +7,7 @@ mechanism.  ``handdyn.core`` holds what both stand on (model constants, anthropo
 dynamics) and ``handdyn.analysis`` the invariants and the probabilistic model.
 """
 
-from . import _jaxconfig  # noqa: F401  (float64 and the compilation cache before any JAX use)
+from . import _jaxconfig  # noqa: F401  (float64 and the compilation cache whenever JAX is imported)
 
 __version__ = "0.1.0"
 
