@@ -332,3 +332,19 @@ def test_plain_jit_path_keeps_positional_static_arguments(tmp_path, monkeypatch,
     g = jc.cached_jit(f, static_argnames=("n",))
     assert float(g(jnp.float64(2.0), 3)) == 6.0
     assert float(g(jnp.float64(2.0), n=4)) == 12.0
+
+
+def test_import_handdyn_leaves_jax_unloaded_and_configures_it_on_import(tmp_path):
+    """``import handdyn`` does not import JAX (start-up latency, issue 22); the first import of JAX, after
+    it, gets float64 and handdyn's compilation cache all the same."""
+    import subprocess
+    import sys
+
+    code = ("import sys, handdyn; assert 'jax' not in sys.modules, 'jax imported by import handdyn'\n"
+            "import jax.numpy as jnp, jax\n"
+            "assert jnp.ones(1).dtype == jnp.float64\n"
+            f"assert jax.config.jax_compilation_cache_dir == {str(tmp_path / 'cache')!r}, jax.config.jax_compilation_cache_dir\n"
+            "print('ok')")
+    env = dict(__import__("os").environ, HANDDYN_JAX_CACHE=str(tmp_path / "cache"))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
