@@ -40,7 +40,7 @@ def _marker_set(hand):
     return MarkerMap(tuple(names), tuple(segs), np.array(pos))
 
 
-def _generate(hand, mmap, n=60, noise_m=0.0, seed=0):
+def _generate(hand, mmap, n=60, noise_m=0.0, seed=0, still=False):
     import jax.numpy as jnp
 
     from handdyn.model.export import placed_chains
@@ -53,13 +53,14 @@ def _generate(hand, mmap, n=60, noise_m=0.0, seed=0):
     for i, c in enumerate(hand.chains):
         for k, j in enumerate(c.joints):
             amp = rng.uniform(0.2, 1.2) * (0.25 if j.name.endswith("_aa") else 1.0)
-            true[:, i, k] = rng.uniform(-0.2, 0.2) + amp * (1 - np.cos(np.pi * t / t[-1])) / 2
+            true[:, i, k] = 0.0 if still else rng.uniform(-0.2, 0.2) + amp * (1 - np.cos(np.pi * t / t[-1])) / 2
     placed = [pc for _, pc in placed_chains(hand, HL)]
     xyz = np.zeros((n, len(mmap.names), 3))
     for f in range(n):
-        a = 0.4 * t[f]
+        tf = 0.0 if still else t[f]            # a static trial: the hand does not move in the lab either
+        a = 0.4 * tf
         R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        p = np.array([0.3, 0.1 * t[f], 0.9])
+        p = np.array([0.3, 0.1 * tf, 0.9])
         for k, (seg, r) in enumerate(zip(mmap.segment, mmap.position)):
             if seg == "palm":
                 x = r
@@ -175,6 +176,13 @@ def test_angles_command_writes_a_trial_the_other_commands_read(setup, tmp_path, 
     assert r.code != 0 and "exists; use --force" in r.err
     r = cli("inverse", out, "--model", "whole-hand", "-o", tmp_path / "inv", "-q")
     assert r.code == 0, r
+    static, _ = _generate(hand, mmap, n=20, seed=4, still=True)
+    write_trc(tmp_path / "static.trc", static)
+    r = cli("angles", trc, "--marker-map", tmp_path / "map.toml", "--model", "whole-hand", "--hand-length", "185",
+            "--calibration", tmp_path / "static.trc", "-o", out, "--force")
+    assert r.code == 0, r
+    cal = json.loads((tmp_path / "grasp.markers.json").read_text())["calibration"]
+    assert cal["frames"] == 20 and max(cal["moved_from_map_mm"].values()) < 1e-6
 
 
 @pytest.mark.parametrize("noise_mm", [0.0, 1.0])
@@ -230,3 +238,32 @@ def test_opensim_inverse_kinematics_agrees(setup, tmp_path, noise_mm):
     assert rms(ours - theirs) < 0.05
     if noise_mm == 0.0:
         assert rms(ours - true) < 0.01 and rms(theirs - true) < 0.02
+
+
+def test_calibration_trial_recovers_misplaced_markers(setup):
+    """Marker positions off by 2 mm in the map, estimated from a static trial in the neutral posture (1 mm
+    noise, 60 frames): the estimates land within 1 mm of the true positions, and the movement's angles
+    (noise-free markers) err half as much or less as with the 2 mm-off map (the docs give the numbers)."""
+    from handdyn.model.kinematics import angles_from_markers, calibrate_markers
+
+    hand, mmap, data, true = setup
+    rng = np.random.default_rng(8)
+    off = mmap.position.copy()
+    chain_rows = [k for k, s in enumerate(mmap.segment) if s != "palm"]
+    d = rng.normal(size=(len(chain_rows), 3))
+    off[chain_rows] += 2e-3 * d / np.linalg.norm(d, axis=1, keepdims=True)      # 2 mm, random directions
+    wrong = MarkerMap(mmap.names, mmap.segment, off)
+    static, _ = _generate(hand, mmap, n=60, noise_m=1e-3, seed=9, still=True)
+    cal = calibrate_markers(hand, static, wrong, HL)
+    err = np.linalg.norm(cal.markers.position - mmap.position, axis=1)
+    assert err.max() < 1e-3, err.max()     # 0.2-0.7 mm: mostly the palm pose from 4 averaged noisy markers
+    # the scatter about the mean: the static trial's 1 mm per coordinate (1.7 mm in 3-D)
+    assert 1.4 < np.median(list(cal.residual_mm.values())) < 2.0
+    assert np.median(list(cal.moved_mm.values())) == pytest.approx(2.0, abs=0.3)
+    ex = hand.layout.exists
+
+    def rmse(m):        # the worst joint's RMSE over the movement, deg
+        e = np.degrees(angles_from_markers(hand, data, m, HL, iterations=12).angles - true)[:, ex]
+        return float(np.sqrt(np.mean(e ** 2, axis=0)).max())
+    print("worst-joint RMSE: calibrated", rmse(cal.markers), "2 mm off", rmse(wrong))
+    assert rmse(cal.markers) < 0.5 * rmse(wrong)

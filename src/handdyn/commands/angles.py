@@ -11,10 +11,13 @@ from . import _options as O
 
 
 def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, hand_length=None,
-               hand_breadth=None, max_gap_s: float = 0.1, fit_scale: bool = False, force: bool = False) -> Path:
+               hand_breadth=None, max_gap_s: float = 0.1, fit_scale: bool = False, calibration=None,
+               force: bool = False) -> Path:
     """Library entry point of ``handdyn angles``: write the trial ``out`` (CSV, deg, the model's columns as
     recorded; empty cells where a chain could not be solved), its JSON sidecar, and ``<out stem>.markers.json``
-    (what was done: residual per marker, gaps bridged, frames left empty, fitted scale).  Returns ``out``."""
+    (what was done: residual per marker, gaps bridged, frames left empty, fitted scale).  ``calibration``: a
+    static ``.trc`` in the neutral posture (every joint at 0) from which the markers' positions on their
+    segments are estimated first (:func:`handdyn.model.kinematics.calibrate_markers`).  Returns ``out``."""
     import json
 
     import numpy as np
@@ -24,7 +27,7 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
     from ..core.markers import read_marker_map, read_trc
     from ..core.results import jsonable, write_file
     from ..errors import InputError, OutputError
-    from ..model.kinematics import angles_from_markers
+    from ..model.kinematics import angles_from_markers, calibrate_markers
 
     out = Path(out)
     if out.suffix.lower() != ".csv":
@@ -39,6 +42,10 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
     hand = O.load_hand(model_path)
     data = read_trc(markers)
     mmap = read_marker_map(marker_map, hand)
+    cal = None
+    if calibration is not None:
+        cal = calibrate_markers(hand, read_trc(calibration), mmap, hl, hb)
+        mmap = cal.markers
     res = angles_from_markers(hand, data, mmap, hl, hb, max_gap_s=max_gap_s, fit_scale=fit_scale)
     lay = hand.layout
     cols = {}
@@ -59,6 +66,10 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
                "residual_rms_mm": res.residual_mm, "palm_rms_mm": res.palm_rms_mm,
                "gaps_bridged": res.bridged, "max_gap_s": max_gap_s,
                "frames_left_empty": res.unsolved_frames, "markers_ignored": list(res.ignored),
+               "calibration": None if cal is None else {
+                   "file": str(calibration), "frames": cal.frames, "pose": "neutral (every joint at 0)",
+                   "scatter_rms_mm": cal.residual_mm, "moved_from_map_mm": cal.moved_mm,
+                   "positions_m": {n: p.tolist() for n, p in zip(cal.markers.names, cal.markers.position)}},
                "method": "palm pose by Kabsch from the palm markers; per chain damped Gauss-Newton on the markers' "
                          "forward kinematics, frame by frame, warm-started; a chain is solved only in frames "
                          "where all its markers are seen"}
@@ -76,12 +87,16 @@ def register(app: typer.Typer) -> None:
                hand_breadth: Optional[float] = typer.Option(None, "--hand-breadth", help="Hand breadth in mm."),
                max_gap: float = typer.Option(0.1, "--max-gap", help="Bridge occlusions up to this long (s)."),
                fit_scale: bool = typer.Option(False, "--fit-scale", help="Fit the hand length to the markers too."),
+               calibration: Optional[Path] = typer.Option(None, "--calibration",
+                                                          help="Static .trc in the neutral posture: estimate the "
+                                                               "markers' positions on their segments from it first."),
                force: bool = typer.Option(False, "--force", help="Replace existing files."),
                quiet: bool = O.QuietOpt):
         """Joint angles of the model from 3-D markers: the palm's pose from its markers, each chain's angles by a
         least-squares fit of its markers' forward kinematics, frame by frame; short occlusions bridged,
         longer ones left empty and counted.  Writes a trial every other command reads."""
         path = run_angles(markers, out, marker_map=marker_map, model_path=model, hand_length=hand_length,
-                          hand_breadth=hand_breadth, max_gap_s=max_gap, fit_scale=fit_scale, force=force)
+                          hand_breadth=hand_breadth, max_gap_s=max_gap, fit_scale=fit_scale,
+                          calibration=calibration, force=force)
         if not quiet:
             typer.echo(str(path))

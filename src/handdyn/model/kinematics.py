@@ -292,3 +292,62 @@ def jax_chain(sc):
     import jax.numpy as jnp
 
     return jax.tree.map(jnp.asarray, sc)
+
+
+class MarkerCalibration(NamedTuple):
+    """Marker positions estimated from a static trial: ``markers`` the calibrated
+    :class:`~handdyn.core.markers.MarkerMap` (palm markers as given: they define the hand frame);
+    ``residual_mm`` {marker: RMS scatter of its estimate over the static frames, mm}; ``moved_mm`` {marker:
+    distance from the map's position to the estimate, mm}; ``frames`` used."""
+
+    markers: object
+    residual_mm: dict
+    moved_mm: dict
+    frames: int
+
+
+def calibrate_markers(model: Model, static, mmap, hand_length_m: float, hand_breadth_m: float | None = None,
+                      pose=None) -> MarkerCalibration:
+    """Each non-palm marker's position in its segment's frame from a static trial ``static`` (MarkerData)
+    held in a known ``pose`` ({chain: angles (J,) rad}; default every joint at 0, the model's neutral
+    posture).  The hand is still, so each marker's lab position is averaged over the frames where it is seen
+    first (the noise averages out), the palm's pose comes from the averaged palm markers (Kabsch, their map
+    positions; the lab frame is the hand frame with fewer than three), and each marker is taken into the
+    hand frame and then into its segment's frame at the pose.  ``residual_mm`` is each marker's scatter about
+    its mean over the frames (the static trial's noise and sway)."""
+    from ..core.markers import MarkerMap
+
+    missing = [m for m in mmap.names if m not in static.names]
+    if missing:
+        raise InputError(f"marker {missing[0]!r} of the marker map is not in the calibration trial",
+                         file=static.file)
+    xyz = static.xyz[:, [static.names.index(m) for m in mmap.names]]
+    seen = np.isfinite(xyz).all(axis=2)
+    never = [mmap.names[k] for k in np.flatnonzero(~seen.any(axis=0))]
+    if never:
+        raise InputError(f"marker {never[0]!r} is never seen in the calibration trial", file=static.file)
+    mean = np.array([xyz[seen[:, k], k].mean(axis=0) for k in range(len(mmap.names))])
+    scatter = [float(1e3 * np.sqrt(np.mean(np.sum((xyz[seen[:, k], k] - mean[k]) ** 2, axis=1))))
+               for k in range(len(mmap.names))]
+    palm = mmap.on("palm")
+    R, p = (kabsch(mmap.position[palm], mean[palm])[:2] if len(palm) >= 3 else (np.eye(3), np.zeros(3)))
+    local = (mean - p) @ R                                         # R^T (x - p): the hand frame
+    pose = dict(pose or {})
+    poses = {}
+    for c, sc in placed_chains(model, hand_length_m, hand_breadth_m):
+        q = np.asarray(pose.get(c.name, np.zeros(c.n_joints)), float)
+        fk = forward_kinematics(q, sc)
+        poses[c.name] = (np.asarray(fk.rotation), np.asarray(fk.position), [s.name for s in c.segments])
+    new = mmap.position.copy()
+    residual, moved = {}, {}
+    for k, (name, seg) in enumerate(zip(mmap.names, mmap.segment)):
+        if seg == "palm":
+            continue
+        cn, sn = seg.split(".", 1)
+        rot, pos, segs = poses[cn]
+        j = segs.index(sn)
+        new[k] = rot[j].T @ (local[k] - pos[j])
+        residual[name] = scatter[k]
+        moved[name] = float(1e3 * np.linalg.norm(new[k] - mmap.position[k]))
+    return MarkerCalibration(MarkerMap(mmap.names, mmap.segment, new, mmap.file), residual, moved,
+                             int(seen.all(axis=1).sum()))
