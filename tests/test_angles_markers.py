@@ -138,6 +138,10 @@ def test_trc_round_trip_and_bad_files(tmp_path, setup):
     with pytest.raises(InputError, match=r"row 8, marker .*: 'x' is not a number") as e:
         read_trc(bad)
     assert "bad.trc" in str(e.value)
+    swapped = lines[:6] + [lines[7], lines[6]] + lines[8:]           # frames 1 and 2 exchanged
+    (tmp_path / "order.trc").write_text("\n".join(swapped))
+    with pytest.raises(InputError, match=r"row 8: time 0\.0 s does not increase"):
+        read_trc(tmp_path / "order.trc")
     (tmp_path / "no.trc").write_text("time,x\n0,1\n")
     with pytest.raises(InputError, match="not a .trc file"):
         read_trc(tmp_path / "no.trc")

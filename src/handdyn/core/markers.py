@@ -73,7 +73,7 @@ def read_trc(path: str | Path) -> MarkerData:
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InputError(f"line 4: marker {dup[0]!r} named twice", file=p)
     M = len(names)
-    rows, times = [], []
+    rows, times, line_no = [], [], []
     for ln, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
@@ -99,12 +99,13 @@ def read_trc(path: str | Path) -> MarkerData:
                 raise InputError(f"row {ln}, marker {names[k // 3]}: {s!r} is not finite", file=p)
             vals_.append(v)
         rows.append(vals_)
+        line_no.append(ln)
     if len(rows) < 2:
         raise InputError("fewer than two frames of data", file=p)
     t = np.asarray(times)
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise InputError(f"row {bad[0] + 7}: time {t[bad[0] + 1]} s does not increase", file=p)
+        raise InputError(f"row {line_no[bad[0] + 1]}: time {t[bad[0] + 1]} s does not increase", file=p)
     xyz = np.asarray(rows, float).reshape(len(rows), M, 3) * UNITS_TO_M[units]
     return MarkerData(t, tuple(names), xyz, rate if math.isfinite(rate) else float(1.0 / np.median(np.diff(t))),
                       str(p))

@@ -70,7 +70,9 @@ def hand_view(model: Model, hand_length_m: float, hand_breadth_m: float | None, 
         for i in chains:
             if i in per:
                 th = np.asarray(per[i], float)[keep]
-                p = 1e3 * chain_points(model, i, np.where(np.isfinite(th), th, 0.0), hand_length_m, hand_breadth_m)
+                # padded to a multiple of 64 frames: trials of other lengths share the compiled kinematics
+                padded = np.concatenate([np.where(np.isfinite(th), th, 0.0), np.zeros(((-len(th)) % 64, th.shape[1]))])
+                p = 1e3 * chain_points(model, i, padded, hand_length_m, hand_breadth_m)[:len(th)]
                 p[~np.isfinite(th).all(axis=-1)] = np.nan
                 pts[i] = np.round(p, 3)
         for f in range(keep.size):
