@@ -184,12 +184,13 @@ def to_mjcf(chain: SerialChain, gravity=None, *, name: str = "chain",
     return _mjcf_document(name, gravity, _mjcf_bodies(chain, [f"seg{k}" for k in range(n)], jn))
 
 
-def placed_chains(model, hand_length_m: float, hand_breadth_m: float | None = None):
-    """Every chain of ``model`` for a hand of ``hand_length_m`` (and breadth) m, placed in the hand frame at its
-    base (:func:`placed_chain`): yields (the model's :class:`~handdyn.model.Chain`, its placed
-    :class:`~handdyn.core.chain.SerialChain`), in the model's order."""
+def placed_chains(model, hand_length_m: float, hand_breadth_m: float | None = None, chains=None):
+    """The chains ``chains`` (indices; default every chain) of ``model`` for a hand of ``hand_length_m`` (and
+    breadth) m, placed in the hand frame at their bases (:func:`placed_chain`): yields (the model's
+    :class:`~handdyn.model.Chain`, its placed :class:`~handdyn.core.chain.SerialChain`), in that order."""
     scale = model.thickness_scale(hand_length_m, hand_breadth_m)
-    for i, c in enumerate(model.chains):
+    for i in range(model.n_chains) if chains is None else chains:
+        c = model.chains[i]
         sc = model.serial_chain(i, hand_length_m, scale)
         yield c, placed_chain(sc, c.base_position(hand_length_m), c.base_rotation())
 

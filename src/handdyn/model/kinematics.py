@@ -28,7 +28,7 @@ def chain_points(model: Model, chain: int | str, theta, hand_length_m: float,
     x axis); a massless link between two axes gives two coincident points."""
     i = chain if isinstance(chain, int) else model.chain_names.index(chain)
     scale = model.thickness_scale(hand_length_m, hand_breadth_m)
-    sc = list(placed_chains(model, hand_length_m, hand_breadth_m))[i][1]
+    (_, sc), = placed_chains(model, hand_length_m, hand_breadth_m, chains=[i])
     length = model.segment_arrays(model.chains[i], hand_length_m, scale)["length"]
     poses = forward_kinematics(np.asarray(theta, float), sc)
     rot, pos = np.asarray(poses.rotation), np.asarray(poses.position)
