@@ -190,7 +190,7 @@ def test_angles_command_writes_a_trial_the_other_commands_read(setup, tmp_path, 
 
 
 @pytest.mark.parametrize("noise_mm", [0.0, 1.0])
-def test_opensim_inverse_kinematics_agrees(setup, tmp_path, noise_mm):
+def test_opensim_inverse_kinematics_agrees(setup, tmp_path, monkeypatch, noise_mm):
     """The peer check of the marker path: markers generated from the model (palm fixed: OpenSim's ground is
     the palm), written as .trc, solved by ``angles_from_markers`` and by OpenSim's InverseKinematicsTool on
     the exported .osim with the same markers (``hand_to_osim(markers=...)``), equal weights.  Without noise
@@ -222,6 +222,10 @@ def test_opensim_inverse_kinematics_agrees(setup, tmp_path, noise_mm):
     ik.setStartTime(float(data.time[0]))
     ik.setEndTime(float(data.time[-1]))
     ik.setOutputMotionFileName(str(tmp_path / "ik.mot"))
+    # the tool writes its marker-error table into the results directory and the working directory; keep
+    # both inside the test's folder (a stray _ik_marker_errors.sto once landed in the repository)
+    ik.setResultsDir(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
     tasks = ik.getIKTaskSet()
     for n in mm.names:
         t = osim.IKMarkerTask()
