@@ -8,12 +8,17 @@ prior), 1 s of movement sampled at 120 Hz, simulated
   settings), on a subsample, extrapolated to 1,000;
 * by MuJoCo stepping the same chain (MJCF from benchmarks/peers.py, integrator implicitfast, timestep
   ``--mj-dt``), the actuator torque written to ``qfrc_applied`` before every step, on a subsample,
-  extrapolated.
+  extrapolated (a Python call per step: this measures Python, not MuJoCo);
+* by MuJoCo running the actuator law itself in C, the fair baseline (issue 22 item 5): two affine-gain
+  ``general`` actuators per joint (force = ctrl x (-Kp (theta - theta_end) - Kd dtheta), as
+  ``handdyn model export`` writes them), ctrl the precomputed activations q(t) and s(t/T), every digit its
+  own model, all stepped by ``mujoco.rollout`` on ``--mj-threads`` threads, ``--mj-batch`` digits
+  extrapolated to ``--n``.
 
 Prints digit-simulations per second, digit-steps per second (integrator steps x digits), simulated
 digit-seconds per wall second, the ratios, and each method's max deviation from handdyn (deg).
 
-    python benchmarks/bench_stage1_sim.py [--n 1000] [--sub 10] [--mj-dt 1e-4]
+    python benchmarks/bench_stage1_sim.py [--n 1000] [--sub 10] [--mj-dt 1e-4] [--mj-integrator implicitfast]
 """
 
 from __future__ import annotations
@@ -54,6 +59,9 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--sub", type=int, default=10)
     ap.add_argument("--mj-dt", type=float, default=1e-4)
+    ap.add_argument("--mj-integrator", default="implicitfast", help="integrator of the rollout baseline")
+    ap.add_argument("--mj-batch", type=int, default=20, help="digits stepped by mujoco.rollout (extrapolated)")
+    ap.add_argument("--mj-threads", type=int, default=2)
     a = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     model = load_model()
@@ -107,7 +115,7 @@ def main(argv=None):
 
     # MuJoCo
     import mujoco
-    from peers import mujoco_chain
+    from peers import mujoco_chain, mujoco_mjcf
 
     t0 = time.perf_counter(); dev_mj = 0.0; nsteps = int(round(T / a.mj_dt)); every = int(round(DT / a.mj_dt))
     diverged = 0
@@ -130,10 +138,63 @@ def main(argv=None):
     print(f"MuJoCo implicitfast dt={a.mj_dt:g} s: {t_mj * 1e3:.1f} ms per digit ({nsteps} steps), "
           f"{nsteps / t_mj:,.0f} digit-steps/s, extrapolated {t_mj * N:.1f} s for {N}; {diverged} diverged; "
           f"max deviation {dev_mj:.3f} deg")
+    # MuJoCo running the actuator law itself in C (issue 22 item 5), at the loop's step and 10x finer: the
+    # held activations make its error first order in the step, so equal accuracy needs the finer one
+    for dt_mj in (a.mj_dt, a.mj_dt / 10):
+        per, dev, div, t_setup = mujoco_rollout_baseline(mujoco_mjcf, ch, params, th0, the, T, n, ours, dt_mj,
+                                                         a.mj_integrator, min(a.mj_batch, N), a.mj_threads)
+        print(f"MuJoCo actuator law in C ({a.mj_integrator}, dt={dt_mj:g} s, mujoco.rollout, {a.mj_threads} threads): "
+              f"{per * 1e3:.2f} ms per digit ({min(a.mj_batch, N)} digits; model building and activations "
+              f"{t_setup:.2f} s, not counted), extrapolated {per * N:.2f} s for {N}; {div} diverged; max deviation "
+              f"{dev:.3f} deg")
+        print(f"RATIO simulation throughput handdyn / MuJoCo rollout with the actuator in C, dt={dt_mj:g} s "
+              f"(max deviation {dev:.3f} deg): {per * N / t_ours:.1f}x")
     print(f"RATIO simulation throughput handdyn / scipy-RK45 loop: {t_sp * N / t_ours:.0f}x")
-    print(f"RATIO simulation throughput handdyn / MuJoCo loop: {t_mj * N / t_ours:.1f}x "
+    print(f"RATIO simulation throughput handdyn / MuJoCo Python-stepped loop: {t_mj * N / t_ours:.1f}x "
           f"(digit-steps/s: handdyn {N * steps_ours / t_ours:,.0f} vs MuJoCo {nsteps / t_mj:,.0f})")
     return 0
+
+
+def mujoco_rollout_baseline(mujoco_mjcf, ch, params, th0, the, T, n, ours, dt_mj, integrator, B, threads):
+    """(seconds per digit, max deviation from handdyn (deg), diverged digits, setup seconds) of MuJoCo running
+    the Stage I actuator law in C on the first ``B`` digits: two affine-gain general actuators per joint
+    (:func:`handdyn.model.export.stage1_actuators_mjcf`), ctrl = the activations q(t), s(t/T) at each step's
+    midpoint (held over the step: a first-order error in ``dt_mj``), one model per digit, all stepped by
+    ``mujoco.rollout`` on ``threads`` threads."""
+    import mujoco
+    from mujoco import rollout
+
+    from handdyn.model.export import stage1_actuators_mjcf
+    from handdyn.stage1.actuator import activations
+
+    nsteps = int(round(T / dt_mj)); every = int(round(DT / dt_mj))
+    t_mid = (np.arange(nsteps) + 0.5) * dt_mj
+    t0 = time.perf_counter()
+    models, s0 = [], []
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    for i in range(B):
+        c = [np.asarray(f)[i] for f in ch]
+        act = stage1_actuators_mjcf(("mcp", "pip", "dip"), params[i], the[i], np.zeros(3))
+        m = mujoco.MjModel.from_xml_string(mujoco_mjcf(*c, timestep=dt_mj, integrator=integrator).replace(
+            "</mujoco>", f"<actuator>{act}</actuator></mujoco>"))
+        d = mujoco.MjData(m)
+        d.qpos[:] = th0[i]
+        st = np.zeros(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, st, spec)
+        models.append(m); s0.append(st)
+    q, s = (np.asarray(v) for v in activations(jnp.asarray(t_mid)[:, None, None], T, jnp.asarray(params[:B]), "gamma"))
+    ctrl = np.zeros((B, nsteps, 6))
+    ctrl[..., 0::2], ctrl[..., 1::2] = np.moveaxis(q, 0, 1), np.moveaxis(s, 0, 1)   # flexor, extensor per joint
+    t_setup = time.perf_counter() - t0
+    threads = max(1, min(threads, B))
+    datas = [mujoco.MjData(models[0]) for _ in range(threads)]
+    rollout.rollout(models[:threads], datas, np.stack(s0[:threads]), ctrl[:threads, :10])      # warm-up
+    t0 = time.perf_counter()
+    state, _ = rollout.rollout(models, datas, np.stack(s0), ctrl)
+    t_ro = time.perf_counter() - t0
+    traj = np.concatenate([th0[:B, None], state[:, every - 1::every, 1:4]], axis=1)[:, :n]
+    dev = float(np.degrees(np.nanmax(np.abs(traj - ours[:B, :traj.shape[1]]))))
+    return t_ro / B, dev, int((~np.isfinite(traj).all(axis=(1, 2))).sum()), t_setup
 
 
 def _np_fd(th, w, tau, c):
