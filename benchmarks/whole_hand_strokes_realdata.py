@@ -122,6 +122,15 @@ def run(args) -> int:
     return 0
 
 
+def markdown(df) -> str:
+    """A DataFrame as a markdown table (index first), without the optional ``tabulate`` package."""
+    cols = [df.index.name or ""] + [str(c) for c in df.columns]
+    fmt = lambda v: f"{v:.2f}" if isinstance(v, float) else str(v)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join([str(row[0])] + [fmt(v) for v in row[1:]]) + " |" for row in df.itertuples()]
+    return "\n".join(lines)
+
+
 def tables(results: Path) -> None:
     import pandas as pd
 
@@ -144,11 +153,11 @@ def tables(results: Path) -> None:
     t = df.groupby("dof", sort=False).agg(rmse_mean=("rmse", "mean"), rmse_median=("rmse", "median"),
                                           rom_median=("rom", "median"), share_mean_pct=("share", "mean"),
                                           share_median_pct=("share", "median"), n=("rmse", "size"))
-    print(t.round(2).to_markdown())
+    print(markdown(t))
     print(f"grand mean over the 20 DOF: {df.rmse.mean():.2f} (median {df.rmse.median():.2f}) deg")
     flex = df[df.joint.isin(["mcp", "pip", "dip"]) & (df.digit != "thumb")]
     print("\ndigits 2-5 flexion joints (beside the planar model):")
-    print(flex.groupby("joint").rmse.agg(["mean", "median"]).round(2).to_markdown())
+    print(markdown(flex.groupby("joint").rmse.agg(["mean", "median"])))
     print(f"digits 2-5 flexion grand mean {flex.rmse.mean():.2f} deg")
     per = df.groupby(["rec", "digit"])
     with_dip = per.rmse.mean()
@@ -162,7 +171,7 @@ def tables(results: Path) -> None:
           f"without DIP {100 * np.mean(fn < SOURCE_GRAND_MEAN):.1f} %")
     ns = df.drop_duplicates(["rec", "digit"]).groupby("digit").n_strokes.value_counts().unstack(fill_value=0)
     print("\nstrokes chosen by BIC per chain:")
-    print(ns.to_markdown())
+    print(markdown(ns))
     print(f"wall per recording: mean {np.mean([r['wall_s'] for r in recs.values()]):.0f} s")
 
 

@@ -237,20 +237,27 @@ def rk4_replay(tau_star, chain: Chain, theta0, dtheta0, dt, n_sub: int = 1):
         m, v = mass_and_bias(th, w, chain)
         return w, solve(m, v + tau)
 
+    h = dt / n_sub
+
+    def substep(i, th, w, ta, tb):
+        tau0 = ta + (tb - ta) * (i / n_sub)
+        tauh = ta + (tb - ta) * ((i + 0.5) / n_sub)
+        tau1 = ta + (tb - ta) * ((i + 1) / n_sub)
+        k1 = f(th, w, tau0)
+        k2 = f(th + 0.5 * h * k1[0], w + 0.5 * h * k1[1], tauh)
+        k3 = f(th + 0.5 * h * k2[0], w + 0.5 * h * k2[1], tauh)
+        k4 = f(th + h * k3[0], w + h * k3[1], tau1)
+        return th + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]), w + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+
     def frame(carry, taus):
         th, w = carry
         ta, tb = taus
-        h = dt / n_sub
-        for i in range(n_sub):
-            tau0 = ta + (tb - ta) * (i / n_sub)
-            tauh = ta + (tb - ta) * ((i + 0.5) / n_sub)
-            tau1 = ta + (tb - ta) * ((i + 1) / n_sub)
-            k1 = f(th, w, tau0)
-            k2 = f(th + 0.5 * h * k1[0], w + 0.5 * h * k1[1], tauh)
-            k3 = f(th + 0.5 * h * k2[0], w + 0.5 * h * k2[1], tauh)
-            k4 = f(th + h * k3[0], w + h * k3[1], tau1)
-            th = th + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
-            w = w + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        if n_sub == 1:
+            th, w = substep(0, th, w, ta, tb)
+        else:
+            # a loop, not n_sub unrolled copies: the compiled replay of a whole-hand chain was 2 MB and took
+            # seconds to load from the persistent cache in every process that fits
+            th, w = jax.lax.fori_loop(0, n_sub, lambda i, c: substep(i.astype(th.dtype), *c, ta, tb), (th, w))
         return (th, w), th
 
     ta = jnp.moveaxis(tau_star[..., :-1, :], -2, 0)

@@ -99,17 +99,30 @@ class LevenbergMarquardt:
     fd_step: float = FD_STEP
 
     def minimize(self, res, z, lo, hi) -> LeastSquaresSolution:
-        """Minimize 0.5 |res(z)|^2 from one start ``z`` (P,) within ``lo``/``hi`` (P,)."""
+        """Minimize 0.5 |res(z)|^2 from one start ``z`` (P,) within ``lo``/``hi`` (P,).
+
+        Each pass evaluates the current point and its P perturbations as one batch (the residual and the
+        Jacobian together), then one trial step; ``iterations`` + 1 passes, the last one's step discarded,
+        so that its Jacobian is the one at the solution.  The simulation then appears twice in the compiled
+        loop (batched and single) instead of four times (a point before the loop and a Jacobian after
+        it): half the code, which is what the persistent compilation cache loads (whole-hand LM kernels
+        took 4 s each to load) and what a cold start compiles.  The work is the same:
+        :meth:`evaluations_per_start`."""
         step_ = self.fd_step
+        n_it = int(self.iterations)
 
-        def jac(z, r):
-            return forward_jacobian(res, z, r, hi, step_)
+        def point_and_jacobian(z):
+            eye = jnp.eye(z.shape[-1]) * step_
+            sgn = jnp.where(z + step_ > hi, -1.0, 1.0)
+            R = jax.vmap(res)(jnp.concatenate([z[None, :], z[None, :] + eye * sgn[:, None]]))
+            r = R[0]
+            return r, ((R[1:] - r[None, :]) / (step_ * sgn[:, None])).T
 
-        r = res(z)
-
-        def body(carry, _):
-            z, r, cost, lam, nacc = carry
-            J = jac(z, r)
+        def body(carry, k):
+            z, cost, lam, nacc, _ = carry
+            r, J = point_and_jacobian(z)
+            c_here = 0.5 * r @ r
+            cost = jnp.where(k == 0, jnp.where(jnp.isfinite(c_here), c_here, jnp.inf), cost)
             H = J.T @ J
             g = J.T @ r
             dg = jnp.diag(H)
@@ -117,16 +130,15 @@ class LevenbergMarquardt:
             zn = jnp.clip(z - step, lo, hi)
             rn = res(zn)
             cn = 0.5 * rn @ rn
-            ok = jnp.isfinite(cn) & (cn < cost)
-            z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); cost = jnp.where(ok, cn, cost)
-            lam = jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9)
-            return (z, r, cost, lam, nacc + ok), None
-        c0 = 0.5 * r @ r
-        c0 = jnp.where(jnp.isfinite(c0), c0, jnp.inf)
-        (z, r, cost, lam, nacc), _ = jax.lax.scan(body, (z, r, c0, self.initial_damping, 0), None,
-                                                  length=int(self.iterations))
-        J = jac(z, r)
-        return LeastSquaresSolution(z, cost, nacc, J.T @ J)
+            ok = jnp.isfinite(cn) & (cn < cost) & (k < n_it)
+            z = jnp.where(ok, zn, z); cost = jnp.where(ok, cn, cost)
+            lam = jnp.where(k < n_it, jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9), lam)
+            return (z, cost, lam, nacc + ok, H), None
+        P = z.shape[-1]
+        init = (z, jnp.asarray(jnp.inf, z.dtype), jnp.asarray(self.initial_damping, z.dtype), 0,
+                jnp.zeros((P, P), z.dtype))
+        (z, cost, lam, nacc, H), _ = jax.lax.scan(body, init, jnp.arange(n_it + 1))
+        return LeastSquaresSolution(z, cost, nacc, H)
 
     def evaluations_per_start(self, n_params: int) -> int:
         """Residual evaluations (simulations) of one start: a Jacobian (P perturbed points and the point)
