@@ -75,16 +75,34 @@ class DeviceSolver(Protocol):
                  hi: jax.Array) -> LeastSquaresSolution: ...
 
 
+def _perturbed(z: jax.Array, hi: jax.Array, step: float) -> tuple[jax.Array, jax.Array]:
+    """The P forward-difference points (P, P) around ``z`` (P,) and their signs: the step goes inwards at
+    the upper bound ``hi`` so the perturbed point stays feasible."""
+    sgn = jnp.where(z + step > hi, -1.0, 1.0)
+    return z[None, :] + jnp.eye(z.shape[-1]) * step * sgn[:, None], sgn
+
+
+def _differences(R: jax.Array, r: jax.Array, sgn: jax.Array, step: float) -> jax.Array:
+    return ((R - r[None, :]) / (step * sgn[:, None])).T
+
+
 def forward_jacobian(res: Callable[[jax.Array], jax.Array], z: jax.Array, r: jax.Array, hi: jax.Array,
                      step: float = FD_STEP) -> jax.Array:
     """Forward-difference Jacobian (m, P) of ``res`` at ``z`` (P,) with residual ``r`` = res(z), computed as one
     batch of P perturbed evaluations: on CPU that batch costs little more than one simulation (the step is
     overhead-bound on J-vectors), whereas forward-mode AD through the scan was about 15x slower per
     iteration.  The step goes inwards at the upper bound ``hi`` so the perturbed point stays feasible."""
-    eye = jnp.eye(z.shape[-1]) * step
-    sgn = jnp.where(z + step > hi, -1.0, 1.0)
-    R = jax.vmap(res)(z[None, :] + eye * sgn[:, None])
-    return ((R - r[None, :]) / (step * sgn[:, None])).T
+    pts, sgn = _perturbed(z, hi, step)
+    return _differences(jax.vmap(res)(pts), r, sgn, step)
+
+
+def point_and_jacobian(res: Callable[[jax.Array], jax.Array], z: jax.Array, hi: jax.Array,
+                       step: float = FD_STEP) -> tuple[jax.Array, jax.Array]:
+    """``(res(z), J)``: the residual at ``z`` and the forward-difference Jacobian of :func:`forward_jacobian`,
+    from one batch of P + 1 evaluations (the point first), so that a loop needs the residual's code once."""
+    pts, sgn = _perturbed(z, hi, step)
+    R = jax.vmap(res)(jnp.concatenate([z[None, :], pts]))
+    return R[0], _differences(R[1:], R[0], sgn, step)
 
 
 @dataclass(frozen=True)
@@ -92,7 +110,7 @@ class LevenbergMarquardt:
     """Bounded Levenberg-Marquardt: Marquardt scaling (damping on diag(J^T J)), projection of every step on
     the bounds, a step kept only when it lowers the cost (the damping /3 on success, x4 on failure, within
     [1e-9, 1e9]), a fixed number of ``iterations`` (a fixed count keeps the batched loop one compiled scan).
-    ``initial_damping`` is the starting damping; the Jacobian is :func:`forward_jacobian`."""
+    ``initial_damping`` is the starting damping; the residual and Jacobian come from :func:`point_and_jacobian`."""
 
     iterations: int = 20
     initial_damping: float = 1e-2
@@ -111,16 +129,9 @@ class LevenbergMarquardt:
         step_ = self.fd_step
         n_it = int(self.iterations)
 
-        def point_and_jacobian(z):
-            eye = jnp.eye(z.shape[-1]) * step_
-            sgn = jnp.where(z + step_ > hi, -1.0, 1.0)
-            R = jax.vmap(res)(jnp.concatenate([z[None, :], z[None, :] + eye * sgn[:, None]]))
-            r = R[0]
-            return r, ((R[1:] - r[None, :]) / (step_ * sgn[:, None])).T
-
         def body(carry, k):
             z, cost, lam, nacc, _ = carry
-            r, J = point_and_jacobian(z)
+            r, J = point_and_jacobian(res, z, hi, step_)
             c_here = 0.5 * r @ r
             cost = jnp.where(k == 0, jnp.where(jnp.isfinite(c_here), c_here, jnp.inf), cost)
             H = J.T @ J
