@@ -115,7 +115,7 @@ def main(argv=None):
 
     # MuJoCo
     import mujoco
-    from peers import mujoco_chain, mujoco_mjcf
+    from peers import mujoco_chain
 
     t0 = time.perf_counter(); dev_mj = 0.0; nsteps = int(round(T / a.mj_dt)); every = int(round(DT / a.mj_dt))
     diverged = 0
@@ -141,7 +141,7 @@ def main(argv=None):
     # MuJoCo running the actuator law itself in C (issue 22 item 5), at the loop's step and 10x finer: the
     # held activations make its error first order in the step, so equal accuracy needs the finer one
     for dt_mj in (a.mj_dt, a.mj_dt / 10):
-        per, dev, div, t_setup = mujoco_rollout_baseline(mujoco_mjcf, ch, params, th0, the, T, n, ours, dt_mj,
+        per, dev, div, t_setup = mujoco_rollout_baseline(ch, params, th0, the, T, n, ours, dt_mj,
                                                          a.mj_integrator, min(a.mj_batch, N), a.mj_threads)
         print(f"MuJoCo actuator law in C ({a.mj_integrator}, dt={dt_mj:g} s, mujoco.rollout, {a.mj_threads} threads): "
               f"{per * 1e3:.2f} ms per digit ({min(a.mj_batch, N)} digits; model building and activations "
@@ -155,7 +155,7 @@ def main(argv=None):
     return 0
 
 
-def mujoco_rollout_baseline(mujoco_mjcf, ch, params, th0, the, T, n, ours, dt_mj, integrator, B, threads):
+def mujoco_rollout_baseline(ch, params, th0, the, T, n, ours, dt_mj, integrator, B, threads):
     """(seconds per digit, max deviation from handdyn (deg), diverged digits, setup seconds) of MuJoCo running
     the Stage I actuator law in C on the first ``B`` digits: two affine-gain general actuators per joint
     (:func:`handdyn.model.export.stage1_actuators_mjcf`), ctrl = the activations q(t), s(t/T) at each step's
@@ -163,6 +163,7 @@ def mujoco_rollout_baseline(mujoco_mjcf, ch, params, th0, the, T, n, ours, dt_mj
     ``mujoco.rollout`` on ``threads`` threads."""
     import mujoco
     from mujoco import rollout
+    from peers import mujoco_mjcf
 
     from handdyn.model.export import stage1_actuators_mjcf
     from handdyn.stage1.actuator import activations
