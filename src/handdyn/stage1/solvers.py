@@ -119,42 +119,47 @@ class LevenbergMarquardt:
     def minimize(self, res, z, lo, hi) -> LeastSquaresSolution:
         """Minimize 0.5 |res(z)|^2 from one start ``z`` (P,) within ``lo``/``hi`` (P,).
 
-        Each pass evaluates the current point and its P perturbations as one batch (the residual and the
-        Jacobian together), then one trial step; ``iterations`` + 1 passes, the last one's step discarded,
-        so that its Jacobian is the one at the solution.  The simulation then appears twice in the compiled
-        loop (batched and single) instead of four times (a point before the loop and a Jacobian after
-        it): half the code, which is what the persistent compilation cache loads (whole-hand LM kernels
-        took 4 s each to load) and what a cold start compiles.  The work is the same:
-        :meth:`evaluations_per_start`."""
+        ``iterations`` + 1 passes, each one batch of P + 1 evaluations (:func:`point_and_jacobian`): the
+        first at the start, every later one at the trial point of a step.  The trial point's Jacobian is
+        thus computed with its residual, speculatively: kept with the point when the step is accepted,
+        discarded with it when not (the current point's residual and Jacobian stay in the loop's state).
+        On CPU the batched simulation is bound by its sequential steps, not by its width (a batch of P + 1
+        costs little more than one), so one batch per pass instead of a batch and a single trial
+        evaluation halves the sequential work; and the simulation appears once in the compiled loop,
+        which is what the persistent compilation cache loads and a cold start compiles.  The iterates are
+        those of the textbook loop (a Jacobian at every accepted point, one trial step per iteration);
+        only the trial cost's rounding is the batch's.  Work: :meth:`evaluations_per_start`."""
         step_ = self.fd_step
         n_it = int(self.iterations)
+        P = z.shape[-1]
 
         def body(carry, k):
-            z, cost, lam, nacc, _ = carry
-            r, J = point_and_jacobian(res, z, hi, step_)
-            c_here = 0.5 * r @ r
-            cost = jnp.where(k == 0, jnp.where(jnp.isfinite(c_here), c_here, jnp.inf), cost)
+            z, r, J, cost, lam, nacc = carry
             H = J.T @ J
             g = J.T @ r
             dg = jnp.diag(H)
             step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
-            zn = jnp.clip(z - step, lo, hi)
-            rn = res(zn)
+            first = k == 0
+            # the first pass evaluates the start itself (its J is still zero, so its step is meaningless)
+            zn = jnp.where(first, z, jnp.clip(z - step, lo, hi))
+            rn, Jn = point_and_jacobian(res, zn, hi, step_)
             cn = 0.5 * rn @ rn
-            ok = jnp.isfinite(cn) & (cn < cost) & (k < n_it)
-            z = jnp.where(ok, zn, z); cost = jnp.where(ok, cn, cost)
-            lam = jnp.where(k < n_it, jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9), lam)
-            return (z, cost, lam, nacc + ok, H), None
-        P = z.shape[-1]
-        init = (z, jnp.asarray(jnp.inf, z.dtype), jnp.asarray(self.initial_damping, z.dtype), 0,
-                jnp.zeros((P, P), z.dtype))
-        (z, cost, lam, nacc, H), _ = jax.lax.scan(body, init, jnp.arange(n_it + 1))
-        return LeastSquaresSolution(z, cost, nacc, H)
+            cn = jnp.where(jnp.isfinite(cn), cn, jnp.inf)
+            ok = first | (jnp.isfinite(cn) & (cn < cost))
+            z = jnp.where(ok, zn, z); r = jnp.where(ok, rn, r); J = jnp.where(ok, Jn, J)
+            cost = jnp.where(ok, cn, cost)
+            lam = jnp.where(first, lam, jnp.clip(jnp.where(ok, lam / 3.0, lam * 4.0), 1e-9, 1e9))
+            return (z, r, J, cost, lam, nacc + (ok & ~first)), None
+        r0 = jax.eval_shape(res, z)
+        init = (z, jnp.zeros(r0.shape, z.dtype), jnp.zeros(r0.shape + (P,), z.dtype), jnp.asarray(jnp.inf, z.dtype),
+                jnp.asarray(self.initial_damping, z.dtype), 0)
+        (z, r, J, cost, lam, nacc), _ = jax.lax.scan(body, init, jnp.arange(n_it + 1))
+        return LeastSquaresSolution(z, cost, nacc, J.T @ J)
 
     def evaluations_per_start(self, n_params: int) -> int:
-        """Residual evaluations (simulations) of one start: a Jacobian (P perturbed points and the point)
-        per iteration and at the end, and one trial step per iteration."""
-        return (n_params + 1) * (self.iterations + 1) + self.iterations + 1
+        """Residual evaluations (simulations) of one start: a point and its P perturbations at the start and
+        at every iteration's trial point."""
+        return (n_params + 1) * (self.iterations + 1)
 
 
 class HostSolver(Protocol):
