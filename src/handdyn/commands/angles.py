@@ -1,4 +1,4 @@
-"""``handdyn angles``: joint angles of a model from motion-capture markers (``.trc``), as a trial file."""
+"""``handdyn angles``: joint angles of a model from motion-capture markers (``.trc`` or ``.c3d``), as a trial file."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
     """Library entry point of ``handdyn angles``: write the trial ``out`` (CSV, deg, the model's columns as
     recorded; empty cells where a chain could not be solved), its JSON sidecar, and ``<out stem>.markers.json``
     (what was done: residual per marker, gaps bridged, frames left empty, fitted scale).  ``calibration``: a
-    static ``.trc`` in the neutral posture (every joint at 0) from which the markers' positions on their
+    static ``.trc`` or ``.c3d`` in the neutral posture (every joint at 0) from which the markers' positions on their
     segments are estimated first (:func:`handdyn.model.kinematics.calibrate_markers`).  Returns ``out``."""
     import json
 
@@ -24,7 +24,7 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
 
     from .. import __version__
     from ..core.io import build_trial, hand_size_m, write_trial_csv
-    from ..core.markers import read_marker_map, read_trc
+    from ..core.markers import read_marker_map, read_markers
     from ..core.results import jsonable, write_file
     from ..errors import InputError, OutputError
     from ..model.kinematics import angles_from_markers, calibrate_markers
@@ -36,15 +36,13 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
     for p in (out, out.with_suffix(".json"), report):
         if p.exists() and not force:
             raise OutputError(f"{p}: exists; use --force to replace it")
-    if Path(markers).suffix.lower() != ".trc":
-        raise InputError(f"{markers}: only .trc marker files are read (export .c3d to .trc first)")
     hl, hb = hand_size_m(hand_length, hand_breadth, "--hand-length/--hand-breadth")
     hand = O.load_hand(model_path)
-    data = read_trc(markers)
+    data = read_markers(markers)
     mmap = read_marker_map(marker_map, hand)
     cal = None
     if calibration is not None:
-        cal = calibrate_markers(hand, read_trc(calibration), mmap, hl, hb)
+        cal = calibrate_markers(hand, read_markers(calibration), mmap, hl, hb)
         mmap = cal.markers
     res = angles_from_markers(hand, data, mmap, hl, hb, max_gap_s=max_gap_s, fit_scale=fit_scale)
     lay = hand.layout
@@ -79,7 +77,7 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
 
 def register(app: typer.Typer) -> None:
     @app.command("angles")
-    def angles(markers: Path = typer.Argument(..., help="Marker trajectories (.trc)."),
+    def angles(markers: Path = typer.Argument(..., help="Marker trajectories (.trc or .c3d)."),
                out: Path = typer.Option(..., "-o", "--out", help="Trial file to write (.csv, with its .json sidecar)."),
                marker_map: Path = typer.Option(..., "--marker-map", help="TOML: which marker sits where (docs/model-exchange.md)."),
                model: Optional[Path] = O.ModelOpt,
@@ -88,7 +86,7 @@ def register(app: typer.Typer) -> None:
                max_gap: float = typer.Option(0.1, "--max-gap", help="Bridge occlusions up to this long (s)."),
                fit_scale: bool = typer.Option(False, "--fit-scale", help="Fit the hand length to the markers too."),
                calibration: Optional[Path] = typer.Option(None, "--calibration",
-                                                          help="Static .trc in the neutral posture: estimate the "
+                                                          help="Static .trc or .c3d in the neutral posture: estimate the "
                                                                "markers' positions on their segments from it first."),
                force: bool = typer.Option(False, "--force", help="Replace existing files."),
                quiet: bool = O.QuietOpt):

@@ -1,4 +1,5 @@
-"""Motion-capture markers: the ``.trc`` file format and the marker map of a model.
+"""Motion-capture markers: the ``.trc`` file format, :func:`read_markers` for any marker file (``.trc`` here,
+``.c3d`` in :mod:`handdyn.core.c3d`) and the marker map of a model.
 
 A ``.trc`` file (OpenSim's and most motion-capture systems' text export) holds 3-D marker trajectories: a
 header with the data rate and the units (mm or m), a row of marker names, then one row per frame with the
@@ -109,6 +110,24 @@ def read_trc(path: str | Path) -> MarkerData:
     xyz = np.asarray(rows, float).reshape(len(rows), M, 3) * UNITS_TO_M[units]
     return MarkerData(t, tuple(names), xyz, rate if math.isfinite(rate) else float(1.0 / np.median(np.diff(t))),
                       str(p))
+
+
+MARKER_SUFFIXES = (".trc", ".c3d")
+
+
+def read_markers(path: str | Path) -> MarkerData:
+    """Marker trajectories from a ``.trc`` (:func:`read_trc`) or ``.c3d`` file
+    (:func:`handdyn.core.c3d.read_c3d`), chosen by the file's suffix; positions in m."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix == ".trc":
+        return read_trc(p)
+    if suffix == ".c3d":
+        from .c3d import read_c3d
+
+        return read_c3d(p)
+    raise InputError(f"marker files are read as {' or '.join(MARKER_SUFFIXES)}, not {suffix or 'a file without a suffix'}",
+                     file=p)
 
 
 def write_trc(path: str | Path, data: MarkerData, units: str = "mm") -> Path:
