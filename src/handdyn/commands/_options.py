@@ -15,6 +15,9 @@ FillGapsOpt = typer.Option(False, "--fill-gaps", help="Interpolate NaN/empty gap
 ForceOpt = typer.Option(False, "--force", help="Replace an existing results folder.")
 CutOpt = typer.Option("auto", "--cut", help="'auto': cut out the flexion phase (5-95 % rule); 'none': whole record.")
 CutoffOpt = typer.Option(None, "--lowpass", help="Low-pass cut-off in Hz (default 5 Hz from the model file).")
+GravityOpt = typer.Option(None, "--gravity", help="Gravity on the chains: none (default), an orientation of the "
+                          "hand (palm-down, palm-up, thumb-up, thumb-down, fingers-up, fingers-down) or gx,gy,gz "
+                          "in m/s^2 in the hand frame (x distal, y radial, z dorsal).")
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress output.")
 OutOpt = typer.Option(..., "-o", "--out", help="Results folder to create.")
 

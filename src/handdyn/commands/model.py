@@ -55,11 +55,12 @@ def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=Non
     if out.exists() and not force:
         raise OutputError(f"{out}: exists; use --force to replace it")
     hl, hb = hand_size_m(hand_length, hand_breadth, "--hand-length/--hand-breadth")
-    g = None
-    if gravity is not None:
-        g = [float(v) for v in gravity]
-        if len(g) != 3:
-            raise InputError(f"--gravity takes three numbers (m/s^2, hand frame), got {len(g)}")
+    from ..core.gravity import Gravity, parse_gravity
+
+    if gravity is not None and not isinstance(gravity, (str, Gravity)):   # a vector from library callers
+        gravity = ",".join(str(float(v)) for v in gravity)
+    grav = gravity if isinstance(gravity, Gravity) else parse_gravity(gravity)
+    g = None if grav.vector is None else [float(v) for v in grav.vector]
     hand = O.load_hand(model_path)
     markers = None
     if marker_map is not None:
@@ -84,25 +85,15 @@ def register(app: typer.Typer) -> None:
                hand_length: Optional[float] = typer.Option(None, "--hand-length", help="Hand length in mm (required)."),
                hand_breadth: Optional[float] = typer.Option(None, "--hand-breadth", help="Hand breadth in mm."),
                fmt: Optional[str] = typer.Option(None, "--format", help="mjcf, urdf or osim (default: from the suffix)."),
-               gravity: Optional[str] = typer.Option(None, "--gravity",
-                                                     help="Gravity in the hand frame, m/s^2, as 'gx,gy,gz' "
-                                                          "(MJCF and .osim; default none)."),
+               gravity: Optional[str] = O.GravityOpt,
                marker_map: Optional[Path] = typer.Option(None, "--marker-map",
                                                          help="Marker map TOML: its markers go into the .osim."),
                force: bool = typer.Option(False, "--force", help="Replace an existing file."),
                quiet: bool = O.QuietOpt):
         """Write the subject-scaled model (bodies, joints with their axes and ranges, inertial properties, one
         torque actuator per degree of freedom in MJCF and .osim) for MuJoCo, Pinocchio/URDF tools or OpenSim."""
-        from ..errors import InputError
-
-        g = None
-        if gravity is not None:
-            try:
-                g = [float(v) for v in gravity.split(",")]
-            except ValueError:
-                raise InputError(f"--gravity: three numbers separated by commas, got {gravity!r}") from None
         path = run_export(out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth, fmt=fmt,
-                          gravity=g, marker_map=marker_map, force=force)
+                          gravity=gravity, marker_map=marker_map, force=force)
         if not quiet:
             typer.echo(str(path))
 

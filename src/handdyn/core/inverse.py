@@ -9,6 +9,7 @@ import numpy as np
 from ..errors import InputError
 from ..model.file import as_model
 from .dynamics import inverse_dynamics
+from .gravity import NO_GRAVITY, Gravity, gravity_torques
 from .layout import Layout
 from .parameters import ModelParameters
 from .signal import Kinematics, prepare_kinematics
@@ -19,12 +20,15 @@ class InverseResult(NamedTuple):
     """kin: smoothed kinematics (n, C, J) in the model's layout; chains: the model's chains for the trial's
     hand (:class:`handdyn.model.ChainGroup` s: segments and dynamics); tau: (n, C, J) N m (NaN for chains
     with a joint that was not recorded, and for the padding of shorter chains); digits: indices of the
-    chains modelled (every joint recorded)."""
+    chains modelled (every joint recorded); gravity: the :class:`~handdyn.core.gravity.Gravity` setting and
+    tau_gravity its part of ``tau`` ((n, C, J) N m, None without gravity)."""
 
     kin: Kinematics
     chains: tuple
     tau: np.ndarray
     digits: list[int]
+    gravity: Gravity = NO_GRAVITY
+    tau_gravity: np.ndarray | None = None
 
 
 def check_layout(trial: Trial, layout: Layout) -> None:
@@ -47,10 +51,13 @@ def no_complete_chain(layout: Layout, present: np.ndarray, file, needs: str) -> 
                       + (", ..." if len(layout.all_columns) > 8 else ""))
 
 
-def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", **smooth) -> InverseResult:
+def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", gravity: Gravity = NO_GRAVITY,
+                           **smooth) -> InverseResult:
     """Joint torques tau* = M(theta) theta_dd - V(theta, theta_d) (N m) along the smoothed measurement, for
     every chain of ``model`` (a :class:`handdyn.model.Model`, or :class:`ModelParameters` of a model file)
-    whose joints were all recorded; ``trial`` read for the model's layout."""
+    whose joints were all recorded; ``trial`` read for the model's layout.  With ``gravity`` (a
+    :class:`~handdyn.core.gravity.Gravity` with a vector) the generalized gravity torques of the hand held in
+    that orientation are added (:func:`~handdyn.core.gravity.gravity_torques`)."""
     hand = as_model(model)
     check_layout(trial, hand.layout)
     params: ModelParameters = hand.parameters
@@ -67,4 +74,9 @@ def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", **smooth) 
         full = np.asarray(inverse_dynamics(th, dth, ddth, g.chain))
         for k in slots:
             tau[:, idx[k], :J] = full[:, k]
-    return InverseResult(kin, groups, tau, digits)
+    tau_g = None
+    if gravity.vector is not None and digits:
+        tau_g = gravity_torques(hand, np.nan_to_num(kin.theta), digits, gravity.vector, trial.hand_length_m,
+                                trial.hand_breadth_m)
+        tau = tau + np.where(np.isnan(tau), 0.0, np.nan_to_num(tau_g))
+    return InverseResult(kin, groups, tau, digits, gravity, tau_g)
