@@ -137,3 +137,33 @@ def test_inverse_names_a_bad_gravity_setting(cli, tmp_path, example_csv):
     r = cli("inverse", example_csv, "-o", tmp_path / "o", "--gravity", "upside-down")
     assert r.code == 2 and "--gravity: 'upside-down'" in r.err and "Traceback" not in r.err
     assert not (tmp_path / "o").exists()
+
+
+def test_forces_balance_the_torques_under_gravity(cli, tmp_path, example_csv):
+    """Stage II on the complete torque: with the palm down the extensors hold the fingers' weight (EDC up,
+    against the free movement), with the palm up the flexors do; every frame's moments balance the total
+    torque of ``inverse --gravity`` (passive torque off so that the balance is the tendons' alone)."""
+    edc = {}
+    for setting in ("none", "palm-down", "palm-up"):
+        out = tmp_path / f"f-{setting}"
+        r = cli("forces", example_csv, "-o", out, "--gravity", setting, "--no-passive", "--quiet")
+        assert r.code == 0, r
+        summ = json.loads((out / "summary.json").read_text())
+        assert summ["settings"]["gravity"]["setting"] == setting
+        assert summ["status_counts"]["optimal"] == sum(summ["status_counts"].values())
+        F, arms = pd.read_csv(out / "forces.csv"), pd.read_csv(out / "moment_arms.csv")
+        assert cli("inverse", example_csv, "-o", tmp_path / f"i-{setting}", "--gravity", setting,
+                   "--quiet").code == 0
+        tau = pd.read_csv(tmp_path / f"i-{setting}" / "torques.csv")
+        for joint in ("mcp", "pip", "dip"):
+            cols = [c for c in arms.columns if c.startswith("index_") and c.endswith(f"_{joint}")]
+            moment = sum(arms[c].to_numpy() * F[c[:-len(joint) - 1]].to_numpy() for c in cols)
+            np.testing.assert_allclose(moment, tau[f"index_{joint}"].to_numpy(), rtol=1e-6,
+                                       atol=1e-6 * np.abs(tau[f"index_{joint}"]).max(), err_msg=(setting, joint))
+        edc[setting] = (F["index_edc"].mean(), sum(F[f"index_{k}"].mean() for k in ("fdp", "fds", "ri", "ui", "lum")))
+    # palm down the weight flexes the fingers: the extensor holds them (EDC 0.013 -> 1.4 N on average);
+    # palm up it extends them: the MCP flexors (FDP, FDS, interossei, lumbrical) hold them
+    assert edc["palm-down"][0] > 50 * edc["none"][0]
+    assert edc["palm-up"][1] > 10 * edc["none"][1] and edc["palm-up"][0] < 0.1 * edc["palm-down"][0]
+    r = cli("forces", example_csv, "-o", tmp_path / "ff", "--gravity", "palm-down", "--from-fit", tmp_path)
+    assert r.code == 2 and "a Stage I fit does not model gravity yet" in r.err

@@ -128,11 +128,14 @@ def _fit_folder_table(folder: Path, trial_sha256: str) -> tuple[Path, dict]:
 
 def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, passive: bool = True,
                model_path=None, form: str = "printed", hand_length=None, hand_breadth=None, fill_gaps=False,
-               force: bool = False, cut: str = "none", lowpass=None, quiet: bool = True) -> Path:
-    """Library entry point of the command; returns the results folder."""
+               force: bool = False, cut: str = "none", lowpass=None, gravity=None, quiet: bool = True) -> Path:
+    """Library entry point of the command; returns the results folder.  ``gravity``: a
+    :class:`~handdyn.core.gravity.Gravity` or its command-line text (None: none); with the inverse-dynamics
+    torques only (a Stage I fit has none yet)."""
     import numpy as np
     import pandas as pd
 
+    from ..core.gravity import Gravity, parse_gravity
     from ..core.io import file_sha256
     from ..core.parameters import DIGITS
     from ..core.results import OutputDir, provenance
@@ -148,6 +151,10 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     from ..core.results import check_output
 
+    grav = gravity if isinstance(gravity, Gravity) else parse_gravity(gravity)
+    if grav.vector is not None and from_fit is not None:
+        raise InputError("--gravity applies to the inverse-dynamics torques: a Stage I fit does not model "
+                         "gravity yet, so leave out --from-fit (or --gravity)")
     check_output(out, force)
     hand = O.load_hand(model_path)
     model, lay = hand.parameters, hand.layout
@@ -167,7 +174,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         from ..core.inverse import no_complete_chain, trial_inverse_dynamics
 
         trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
-        res = trial_inverse_dynamics(trial, hand, cut=cut, cutoff_hz=lowpass)
+        res = trial_inverse_dynamics(trial, hand, cut=cut, cutoff_hz=lowpass, gravity=grav)
         complete = list(res.digits)
         if not complete:
             raise no_complete_chain(lay, trial.present, trial_path, "tendon forces need them")
@@ -246,7 +253,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         "command": "forces", **provenance(),
         "input": meta, "torque_source": source, "model": {"sources": list(model.sources)},
         "smoothing": smoothing,
-        "settings": {"form": form, "passive_mcp_torque": passive,
+        "settings": {"form": form, "passive_mcp_torque": passive, "gravity": grav.as_dict(),
                      "objective_set": [n_ for n_, m_ in zip(tendon_names("index"), mask) if m_],
                      "specific_tension_N_cm2": tens["pcsa"]["specific_tension_n_cm2"],
                      "alpha_le_grid": None if solver is None else solver.grid, "digits_modelled": names},
@@ -319,6 +326,7 @@ def register(app: typer.Typer) -> None:
         fill_gaps: bool = O.FillGapsOpt,
         cut: str = typer.Option("none", "--cut", help="'none' (default): whole record; 'auto': flexion phase only."),
         lowpass: Optional[float] = O.CutoffOpt,
+        gravity: Optional[str] = O.GravityOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
@@ -333,6 +341,6 @@ def register(app: typer.Typer) -> None:
         """
         run_forces(trial, out, from_fit=from_fit, passive=passive, model_path=model, form=form,
                    hand_length=hand_length, hand_breadth=hand_breadth, fill_gaps=fill_gaps, force=force,
-                   cut=cut, lowpass=lowpass, quiet=quiet)
+                   cut=cut, lowpass=lowpass, gravity=gravity, quiet=quiet)
         if not quiet:
             typer.echo(f"wrote {out}/forces.csv, moment_arms.csv, summary.json, forces_*.png")
