@@ -135,7 +135,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     import numpy as np
     import pandas as pd
 
-    from ..core.gravity import Gravity, parse_gravity
+    from ..core.gravity import as_gravity
     from ..core.io import file_sha256
     from ..core.parameters import DIGITS
     from ..core.results import OutputDir, provenance
@@ -151,7 +151,7 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     from ..core.results import check_output
 
-    grav = gravity if isinstance(gravity, Gravity) else parse_gravity(gravity)
+    grav = as_gravity(gravity)
     if grav.vector is not None and from_fit is not None:
         raise InputError("--gravity applies to the inverse-dynamics torques: a Stage I fit does not model "
                          "gravity yet, so leave out --from-fit (or --gravity)")

@@ -17,7 +17,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     import numpy as np
     import pandas as pd
 
-    from ..core.gravity import Gravity, parse_gravity
+    from ..core.gravity import as_gravity
     from ..core.inverse import no_complete_chain, trial_inverse_dynamics
     from ..core.results import NETCDF_FILL_VALUE, OutputDir, provenance
     from ..errors import InputError
@@ -28,7 +28,7 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
     from ..core.results import check_output
 
-    grav = gravity if isinstance(gravity, Gravity) else parse_gravity(gravity)
+    grav = as_gravity(gravity)
     check_output(out, force)
     hand = O.load_hand(model_path)
     model, lay = hand.parameters, hand.layout

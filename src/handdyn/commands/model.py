@@ -55,11 +55,9 @@ def run_export(out: Path, *, model_path=None, hand_length=None, hand_breadth=Non
     if out.exists() and not force:
         raise OutputError(f"{out}: exists; use --force to replace it")
     hl, hb = hand_size_m(hand_length, hand_breadth, "--hand-length/--hand-breadth")
-    from ..core.gravity import Gravity, parse_gravity
+    from ..core.gravity import as_gravity
 
-    if gravity is not None and not isinstance(gravity, (str, Gravity)):   # a vector from library callers
-        gravity = ",".join(str(float(v)) for v in gravity)
-    grav = gravity if isinstance(gravity, Gravity) else parse_gravity(gravity)
+    grav = as_gravity(gravity)
     g = None if grav.vector is None else [float(v) for v in grav.vector]
     hand = O.load_hand(model_path)
     markers = None

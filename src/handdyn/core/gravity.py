@@ -82,6 +82,16 @@ def parse_gravity(text: str | None, option: str = "--gravity") -> Gravity:
     return Gravity("vector", np.asarray(v, float))
 
 
+def as_gravity(value, option: str = "--gravity") -> Gravity:
+    """A :class:`Gravity` from what a caller may hold: a Gravity, None, a command-line text
+    (:func:`parse_gravity`) or three numbers (m/s^2, hand frame)."""
+    if isinstance(value, Gravity):
+        return value
+    if value is None or isinstance(value, str):
+        return parse_gravity(value, option)
+    return parse_gravity(",".join(repr(float(v)) for v in np.ravel(value)), option)
+
+
 def gravity_torques(model, theta: np.ndarray, chains, gravity: np.ndarray, hand_length_m: float,
                     hand_breadth_m: float | None = None) -> np.ndarray:
     """The generalized gravity torques g(q) (N m, (n, C, J); NaN where not computed) of ``model``'s chains

@@ -9,7 +9,7 @@ import numpy as np
 from ..errors import InputError
 from ..model.file import as_model
 from .dynamics import inverse_dynamics
-from .gravity import NO_GRAVITY, Gravity, gravity_torques
+from .gravity import NO_GRAVITY, Gravity, as_gravity, gravity_torques
 from .layout import Layout
 from .parameters import ModelParameters
 from .signal import Kinematics, prepare_kinematics
@@ -51,13 +51,15 @@ def no_complete_chain(layout: Layout, present: np.ndarray, file, needs: str) -> 
                       + (", ..." if len(layout.all_columns) > 8 else ""))
 
 
-def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", gravity: Gravity = NO_GRAVITY,
+def trial_inverse_dynamics(trial: Trial, model, *, cut: str = "none", gravity=NO_GRAVITY,
                            **smooth) -> InverseResult:
     """Joint torques tau* = M(theta) theta_dd - V(theta, theta_d) (N m) along the smoothed measurement, for
     every chain of ``model`` (a :class:`handdyn.model.Model`, or :class:`ModelParameters` of a model file)
-    whose joints were all recorded; ``trial`` read for the model's layout.  With ``gravity`` (a
-    :class:`~handdyn.core.gravity.Gravity` with a vector) the generalized gravity torques of the hand held in
-    that orientation are added (:func:`~handdyn.core.gravity.gravity_torques`)."""
+    whose joints were all recorded; ``trial`` read for the model's layout.  With ``gravity`` (a setting of
+    :func:`~handdyn.core.gravity.as_gravity`: a Gravity, a name such as "palm-down", a vector in m/s^2 in the
+    hand frame) the generalized gravity torques of the hand held in that orientation are added
+    (:func:`~handdyn.core.gravity.gravity_torques`)."""
+    gravity = as_gravity(gravity)
     hand = as_model(model)
     check_layout(trial, hand.layout)
     params: ModelParameters = hand.parameters
