@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         free = trial_inverse_dynamics(tr, hand, cut="auto", gravity=NO_GRAVITY)
         for s in SETTINGS:
             res = free if s == "none" else trial_inverse_dynamics(tr, hand, cut="auto", gravity=parse_gravity(s))
-            if s != "none" and s == "palm-down":
+            if s == "palm-down":
                 for d in res.digits:
                     for jj, j in enumerate(("mcp", "pip", "dip")):
                         ratio[j].append(np.max(np.abs(res.tau_gravity[:, d, jj]))

@@ -21,6 +21,7 @@ import xarray as xr
 from handdyn.core.gravity import ORIENTATIONS, STANDARD_GRAVITY, parse_gravity
 from handdyn.errors import InputError
 from handdyn.model import load_hand_model
+from test_model_export import _names
 
 MODELS = {"seed": (None, "example_grasp.csv"), "whole-hand": ("whole-hand", "example_whole_hand.csv")}
 REL = 1e-9
@@ -62,10 +63,6 @@ def inverse_runs(request, tmp_path_factory):
 def _dofs(hand, ds, var):
     a = ds[var].values
     return np.stack([a[:, i, k] for i, c in enumerate(hand.chains) for k in range(c.n_joints)], axis=1)
-
-
-def _names(hand):
-    return [f"{c.name}_{j.name}" for c in hand.chains for j in c.joints]
 
 
 def test_gravity_is_recorded_and_adds_to_the_free_torques(inverse_runs):

@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .markers import UNITS_TO_M, MarkerData
 
 BLOCK = 512
 PARAMETER_KEY = 0x50       # second byte of the header and of the parameter section
 PROCESSORS = {84: "intel", 85: "dec", 86: "mips"}
 _PROCESSOR_CODE = {v: k for k, v in PROCESSORS.items()}
-UNITS_TO_M = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}
 
 
 # ------------------------------------------------------------------------------------------- numbers
@@ -50,10 +50,9 @@ def _dtype(kind: str, processor: str) -> np.dtype:
 def _floats(raw: bytes, processor: str) -> np.ndarray:
     """32-bit floats of a file written by ``processor``.  DEC files hold VAX F floats: the two 16-bit halves
     swapped against IEEE little-endian, and an exponent bias two larger (so the IEEE reading is 4x)."""
-    b = np.frombuffer(raw, np.uint8)
     if processor != "dec":
         return np.frombuffer(raw, _dtype("f4", processor)).astype(float)
-    b = b.reshape(-1, 4)[:, [2, 3, 0, 1]].copy()
+    b = np.frombuffer(raw, np.uint8).reshape(-1, 4)[:, [2, 3, 0, 1]].copy()
     return np.frombuffer(b.tobytes(), "<f4").astype(float) / 4.0
 
 
@@ -132,8 +131,6 @@ def _number(params, key, processor, unsigned16: bool = False):
 def read_c3d(path: str | Path):
     """Read the 3-D points of a ``.c3d`` file as :class:`handdyn.core.markers.MarkerData` (positions in m,
     NaN where a point is not seen, time (s) from the file's first frame)."""
-    from .markers import MarkerData
-
     p = Path(path)
     try:
         buf = p.read_bytes()
