@@ -20,17 +20,19 @@ from handdyn.stage1.synthetic import make_synthetic_trials
 
 
 @pytest.mark.slow
-def test_fit_central_folder_then_file(tmp_path):
+@pytest.mark.parametrize("controller", ["central", "learned"])
+def test_fit_central_folder_then_file(tmp_path, controller):
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     src = tmp_path / "trials"
     src.mkdir()
     for s in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):
         write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
     out = tmp_path / "out"
-    run_fit(src, out, cut="none", controller="central", inputs=1, model_path=tmp_path / "fast.toml")
+    run_fit(src, out, cut="none", controller=controller, inputs=1, model_path=tmp_path / "fast.toml")
     summ = json.loads((out / "summary.json").read_text())
     c = summ["central"]
-    assert summ["controller"] == "central" and c["inputs"] == 1 and c["n_trials"] == 3
+    assert summ["controller"] == controller and c["inputs"] == 1 and c["n_trials"] == 3
+    assert ("learned" in c["map"]) == (controller == "learned")
     assert c["cross_validation"] == "leave-one-trial-out"      # synthetic trials share one subject label
     df = pd.read_csv(out / "central" / "fits.csv")
     assert len(df) == 12 and np.isfinite(df.filter(like="rmse_").to_numpy()).all()
@@ -38,10 +40,10 @@ def test_fit_central_folder_then_file(tmp_path):
     assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == 72 and len(ctl["trials"]) == 3
     one = tmp_path / "one"
     f = sorted(src.glob("*.csv"))[0]
-    run_fit(f, one, cut="none", controller="central", inputs=2, map_path=out / "controller.json",
+    run_fit(f, one, cut="none", controller=controller, inputs=1, map_path=out / "controller.json",
             model_path=tmp_path / "fast.toml")
     s1 = json.loads((one / "summary.json").read_text())
-    assert s1["controller"] == "central" and len(s1["z"]) == 2
+    assert s1["controller"] == controller and len(s1["z"]) == 1
     assert set(s1["rmse_deg"]) == {"index", "middle", "ring", "little"}
     assert all(np.isfinite(v) for d in s1["rmse_deg"].values() for v in d.values())
     sim = pd.read_csv(one / "simulated.csv")
@@ -53,7 +55,7 @@ def test_fit_central_bad_input(cli, tmp_path):
     write_trial_csv(s.trial, tmp_path / "syn.csv")
     for args, msg in ((["--controller", "central"], "--inputs"),
                       (["--controller", "central", "--inputs", "2"], "--map"),
-                      (["--inputs", "2"], "central only"),
+                      (["--inputs", "2"], "learned only"),
                       (["--controller", "middle"], "--controller"),
                       (["--controller", "central", "--inputs", "2", "--map", str(tmp_path / "nope.json")], "map")):
         r = cli("fit", str(tmp_path / "syn.csv"), "-o", str(tmp_path / "o"), *args)

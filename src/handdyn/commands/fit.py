@@ -10,6 +10,10 @@ import typer
 
 from . import _options as O
 
+#: the controllers of a fit: the full one (6 parameters per joint), the central one from k inputs through
+#: the PCA map of fitted trials, and the same through a map learned by the tracking error (issue 23)
+CONTROLLERS = ("full", "central", "learned")
+
 
 def _fitted(fits) -> list[int]:
     """The chains (layout indices, in order) fitted by identifiers [(group, identifier)]."""
@@ -177,7 +181,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     (:mod:`handdyn.stage1.central`).  A folder is first fitted with the full controller (every complete
     digit), then maps are learned from those fits without each trial's subject (or, without subject
     labels, without the trial) unless ``map_path`` (a controller.json) is given; a single file needs
-    ``map_path``.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
+    ``map_path``.  ``controller="learned"``: the same, with maps learned through the simulation by the
+    tracking error of the training trials (:class:`~handdyn.stage1.population.PopulationMap`, started at
+    the PCA map of their full fits) instead of PCA of the fits.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
     information criterion; :mod:`handdyn.stage1.strokes`)."""
     from ..core.inverse import no_complete_chain
     from ..core.results import OutputDir
@@ -190,17 +196,17 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     from ..stage1.identify import METHODS
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
-    if controller not in ("full", "central"):
-        raise InputError(f"--controller must be 'full' or 'central', not {controller!r}")
+    if controller not in CONTROLLERS:
+        raise InputError(f"--controller must be one of {', '.join(CONTROLLERS)}, not {controller!r}")
     central = None
-    if controller == "central":
+    if controller != "full":
         if inputs is None or int(inputs) < 0:
-            raise InputError("--controller central needs --inputs K (K >= 0 inputs)")
+            raise InputError(f"--controller {controller} needs --inputs K (K >= 0 inputs)")
         if select:
             raise InputError("the central controller drives all the hand's chains: do not combine it with --select")
-        central = (int(inputs), _load_map(map_path) if map_path is not None else None)
+        central = (int(inputs), _load_map(map_path) if map_path is not None else None, controller)
     elif inputs is not None or map_path is not None:
-        raise InputError("--inputs and --map apply to --controller central only")
+        raise InputError("--inputs and --map apply to --controller central or learned only")
     strokes = _check_strokes(strokes)
     if central is not None and strokes != "1":
         raise InputError("--strokes applies to the full controller only, not with --controller central")
@@ -314,7 +320,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
             "selection": selection, "skipped": skipped, "n_digit_fits": len(df),
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
-            **({"controller": "central", "central": _central_dir(od, prepared, full_params, hand, central, chunk)}
+            **({"controller": central[2], "central": _central_dir(od, prepared, full_params, hand, central, chunk)}
                if central is not None else {"controller": "full"}),
         })
     return out
@@ -351,7 +357,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     from ..stage1.central import CentralIdentifier, CentralMap
 
     model, lay = hand.parameters, hand.layout
-    k, given = central
+    k, given, kind = central
     hands = [p for p in prepared if p[1].name in full_params and np.isfinite(full_params[p[1].name][0]).all()]
     if len(hands) < (1 if given is not None else 3):
         raise InputError(f"the central controller needs trials with all {lay.n_chains} chains "
@@ -364,7 +370,12 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     else:
         by_subject = None not in subj and len(set(subj)) >= 2
         group = subj if by_subject else names
-        maps = [CentralMap().fit(P[[g != group[i] for g in group]]) for i in range(len(hands))]
+        if kind == "learned":
+            learn = _learner(hands, hand, full_params, names, P, k)
+            by_group = {g: learn(np.array([h != g for h in group])) for g in dict.fromkeys(group)}
+            maps = [by_group[g] for g in group]
+        else:
+            maps = [CentralMap().fit(P[[g != group[i] for g in group]]) for i in range(len(hands))]
         scheme = "leave-one-subject-out" if by_subject else "leave-one-trial-out"
     joints = lay.joints[0]
     rows, zs = [], {}
@@ -383,18 +394,45 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
                              **{f"nmse_{j}": float(ci.torque_nmse_[i, m]) for m, j in enumerate(joints)}})
     df = pd.DataFrame(rows)
     od.write_csv("central/fits.csv", blank_missing(df))      # a diverged k-input fit: empty cells
-    full_map = given if given is not None else CentralMap(k).fit(P)
+    if given is not None:
+        full_map = given
+    else:
+        full_map = learn(np.ones(len(hands), bool)) if kind == "learned" else CentralMap(k).fit(P)
     od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names,
                                       "chains": list(lay.chains), "joints": list(joints)})
     rm = df[[f"rmse_{j}" for j in joints]].to_numpy(float)
     nm = df[[f"nmse_{j}" for j in joints]].to_numpy(float)
     fin = np.isfinite(rm).all(axis=1) & np.isfinite(nm).all(axis=1)
     # over the digit-trials whose k-input fit is finite: one diverged fit does not void the others' numbers
-    return {"inputs": k, "cross_validation": scheme, "n_trials": len(hands),
+    return {"inputs": k, "map": "given" if given is not None else
+            ("learned through the simulation (PopulationMap)" if kind == "learned" else "PCA of the full fits"),
+            "cross_validation": scheme, "n_trials": len(hands),
             "grand_mean_rmse_deg": float(rm[fin].mean()) if fin.any() else None,
             "torque_nmse_median": float(np.median(nm[fin])) if fin.any() else None,
             "digit_trials_not_finite": int((~fin).sum()),
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
+
+
+def _learner(hands, hand, full_params, names, P, k):
+    """A function of a training mask (over ``hands``) that learns a :class:`PopulationMap` of k inputs from
+    those hands' prepared windows (the full fits' onsets), started at the PCA map of their full fits."""
+    import jax
+    import numpy as np
+
+    from ..stage1.central import prepare_hands
+    from ..stage1.identify import stage1_config
+    from ..stage1.population import PopulationMap
+
+    model = hand.parameters
+    data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1]) for p in hands], model,
+                                   [full_params[n][1] for n in names])
+    cfg = stage1_config(model)
+    X = np.log(P).reshape(len(hands), -1)
+
+    def learn(train):
+        idx = np.flatnonzero(train)
+        return PopulationMap(k).fit(jax.tree_util.tree_map(lambda a: a[idx], data), dt, cfg, X[idx])
+    return learn
 
 
 def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force) -> Path:
@@ -410,7 +448,7 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     from ..stage1.selection import fit_window
 
     model, lay = hand.parameters, hand.layout
-    k, cmap = central
+    k, cmap, controller = central
     want = (lay.n_chains, 6, len(lay.joints[0]))
     if tuple(cmap.layout_) != want:
         raise InputError(f"the controller map is for hands of {cmap.layout_[0]} chains x {cmap.layout_[2]} joints; "
@@ -438,7 +476,7 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
         od.write_json("summary.json", {
-            "command": "fit", **provenance(), "controller": "central", "inputs": k,
+            "command": "fit", **provenance(), "controller": controller, "inputs": k,
             "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
             "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
                     "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()},
@@ -506,7 +544,7 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent) or 'central' (all 72 generated from --inputs K inputs through a map learned across fitted trials)."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) or 'learned' (the same through a map learned by the tracking error of the trials, docs/controller.md)."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
@@ -525,8 +563,8 @@ def register(app: typer.Typer) -> None:
         simulations, wall time, status, selection, smoothing, inverse-simulation drift), OUT/simulated.csv
         (time s; simulated angles deg; tau, tau_flex, tau_ext, tau_star N m) and figures.  For a folder:
         OUT/<trial>/..., OUT/fits.csv, OUT/table_rmse.csv (Table 2.2 layout, deg) and OUT/summary.json.
-        With --controller central a folder also gets OUT/central/fits.csv (k-input fits, maps learned
-        without each trial's subject) and OUT/controller.json (the map); one trial needs --map.
+        With --controller central or learned a folder also gets OUT/central/fits.csv (k-input fits, maps
+        learned without each trial's subject) and OUT/controller.json (the map); one trial needs --map.
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                 fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,

@@ -44,14 +44,16 @@ import numpy as np
 from ..errors import InputError
 from .actuator import bounds_array
 from .identify import ActuatorIdentifier, fit_metrics, simulate_fit, stage1_config
-from .parameterisation import CentralInputs, solve_batch
+from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_batch
 from .solvers import LevenbergMarquardt
 from .status import FitStatus
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
 
 N_HAND = 72  # the seed hand: 4 digits x 6 parameters x 3 joints (the default layout of a stored map)
 SEED_LAYOUT = (4, 6, 3)
-CENTRAL = CentralInputs()
+#: rad, the clip of a generated start or end posture: a numerical guard against runaway maps, wider than
+#: any finger joint's range (-90 ... 150 deg)
+POSTURE_BOUNDS_RAD = (-np.pi / 2, 5 * np.pi / 6)
 
 
 def hand_layout(data: FitData) -> tuple[int, int, int]:
@@ -179,8 +181,10 @@ def smallest_k(rmse_by_k: dict, reference: float, tol: float) -> int | None:
 
 # ---------------------------------------------------------------------------------- identification
 class CentralResult(NamedTuple):
-    """Central fits of R hands of D digits of J joints: inputs z (R, k); params (R, D, 6, J); rmse_deg (R, D, J);
-    torque_nmse (R, D, J); cost (R,) LM cost at the solution; n_accepted (R,) accepted LM steps; success; message."""
+    """Central fits of R hands of D digits of J joints: inputs z (R, k); params (R, D, 6, J) (the actuator
+    parameters); rmse_deg (R, D, J); torque_nmse (R, D, J); cost (R,) LM cost at the solution; n_accepted (R,)
+    accepted LM steps; success; message; x (R, P) the hands' digit vectors (for the single actuator the
+    log-parameters; with :class:`~handdyn.stage1.parameterisation.BoundaryInMap` also the postures)."""
 
     z: np.ndarray
     params: np.ndarray
@@ -190,6 +194,7 @@ class CentralResult(NamedTuple):
     n_accepted: np.ndarray
     success: bool
     message: str
+    x: np.ndarray | None = None
 
     @property
     def code(self) -> FitStatus:
@@ -206,28 +211,51 @@ def stack_hands(datas: list[FitData]) -> FitData:
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *datas)
 
 
+def digit_bounds(digit, cfg: dict, n_joints: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (p,) of one digit's vector under the parameterisation ``digit``: the log of the actuator's
+    bounds (``[stage1]``), then for :class:`~handdyn.stage1.parameterisation.BoundaryInMap` the postures'
+    (POSTURE_BOUNDS_RAD per joint, a numerical guard, not a joint range)."""
+    lo, hi = bounds_array(cfg, n_joints)
+    llo, lhi = np.log(lo).ravel(), np.log(hi).ravel()
+    if isinstance(digit, BoundaryInMap):
+        if not isinstance(digit.inner, SingleActuator):
+            raise InputError("a population map over the postures is implemented for the single actuator only")
+        a, b = POSTURE_BOUNDS_RAD
+        return (np.concatenate([llo, np.full(2 * n_joints, a)]), np.concatenate([lhi, np.full(2 * n_joints, b)]))
+    if not isinstance(digit, SingleActuator):
+        raise InputError(f"no bounds for a central map over {digit!r} (its bounds depend on each window)")
+    return llo, lhi
+
+
+def actuator_params(x, digit, D: int, J: int) -> np.ndarray:
+    """The actuator parameters (..., D, 6, J) of digit vectors ``x`` (..., D * p)."""
+    x = np.asarray(x, float)
+    p = digit.size(J)
+    return np.exp(x.reshape(x.shape[:-1] + (D, p))[..., :6 * J]).reshape(x.shape[:-1] + (D, 6, J))
+
+
 def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma", *, starts=None,
-                digit_w=None, iterations: int | None = None) -> CentralResult:
-    """Identify the k inputs of R hands (``data`` with leading axes (R, D): D digits of J joints, P = 6 D J
-    parameters per hand); ``mu`` (R, P) or (P,), ``W`` (R, P, k) or (P, k); ``starts`` (R, S, k) (default
-    z = 0, the population mean); ``digit_w`` (R, D) which digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then
-    predictions).  ``cfg`` is the ``[stage1]`` table."""
+                digit_w=None, iterations: int | None = None, digit=SINGLE) -> CentralResult:
+    """Identify the k inputs of R hands (``data`` with leading axes (R, D): D digits of J joints, P = D x
+    ``digit.size(J)`` (6 D J for the single actuator) map outputs per hand); ``mu`` (R, P) or (P,), ``W``
+    (R, P, k) or (P, k); ``starts`` (R, S, k) (default z = 0, the population mean); ``digit_w`` (R, D) which
+    digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then predictions).
+    ``cfg`` is the ``[stage1]`` table."""
     R = int(data.theta.shape[0])
-    layout = hand_layout(data)
-    D, J = layout[0], layout[2]
-    P = int(np.prod(layout))
+    D, J = int(data.theta.shape[1]), int(data.theta.shape[-1])
+    P = D * digit.size(J)
     mu = np.asarray(mu, float)
     if mu.shape[-1] != P:
         raise InputError(f"the map has {mu.shape[-1]} parameters per hand; the hands' data need {P} "
-                         f"({D} digits x 6 x {J} joints)")
+                         f"({D} digits x {digit.size(J)})")
     mu = np.broadcast_to(mu, (R, P))
     W = np.asarray(W, float)
     W = np.broadcast_to(W, (R,) + W.shape[-2:])
     k = W.shape[-1]
     starts = np.zeros((R, 1, k)) if starts is None else np.asarray(starts, float).reshape(R, -1, k)
     digit_w = np.ones((R, D)) if digit_w is None else np.asarray(digit_w, float)
-    lo, hi = bounds_array(cfg, J)
-    llo, lhi = np.tile(np.log(lo).ravel(), D), np.tile(np.log(hi).ravel(), D)
+    dlo, dhi = digit_bounds(digit, cfg, J)
+    llo, lhi = np.tile(dlo, D), np.tile(dhi, D)
     lmc = cfg["lm"]
     n = int(data.theta.shape[2])
     kw = dict(family=family, n_grade=int(cfg["grade_steps"]))
@@ -238,18 +266,21 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
         free = np.full((R, k), np.inf)      # z is unbounded: the map's output is clipped to the bounds instead
         aux = (jnp.asarray(mu), jnp.asarray(W), jnp.asarray(digit_w), jnp.asarray(np.broadcast_to(llo, (R, P))),
                jnp.asarray(np.broadcast_to(lhi, (R, P))))
-        sol = solve_batch(CENTRAL, solver, jnp.asarray(starts), data, jnp.asarray(-free), jnp.asarray(free), aux,
-                          dt, np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]), n=n,
-                          n_sub=int(cfg.get("fit_substeps", cfg["substeps"])), **kw)
+        sol = solve_batch(CentralInputs(digit), solver, jnp.asarray(starts), data, jnp.asarray(-free),
+                          jnp.asarray(free), aux, dt, np.radians(float(lmc["angle_scale_deg"])),
+                          float(lmc["torque_weight"]), n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])), **kw)
         zz, cc, na = np.asarray(sol.z), np.asarray(sol.cost), np.asarray(sol.n_accepted)
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]
-    logp = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)
-    params = np.exp(logp).reshape((R,) + layout)
-    rmse, nmse = evaluate_hands(params, data, dt, cfg, family)
+    x = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)
+    params = actuator_params(x, digit, D, J)
+    if isinstance(digit, SingleActuator):
+        rmse, nmse = evaluate_hands(params, data, dt, cfg, family)
+    else:
+        rmse, nmse = hand_metrics(x, data, dt, cfg, family, digit)
     ok = bool(np.isfinite(rmse).all())
     return CentralResult(z, params, rmse, nmse, cost, nacc, ok,
-                         f"{k} inputs, {starts.shape[1]} start(s)" if ok else "non-finite simulation for some hand")
+                         f"{k} inputs, {starts.shape[1]} start(s)" if ok else "non-finite simulation for some hand", x)
 
 
 def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "gamma"):
@@ -263,6 +294,36 @@ def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "g
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     rm, nm = (np.asarray(a).reshape(R, D, J) for a in fit_metrics(sim.theta, sim.tau, flat))
     return rm, nm
+
+
+def metrics_from_residuals(r, data: FitData):
+    """RMSE (deg) and torque NMSE (..., D, J) from unit-weighted residual vectors ``r`` (..., D, m) of digits
+    ``data`` (leading axes (..., D)): residuals made with angle scale 1 rad and torque weight 1, laid out as
+    :func:`~handdyn.stage1.parameterisation.residual_function` makes them (kinematic (n, J), torque (n, J),
+    the pre-onset part (2 J)).  The same quantities as :func:`~handdyn.stage1.identify.fit_metrics`, for any
+    parameterisation (its residuals carry its own boundary and pre-onset posture)."""
+    n, J = int(data.theta.shape[-2]), int(data.theta.shape[-1])
+    r = np.asarray(r, float)
+    rk = r[..., :n * J].reshape(r.shape[:-1] + (n, J))
+    rt = r[..., n * J:2 * n * J].reshape(r.shape[:-1] + (n, J))
+    rp = r[..., 2 * n * J:]
+    cnt = np.maximum(np.asarray(data.mask).sum(axis=-1) + np.asarray(data.pre_n), 1.0)[..., None]
+    rmse = np.degrees(np.sqrt(((rk**2).sum(axis=-2) + rp[..., :J] ** 2) / cnt))
+    nmse = ((rt**2).sum(axis=-2) + rp[..., J:] ** 2) / cnt
+    return rmse, nmse
+
+
+def hand_metrics(x, data: FitData, dt: float, cfg: dict, family: str, digit):
+    """RMSE (deg) and torque NMSE (R, D, J) of hands' digit vectors ``x`` (R, P) under the parameterisation
+    ``digit`` on ``data`` (R, D), with the final-metric step count (``substeps``)."""
+    R, D = int(data.theta.shape[0]), int(data.theta.shape[1])
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((R * D,) + a.shape[2:]), data)
+    n = int(flat.theta.shape[1])
+    xf = jnp.asarray(np.asarray(x, float).reshape(R * D, -1))
+    r = residual_batch(digit, xf, flat, None, dt, 1.0, 1.0, n=n, family=family, n_sub=int(cfg["substeps"]),
+                       n_grade=int(cfg["grade_steps"]))
+    rm, nm = metrics_from_residuals(np.asarray(r), flat)
+    return rm.reshape(R, D, -1), nm.reshape(R, D, -1)
 
 
 def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, family: str = "gamma", *,

@@ -3,14 +3,17 @@
 A parameterisation maps the parameter vector ``z`` of one *unit* (a digit, or a whole hand) to the residual
 vector of its simulated movement against the measurement over the whole analysis window (SPEC 5.3 weights:
 kinematic residuals in rad / angle_scale, torque residuals sqrt(w) (tau - tau*) / rms(tau*), and the frames
-before the onset as one residual per joint and kind).  Three are implemented:
+before the onset as one residual per joint and kind).  Four are implemented:
 
 * :class:`SingleActuator` -- the source's two-component actuator per joint: z = the 6J log-parameters of a
   chain of J joints (PARAM_NAMES rows x joints, row-major);
 * :class:`StrokeActuator` -- the same actuator with ``n_extra`` sub-movements (:mod:`handdyn.stage1.strokes`):
   z = 6J log-parameters then ``n_extra`` x (onset s, duration s, J target shifts rad);
-* :class:`CentralInputs` -- the central controller (:mod:`handdyn.stage1.central`): z = the k inputs of one
-  hand of D digits; their 6DJ log-parameters are ``clip(mu + W z, llo, lhi)``, with ``mu``/``W``/bounds and
+* :class:`BoundaryInMap` -- any of the two with the start and end postures as parameters too (instead of
+  the recording's): what a model that generates the whole movement from a few inputs needs;
+* :class:`CentralInputs` -- the central controller (:mod:`handdyn.stage1.central`,
+  :mod:`handdyn.stage1.population`): z = the k inputs of one hand of D digits; their digit vectors (the
+  6DJ log-parameters for the single actuator) are ``clip(mu + W z, llo, lhi)``, with ``mu``/``W``/bounds and
   the digit weights per hand in the unit's ``aux`` data.
 
 A new scheme is one class with a ``residual`` method; :func:`solve_batch` (any device solver of
@@ -84,6 +87,10 @@ class Parameterisation(Protocol):
 class SingleActuator:
     """z = the 6J log-parameters of one chain's actuator; ``aux`` unused."""
 
+    def size(self, n_joints: int) -> int:
+        """Length of z for a chain of ``n_joints`` joints."""
+        return n_params(n_joints)
+
     def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
         return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w)
 
@@ -94,29 +101,69 @@ class StrokeActuator:
 
     n_extra: int
 
+    def size(self, n_joints: int) -> int:
+        return n_params(n_joints) + int(self.n_extra) * (2 + n_joints)
+
     def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
         return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, int(self.n_extra))
+
+
+SINGLE = SingleActuator()
+
+
+@dataclass(frozen=True)
+class BoundaryInMap:
+    """z = ``inner``'s vector, then the start posture theta0 (J, rad) and the end posture theta_end (J, rad):
+    the simulation's boundary comes from the parameters instead of the recording, so that a model which
+    generates them (a population map, :mod:`handdyn.stage1.population`) does not take them from the
+    movement it claims to model.  The movement starts and ends at rest (both velocities 0); the movement
+    time T stays the window's.  The frames before the onset are compared with the parameterised start
+    posture (exactly, through ``FitData.pre_sum``).  ``aux`` is passed to ``inner``."""
+
+    inner: SingleActuator | StrokeActuator = SINGLE
+
+    def size(self, n_joints: int) -> int:
+        return self.inner.size(n_joints) + 2 * n_joints
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        J = d.theta.shape[-1]
+        m = self.inner.size(J)
+        rest = jnp.zeros((J,), d.theta.dtype)
+
+        def res(z):
+            th0, the = z[m:m + J], z[m + J:m + 2 * J]
+            # squared distance of the pre-onset frames from th0, from their distance from the onset posture
+            e = d.theta[0] - th0
+            s1 = rest if d.pre_sum is None else d.pre_sum
+            pre_sse = jnp.maximum(d.pre_sse + 2.0 * e * s1 + d.pre_n * e**2, 0.0)
+            dd = d._replace(boundary=d.boundary._replace(theta0=th0, dtheta0=rest, theta_end=the, dtheta_end=rest),
+                            pre_sse=pre_sse)
+            return self.inner.residual(dd, aux, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub,
+                                       n_grade=n_grade)(z[:m])
+        return res
 
 
 @dataclass(frozen=True)
 class CentralInputs:
     """z = the k inputs of one hand of D digits (``d`` with a leading digit axis).  ``aux`` = (mu (P,),
-    W (P, k), digit weights (D,) 0/1 (which digits' residuals count), llo (P,), lhi (P,)) with P = 6 D J: the
-    hand's log-parameters are ``clip(mu + W z, llo, lhi)`` (z itself is unbounded: the map's output is
-    clipped to the parameter bounds instead)."""
+    W (P, k), digit weights (D,) 0/1 (which digits' residuals count), llo (P,), lhi (P,)) with P = D x the
+    ``digit`` parameterisation's size (6 D J for the single actuator, the hand's log-parameters): the hand's
+    digit vectors are ``clip(mu + W z, llo, lhi)`` (z itself is unbounded: the map's output is clipped to the
+    bounds instead)."""
+
+    digit: SingleActuator | StrokeActuator | BoundaryInMap = SINGLE
 
     def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
         mu, W, digit_w, llo, lhi = aux
         D, J = d.theta.shape[0], d.theta.shape[-1]
+        p = self.digit.size(J)
 
-        def res_p(logp):
+        def res_p(x):
             def one(zd, dd, w):
-                return residual_function(dd, dt, n, family, n_sub, n_grade, angle_scale, torque_w)(zd) * w
-            return jax.vmap(one)(logp.reshape(D, 6 * J), d, digit_w).ravel()
+                return self.digit.residual(dd, None, dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub,
+                                           n_grade=n_grade)(zd) * w
+            return jax.vmap(one)(x.reshape(D, p), d, digit_w).ravel()
         return lambda z: res_p(jnp.clip(mu + W @ z, llo, lhi))
-
-
-SINGLE = SingleActuator()
 
 
 @cached_jit(static_argnames=("param", "solver", "n", "family", "n_sub", "n_grade"))

@@ -34,7 +34,9 @@ class FitData(NamedTuple):
     so every metric and the identification objective include them through three constants:
     pre_sse (D, J) rad^2, the squared distance of the measurement from the held posture summed over those
     frames; pre_tau2 (D, J) N^2 m^2, the summed tau*^2 there (the model's torque is 0); pre_n (D,) their
-    count."""
+    count; pre_sum (D, J) rad, their summed deviation from the onset posture (the first moment, from which
+    the squared distance from any other held posture follows, for a start posture that is a parameter:
+    :class:`~handdyn.stage1.parameterisation.BoundaryInMap`; None: no frames before the onset)."""
 
     theta: jnp.ndarray
     dtheta: jnp.ndarray
@@ -45,6 +47,7 @@ class FitData(NamedTuple):
     pre_sse: jnp.ndarray
     pre_tau2: jnp.ndarray
     pre_n: jnp.ndarray
+    pre_sum: jnp.ndarray | None = None
 
 
 def padded_length(n: int, pad: int) -> int:
@@ -63,7 +66,7 @@ def build_fit_data(theta, dtheta, tau_star, chain: Chain, onset_idx, end_idx, dt
     n = padded_length(max(lens), pad)
     th = np.zeros((D, n, J)); dth = np.zeros((D, n, J)); ts = np.zeros((D, n, J)); mk = np.zeros((D, n))
     the = np.zeros((D, J)); dthe = np.zeros((D, J))
-    pre_sse = np.zeros((D, J)); pre_tau2 = np.zeros((D, J)); pre_n = np.zeros(D)
+    pre_sse = np.zeros((D, J)); pre_tau2 = np.zeros((D, J)); pre_n = np.zeros(D); pre_sum = np.zeros((D, J))
     for d in range(D):
         i0, i1 = int(onset_idx[d]), int(end_idx[d])
         L = lens[d]
@@ -74,12 +77,13 @@ def build_fit_data(theta, dtheta, tau_star, chain: Chain, onset_idx, end_idx, dt
         the[d], dthe[d] = a[i1], b[i1]
         # before the onset the model holds the onset posture with zero torque (see FitData)
         pre_sse[d] = ((a[:i0] - a[i0]) ** 2).sum(axis=0)
+        pre_sum[d] = (a[:i0] - a[i0]).sum(axis=0)
         pre_tau2[d] = (c[:i0] ** 2).sum(axis=0)
         pre_n[d] = i0
     T = np.array([(lens[d] - 1) * dt for d in range(D)])
     bd = Boundary(jnp.asarray(th[:, 0]), jnp.asarray(dth[:, 0]), jnp.asarray(the), jnp.asarray(dthe), jnp.asarray(T))
     return FitData(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ts), jnp.asarray(mk), bd, chain,
-                   jnp.asarray(pre_sse), jnp.asarray(pre_tau2), jnp.asarray(pre_n))
+                   jnp.asarray(pre_sse), jnp.asarray(pre_tau2), jnp.asarray(pre_n), jnp.asarray(pre_sum))
 
 
 def padded_length_classes(lengths, pad: int) -> list[np.ndarray]:

@@ -365,3 +365,22 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
                    # the hands start at their onset: no frames before it
                    jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4)))
     return LatentHands(pop, data, params, zt, mu, W, dt)
+
+
+def weakly_identified_fits(x_true, H, *, rng, scale: float = 0.03, floor: float = 1e-3) -> np.ndarray:
+    """'Individual fits' of units whose true vectors are ``x_true`` (U, p), drawn as a weakly identified
+    identification scatters them: x_true + e with e ~ N(0, scale^2 (H_n + floor I)^-1), H_n the unit's
+    Gauss-Newton matrix ``H`` (U, p, p) at the truth normalised to a unit mean diagonal.  Directions the
+    movement determines (eigenvalues ~ 1) get the error ``scale``; directions it hardly sees (eigenvalues
+    << ``floor``) get up to scale / sqrt(floor): different parameters, the same movement.  This is the
+    population on which PCA of fits spends its components on fitting noise (:mod:`handdyn.stage1.population`)."""
+    x_true = np.asarray(x_true, float)
+    H = np.asarray(H, float)
+    out = np.empty_like(x_true)
+    p = x_true.shape[-1]
+    for u in range(len(x_true)):
+        Hn = H[u] / max(float(np.mean(np.diag(H[u]))), 1e-300)
+        w, V = np.linalg.eigh(0.5 * (Hn + Hn.T))
+        std = scale / np.sqrt(np.maximum(w, 0.0) + floor)
+        out[u] = x_true[u] + V @ (std * rng.normal(size=p))
+    return out
