@@ -81,6 +81,9 @@ def main(argv=None):
     ap.add_argument("--fit-iterations", type=int, default=12, help="LM iterations of a held-out hand's inputs")
     ap.add_argument("--subjects", default=None, help="comma list: only these held-out subjects")
     ap.add_argument("--json", default=None, help="write the summary here")
+    ap.add_argument("--predict", type=float, default=None,
+                    help="also predict: fit on this first fraction of each digit's window, score the rest")
+    ap.add_argument("--predict-ks", default="4,8")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     work = Path(a.work); work.mkdir(parents=True, exist_ok=True)
@@ -150,17 +153,19 @@ def main(argv=None):
                             Xr = X[tr_idx] - mu0
                             Xr = Xr - (Xr @ W0) @ W0.T
                             q = np.linalg.svd(Xr, full_matrices=False)[2][:k - W0.shape[1]].T
+                            # the new inputs start at 0: the start is the previous optimum
                             init = (mu0, np.concatenate([W0, q], axis=1),
-                                    np.concatenate([Z0, (X[tr_idx] - mu0) @ q], axis=1))
+                                    np.concatenate([Z0, np.zeros((len(tr_idx), q.shape[1]))], axis=1))
                         pm = PopulationMap(k, digit=digit, iterations=a.iterations).fit(
                             train, dt, cfg, init, callback=lambda i, c: print(f"      {hyp} k={k} {s}: step {i} "
-                                                                              f"cost {c:.1f}", flush=True))
+                                                                              f"cost {c:.1f} ({time.perf_counter() - t0:.0f} s)", flush=True))
                         prev = (pm.mean_, pm.components_, pm.inputs_)
                         mu, W = pm.mean_, pm.components_
                         rec["map"] = {"cost": pm.cost_.tolist(), "message": pm.message_,
                                       "iterations": pm.n_iterations_, "solves": pm.n_solves_, "wall_s": pm.wall_s_,
                                       "explained_variance": pm.explained_variance_.tolist()}
                         starts = None
+                    np.savez(work / f"map_{hyp}_k{k:02d}_{s}.npz", mu=mu, W=W)
                     res = fit_central(test, dt, mu, W, cfg, starts=starts, iterations=a.fit_iterations, digit=digit)
                     rec["rmse_deg"] = res.rmse_deg.tolist()
                     rec["torque_nmse"] = res.torque_nmse.tolist()
@@ -174,10 +179,137 @@ def main(argv=None):
                 tmp.write_text(json.dumps(rec))
                 tmp.replace(out)
                 print(f"  {hyp:16s} k={k:2d} {s}: RMSE {rm.mean():6.2f} deg ({rec['wall_s']:.0f} s)", flush=True)
+    if a.predict:
+        prediction(a, work, data, preps, onsets, windows, full_log, subj, stems, dt, cfg, subjects)
     summary = summarise(work, fits, stems, subj, frames, dt, cutoff)
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=1))
     print(f"done in {time.perf_counter() - t_start:.0f} s")
+
+
+def seen_part(data, windows, taus, onsets, frac):
+    """The hands' FitData restricted to the first ``frac`` of each digit's whole window (window start to
+    end): the simulated frames after it masked out, the frames before the onset cut to it.  Returns
+    (FitData, seen frames (R, D) in window coordinates)."""
+    R = int(data.theta.shape[0])
+    mask = np.array(data.mask)
+    pre_sse, pre_sum, pre_tau2, pre_n = (np.array(v) for v in (data.pre_sse, data.pre_sum, data.pre_tau2, data.pre_n))
+    seen = np.zeros((R, D), int)
+    for r in range(R):
+        for d in range(D):
+            w, o = windows[r][d], int(onsets[r][d])
+            S = max(int(round(frac * len(w))), 1)
+            seen[r, d] = S
+            mask[r, d, max(S - o, 0):] = 0.0
+            m = min(S, o)
+            pre_sse[r, d] = ((w[:m] - w[o]) ** 2).sum(axis=0)
+            pre_sum[r, d] = (w[:m] - w[o]).sum(axis=0)
+            pre_tau2[r, d] = (taus[r][d][:m] ** 2).sum(axis=0)
+            pre_n[r, d] = m
+    import jax.numpy as jnp
+    return data._replace(mask=jnp.asarray(mask), pre_sse=jnp.asarray(pre_sse), pre_sum=jnp.asarray(pre_sum),
+                         pre_tau2=jnp.asarray(pre_tau2), pre_n=jnp.asarray(pre_n)), seen
+
+
+def trajectories(x, data, digit, dt, cfg, windows, onsets):
+    """Simulated paths (R lists of D (N_d, J) rad, window coordinates: the held start posture before the
+    onset) of digit vectors ``x`` (R, P) on ``data``, from the unit-weighted residuals (theta_sim = r + theta)."""
+    from handdyn.stage1.parameterisation import residual_batch
+    R, _, n, _ = (int(v) for v in data.theta.shape)
+    flat = jax.tree_util.tree_map(lambda a: a.reshape((R * D,) + a.shape[2:]), data)
+    r = np.asarray(residual_batch(digit, jax.numpy.asarray(np.asarray(x).reshape(R * D, -1)), flat, None, dt, 1.0, 1.0,
+                                  n=n, family=cfg.get("family", "gamma"), n_sub=int(cfg["substeps"]),
+                                  n_grade=int(cfg["grade_steps"]))).reshape(R, D, -1)
+    th = np.asarray(data.theta)
+    p = digit.size(J)
+    out = []
+    for i in range(R):
+        hand = []
+        for d in range(D):
+            w, o = windows[i][d], int(onsets[i][d])
+            L = len(w) - o
+            sim = r[i, d, :n * J].reshape(n, J)[:L] + th[i, d, :L]
+            th0 = np.asarray(x).reshape(R, D, p)[i, d, 6 * J:7 * J] if p > 6 * J else w[o]
+            hand.append(np.concatenate([np.repeat(th0[None], o, axis=0), sim]))
+        out.append(hand)
+    return out
+
+
+def unseen_rmse(paths, windows, seen):
+    """(R, D, J) RMSE (deg) of ``paths`` on the frames of each window after its seen part."""
+    return np.array([[np.degrees(np.sqrt(np.mean((p[S:] - w[S:]) ** 2, axis=0)))
+                      for p, w, S in zip(ph, wh, sh)] for ph, wh, sh in zip(paths, windows, seen)])
+
+
+def mean_movement(train_windows, train_onsets, hand_windows, hand_onsets, n_grid: int = 201):
+    """The kinematic baseline of prediction: per digit and joint, the training hands' mean movement from
+    onset to end on normalised time, time-scaled to the hand's own onset and window end (held at its
+    mean start before the onset).  Returns D (N_d, J) paths rad."""
+    u = np.linspace(0.0, 1.0, n_grid)
+    out = []
+    for d in range(D):
+        curves = []
+        for w, o in zip(train_windows, train_onsets):
+            seg = w[d][int(o[d]):]
+            tt = np.linspace(0.0, 1.0, len(seg))
+            curves.append(np.stack([np.interp(u, tt, seg[:, j]) for j in range(J)], axis=1))
+        m = np.mean(curves, axis=0)
+        N, o = len(hand_windows[d]), int(hand_onsets[d])
+        tt = np.linspace(0.0, 1.0, N - o)
+        path = np.stack([np.interp(tt, u, m[:, j]) for j in range(J)], axis=1)
+        out.append(np.concatenate([np.repeat(path[:1], o, axis=0), path]))
+    return out
+
+
+def prediction(a, work, data, preps, onsets, windows, full_log, subj, stems, dt, cfg, subjects):
+    """Fit on the first ``a.predict`` of every window, score the rest (issue 23 item 4)."""
+    taus = [[np.asarray(p.tau_star[d])[:int(p.end[d]) + 1] for d in range(D)] for p in preps]
+    pks = [int(k) for k in a.predict_ks.split(",")]
+    for s in subjects:
+        tr_idx, te_idx = np.flatnonzero(subj != s), np.flatnonzero(subj == s)
+        test = take(data, te_idx)
+        seen_data, seen = seen_part(test, [windows[i] for i in te_idx], [taus[i] for i in te_idx],
+                                    [onsets[i] for i in te_idx], a.predict)
+        win_te, on_te = [windows[i] for i in te_idx], [onsets[i] for i in te_idx]
+        jobs = [(h, k) for h in ("pca", "learned", "pca-boundary", "learned-boundary", "minjerk") for k in pks]
+        jobs += [("full", 72), ("mean-movement", 0)]
+        for hyp, k in jobs:
+            out = work / f"predict_{hyp}_k{k:02d}_{s}.json"
+            if out.exists():
+                continue
+            t0 = time.perf_counter()
+            if hyp == "minjerk":
+                mj = MinimumJerkSynergies(k).fit([windows[i] for i in tr_idx])
+                paths = []
+                for h, S in zip(win_te, seen):
+                    f_ = mj.fit_hand([w[:Sd] for w, Sd in zip(h, S)], dt)
+                    paths.append(mj.paths(f_.inputs, [len(w) for w in h], dt))
+                used = "k inputs"
+            elif hyp == "mean-movement":
+                paths = [mean_movement([windows[i] for i in tr_idx], [onsets[i] for i in tr_idx], h, o)
+                         for h, o in zip(win_te, on_te)]
+                used = "onsets and window ends of the recording"
+            else:
+                digit = BoundaryInMap() if hyp.endswith("boundary") else SINGLE
+                if hyp == "full":
+                    mu, W = full_log[tr_idx].mean(axis=0), np.eye(full_log.shape[1])
+                else:
+                    mp = work / f"map_{hyp}_k{k:02d}_{s}.npz"
+                    if not mp.exists():
+                        print(f"  (no map {mp.name}: run the Pareto part first)")
+                        continue
+                    z = np.load(mp)
+                    mu, W = z["mu"], z["W"]
+                res = fit_central(seen_data, dt, mu, W, cfg, iterations=a.fit_iterations, digit=digit)
+                paths = trajectories(res.x, test, digit, dt, cfg, win_te, on_te)
+                used = ("k inputs, onsets and window ends" if hyp.endswith("boundary")
+                        else "inputs + the recording's start and end state, onsets, window ends")
+            rm = unseen_rmse(paths, win_te, seen)
+            rec = {"hypothesis": hyp, "k": k, "subject": s, "fraction_seen": a.predict,
+                   "test": [stems[i] for i in te_idx], "unseen_rmse_deg": rm.tolist(), "uses": used,
+                   "wall_s": time.perf_counter() - t0}
+            out.write_text(json.dumps(rec))
+            print(f"  predict {hyp:16s} k={k:2d} {s}: unseen RMSE {np.nanmean(rm):6.2f} deg", flush=True)
 
 
 def summarise(work: Path, fits, stems, subj, frames, dt, cutoff) -> dict:
@@ -188,7 +320,22 @@ def summarise(work: Path, fits, stems, subj, frames, dt, cutoff) -> dict:
     full_bic = np.array([criteria_from_rmse(full_rm[i], frames[i], dt, cutoff, inputs_per_hand("full", 0))["bic"]
                          for i in range(len(stems))])
     rows = {}
+    pred = {}
+    for p in sorted(work.glob("predict_*.json")):
+        r = json.loads(p.read_text())
+        row = pred.setdefault((r["hypothesis"], r["k"]), {"rmse": [], "uses": r["uses"], "hands": 0})
+        row["rmse"] += r["unseen_rmse_deg"]; row["hands"] += len(r["test"])
+    prediction_table = []
+    for (hyp, k), row in sorted(pred.items()):
+        rm = np.asarray(row["rmse"], float)
+        prediction_table.append({"hypothesis": hyp, "k": k, "hands": row["hands"], "uses": row["uses"],
+                                 "unseen_grand_mean_rmse_deg": float(np.nanmean(rm)),
+                                 "unseen_median_digit_rmse_deg": float(np.nanmedian(np.nanmean(rm, axis=-1)))})
+        print(f"predict {hyp:16s} k={k:2d} hands {row['hands']:3d}: unseen RMSE {np.nanmean(rm):6.2f} "
+              f"(median {prediction_table[-1]['unseen_median_digit_rmse_deg']:.2f}) deg; uses {row['uses']}")
     for p in sorted(work.glob("*.json")):
+        if p.name.startswith("predict_"):
+            continue
         r = json.loads(p.read_text())
         key = (r["hypothesis"], r["k"])
         row = rows.setdefault(key, {"hands": [], "rmse": [], "bic": []})
@@ -207,7 +354,7 @@ def summarise(work: Path, fits, stems, subj, frames, dt, cutoff) -> dict:
         table.append(ent)
         print(f"{hyp:18s} {k:3d} {ent['inputs_per_hand']:6d} {len(ii):5d} {ent['grand_mean_rmse_deg']:7.2f} "
               f"{ent['median_digit_rmse_deg']:7.2f} {ent['full_same_hands_deg']:9.2f} {dbic:8.1f}")
-    return {"table": table, "full": {"inputs_per_hand": inputs_per_hand("full", 0), "hands": len(stems),
+    return {"table": table, "prediction": prediction_table, "full": {"inputs_per_hand": inputs_per_hand("full", 0), "hands": len(stems),
                                      "grand_mean_rmse_deg": float(full_rm.mean())}}
 
 

@@ -106,6 +106,20 @@ class MinimumJerkSynergies:
             c = np.zeros(0)
         return c, float(np.sum((base + G @ c - y) ** 2))
 
+    def paths(self, inputs, lengths, dt: float) -> list:
+        """The D paths (N_d, J) rad that ``inputs`` (k,) describe on windows of ``lengths`` (N_d,) frames
+        (e.g. inputs identified on a part of a movement, applied to the whole of it)."""
+        inputs = np.asarray(inputs, float)
+        c, t0, T = inputs[:-2], float(inputs[-2]), float(inputs[-1])
+        dummy = [np.zeros((int(N), J)) for N, J in zip(lengths, self.shape_)]
+        base, G, _ = self._design(dummy, dt, t0, T)
+        path = np.radians(base + G @ c)
+        out, i = [], 0
+        for N, J in zip(lengths, self.shape_):
+            out.append(path[i:i + int(N) * J].reshape(int(N), J))
+            i += int(N) * J
+        return out
+
     def fit_hand(self, hand, dt: float) -> KinematicFit:
         """Fit the k inputs of one hand (D windows (N_d, J) rad at interval ``dt`` s)."""
         from scipy.optimize import minimize
