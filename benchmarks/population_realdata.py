@@ -129,6 +129,8 @@ def main(argv=None):
             prev = None
             for k in ks:
                 out = work / f"{hyp}_k{k:02d}_{s}.json"
+                if hyp == "minjerk" and k < 2:
+                    continue             # its onset and duration are two inputs already
                 if out.exists():
                     prev = None          # the warm start is only used within one uninterrupted run
                     continue
