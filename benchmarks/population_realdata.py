@@ -84,6 +84,7 @@ def main(argv=None):
     ap.add_argument("--predict", type=float, default=None,
                     help="also predict: fit on this first fraction of each digit's window, score the rest")
     ap.add_argument("--predict-ks", default="4,8")
+    ap.add_argument("--figure", default=None, help="write the Pareto figure (PNG) here")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     work = Path(a.work); work.mkdir(parents=True, exist_ok=True)
@@ -186,6 +187,8 @@ def main(argv=None):
     summary = summarise(work, fits, stems, subj, frames, dt, cutoff)
     if a.json:
         Path(a.json).write_text(json.dumps(summary, indent=1))
+    if a.figure:
+        pareto_figure(summary, Path(a.figure))
     print(f"done in {time.perf_counter() - t_start:.0f} s")
 
 
@@ -312,6 +315,33 @@ def prediction(a, work, data, preps, onsets, windows, full_log, subj, stems, dt,
                    "wall_s": time.perf_counter() - t0}
             out.write_text(json.dumps(rec))
             print(f"  predict {hyp:16s} k={k:2d} {s}: unseen RMSE {np.nanmean(rm):6.2f} deg", flush=True)
+
+
+def pareto_figure(summary: dict, path: Path) -> None:
+    """Inputs per hand (log axis) against grand-mean RMSE for every hypothesis, the full fits and the
+    source's 2.32 deg."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    names = {"pca": "PCA map, recorded boundary", "learned": "learned map, recorded boundary",
+             "pca-boundary": "PCA map, postures generated", "learned-boundary": "learned map, postures generated",
+             "minjerk": "kinematic baseline (minimum jerk)"}
+    for hyp, label in names.items():
+        rows = sorted((r["inputs_per_hand"], r["grand_mean_rmse_deg"]) for r in summary["table"] if r["hypothesis"] == hyp)
+        if rows:
+            ax.plot(*zip(*rows), "o-", label=label)
+    f = summary["full"]
+    ax.plot([f["inputs_per_hand"]], [f["grand_mean_rmse_deg"]], "ks", label="full Stage I (own fit)")
+    ax.axhline(2.32, color="grey", ls="--", label="source, 2.32 deg")
+    ax.axvline(12, color="grey", ls=":", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("inputs per hand (every number taken from the recording counts)")
+    ax.set_ylabel("grand-mean RMSE, deg (leave-one-subject-out)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def summarise(work: Path, fits, stems, subj, frames, dt, cutoff) -> dict:

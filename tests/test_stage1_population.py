@@ -203,6 +203,9 @@ def test_minimum_jerk_synergies_recover_a_generated_hand():
     f4 = MinimumJerkSynergies(4).fit(train).fit_hand(test, dt)
     assert f4.rmse_deg.max() < 0.05
     np.testing.assert_allclose(f4.inputs[-2:], [t0, T], atol=2e-3)
+    mj = MinimumJerkSynergies(4).fit(train)
+    for a_, b_ in zip(mj.paths(f4.inputs, [len(w) for w in test], dt), f4.theta):   # the inputs alone make the path
+        np.testing.assert_allclose(a_, b_, atol=1e-12)
     f3 = MinimumJerkSynergies(3).fit(train).fit_hand(test, dt)
     assert f3.rmse_deg.mean() > 1.0
     with pytest.raises(Exception):
