@@ -50,6 +50,38 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     assert {"time", "index_mcp", "tau_little_dip", "measured_ring_pip"} <= set(sim.columns)
 
 
+@pytest.mark.slow
+def test_fit_shared_timing_folder_and_file(tmp_path, cli):
+    """``--controller shared-timing``: each hand on its own (no map), one onset for all its chains, alpha and
+    beta shared; a folder gets one subfolder per trial and a table; the inputs are counted in the summary."""
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
+    src = tmp_path / "trials"
+    src.mkdir()
+    for s in make_synthetic_trials(2, seed=11, T_range=(1.0, 1.0), shared_timing=True):
+        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    out = tmp_path / "out"
+    run_fit(src, out, cut="none", controller="shared-timing", model_path=tmp_path / "fast.toml")
+    df = pd.read_csv(out / "shared_timing.csv")
+    assert len(df) == 2 * 12 and np.isfinite(df[["rmse_deg", "torque_nmse"]].to_numpy()).all()
+    for f in sorted(src.glob("*.csv")):
+        s1 = json.loads((out / f.stem / "summary.json").read_text())
+        assert s1["controller"] == "shared-timing" and len(s1["z"]) == 54
+        assert s1["inputs"] == 54 + 1 + 4 + 48 and "shared onset" in s1["inputs_counted"]
+        assert len(set(s1["onset_s"].values())) == 1
+        alphas = {d: s1["params"][d]["alpha"]["mcp"] for d in s1["params"]}
+        assert len(set(alphas.values())) == 1, alphas
+        sim = pd.read_csv(out / f.stem / "simulated.csv")
+        assert {"time", "index_mcp", "tau_little_dip", "measured_ring_pip"} <= set(sim.columns)
+    one = tmp_path / "one"
+    r = cli("fit", sorted(src.glob("*.csv"))[0], "-o", one, "--cut", "none", "--controller", "shared-timing",
+            "--model", tmp_path / "fast.toml", "--quiet")
+    assert r.code == 0, r
+    assert json.loads((one / "summary.json").read_text())["controller"] == "shared-timing"
+    r = cli("fit", sorted(src.glob("*.csv"))[0], "-o", tmp_path / "bad", "--controller", "shared-timing",
+            "--inputs", "3")
+    assert r.code == 2 and "shared-timing" in r.err and "Traceback" not in r.err
+
+
 def test_fit_central_bad_input(cli, tmp_path):
     s = make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0))[0]
     write_trial_csv(s.trial, tmp_path / "syn.csv")

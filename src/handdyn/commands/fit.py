@@ -11,8 +11,9 @@ import typer
 from . import _options as O
 
 #: the controllers of a fit: the full one (6 parameters per joint), the central one from k inputs through
-#: the PCA map of fitted trials, and the same through a map learned by the tracking error (issue 23)
-CONTROLLERS = ("full", "central", "learned")
+#: the PCA map of fitted trials, the same through a map learned by the tracking error, and shared timing
+#: (the chains share onset and time functions; issue 23)
+CONTROLLERS = ("full", "central", "learned", "shared-timing")
 
 
 def _fitted(fits) -> list[int]:
@@ -199,7 +200,12 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     if controller not in CONTROLLERS:
         raise InputError(f"--controller must be one of {', '.join(CONTROLLERS)}, not {controller!r}")
     central = None
-    if controller != "full":
+    if controller == "shared-timing":
+        if inputs is not None or map_path is not None or select or _check_strokes(strokes) != "1":
+            raise InputError("--controller shared-timing fits each hand on its own (its inputs are fixed by the "
+                             "model: alpha, beta per joint and 4 gains per joint and chain): do not combine it "
+                             "with --inputs, --map, --select or --strokes")
+    elif controller != "full":
         if inputs is None or int(inputs) < 0:
             raise InputError(f"--controller {controller} needs --inputs K (K >= 0 inputs)")
         if select:
@@ -215,12 +221,15 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     check_output(out, force)
     hand = O.load_hand(model_path)
     model, lay = hand.parameters, hand.layout
-    if central is not None and len(hand.group_index()) != 1:
+    if (central is not None or controller == "shared-timing") and len(hand.group_index()) != 1:
         # one map generates one stacked problem: chains of different joints (or kinds) do not stack
         raise InputError("the central controller (Ch. V) maps chains that share their joints (one chain group); "
                          "the model's chains form the groups " + "; ".join(
                              ", ".join(lay.chains[i] for i in g) for g in hand.group_index()), file=model_path,
                          hint="fit with --controller full")
+    if controller == "shared-timing":
+        return _run_shared_timing(trial_path, out, hand, hand_length=hand_length, hand_breadth=hand_breadth,
+                                  fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, glob=glob, limit=limit)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
@@ -435,16 +444,55 @@ def _learner(hands, hand, full_params, names, P, k):
     return learn
 
 
+def _hand_columns(kin, lay, flat, params, onsets, dt, cfg) -> dict:
+    """The simulated.csv columns of one hand fitted as a whole (central, learned or shared-timing controller):
+    time, then per joint the simulated angle (deg, held at its start before the digit's onset), its torque
+    (N m, 0 before the onset) and the measured angle (deg).  ``flat`` the hand's FitData (leading axis D),
+    ``params`` (D, 6, J), ``onsets`` (D,) frame indices."""
+    import numpy as np
+
+    from ..stage1.identify import simulate_fit
+
+    n = int(flat.theta.shape[1])
+    sim = simulate_fit(np.asarray(params), flat, dt, n=n, family=cfg.get("family", "gamma"),
+                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    cols = {"time": kin.time + kin.t_offset}
+    N = kin.time.size
+    for i, d in enumerate(lay.chains):
+        on = int(onsets[i]); L = N - on
+        for m, j in enumerate(lay.joints[i]):
+            th = np.full(N, np.asarray(sim.theta)[i, 0, m]); th[on:] = np.asarray(sim.theta)[i, :L, m]
+            tq = np.zeros(N); tq[on:] = np.asarray(sim.tau)[i, :L, m]
+            cols[lay.label(i, m)] = np.degrees(th); cols[f"tau_{lay.label(i, m)}"] = tq
+            cols[f"measured_{lay.label(i, m)}"] = np.degrees(kin.theta[:, i, m])
+    return cols
+
+
+def _hand_summary(trial, trial_path, lay, controller, fitted, dt, extra: dict) -> dict:
+    """summary.json of one hand fitted as a whole: ``fitted`` has ``z_``, ``params_``, ``rmse_deg_``,
+    ``torque_nmse_``, ``onset_index_`` and ``result_`` (a CentralResult)."""
+    from ..core.results import provenance
+    from ..stage1.actuator import params_table
+
+    joints = lay.joints[0]
+    per = lambda a: {d: {j: float(a[i, m]) for m, j in enumerate(joints)} for i, d in enumerate(lay.chains)}
+    return {"command": "fit", **provenance(), "controller": controller, **extra,
+            "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
+            "z": fitted.z_.tolist(), "params": params_table(fitted.params_, lay.chains, joints),
+            "rmse_deg": per(fitted.rmse_deg_), "torque_nmse": per(fitted.torque_nmse_),
+            "onset_s": {d: float(fitted.onset_index_[i] * dt) for i, d in enumerate(lay.chains)},
+            "success": bool(fitted.result_.success), "message": fitted.result_.message,
+            "units": {"angles": "deg", "torque": "N m", "time": "s", "z": "1 (log-parameter units)"}}
+
+
 def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force) -> Path:
     import jax
-    import numpy as np
     import pandas as pd
 
-    from ..core.results import OutputDir, provenance
+    from ..core.results import OutputDir
     from ..errors import InputError
-    from ..stage1.actuator import params_table
     from ..stage1.central import CentralIdentifier, prepare_hands
-    from ..stage1.identify import simulate_fit, stage1_config
+    from ..stage1.identify import stage1_config
     from ..stage1.selection import fit_window
 
     model, lay = hand.parameters, hand.layout
@@ -460,34 +508,62 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     cfg = stage1_config(model)
     data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_])
     flat = jax.tree_util.tree_map(lambda a: a[0], data)
-    n = int(flat.theta.shape[1])
-    sim = simulate_fit(np.asarray(ci.params_), flat, dt, n=n, family=cfg.get("family", "gamma"),
-                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    cols = {"time": kin.time + kin.t_offset}
-    N = kin.time.size
-    joints = lay.joints[0]
-    for i, d in enumerate(lay.chains):
-        on = int(ons[0, i]); L = N - on
-        for m, j in enumerate(joints):
-            th = np.full(N, np.asarray(sim.theta)[i, 0, m]); th[on:] = np.asarray(sim.theta)[i, :L, m]
-            tq = np.zeros(N); tq[on:] = np.asarray(sim.tau)[i, :L, m]
-            cols[lay.label(i, m)] = np.degrees(th); cols[f"tau_{lay.label(i, m)}"] = tq
-            cols[f"measured_{lay.label(i, m)}"] = np.degrees(kin.theta[:, i, m])
+    cols = _hand_columns(kin, lay, flat, ci.params_, ons[0], dt, cfg)
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
-        od.write_json("summary.json", {
-            "command": "fit", **provenance(), "controller": controller, "inputs": k,
-            "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
-            "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
-                    "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()},
-            "z": ci.z_.tolist(), "params": params_table(ci.params_, lay.chains, joints),
-            "rmse_deg": {d: {j: float(ci.rmse_deg_[i, m]) for m, j in enumerate(joints)}
-                         for i, d in enumerate(lay.chains)},
-            "torque_nmse": {d: {j: float(ci.torque_nmse_[i, m]) for m, j in enumerate(joints)}
-                            for i, d in enumerate(lay.chains)},
-            "onset_s": {d: float(ons[0, i] * dt) for i, d in enumerate(lay.chains)},
-            "success": bool(ci.result_.success), "message": ci.result_.message,
-            "units": {"angles": "deg", "torque": "N m", "time": "s", "z": "1 (log-parameter units)"}})
+        od.write_json("summary.json", _hand_summary(trial, trial_path, lay, controller, ci, dt, {
+            "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
+                                 "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()}}))
+    return out
+
+
+def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill_gaps, cut, lowpass, force,
+                       glob, limit) -> Path:
+    """``--controller shared-timing`` on one trial (OUT/simulated.csv, OUT/summary.json) or a folder (the same
+    per trial in OUT/<stem>/, and OUT/shared_timing.csv: RMSE and torque NMSE per trial, chain and joint).
+    No population is learned: every hand is fitted on its own (:mod:`handdyn.stage1.shared_timing`)."""
+    import jax
+    import pandas as pd
+
+    from ..core.io import find_trials
+    from ..core.results import OutputDir
+    from ..errors import InputError
+    from ..stage1.central import prepare_hands
+    from ..stage1.identify import stage1_config
+    from ..stage1.selection import fit_window
+    from ..stage1.shared_timing import SharedTimingIdentifier, inputs_per_hand
+
+    model, lay = hand.parameters, hand.layout
+    cfg = stage1_config(model)
+    folder = Path(trial_path).is_dir()
+    paths = ([q for q in find_trials(Path(trial_path)) if glob == "*" or q.match(glob)][:limit] if folder
+             else [Path(trial_path)])
+    if not paths:
+        raise InputError(f"no trial files matching {glob!r}", file=trial_path)
+    D, J = lay.n_chains, len(lay.joints[0])
+    extra = {"inputs": inputs_per_hand(D, J), "inputs_counted": (
+        f"{inputs_per_hand(D, J) - 1 - D - 4 * D * J} fitted (alpha, beta per joint position shared by the "
+        f"chains, 4 gains per joint and chain), the shared onset, {D} window ends and {4 * D * J} recorded start "
+        "and end angles and velocities")}
+    rows = []
+    with OutputDir(out, force=force) as od:
+        for p in paths:
+            trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
+            kin, _, _ = fit_window(trial, model, cut, lowpass)
+            chain = _hand_chain(hand, trial)
+            f = SharedTimingIdentifier(model=model).fit(kin, chain)
+            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_])
+            flat = jax.tree_util.tree_map(lambda a: a[0], data)
+            prefix = f"{p.stem}/" if folder else ""
+            od.write_csv(f"{prefix}simulated.csv",
+                         pd.DataFrame(_hand_columns(kin, lay, flat, f.params_, ons[0], dt, cfg)))
+            od.write_json(f"{prefix}summary.json", _hand_summary(trial, p, lay, "shared-timing", f, dt, extra))
+            for i, d in enumerate(lay.chains):
+                for m, j in enumerate(lay.joints[i]):
+                    rows.append({"trial": p.stem, "chain": d, "joint": j, "rmse_deg": float(f.rmse_deg_[i, m]),
+                                 "torque_nmse": float(f.torque_nmse_[i, m])})
+        if folder:
+            od.write_csv("shared_timing.csv", pd.DataFrame(rows))
     return out
 
 
@@ -544,7 +620,7 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) or 'learned' (the same through a map learned by the tracking error of the trials, docs/controller.md)."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),

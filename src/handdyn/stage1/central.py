@@ -358,7 +358,7 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
 
 
 # ------------------------------------------------------------------------------------ from kinematics
-def _prepare_each(kins, chains, model=None, onsets=None):
+def prepare_each(kins, chains, model=None, onsets=None):
     """Per-hand Stage I preparation (windows, onsets): returns (problems, onsets, stage-I config)."""
     cfg = stage1_config(model)
     preps, ons = [], []
@@ -393,7 +393,7 @@ def prepare_hands(kins, chains, model=None, onsets=None):
     """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
     as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
     length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
-    preps, ons, cfg = _prepare_each(kins, chains, model, onsets)
+    preps, ons, cfg = prepare_each(kins, chains, model, onsets)
     data, dt = _stack_prepared(preps, ons, cfg)
     return data, dt, np.stack(ons), preps
 
@@ -431,7 +431,7 @@ class CentralIdentifier:
         maps = list(maps) if maps is not None else [self.central_map] * len(kins)
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
-        preps, ons, cfg = _prepare_each(kins, chains, self.model, onsets)
+        preps, ons, cfg = prepare_each(kins, chains, self.model, onsets)
         return self._fit_problems(preps, ons, maps, starts, cfg)
 
     def fit_arrays(self, theta, dtheta, ddtheta, chain, dt: float, starts=None) -> "CentralIdentifier":

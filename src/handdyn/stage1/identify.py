@@ -660,6 +660,36 @@ def stage1_solver(method: str, cfg: dict, iterations: int | None = None):
     raise InputError(f"unknown least-squares method '{method}'", hint="use 'lm' or 'trf'")
 
 
+def screened_starts(data: FitData, dt: float, cfg: dict, n_keep: int, *, n: int, family: str, n_sub: int,
+                    n_grade: int) -> tuple[np.ndarray, int]:
+    """Starts of the least-squares identification of D digits (``data`` with leading axis D; SPEC 5.3): the
+    equation-error grid's best points and (``[stage1.lm] closed_loop_start``) the closed-loop designs, each
+    clipped into the bounds and screened by one simulation; the ``n_keep`` cheapest per digit.  Returns
+    (log-parameters (D, n_keep, 6J), the number K of candidates screened per digit)."""
+    lmc = cfg["lm"]
+    J = int(data.theta.shape[-1])
+    lo, hi = bounds_array(cfg, J)
+    # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
+    # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
+    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])
+    # never below the lower bounds: LM keeps its start when no step is accepted, so a start outside the
+    # bounds would be returned as the "identified" parameters
+    floor = np.maximum(floor, lo)
+    cands, _ = equation_error_starts(data, dt, cfg, family, int(lmc["equation_error_candidates"]))
+    if bool(lmc["closed_loop_start"]):
+        cl = lmc["closed_loop"]
+        cands = np.concatenate([cands, closed_loop_starts(data, tuple(cl["omegas"]), tuple(cl["zetas"]),
+                                                          tuple(cl["alphas"]), float(cl["beta"]),
+                                                          float(cl["flex_fraction"]))], axis=1)
+    D, K = cands.shape[:2]
+    zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, n_params(J))
+    weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
+    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, *weights, n=n, family=family,
+                                  n_sub=n_sub, n_grade=n_grade))
+    pick = np.argsort(costs, axis=1)[:, :n_keep]
+    return np.take_along_axis(zc, pick[:, :, None], axis=1), K
+
+
 def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     """The structure-exploiting identification (SPEC 5.3) with the identifier's least-squares solver:
     equation-error and closed-loop starts screened by one simulation each, the cheapest S solved, the best
@@ -674,26 +704,9 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     J = P.n_joints
     npar = n_params(J)
     lo, hi = bounds_array(cfg, J)
-    # Gains the equation-error fit puts at the lower bound have (almost) no effect on the simulation, so in
-    # log-parameters their gradient vanishes and LM could never raise them: start them a little higher.
-    floor = lo.copy(); floor[:4] = float(lmc["start_gain_floor"])
-    # never below the lower bounds: LM keeps its start when no step is accepted, so a start outside the
-    # bounds would be returned as the "identified" parameters
-    floor = np.maximum(floor, lo)
-    n_eq = int(lmc["equation_error_candidates"])
-    cands, _ = equation_error_starts(data, dt, cfg, sim_kw["family"], n_eq)
-    if bool(lmc["closed_loop_start"]):
-        cl = lmc["closed_loop"]
-        cands = np.concatenate([cands, closed_loop_starts(data, tuple(cl["omegas"]), tuple(cl["zetas"]),
-                                                          tuple(cl["alphas"]), float(cl["beta"]),
-                                                          float(cl["flex_fraction"]))], axis=1)
-    D, K = cands.shape[:2]
-    zc = np.log(np.clip(cands, floor, hi)).reshape(D, K, npar)
     weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
-    # screening: one simulation per candidate, the S cheapest start the solver
-    costs = np.asarray(cost_batch(SINGLE, jnp.asarray(zc), data, None, dt, *weights, n=n, **fit_kw))
-    pick = np.argsort(costs, axis=1)[:, :S]
-    z0 = np.take_along_axis(zc, pick[:, :, None], axis=1)
+    z0, K = screened_starts(data, dt, cfg, S, n=n, **fit_kw)
+    D = z0.shape[0]
     zlo, zhi = (np.broadcast_to(np.log(b).ravel(), (D, npar)) for b in (lo, hi))
     sol = run_starts(solver, SINGLE, z0, data, zlo, zhi, None, dt, *weights, n=n, **fit_kw)
     best = sol.best()

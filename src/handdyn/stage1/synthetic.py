@@ -53,13 +53,14 @@ class SyntheticTrial(NamedTuple):
     strokes: np.ndarray | None = None
 
 
-def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2)):
+def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2), shared_timing: bool = False):
     """Parameters (..., 6, 3) drawn through closed-loop properties at the end of the movement: natural
     frequency omega in [8, 16] / T (rad/s; ``omega_T``) per digit, damping ratio zeta in [0.8, 2.5] per joint, split
     between the flexor and the extensor (q ~ 1 and s = beta at u = 1) by uniform fractions in [0.2, 0.95];
     alpha ~ U[6, 30] 1/s per digit; joints of a digit within +-20 % of the digit's omega and alpha;
     beta ~ U[1, 20] per joint; gains clipped to ``gain_bounds`` (the source's 1e-6..1e-2 N m/rad, N m s/rad).
-    ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`."""
+    ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`.  ``shared_timing``: alpha and beta of
+    the first draw for every digit of the batch (per joint; :mod:`handdyn.stage1.shared_timing`)."""
     shape = inertia_diag.shape
     T = np.asarray(T)[..., None]
     # frequency and activation rate shared by the joints of a digit (within +-20 %): joints with very
@@ -69,6 +70,9 @@ def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2)):
     zeta = rng.uniform(0.8, 2.5, shape)
     alpha = rng.uniform(6.0, 30.0, shape[:-1] + (1,)) * jit()
     beta = rng.uniform(1.0, 20.0, shape)
+    if shared_timing:
+        first = (0,) * (len(shape) - 1)
+        alpha, beta = (np.broadcast_to(a[first], shape) for a in (alpha, beta))
     k = inertia_diag * omega**2
     d = 2.0 * zeta * np.sqrt(k * inertia_diag)
     f1, f2 = rng.uniform(0.2, 0.95, shape), rng.uniform(0.2, 0.95, shape)
@@ -102,11 +106,13 @@ def plausible(theta, dtheta, theta0, theta_end, n_T) -> np.ndarray:
 def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameters | None = None,
                           hand_length_mm: float = 190.0, noise_deg: float = 0.5, fs: float = 120.0,
                           pre_s: float = 0.3, post_s: float = 0.3, T_range=(0.8, 1.4), family: str = "gamma",
-                          max_rounds: int = 40, sub_movements: int = 0) -> list[SyntheticTrial]:
+                          max_rounds: int = 40, sub_movements: int = 0,
+                          shared_timing: bool = False) -> list[SyntheticTrial]:
     """``n_trials`` synthetic 4-digit trials (see the module docstring).  Deterministic for a ``seed``.
 
     ``sub_movements`` > 0 adds that many extra strokes per digit (:func:`draw_strokes`): the movement
-    flexes in steps through intermediate target postures."""
+    flexes in steps through intermediate target postures.  ``shared_timing``: the four digits of a trial
+    share alpha and beta per joint (the shared-timing hypothesis, :mod:`handdyn.stage1.shared_timing`)."""
     model = model or load_model()
     rng = np.random.default_rng(seed)
     seg = hand_segments(model, hand_length_mm / 1e3)
@@ -122,7 +128,8 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
         n = n_T + int(round(post_s * 120))          # the movement continues (held by the actuator) after T
         th0 = np.radians(rng.uniform(-5, 20, (batch, 4, 3)))
         th_end = th0 + np.radians(rng.uniform(25, 75, (batch, 4, 3)) * np.array([1.0, 1.0, 0.6]))
-        params = _draw(rng, effective_inertia(chain, th0, th_end), np.full((batch, 4), T))
+        params = _draw(rng, effective_inertia(chain, th0, th_end), np.full((batch, 4), T),
+                       shared_timing=shared_timing)
         z = jnp.zeros_like(jnp.asarray(th0))
         bd = Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T)
         if sub_movements:

@@ -1,0 +1,63 @@
+"""Shared timing (issue 23): the digits of a hand share onset and time functions, each keeps its gains."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handdyn.core.anthropometry import hand_segments
+from handdyn.core.dynamics import ChainParams
+from handdyn.core.parameters import load_model
+from handdyn.stage1.shared_timing import (SharedTimingIdentifier, inputs_per_hand, project,
+                                          shared_timing_weights)
+from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics
+
+
+@pytest.mark.parametrize("by_joint", [True, False])
+def test_the_map_shares_alpha_and_beta_and_frees_every_gain(by_joint):
+    D, J = 4, 3
+    W = shared_timing_weights(D, J, by_joint)
+    k = (2 * J if by_joint else 2) + 4 * D * J
+    assert W.shape == (6 * D * J, k) and set(np.unique(W)) == {0.0, 1.0}
+    assert np.all(W.sum(axis=1) == 1)                       # every log-parameter is set by exactly one input
+    z = np.random.default_rng(0).normal(size=k)
+    p = (W @ z).reshape(D, 6, J)
+    assert np.all(p[:, 4:] == p[:1, 4:])                     # alpha and beta equal in every digit
+    if not by_joint:
+        assert np.all(p[:, 4:] == p[:1, 4:, :1])             # ... and in every joint
+    gains = p[:, :4].ravel()
+    assert len(np.unique(gains)) == 4 * D * J                 # the gains are free
+    np.testing.assert_allclose(project(W @ z, W), z, atol=1e-12)
+    # the projection of a hand that does not share its timing averages the digits' log alpha / log beta
+    x = np.random.default_rng(1).normal(size=6 * D * J)
+    zx = project(x, W).reshape(-1)
+    np.testing.assert_allclose(zx[:J] if by_joint else zx[:1],
+                               x.reshape(D, 6, J)[:, 4].mean(0) if by_joint else x.reshape(D, 6, J)[:, 4].mean(),
+                               atol=1e-12)
+    # every number of the hand counts: fitted inputs, the shared onset, D window ends, 4DJ recorded states
+    assert inputs_per_hand(D, J, by_joint) == k + 1 + D + 4 * D * J
+
+
+@pytest.mark.slow
+def test_shared_timing_tracks_hands_that_share_it_and_not_those_that_do_not():
+    """Generated 4-digit hands (0.5 deg noise) whose digits share alpha and beta per joint are tracked within
+    the noise by 54 inputs (instead of 72) with every digit's alpha and beta equal and one onset; hands drawn
+    with each digit's own timing are tracked markedly worse (the hypothesis can lose)."""
+    model = load_model()
+    chain = ChainParams.from_segments(hand_segments(model, 0.19))
+    rm = {}
+    for shared in (True, False):
+        trials = make_synthetic_trials(3, seed=3, model=model, shared_timing=shared, noise_deg=0.5)
+        kins = [synthetic_kinematics(st, model) for st in trials]
+        fits = SharedTimingIdentifier(model=model).fit_many(kins, [chain] * len(kins))
+        for st, f in zip(trials, fits):
+            assert f.params_.shape == (4, 6, 3) and f.n_inputs_ == 54 and f.result_.success
+            assert np.all(f.onset_index_ == f.onset_index_[0])
+            np.testing.assert_allclose(f.params_[:, 4:], np.broadcast_to(f.params_[:1, 4:], (4, 2, 3)), rtol=1e-12)
+            if shared:
+                assert np.all(st.params[:, 4:] == st.params[:1, 4:])      # the generator shares them
+        rm[shared] = np.stack([f.rmse_deg_ for f in fits])
+    print("shared-timing RMSE deg: shared hands", rm[True].mean(axis=(1, 2)).round(3),
+          "independent hands", rm[False].mean(axis=(1, 2)).round(3))
+    assert rm[True].max() < 0.6                               # within the 0.5 deg noise at every joint
+    assert rm[False].mean() > 1.5 * rm[True].mean()
