@@ -8,11 +8,17 @@ import pandas as pd
 import pytest
 
 import handdyn  # noqa: F401
-from conftest import FAST_LM_TOML
+from conftest import FAST_LM_TOML, run_main
 
 from handdyn.commands.fit import run_fit
 from handdyn.core.io import write_trial_csv
 from handdyn.stage1.synthetic import make_synthetic_trials
+
+
+def run_fit_code(trial, out, *, controller, map_path, model_path) -> int:
+    """``handdyn fit`` through the entry point with one input; its exit code."""
+    return run_main("fit", trial, "-o", out, "--cut", "none", "--controller", controller, "--inputs", "1",
+                    "--map", map_path, "--model", model_path, "--quiet")
 
 
 # FAST_LM_TOML: this test checks the plumbing (maps, outputs, the single-trial path); the identification
@@ -20,7 +26,7 @@ from handdyn.stage1.synthetic import make_synthetic_trials
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["central", "learned"])
+@pytest.mark.parametrize("controller", ["central", "learned", "central-boundary", "learned-boundary"])
 def test_fit_central_folder_then_file(tmp_path, controller):
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     src = tmp_path / "trials"
@@ -32,12 +38,16 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     summ = json.loads((out / "summary.json").read_text())
     c = summ["central"]
     assert summ["controller"] == controller and c["inputs"] == 1 and c["n_trials"] == 3
-    assert ("learned" in c["map"]) == (controller == "learned")
+    boundary = controller.endswith("-boundary")
+    assert ("learned" in c["map"]) == controller.startswith("learned")
+    assert ("postures generated" in c["map"]) == boundary
     assert c["cross_validation"] == "leave-one-trial-out"      # synthetic trials share one subject label
     df = pd.read_csv(out / "central" / "fits.csv")
     assert len(df) == 12 and np.isfinite(df.filter(like="rmse_").to_numpy()).all()
     ctl = json.loads((out / "controller.json").read_text())
-    assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == 72 and len(ctl["trials"]) == 3
+    # the boundary maps generate 6 parameters and 2 postures per joint: 4 digits x 8 x 3
+    assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == (96 if boundary else 72) and len(ctl["trials"]) == 3
+    assert ctl["controller"] == controller
     one = tmp_path / "one"
     f = sorted(src.glob("*.csv"))[0]
     run_fit(f, one, cut="none", controller=controller, inputs=1, map_path=out / "controller.json",
@@ -48,6 +58,17 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     assert all(np.isfinite(v) for d in s1["rmse_deg"].values() for v in d.values())
     sim = pd.read_csv(one / "simulated.csv")
     assert {"time", "index_mcp", "tau_little_dip", "measured_ring_pip"} <= set(sim.columns)
+    if boundary:
+        # the simulation starts at the generated posture: the first simulated frame is the map's theta0
+        mu = np.asarray(ctl["map"]["mean"]).reshape(4, 8, 3)
+        W = np.asarray(ctl["map"]["components"])[:, :1].reshape(4, 8, 3)
+        th0 = np.degrees(mu[0, 6] + W[0, 6] * s1["z"][0])
+        np.testing.assert_allclose(sim[["index_mcp", "index_pip", "index_dip"]].to_numpy()[0], th0, atol=1e-6)
+        # a map of the other kind is refused with one line
+        other = "central" if controller == "central-boundary" else "learned"
+        r = run_fit_code(f, tmp_path / "other", controller=other, map_path=out / "controller.json",
+                         model_path=tmp_path / "fast.toml")
+        assert r == 2
 
 
 @pytest.mark.slow

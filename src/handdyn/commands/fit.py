@@ -13,7 +13,9 @@ from . import _options as O
 #: the controllers of a fit: the full one (6 parameters per joint), the central one from k inputs through
 #: the PCA map of fitted trials, the same through a map learned by the tracking error, and shared timing
 #: (the chains share onset and time functions; issue 23)
-CONTROLLERS = ("full", "central", "learned", "shared-timing")
+CONTROLLERS = ("full", "central", "learned", "central-boundary", "learned-boundary", "shared-timing")
+#: the controllers whose map generates the start and end postures too (BoundaryInMap digit vectors)
+BOUNDARY_CONTROLLERS = ("central-boundary", "learned-boundary")
 
 
 def _fitted(fits) -> list[int]:
@@ -238,8 +240,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
     if central is not None:
         if central[1] is None:
-            raise InputError("--controller central on one trial needs --map controller.json (written by a folder "
-                             "run with --controller central)")
+            raise InputError(f"--controller {controller} on one trial needs --map controller.json (written by a "
+                             f"folder run with --controller {controller})")
         return _run_central_file(trial, Path(trial_path), out, hand, cut, lowpass, central, force)
     kin, sel, info = fit_window(trial, model, cut, lowpass)
     if not kin.complete_digits():
@@ -374,25 +376,29 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     names = [p[1].name for p in hands]
     subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
     P = np.stack([full_params[n][0] for n in names])
+    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind)
     if given is not None:
         maps, scheme = [given] * len(hands), "given map"
     else:
         by_subject = None not in subj and len(set(subj)) >= 2
         group = subj if by_subject else names
-        if kind == "learned":
-            learn = _learner(hands, hand, full_params, names, P, k)
+        if kind.startswith("learned"):
+            learn = _learner(hands, hand, full_params, names, X, k, digit)
             by_group = {g: learn(np.array([h != g for h in group])) for g in dict.fromkeys(group)}
             maps = [by_group[g] for g in group]
         else:
-            maps = [CentralMap().fit(P[[g != group[i] for g in group]]) for i in range(len(hands))]
+            maps = [CentralMap().fit(X[[g != group[i] for g in group]], log=True, layout=layout)
+                    for i in range(len(hands))]
         scheme = "leave-one-subject-out" if by_subject else "leave-one-trial-out"
     joints = lay.joints[0]
     rows, zs = [], {}
     for c in range(0, len(hands), chunk):
         sl = slice(c, c + chunk)
         part = hands[sl]
-        starts = np.stack([m.project(p, k) for m, p in zip(maps[sl], P[sl])])[:, None, :] if k else None
-        fits = CentralIdentifier(k, model=model).fit_many([p[2] for p in part], [_hand_chain(hand, p[1]) for p in part],
+        # each hand starts at its full fit's projection on its map (least squares in the map's units)
+        starts = (np.stack([(x - m.mean_) @ m.weights(k) for m, x in zip(maps[sl], X[sl])])[:, None, :]
+                  if k else None)
+        fits = CentralIdentifier(k, model=model, digit=digit).fit_many([p[2] for p in part], [_hand_chain(hand, p[1]) for p in part],
                                                           maps=maps[sl], starts=starts,
                                                           onsets=[full_params[p[1].name][1] for p in part])
         for p, ci in zip(part, fits):
@@ -406,15 +412,20 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     if given is not None:
         full_map = given
     else:
-        full_map = learn(np.ones(len(hands), bool)) if kind == "learned" else CentralMap(k).fit(P)
-    od.write_json("controller.json", {"inputs": k, "map": full_map.to_dict(), "trials": names,
-                                      "chains": list(lay.chains), "joints": list(joints)})
+        full_map = (learn(np.ones(len(hands), bool)) if kind.startswith("learned")
+                    else CentralMap(k).fit(X, log=True, layout=layout))
+    od.write_json("controller.json", {"inputs": k, "controller": kind, "map": full_map.to_dict(), "trials": names,
+                                      "chains": list(lay.chains), "joints": list(joints),
+                                      "digit_vector": ("6 log-parameter rows, theta0 and theta_end (rad) per joint"
+                                                       if kind in BOUNDARY_CONTROLLERS else
+                                                       "6 log-parameter rows per joint")})
     rm = df[[f"rmse_{j}" for j in joints]].to_numpy(float)
     nm = df[[f"nmse_{j}" for j in joints]].to_numpy(float)
     fin = np.isfinite(rm).all(axis=1) & np.isfinite(nm).all(axis=1)
     # over the digit-trials whose k-input fit is finite: one diverged fit does not void the others' numbers
     return {"inputs": k, "map": "given" if given is not None else
-            ("learned through the simulation (PopulationMap)" if kind == "learned" else "PCA of the full fits"),
+            ("learned through the simulation (PopulationMap)" if kind.startswith("learned") else "PCA of the full fits")
+            + (", start and end postures generated" if kind in BOUNDARY_CONTROLLERS else ""),
             "cross_validation": scheme, "n_trials": len(hands),
             "grand_mean_rmse_deg": float(rm[fin].mean()) if fin.any() else None,
             "torque_nmse_median": float(np.median(nm[fin])) if fin.any() else None,
@@ -422,9 +433,29 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
-def _learner(hands, hand, full_params, names, P, k):
-    """A function of a training mask (over ``hands``) that learns a :class:`PopulationMap` of k inputs from
-    those hands' prepared windows (the full fits' onsets), started at the PCA map of their full fits."""
+def _digit_vectors(hands, hand, full_params, names, P, kind):
+    """What the controller's map generates per hand: (digit parameterisation, X (R, D p) the hands' full
+    fits as map vectors, the map's layout (D, rows, J)).  The boundary controllers' vectors add each digit's
+    recorded start and end posture (rad, from the windows at the full fits' onsets) to its log-parameters."""
+    import numpy as np
+
+    from ..stage1.central import prepare_hands
+    from ..stage1.parameterisation import SINGLE, BoundaryInMap
+
+    R, D, _, J = P.shape
+    if kind not in BOUNDARY_CONTROLLERS:
+        return SINGLE, np.log(P).reshape(R, -1), (D, 6, J)
+    data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1]) for p in hands], hand.parameters,
+                                  [full_params[n][1] for n in names])
+    bd = data.boundary
+    X = np.concatenate([np.log(P).reshape(R, D, 6 * J), np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2)
+    return BoundaryInMap(), X.reshape(R, -1), (D, 8, J)
+
+
+def _learner(hands, hand, full_params, names, X, k, digit):
+    """A function of a training mask (over ``hands``) that learns a :class:`PopulationMap` of k inputs over
+    ``digit`` vectors from those hands' prepared windows (the full fits' onsets), started at the PCA map of
+    their full fits' vectors ``X`` (R, D p)."""
     import jax
     import numpy as np
 
@@ -436,11 +467,10 @@ def _learner(hands, hand, full_params, names, P, k):
     data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1]) for p in hands], model,
                                    [full_params[n][1] for n in names])
     cfg = stage1_config(model)
-    X = np.log(P).reshape(len(hands), -1)
 
     def learn(train):
         idx = np.flatnonzero(train)
-        return PopulationMap(k).fit(jax.tree_util.tree_map(lambda a: a[idx], data), dt, cfg, X[idx])
+        return PopulationMap(k, digit=digit).fit(jax.tree_util.tree_map(lambda a: a[idx], data), dt, cfg, X[idx])
     return learn
 
 
@@ -487,7 +517,11 @@ def _hand_summary(trial, trial_path, lay, controller, fitted, dt, extra: dict) -
 
 def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force) -> Path:
     import jax
+    import jax.numpy as jnp
+    import numpy as np
     import pandas as pd
+
+    from ..stage1.parameterisation import SINGLE, BoundaryInMap
 
     from ..core.results import OutputDir
     from ..errors import InputError
@@ -497,17 +531,31 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
 
     model, lay = hand.parameters, hand.layout
     k, cmap, controller = central
-    want = (lay.n_chains, 6, len(lay.joints[0]))
+    boundary = controller in BOUNDARY_CONTROLLERS
+    J = len(lay.joints[0])
+    want = (lay.n_chains, 8 if boundary else 6, J)
     if tuple(cmap.layout_) != want:
+        if cmap.layout_[0] == want[0] and cmap.layout_[2] == J:
+            raise InputError(f"the controller map {'does not generate' if boundary else 'generates'} the start and "
+                             f"end postures: it is not a --controller {controller} map",
+                             hint="use the controller its folder run was made with")
         raise InputError(f"the controller map is for hands of {cmap.layout_[0]} chains x {cmap.layout_[2]} joints; "
                          f"the model has {want[0]} chains x {want[2]} joints", hint="learn a map for this model "
                          "with a folder run of --controller central")
     kin, sel, info = fit_window(trial, model, cut, lowpass)
     chain = _hand_chain(hand, trial)
-    ci = CentralIdentifier(k, cmap, model=model).fit(kin, chain)
+    digit = BoundaryInMap() if boundary else SINGLE
+    ci = CentralIdentifier(k, cmap, model=model, digit=digit).fit(kin, chain)
     cfg = stage1_config(model)
     data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_])
     flat = jax.tree_util.tree_map(lambda a: a[0], data)
+    if boundary:
+        # the simulation starts and ends at the generated postures (at rest), not the recorded ones
+        x = np.asarray(ci.result_.x).reshape(lay.n_chains, 8 * J)
+        rest = np.zeros((lay.n_chains, J))
+        flat = flat._replace(boundary=flat.boundary._replace(
+            theta0=jnp.asarray(x[:, 6 * J:7 * J]), dtheta0=jnp.asarray(rest), theta_end=jnp.asarray(x[:, 7 * J:]),
+            dtheta_end=jnp.asarray(rest)))
     cols = _hand_columns(kin, lay, flat, ci.params_, ons[0], dt, cfg)
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
@@ -620,7 +668,7 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),

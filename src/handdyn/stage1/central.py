@@ -137,7 +137,9 @@ class CentralMap:
         seed = self.layout_ == SEED_LAYOUT
         return {"kind": "pca-log-parameters", "n_samples": int(self.n_samples_),
                 "layout": ("log of params (4 digits index..little, 6 PARAM_NAMES, 3 joints MCP, PIP, DIP) row-major"
-                           if seed else f"log of params {self.layout_} (digits, 6 PARAM_NAMES, joints) row-major"),
+                           if seed else f"log of params {self.layout_} (digits, 6 PARAM_NAMES, joints) row-major"
+                           if self.layout_[1] == 6 else f"{self.layout_} (digits, rows, joints) row-major: the log of "
+                           "the 6 PARAM_NAMES rows, then theta0 and theta_end in rad (BoundaryInMap vectors)"),
                 "shape": list(self.layout_),
                 "mean": self.mean_.tolist(), "components": self.components_.tolist(),
                 "explained_variance": self.explained_variance_.tolist(),
@@ -406,6 +408,9 @@ class CentralIdentifier:
     n_inputs : k, the number of inputs (0 ... the map's ``max_inputs``).
     central_map : a fitted :class:`CentralMap` (or one per hand, passed to ``fit_many``).
     model, family, iterations : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
+    digit : what the map generates per digit: the single actuator's log-parameters (default), or with
+        :class:`~handdyn.stage1.parameterisation.BoundaryInMap` also the start and end postures (a map of
+        layout (D, 8, J): 6 parameter rows, then theta0 and theta_end in rad).
 
     ``fit(kin, chain)`` sets ``z_`` (k,), ``params_`` (4, 6, 3), ``rmse_deg_`` (4, 3), ``torque_nmse_`` (4, 3),
     ``onset_index_`` (4,) and ``result_`` (:class:`CentralResult`).  Starts: z = 0 (the population mean) and
@@ -413,12 +418,13 @@ class CentralIdentifier:
     """
 
     def __init__(self, n_inputs: int, central_map: CentralMap | None = None, *, model=None,
-                 family: str | None = None, iterations: int | None = None):
+                 family: str | None = None, iterations: int | None = None, digit=SINGLE):
         self.n_inputs = int(n_inputs)
         self.central_map = central_map
         self.model = model
         self.family = family
         self.iterations = iterations
+        self.digit = digit
 
     def fit(self, kin, chain, starts=None) -> "CentralIdentifier":
         r = self.fit_many([kin], [chain], starts=None if starts is None else np.asarray(starts)[None])[0]
@@ -478,10 +484,11 @@ class CentralIdentifier:
         st = np.stack(base, axis=1)
         if starts is not None and k > 0:
             st = np.concatenate([st, np.asarray(starts, float).reshape(R, -1, k)], axis=1)
-        res = fit_central(data, dt, mus, W, cfg, fam, starts=st, iterations=self.iterations)
+        res = fit_central(data, dt, mus, W, cfg, fam, starts=st, iterations=self.iterations, digit=self.digit)
         out = []
         for r in range(R):
-            c = CentralIdentifier(k, maps[r], model=self.model, family=fam, iterations=self.iterations)
+            c = CentralIdentifier(k, maps[r], model=self.model, family=fam, iterations=self.iterations,
+                                  digit=self.digit)
             c.z_, c.params_ = res.z[r], res.params[r]
             c.rmse_deg_, c.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
             c.onset_index_ = ons[r]

@@ -56,7 +56,7 @@ import numpy as np
 from .._jitcache import cached_jit
 from ..errors import InputError
 from .central import digit_bounds
-from .parameterisation import SINGLE, SingleActuator, cost_batch
+from .parameterisation import SINGLE, BoundaryInMap, SingleActuator, cost_batch
 from .problem import FitData, padded_length, padded_length_classes
 from .solvers import point_and_jacobian
 
@@ -358,6 +358,9 @@ class PopulationMap:
             d["shape"] = [D, 6, J]
         else:
             d["digit_vector"] = [D, p]
+            if isinstance(self.digit, BoundaryInMap) and isinstance(self.digit.inner, SingleActuator):
+                # rows: the 6 parameter rows, theta0, theta_end: it reads back as a CentralMap of that layout
+                d["shape"] = [D, p // J, J]
         return d
 
 
