@@ -47,7 +47,8 @@ def test_shared_timing_tracks_hands_that_share_it_and_not_those_that_do_not():
     chain = ChainParams.from_segments(hand_segments(model, 0.19))
     rm = {}
     for shared in (True, False):
-        trials = make_synthetic_trials(3, seed=3, model=model, shared_timing=shared, noise_deg=0.5)
+        trials = make_synthetic_trials(3, seed=3, model=model, shared_timing=shared, noise_deg=0.5,
+                                        T_range=(1.0, 1.0))      # one window length: one compiled fit
         kins = [synthetic_kinematics(st, model) for st in trials]
         fits = SharedTimingIdentifier(model=model).fit_many(kins, [chain] * len(kins))
         for st, f in zip(trials, fits):
