@@ -103,6 +103,50 @@ def test_fit_shared_timing_folder_and_file(tmp_path, cli):
     assert r.code == 2 and "shared-timing" in r.err and "Traceback" not in r.err
 
 
+def test_fit_minjerk_folder(tmp_path, cli):
+    """``--controller minjerk --inputs K``: the kinematic baseline from the command line, held out trial by
+    trial (synthetic trials share one subject label), K numbers per hand, paths and RMSE written."""
+    src = tmp_path / "trials"
+    src.mkdir()
+    for s in make_synthetic_trials(4, seed=11, T_range=(1.0, 1.0)):
+        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    out = tmp_path / "out"
+    r = cli("fit", src, "-o", out, "--cut", "none", "--controller", "minjerk", "--inputs", "3", "--quiet")
+    assert r.code == 0, r
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["controller"] == "minjerk" and summ["inputs"] == 3 and summ["n_trials"] == 4
+    assert summ["cross_validation"] == "leave-one-trial-out"
+    assert all(len(v) == 3 for v in summ["inputs_per_trial"].values())
+    df = pd.read_csv(out / "minjerk" / "fits.csv")
+    assert len(df) == 4 * 12 and np.isfinite(df["rmse_deg"]).all()
+    # the command is the library's baseline on Stage I's windows, trial held out (here: the first trial)
+    from handdyn.analysis.kinematic_baseline import MinimumJerkSynergies
+    from handdyn.core.anthropometry import trial_chain
+    from handdyn.core.io import read_trial
+    from handdyn.core.parameters import load_model
+    from handdyn.stage1.central import prepare_each
+    from handdyn.stage1.selection import fit_window
+
+    model = load_model()
+    files = sorted(src.glob("*.csv"))
+    trs = [read_trial(f) for f in files]
+    kins = [fit_window(t, model, "none", None)[0] for t in trs]
+    preps, _, _ = prepare_each(kins, [trial_chain(model, t)[1] for t in trs], model)
+    win = [[np.asarray(p.theta[d])[:int(p.end[d]) + 1] for d in range(4)] for p in preps]
+    f0 = MinimumJerkSynergies(3).fit(win[1:]).fit_hand(win[0], preps[0].dt)
+    np.testing.assert_allclose(summ["inputs_per_trial"][files[0].stem], f0.inputs, rtol=1e-9)
+    np.testing.assert_allclose(df[df.trial == files[0].stem]["rmse_deg"], np.ravel(f0.rmse_deg), rtol=1e-9)
+    assert summ["grand_mean_rmse_deg"] > 0
+    sim = pd.read_csv(out / "minjerk" / "simulated" / f"{sorted(src.glob('*.csv'))[0].stem}.csv")
+    assert {"time", "index_mcp", "little_dip"} <= set(sim.columns)
+    one = sorted(src.glob("*.csv"))[0]
+    for args, msg in ((["--inputs", "1"], "K >= 2"), ([], "K >= 2")):
+        r = cli("fit", one, "-o", tmp_path / "bad", "--controller", "minjerk", *args)
+        assert r.code == 2 and msg in r.err and "Traceback" not in r.err, r
+    r = cli("fit", one, "-o", tmp_path / "bad", "--controller", "minjerk", "--inputs", "3")
+    assert r.code == 2 and "needs a folder" in r.err, r
+
+
 def test_fit_central_bad_input(cli, tmp_path):
     s = make_synthetic_trials(1, seed=3, T_range=(1.0, 1.0))[0]
     write_trial_csv(s.trial, tmp_path / "syn.csv")

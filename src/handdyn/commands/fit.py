@@ -13,7 +13,7 @@ from . import _options as O
 #: the controllers of a fit: the full one (6 parameters per joint), the central one from k inputs through
 #: the PCA map of fitted trials, the same through a map learned by the tracking error, and shared timing
 #: (the chains share onset and time functions; issue 23)
-CONTROLLERS = ("full", "central", "learned", "central-boundary", "learned-boundary", "shared-timing")
+CONTROLLERS = ("full", "central", "learned", "central-boundary", "learned-boundary", "shared-timing", "minjerk")
 #: the controllers whose map generates the start and end postures too (BoundaryInMap digit vectors)
 BOUNDARY_CONTROLLERS = ("central-boundary", "learned-boundary")
 
@@ -202,7 +202,17 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     if controller not in CONTROLLERS:
         raise InputError(f"--controller must be one of {', '.join(CONTROLLERS)}, not {controller!r}")
     central = None
-    if controller == "shared-timing":
+    if controller == "minjerk":
+        if inputs is None or int(inputs) < 2:
+            raise InputError("--controller minjerk needs --inputs K (K >= 2: K - 2 postural synergies, the shared "
+                             "onset and duration)")
+        if map_path is not None or select or _check_strokes(strokes) != "1":
+            raise InputError("--controller minjerk learns its synergies from the folder: do not combine it with "
+                             "--map, --select or --strokes")
+        if not Path(trial_path).is_dir():
+            raise InputError("--controller minjerk needs a folder of trials (its synergies are learned from the "
+                             "other subjects' trials)", file=trial_path)
+    elif controller == "shared-timing":
         if inputs is not None or map_path is not None or select or _check_strokes(strokes) != "1":
             raise InputError("--controller shared-timing fits each hand on its own (its inputs are fixed by the "
                              "model: alpha, beta per joint and 4 gains per joint and chain): do not combine it "
@@ -223,12 +233,16 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     check_output(out, force)
     hand = O.load_hand(model_path)
     model, lay = hand.parameters, hand.layout
-    if (central is not None or controller == "shared-timing") and len(hand.group_index()) != 1:
+    if (central is not None or controller in ("shared-timing", "minjerk")) and len(hand.group_index()) != 1:
         # one map generates one stacked problem: chains of different joints (or kinds) do not stack
         raise InputError("the central controller (Ch. V) maps chains that share their joints (one chain group); "
                          "the model's chains form the groups " + "; ".join(
                              ", ".join(lay.chains[i] for i in g) for g in hand.group_index()), file=model_path,
                          hint="fit with --controller full")
+    if controller == "minjerk":
+        return _run_minjerk(Path(trial_path), out, hand, int(inputs), hand_length=hand_length,
+                            hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force,
+                            glob=glob, limit=limit)
     if controller == "shared-timing":
         return _run_shared_timing(trial_path, out, hand, hand_length=hand_length, hand_breadth=hand_breadth,
                                   fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, glob=glob, limit=limit)
@@ -615,6 +629,75 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     return out
 
 
+def _run_minjerk(folder: Path, out: Path, hand, k: int, *, hand_length, hand_breadth, fill_gaps, cut, lowpass,
+                 force, glob, limit) -> Path:
+    """``--controller minjerk --inputs K`` on a folder: the kinematic baseline of issue 23
+    (:class:`~handdyn.analysis.kinematic_baseline.MinimumJerkSynergies`), K numbers per hand and nothing
+    taken from the recording.  Each trial's synergies are learned from the other subjects' trials (without
+    subject labels: the other trials); its windows are Stage I's (the detected onsets' analysis windows).
+    Writes OUT/minjerk/fits.csv (RMSE per trial, chain and joint), OUT/minjerk/simulated/<stem>.csv (the
+    paths, deg) and OUT/summary.json."""
+    import numpy as np
+    import pandas as pd
+
+    from ..analysis.kinematic_baseline import MinimumJerkSynergies
+    from ..core.io import find_trials
+    from ..core.results import OutputDir, provenance
+    from ..errors import InputError
+    from ..stage1.central import prepare_each
+    from ..stage1.selection import fit_window
+
+    model, lay = hand.parameters, hand.layout
+    paths = [q for q in find_trials(folder) if glob == "*" or q.match(glob)][:limit]
+    trials, kins, chains = [], [], []
+    for p in paths:
+        trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
+        kin, _, _ = fit_window(trial, model, cut, lowpass)
+        trials.append(trial); kins.append(kin); chains.append(_hand_chain(hand, trial))
+    if len(paths) < 3:
+        raise InputError(f"--controller minjerk needs at least 3 trials (synergies from the others); {len(paths)} "
+                         "found", file=folder)
+    preps, _, _ = prepare_each(kins, chains, model)
+    windows = [[np.asarray(pr.theta[d])[:int(pr.end[d]) + 1] for d in range(pr.n_digits)] for pr in preps]
+    subj = [str(t.subject) if t.subject is not None else None for t in trials]
+    by_subject = None not in subj and len(set(subj)) >= 2
+    group = subj if by_subject else [p.stem for p in paths]
+    rows, inputs = [], {}
+    with OutputDir(out, force=force) as od:
+        for g in dict.fromkeys(group):
+            train = [w for w, h in zip(windows, group) if h != g]
+            if len(train) < 2:
+                raise InputError("--controller minjerk needs at least two training trials per held-out group",
+                                 file=folder)
+            mj = MinimumJerkSynergies(k).fit(train)
+            for i in (i for i, h in enumerate(group) if h == g):
+                dt = preps[i].dt
+                f = mj.fit_hand(windows[i], dt)
+                inputs[paths[i].stem] = f.inputs.tolist()
+                cols = {"time": np.arange(max(len(w) for w in windows[i])) * dt}
+                for d, name in enumerate(lay.chains):
+                    for m, j in enumerate(lay.joints[d]):
+                        rows.append({"trial": paths[i].stem, "subject": subj[i], "digit": name, "joint": j,
+                                     "rmse_deg": float(f.rmse_deg[d][m])})
+                        col = np.full(len(cols["time"]), np.nan)
+                        col[:len(f.theta[d])] = np.degrees(f.theta[d][:, m])
+                        cols[lay.label(d, m)] = col
+                od.write_csv(f"minjerk/simulated/{paths[i].stem}.csv",
+                             pd.DataFrame(cols).ffill())
+        df = pd.DataFrame(rows)
+        od.write_csv("minjerk/fits.csv", df)
+        od.write_json("summary.json", {
+            "command": "fit", **provenance(), "controller": "minjerk", "inputs": k,
+            "inputs_counted": f"{k}: {k - 2} postural-synergy coefficients, the shared onset and duration; "
+                              "nothing from the recording",
+            "cross_validation": "leave-one-subject-out" if by_subject else "leave-one-trial-out",
+            "n_trials": len(paths), "grand_mean_rmse_deg": float(df["rmse_deg"].mean()),
+            "inputs_per_trial": inputs, "files": ["minjerk/fits.csv", "minjerk/simulated/"],
+            "units": {"angles": "deg", "time": "s from the window start", "inputs": "synergy coefficients (deg), "
+                      "onset and duration s"}})
+    return out
+
+
 def table_2_2(df, layout=None) -> dict:
     """Mean and SD of RMSE (deg) per digit and joint over the fitted digit-trials whose RMSE is finite, and
     the grand mean over them; a diverged fit (non-finite RMSE) is counted (``n_not_finite``), never averaged
@@ -668,7 +751,7 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
