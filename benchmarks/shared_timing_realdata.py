@@ -11,6 +11,11 @@ the four window ends (4), the recorded start and end angles and velocities (48).
 stored in ``--work`` (the run resumes); the summary gives the grand-mean RMSE (mean over digit-trials and
 joints), the median digit RMSE and the mean BIC per hand (:func:`handdyn.stage1.model_selection.criteria_from_rmse`
 over the whole analysis window).  Hand length 181.4 mm, cut "auto", as the other real-data benchmarks.
+
+``--delta-bic-from benchmarks/results/population_realdata_r1.json`` adds ΔBIC against the full Stage I fits
+without refitting them: it refits the kinematic baseline rows of that table (no simulation; the windows do
+not depend on the onsets), checks that they reproduce its grand means, and takes the full fits' mean BIC
+per hand as the baseline's mean BIC less its stored ΔBIC (every baseline k must give the same value).
 """
 
 from __future__ import annotations
@@ -42,6 +47,8 @@ def main(argv=None):
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--variants", default="joint,hand", help="joint: alpha, beta per joint position; hand: one pair")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--delta-bic-from", type=Path, default=None,
+                    help="population_realdata JSON whose kinematic-baseline rows give the full fits' mean BIC")
     a = ap.parse_args(argv)
     a.work.mkdir(parents=True, exist_ok=True)
     model = load_model()
@@ -91,8 +98,53 @@ def main(argv=None):
         print(f"{variant}: {e['hands']} hands, {e['inputs_per_hand']} inputs per hand ({e['inputs_fitted']} fitted), "
               f"grand mean {e['grand_mean_rmse_deg']:.2f} deg, median digit {e['median_digit_rmse_deg']:.2f}, "
               f"per joint {np.round(e['per_joint_mean_deg'], 2).tolist()}, mean BIC {e['mean_bic_per_hand']:.1f}")
+    if a.delta_bic_from is not None:
+        full = full_fits_mean_bic(json.loads(a.delta_bic_from.read_text()), files, model)
+        for e in summary.values():
+            e["full_fits_mean_bic_per_hand"] = full
+            e["delta_bic_vs_full_mean_per_hand"] = e["mean_bic_per_hand"] - full
+        print("full fits' mean BIC per hand", round(full, 2), {v: round(e["delta_bic_vs_full_mean_per_hand"], 1)
+                                                                for v, e in summary.items()})
     if a.json is not None:
         a.json.write_text(json.dumps(summary, indent=1))
+
+
+def full_fits_mean_bic(pop: dict, files, model) -> float:
+    """The full Stage I fits' mean BIC per hand behind a population_realdata table, from its kinematic-baseline
+    rows: each refitted here (leave-one-subject-out, as there) must reproduce the stored grand mean to 1e-9
+    relative, and mean BIC(baseline) - ΔBIC(baseline) must agree across k to 1e-6."""
+    from handdyn.analysis.kinematic_baseline import MinimumJerkSynergies
+    from handdyn.stage1.central import prepare_each
+
+    kins, chains = [], []
+    for f in files:
+        tr = read_trial(f, hand_length_mm=HAND_MM)
+        kins.append(fit_window(tr, model, "auto", None)[0]); chains.append(trial_chain(model, tr)[1])
+    preps, _, _ = prepare_each(kins, chains, model)
+    win = [[np.asarray(p.theta[d])[:int(p.end[d]) + 1] for d in range(p.n_digits)] for p in preps]
+    subj = np.array([f.stem.split("_")[0] for f in files])
+    dt, cutoff = preps[0].dt, float(kins[0].info["lowpass_hz"])
+    rows = [r for r in pop["table"] if r["hypothesis"] == "minjerk" and r["k"] <= 4]
+    if not rows:
+        raise SystemExit("no kinematic-baseline rows with k <= 4 in the population table")
+    est = []
+    for r in rows:
+        k = int(r["k"])
+        rm = [None] * len(files)
+        for s in sorted(set(subj)):
+            mj = MinimumJerkSynergies(k).fit([win[i] for i in np.flatnonzero(subj != s)])
+            for i in np.flatnonzero(subj == s):
+                rm[i] = np.asarray(mj.fit_hand(win[i], dt).rmse_deg)
+        rm = np.stack(rm)
+        if not np.isclose(rm.mean(), r["grand_mean_rmse_deg"], rtol=1e-9, atol=0):
+            raise SystemExit(f"minjerk k={k}: {rm.mean()} deg here, {r['grand_mean_rmse_deg']} in the table: "
+                             "not the same hands or windows")
+        bic = [criteria_from_rmse(rm[i], np.array([len(w) for w in win[i]]), dt, cutoff, k)["bic"]
+               for i in range(len(files))]
+        est.append(float(np.mean(bic)) - float(r["delta_bic_vs_full_mean_per_hand"]))
+    if np.ptp(est) > 1e-6 * max(1.0, abs(est[0])):
+        raise SystemExit(f"the baseline rows disagree on the full fits' mean BIC: {est}")
+    return est[0]
 
 
 if __name__ == "__main__":
