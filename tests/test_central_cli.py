@@ -137,6 +137,11 @@ def test_fit_minjerk_folder(tmp_path, cli):
     np.testing.assert_allclose(summ["inputs_per_trial"][files[0].stem], f0.inputs, rtol=1e-9)
     np.testing.assert_allclose(df[df.trial == files[0].stem]["rmse_deg"], np.ravel(f0.rmse_deg), rtol=1e-9)
     assert summ["grand_mean_rmse_deg"] > 0
+    # --glob picks the folder's trials (here 3 of the 4)
+    r = cli("fit", src, "-o", tmp_path / "glob", "--cut", "none", "--controller", "minjerk", "--inputs", "2",
+            "--glob", "synthetic_11_00[012].csv", "--quiet")
+    assert r.code == 0, r
+    assert json.loads((tmp_path / "glob" / "summary.json").read_text())["n_trials"] == 3
     sim = pd.read_csv(out / "minjerk" / "simulated" / f"{sorted(src.glob('*.csv'))[0].stem}.csv")
     assert {"time", "index_mcp", "little_dip"} <= set(sim.columns)
     one = sorted(src.glob("*.csv"))[0]

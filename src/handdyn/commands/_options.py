@@ -13,6 +13,7 @@ HandLengthOpt = typer.Option(None, "--hand-length", help="Hand length in mm (ove
 HandBreadthOpt = typer.Option(None, "--hand-breadth", help="Hand breadth in mm (overrides the sidecar).")
 FillGapsOpt = typer.Option(False, "--fill-gaps", help="Interpolate NaN/empty gaps up to 0.1 s (count reported).")
 ForceOpt = typer.Option(False, "--force", help="Replace an existing results folder.")
+GlobOpt = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern (a folder).")
 CutOpt = typer.Option("auto", "--cut", help="'auto': cut out the flexion phase (5-95 % rule); 'none': whole record.")
 CutoffOpt = typer.Option(None, "--lowpass", help="Low-pass cut-off in Hz (default 5 Hz from the model file).")
 GravityOpt = typer.Option(None, "--gravity", help="Gravity on the chains: none (default), an orientation of the "

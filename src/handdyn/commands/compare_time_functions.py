@@ -232,7 +232,7 @@ def register(app: typer.Typer) -> None:
         fill_gaps: bool = O.FillGapsOpt,
         cut: str = O.CutOpt,
         select: bool = typer.Option(True, "--select/--all-digits", help="Fit only the 'well-coordinated' digits (default) or every complete digit."),
-        glob: str = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern."),
+        glob: str = O.GlobOpt,
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials."),
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,

@@ -751,10 +751,11 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials) 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials), 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
         strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
+        glob: str = O.GlobOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
     ):
@@ -775,6 +776,6 @@ def register(app: typer.Typer) -> None:
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                 fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
-                controller=controller, inputs=inputs, map_path=map_path, strokes=strokes)
+                controller=controller, inputs=inputs, map_path=map_path, strokes=strokes, glob=glob)
         if not quiet:
             typer.echo(f"wrote {out}")

@@ -300,7 +300,7 @@ def register(app: typer.Typer) -> None:
         scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on an existing Dask scheduler."),
         retry_failed: bool = typer.Option(False, "--retry-failed", help="Re-run trials that failed before."),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N trials (quick looks)."),
-        glob: str = typer.Option("*", "--glob", help="Only trial files whose name matches this pattern."),
+        glob: str = O.GlobOpt,
         time_functions: bool = typer.Option(False, "--time-functions", help="Also compare the time-function families (OUT/time_functions/)."),
         central_inputs: Optional[int] = typer.Option(None, "--central-inputs", help="Also fit the centralized controller with K inputs (OUT/central/)."),
         quiet: bool = O.QuietOpt,
