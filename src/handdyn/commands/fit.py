@@ -613,7 +613,10 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
             trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
             kin, _, _ = fit_window(trial, model, cut, lowpass)
             chain = _hand_chain(hand, trial)
-            f = SharedTimingIdentifier(model=model).fit(kin, chain)
+            try:
+                f = SharedTimingIdentifier(model=model).fit(kin, chain)
+            except InputError as e:
+                raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
             data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_])
             flat = jax.tree_util.tree_map(lambda a: a[0], data)
             prefix = f"{p.stem}/" if folder else ""
@@ -657,7 +660,12 @@ def _run_minjerk(folder: Path, out: Path, hand, k: int, *, hand_length, hand_bre
     if len(paths) < 3:
         raise InputError(f"--controller minjerk needs at least 3 trials (synergies from the others); {len(paths)} "
                          "found", file=folder)
-    preps, _, _ = prepare_each(kins, chains, model)
+    preps = []
+    for p, kin, chain in zip(paths, kins, chains):
+        try:
+            preps += prepare_each([kin], [chain], model)[0]
+        except InputError as e:
+            raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
     windows = [[np.asarray(pr.theta[d])[:int(pr.end[d]) + 1] for d in range(pr.n_digits)] for pr in preps]
     subj = [str(t.subject) if t.subject is not None else None for t in trials]
     by_subject = None not in subj and len(set(subj)) >= 2

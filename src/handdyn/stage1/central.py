@@ -369,7 +369,8 @@ def prepare_each(kins, chains, model=None, onsets=None):
         on = idf.prepare(kin, chain, None, cfg)
         names = idf.digit_names_
         if len(idf.digits_) != len(names):
-            raise InputError(f"the central controller drives all {len(names)} chains of the hand; this trial "
+            # every whole-hand controller (central, learned, shared timing, the kinematic baseline) needs them all
+            raise InputError(f"a controller of the whole hand drives all {len(names)} chains; this trial "
                              "lacks " + ", ".join(d for k, d in enumerate(names) if k not in idf.digits_))
         preps.append(idf.problem_)
         ons.append(np.asarray(onsets[i]) if onsets is not None else on)
