@@ -270,12 +270,20 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     return out
 
 
+def _folder_trials(folder: Path, glob: str = "*", limit=None) -> list[Path]:
+    """The trial files of a folder run: those whose name matches ``glob``, the first ``limit`` of them."""
+    from ..core.io import find_trials
+
+    files = [p for p in find_trials(folder) if glob == "*" or p.match(glob)]
+    return files[: int(limit)] if limit else files
+
+
 def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth, fill_gaps, cut, lowpass, select,
              force, quiet, chunk: int = 8, central=None, glob="*", limit=None, strokes="1") -> Path:
     import numpy as np
     import pandas as pd
 
-    from ..core.io import file_sha256, find_trials
+    from ..core.io import file_sha256
     from ..core.results import OutputDir, blank_missing, provenance
     from ..errors import HanddynError, InputError
     from ..progress import Progress, progress_mode
@@ -285,9 +293,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
     from ..stage1.strokes import fit_strokes_group
 
     model, lay = hand.parameters, hand.layout
-    files = [p for p in find_trials(folder) if glob == "*" or p.match(glob)]
-    if limit:
-        files = files[: int(limit)]
+    files = _folder_trials(folder, glob, limit)
     if not files:
         raise InputError("no trial files in the folder", file=folder)
     skipped, prepared, selection = {}, [], {}
@@ -587,7 +593,6 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     import jax
     import pandas as pd
 
-    from ..core.io import find_trials
     from ..core.results import OutputDir
     from ..errors import InputError
     from ..stage1.central import prepare_hands
@@ -598,8 +603,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     model, lay = hand.parameters, hand.layout
     cfg = stage1_config(model)
     folder = Path(trial_path).is_dir()
-    paths = ([q for q in find_trials(Path(trial_path)) if glob == "*" or q.match(glob)][:limit] if folder
-             else [Path(trial_path)])
+    paths = _folder_trials(Path(trial_path), glob, limit) if folder else [Path(trial_path)]
     if not paths:
         raise InputError(f"no trial files matching {glob!r}", file=trial_path)
     D, J = lay.n_chains, len(lay.joints[0])
@@ -644,14 +648,13 @@ def _run_minjerk(folder: Path, out: Path, hand, k: int, *, hand_length, hand_bre
     import pandas as pd
 
     from ..analysis.kinematic_baseline import MinimumJerkSynergies
-    from ..core.io import find_trials
     from ..core.results import OutputDir, provenance
     from ..errors import InputError
     from ..stage1.central import prepare_each
     from ..stage1.selection import fit_window
 
     model, lay = hand.parameters, hand.layout
-    paths = [q for q in find_trials(folder) if glob == "*" or q.match(glob)][:limit]
+    paths = _folder_trials(folder, glob, limit)
     trials, kins, chains = [], [], []
     for p in paths:
         trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
