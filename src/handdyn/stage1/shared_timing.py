@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from .central import CentralResult, fit_central, prepare_each, stack_hands
 from .identify import screened_starts
-from .problem import padded_length
+from .problem import padded_length, padded_length_classes
 
 #: rows of the 6 actuator parameters (PARAM_NAMES order) that the digits share: alpha and beta
 TIMING_ROWS = (4, 5)
@@ -108,8 +108,9 @@ class SharedTimingIdentifier:
         out: list = [None] * len(preps)
         lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
         # one batch per padded length (the batching rule of Stage I: a hand's fit does not depend on the others)
-        for n in sorted(set(padded_length(L, pad) for L in lengths)):
-            idx = [i for i, L in enumerate(lengths) if padded_length(L, pad) == n]
+        for idx in padded_length_classes(lengths, pad):
+            idx = [int(i) for i in idx]
+            n = padded_length(max(lengths[i] for i in idx), pad)
             datas = [preps[i].data(ons[i], n) for i in idx]
             data = stack_hands(datas)
             dt = preps[idx[0]].dt
