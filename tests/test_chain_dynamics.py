@@ -399,3 +399,34 @@ def test_jit_vmap_grad():
         xp[i], xm[i] = x0[i] + h, x0[i] - h
         fd = (loss(*xp) - loss(*xm)) / (2 * h)
         assert np.isfinite(grad[i]) and abs(grad[i] - fd) <= 1e-5 * abs(fd), (i, grad[i], fd)
+
+
+# ------------------------------------------------------------------------------- 5. numpy and JAX paths
+
+@pytest.mark.parametrize("name", list(CHAINS))
+def test_numpy_path_equals_jax_path(name):
+    """Given only numpy arrays the public functions compute in numpy (numpy out; no JAX needed, issue 22),
+    given JAX arrays they run the jitted kernel: the same code, so the two agree to rounding, with and
+    without gravity and a moving base."""
+    chain = jax.tree.map(np.asarray, CHAINS[name]())
+    jchain = jax.tree.map(jnp.asarray, chain)
+    n = chain.axis.shape[0]
+    rng = np.random.default_rng(11)
+    q, v, a = _states(rng, (7,), n)
+    t = rng.uniform(-2e-2, 2e-2, (7, n))
+    base = tuple(rng.normal(size=(7, 3)) * s for s in (2.0, 30.0, 5.0))
+    calls = {"inverse": lambda c, *x: inverse_dynamics(x[0], x[1], x[2], c, x[4]),
+             "inverse, moving base": lambda c, *x: inverse_dynamics(x[0], x[1], x[2], c, x[4], x[5]),
+             "forward": lambda c, *x: forward_dynamics(x[0], x[1], x[3], c, x[4]),
+             "bias": lambda c, *x: bias_forces(x[0], x[1], c, x[4]),
+             "mass": lambda c, *x: mass_matrix(x[0], c),
+             "kinetic": lambda c, *x: kinetic_energy(x[0], x[1], c),
+             "potential": lambda c, *x: potential_energy(x[0], c, x[4]),
+             "poses": lambda c, *x: forward_kinematics(x[0], c).rotation}
+    args = (q, v, a, t, GRAVITY, base)
+    jargs = tuple(jax.tree.map(jnp.asarray, x) for x in args)
+    for label, f in calls.items():
+        out_np, out_jax = f(chain, *args), f(jchain, *jargs)
+        assert type(out_np) is np.ndarray and isinstance(out_jax, jax.Array), label
+        np.testing.assert_allclose(out_np, np.asarray(out_jax), rtol=1e-12, atol=1e-15 * np.abs(out_np).max(),
+                                   err_msg=label)

@@ -13,10 +13,15 @@ from .core.layout import SEED_LAYOUT  # noqa: E402
 JOINT_COLORS = {"mcp": "#1f77b4", "pip": "#d62728", "dip": "#2ca02c"}
 
 
+# matplotlib's cycle without the three seed colours (C0, C3, C2), for every other joint
+_OTHER_COLORS = ("C1", "C4", "C5", "C6", "C8", "C9", "C7")
+
+
 def joint_color(name: str, k: int) -> str:
     """The colour of joint ``name`` (slot ``k`` of its chain) in every figure: the seed's MCP, PIP, DIP
-    colours, matplotlib's cycle for other joints."""
-    return JOINT_COLORS.get(name, f"C{k}")
+    colours, and for other joints (e.g. the thumb's CMC axes, an ab/adduction) matplotlib's cycle without those
+    three, so no two joints of a chain share a colour."""
+    return JOINT_COLORS.get(name, _OTHER_COLORS[k % len(_OTHER_COLORS)])
 
 
 def angles_and_torques(time, theta, tau, *, title: str = "", theta_raw=None, time_raw=None, digits=None,
@@ -25,8 +30,13 @@ def angles_and_torques(time, theta, tau, *, title: str = "", theta_raw=None, tim
     torques (N m, bottom); ``theta``, ``tau`` (n, C, J)."""
     C = layout.n_chains
     digits = list(range(C)) if digits is None else digits
-    fig, ax = plt.subplots(2, C, figsize=(3.5 * max(C, 1), 6), sharex=True,
-                           constrained_layout=True, squeeze=False)
+    width, height = 3.5 * max(C, 1), 6.0
+    fig, ax = plt.subplots(2, C, figsize=(width, height), sharex=True, squeeze=False)
+    # fixed margins (inches) instead of a layout engine: the constrained layout measured every tick label of
+    # the 2 x C axes several times and took most of the ``handdyn inverse`` figure's time (issue 22)
+    top = 0.62 if title else 0.35
+    fig.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.55 / height, top=1 - top / height,
+                        wspace=0.3, hspace=0.1)
     for i, d in enumerate(layout.chains):
         for k, j in enumerate(layout.joints[i]):
             c = joint_color(j, k)
@@ -40,7 +50,9 @@ def angles_and_torques(time, theta, tau, *, title: str = "", theta_raw=None, tim
         ax[1, i].axhline(0, color="k", lw=0.5)
     ax[0, 0].set_ylabel("angle (deg)" if layout != SEED_LAYOUT else "flexion (deg)")
     ax[1, 0].set_ylabel("torque (mN m)")
-    ax[0, 0].legend(fontsize=8)
+    for i in range(C):      # a legend wherever a chain's joints differ from the first chain's
+        if i == 0 or layout.joints[i] != layout.joints[0]:
+            ax[0, i].legend(fontsize=8)
     if title:
         fig.suptitle(title)
     return fig

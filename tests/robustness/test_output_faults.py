@@ -92,8 +92,8 @@ def test_full_disk_keeps_previous_results(cli, tmp_path, trial, monkeypatch, wri
     out = tmp_path / "out"
     assert cli("-q", "inverse", trial, "-o", out).code == 0
     before = _tree(out)
+    import h5netcdf
     import pandas as pd
-    import xarray as xr
     from matplotlib.figure import Figure
 
     from handdyn.core import results
@@ -103,7 +103,7 @@ def test_full_disk_keeps_previous_results(cli, tmp_path, trial, monkeypatch, wri
     elif writer == "json":
         monkeypatch.setattr(Path, "write_text", _enospc)
     elif writer == "netcdf":
-        monkeypatch.setattr(xr.Dataset, "to_netcdf", _enospc)
+        monkeypatch.setattr(h5netcdf, "File", _enospc)      # the file of the netCDF writer (core.netcdf)
     elif writer == "png":
         monkeypatch.setattr(Figure, "savefig", _enospc)
     else:  # the final rename of the finished folder into place

@@ -89,14 +89,12 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
 
 
 def kinematics_dataset(kin, tau, digits, tau_gravity=None, tau_contact=None, tau_palm=None):
-    """xarray Dataset (time x digit x joint) of the smoothed kinematics and the torques (and, given, the
-    gravity, contact and moving-palm parts of them: ``tau_gravity``, ``tau_contact``, ``tau_palm``), SI
-    units.  ``digit``
-    holds the model's chains (``kin.layout``); ``joint`` the joint names where every chain has the same ones,
-    else the slots ``joint0``, ... with each chain's names in the attribute ``joints_<chain>``."""
-    import numpy as np
-    import xarray as xr
-
+    """The smoothed kinematics and the torques (and, given, the gravity, contact and moving-palm parts of them:
+    ``tau_gravity``, ``tau_contact``, ``tau_palm``) as :class:`~handdyn.core.netcdf.LabelledData` (time x
+    digit x joint), SI units; ``.to_xarray()`` gives the xarray Dataset.  ``digit`` holds the model's chains
+    (``kin.layout``); ``joint`` the joint names where every chain has the same ones, else the slots
+    ``joint0``, ... with each chain's names in the attribute ``joints_<chain>``."""
+    from ..core.netcdf import LabelledData
     from ..core.results import NETCDF_FILL_VALUE
 
     lay = kin.layout
@@ -104,26 +102,27 @@ def kinematics_dataset(kin, tau, digits, tau_gravity=None, tau_contact=None, tau
     joints = list(lay.joints[0]) if same else [f"joint{k}" for k in range(lay.max_joints)]
     coords = {"time": kin.time + kin.t_offset, "digit": list(lay.chains), "joint": joints}
     dims = ("time", "digit", "joint")
-    ds = xr.Dataset(
-        {"theta": (dims, kin.theta, {"units": "rad", "long_name": "flexion angle (smoothed)"}),
-         "dtheta": (dims, kin.dtheta, {"units": "rad/s"}),
-         "ddtheta": (dims, kin.ddtheta, {"units": "rad/s^2"}),
-         "tau": (dims, tau, {"units": "N m", "long_name": "inverse-dynamics joint torque"})},
-        coords=coords, attrs={"software": "handdyn", "modelled_digits": ",".join(lay.chains[i] for i in digits)})
+    variables = {"theta": (dims, kin.theta, {"units": "rad", "long_name": "flexion angle (smoothed)"}),
+                 "dtheta": (dims, kin.dtheta, {"units": "rad/s"}),
+                 "ddtheta": (dims, kin.ddtheta, {"units": "rad/s^2"}),
+                 "tau": (dims, tau, {"units": "N m", "long_name": "inverse-dynamics joint torque"})}
     if tau_gravity is not None:
-        ds["tau_gravity"] = (dims, tau_gravity, {"units": "N m", "long_name": "generalized gravity torque "
-                                                 "(included in tau)"})
+        variables["tau_gravity"] = (dims, tau_gravity, {"units": "N m", "long_name": "generalized gravity torque "
+                                                        "(included in tau)"})
     if tau_contact is not None:
-        ds["tau_contact"] = (dims, tau_contact, {"units": "N m", "long_name": "joint torque J^T F of the "
-                                                 "fingertip contact forces (included in tau)"})
+        variables["tau_contact"] = (dims, tau_contact, {"units": "N m", "long_name": "joint torque J^T F of the "
+                                                        "fingertip contact forces (included in tau)"})
     if tau_palm is not None:
-        ds["tau_palm"] = (dims, tau_palm, {"units": "N m", "long_name": "joint torque of the palm's motion "
-                                           "(and of gravity, when the palm motion carries it; included in tau)"})
+        variables["tau_palm"] = (dims, tau_palm, {"units": "N m", "long_name": "joint torque of the palm's motion "
+                                                  "(and of gravity, when the palm motion carries it; included in "
+                                                  "tau)"})
+    attrs = {"software": "handdyn", "modelled_digits": ",".join(lay.chains[i] for i in digits)}
     if not same:
-        ds.attrs.update({f"joints_{c}": ",".join(js) for c, js in zip(lay.chains, lay.joints)})
-    ds["time"].attrs["units"] = "s"
-    ds.attrs["missing_values"] = ("joint not recorded or digit not modelled (netCDF _FillValue "
-                                  f"{NETCDF_FILL_VALUE:g})")
+        attrs.update({f"joints_{c}": ",".join(js) for c, js in zip(lay.chains, lay.joints)})
+    attrs["missing_values"] = ("joint not recorded or digit not modelled (netCDF _FillValue "
+                               f"{NETCDF_FILL_VALUE:g})")
+    ds = LabelledData(variables, coords, attrs)
+    ds.coord_attrs["time"] = {"units": "s"}
     return ds
 
 

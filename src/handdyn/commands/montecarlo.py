@@ -117,10 +117,9 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
     variant (columns ``*_per_frame_*``) over the samples solved at each frame."""
     import numpy as np
     import pandas as pd
-    import xarray as xr
-
     from ..analysis import mc_figures as F
     from ..analysis.probabilistic import PARAMETER_UNITS, fit_gamma, flexor_moment_arms
+    from ..core.netcdf import LabelledData, Variable
     from ..core.results import NETCDF_FILL_VALUE, blank_missing, provenance
     from ..stage2.forces import STATUS_NAMES
     from ..stage2.tendons import TENDONS
@@ -154,7 +153,7 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
     data["deterministic_tau"] = (("time", "joint"), res.deterministic_tau)
     data["theta"] = (("time", "joint"), res.theta)
     data["parameters"] = (("sample", "parameter"), res.samples.values)
-    ds = xr.Dataset(data, coords={"sample": np.arange(res.samples.values.shape[0]), "time": time,
+    ds = LabelledData(data, coords={"sample": np.arange(res.samples.values.shape[0]), "time": time,
                                   "tendon": list(TENDONS), "joint": ["mcp", "pip", "dip"],
                                   "parameter": list(res.samples.names)},
                     attrs={"units_forces": "N", "units_tau": "N m", "units_theta": "rad", "units_time": "s",
@@ -162,9 +161,9 @@ def write_results(od, est, kin, trial, *, trial_path, model, seed, cut) -> dict:
                            "status_codes": f"{codes} (forces absent unless optimal)",
                            "missing_values": f"failed frames: netCDF _FillValue {NETCDF_FILL_VALUE:g}",
                            "digit": res.digit, "seed": int(seed), "source": "handdyn montecarlo (source Ch. IV)"})
-    for v in ds.data_vars:       # zlib: silent tendons (exact zeros) and int8 status compress well
-        if ds[v].ndim >= 2:
-            ds[v].encoding.update(zlib=True, complevel=4)
+    for k, v in ds.variables.items():      # zlib: silent tendons (exact zeros) and int8 status compress well
+        if v.values.ndim >= 2:
+            ds[k] = Variable(*v[:3], compress=True)
     od.write_netcdf("forces.nc", ds, fill_value=NETCDF_FILL_VALUE)
 
     # ---- force statistics over time: over the complete samples, and the per-frame variant beside them

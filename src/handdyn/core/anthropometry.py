@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from .planar import ChainParams, array_namespace
@@ -33,12 +32,12 @@ class Segments(NamedTuple):
     radius_proximal, radius_distal: m.
     """
 
-    length: jnp.ndarray
-    mass: jnp.ndarray
-    com: jnp.ndarray
-    inertia: jnp.ndarray
-    radius_proximal: jnp.ndarray
-    radius_distal: jnp.ndarray
+    length: np.ndarray
+    mass: np.ndarray
+    com: np.ndarray
+    inertia: np.ndarray
+    radius_proximal: np.ndarray
+    radius_distal: np.ndarray
 
 
 def cone_properties(length, r1, r2, density):
@@ -50,7 +49,7 @@ def cone_properties(length, r1, r2, density):
     p4 = r1**4 + 4 * r1**3 * r2 + 10 * r1**2 * r2**2 + 4 * r1 * r2**3 + r2**4
     p6 = (r1**6 + 2 * r1**5 * r2 + 3 * r1**4 * r2**2 + 3 * r1**3 * r2**3 + 3 * r1**2 * r2**4
           + 2 * r1 * r2**5 + r2**6)
-    inertia = jnp.pi * density * length * (length**2 * p4 + 4.0 * p6) / (80.0 * s2)
+    inertia = np.pi * density * length * (length**2 * p4 + 4.0 * p6) / (80.0 * s2)
     return mass, com, inertia
 
 

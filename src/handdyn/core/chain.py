@@ -49,23 +49,29 @@ took 4-40 s (forward dynamics, its gradient, nested derivatives) and whose deriv
 slowly (a Lagrangian identity on 40 states: over a minute, against milliseconds now).  See
 ``benchmarks/bench_chain_dynamics.py`` for the cost against the closed form.
 
-All public functions are jitted (one compilation per input shape), pure, float64, and broadcast over leading
-axes: the trailing axis of ``q``, ``dq``, ``ddq`` and ``tau`` is the joint, and the chain's fields have leading
-axes that broadcast against those of the state (e.g. states (time, digit, n) against a chain of
-(digit, n, ...)).  They compose with jit, vmap and grad (forward and reverse mode).
+All public functions are pure, float64, and broadcast over leading axes.  Given JAX arrays or tracers
+they are jitted (one compilation per input shape); given only numpy arrays they compute in numpy with the
+same code (the joint loop a plain Python loop instead of ``lax.scan``) and return numpy, without importing
+JAX -- what ``handdyn inverse`` and the 3-D views need (issue 22).  In both cases the trailing axis of
+``q``, ``dq``, ``ddq`` and ``tau`` is the joint, and the chain's fields have leading axes that broadcast
+against those of the state (e.g. states (time, digit, n) against a chain of (digit, n, ...)).  They compose
+with jit, vmap and grad (forward and reverse mode).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+import functools
+from typing import TYPE_CHECKING, Any, NamedTuple, Optional
 
-import jax
-import jax.numpy as jnp
-from jax.typing import ArrayLike
+import numpy as np
 
-from handdyn.core.planar import ChainParams
+from handdyn.core.planar import ChainParams, array_namespace
 
-Array = jax.Array
+if TYPE_CHECKING:
+    from jax import Array
+    from jax.typing import ArrayLike
+else:
+    Array = ArrayLike = Any
 
 
 class SerialChain(NamedTuple):
@@ -153,16 +159,49 @@ def _symmetric(upper: tuple) -> Mat:
 
 # ------------------------------------------------------------------------------------------- forward pass
 
-def _float(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+def _float(x, xp) -> Array:
+    return xp.asarray(x, dtype=xp.float64)
 
 
-def _per_joint(x, trailing: int, n: int, name: str) -> Array:
+def _per_joint(x, trailing: int, n: int, name: str, xp) -> Array:
     """``x`` (..., n, *comp) with ``trailing`` component axes, as (n, ..., *comp): the joint axis first."""
-    x = _float(x)
+    x = _float(x, xp)
     if x.ndim < trailing + 1 or x.shape[x.ndim - trailing - 1] != n:
         raise ValueError(f"{name} has shape {x.shape}; expected (..., {n}{', 3' * trailing})")
-    return jnp.moveaxis(x, x.ndim - trailing - 1, 0)
+    return xp.moveaxis(x, x.ndim - trailing - 1, 0)
+
+
+def _tree_map(f, x):
+    """``f`` applied to every array of a nest of tuples and dicts (the shapes the passes use)."""
+    if isinstance(x, dict):
+        return {k: _tree_map(f, v) for k, v in x.items()}
+    if isinstance(x, tuple):
+        return tuple(_tree_map(f, v) for v in x)
+    return f(x)
+
+
+def _tree_stack(trees: list, xp):
+    """A list of identically nested trees -> one tree of arrays stacked along a new leading axis."""
+    first = trees[0]
+    if isinstance(first, dict):
+        return {k: _tree_stack([t[k] for t in trees], xp) for k in first}
+    if isinstance(first, tuple):
+        return tuple(_tree_stack([t[i] for t in trees], xp) for i in range(len(first)))
+    return xp.stack(trees)
+
+
+def _scan(xp, body, carry, xs: dict, n: int):
+    """``lax.scan`` over the leading (joint) axis of the nest ``xs``: under JAX the scan itself (why not an
+    unrolled loop: see the module docstring), in numpy the plain loop."""
+    if xp is np:
+        ys = []
+        for k in range(n):
+            carry, y = body(carry, _tree_map(lambda a: a[k], xs))
+            ys.append(y)
+        return carry, _tree_stack(ys, np)
+    import jax
+
+    return jax.lax.scan(body, carry, xs)
 
 
 def _components(x: Array, trailing: int):
@@ -188,7 +227,7 @@ class _Pass(NamedTuple):
     force_lin: Optional[Vec]  # and force, N
 
 
-def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, poses: bool = False,
+def _forward_pass(xp, q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, poses: bool = False,
                   forces: bool = False, base=None) -> tuple[_Pass, tuple]:
     """The RNEA's forward pass (Featherstone section 5.3) over the joints, in base coordinates.
 
@@ -196,38 +235,38 @@ def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, pos
     ``gravity`` (None: zero).  ``base``: the base's motion (angular velocity (..., 3) rad/s, angular
     acceleration rad/s^2, linear acceleration of its origin m/s^2, in base coordinates; None: fixed).
     Returns the per-joint results, each (n, *batch), and the batch shape (the broadcast of the leading axes of
-    all inputs).
+    all inputs).  ``xp``: the array namespace (numpy or jax.numpy) it computes in.
     """
-    q = _float(q)
+    q = _float(q, xp)
     n = q.shape[-1]
     # sin and cos of the angles and the unit axes are computed before the scan so that they are computed
     # once: XLA on CPU duplicates an operation into every fused consumer of it, and the joint's dozens of
     # outputs made it evaluate each sine and cosine dozens of times (most of the run time)
-    angle = jnp.moveaxis(q, -1, 0)
-    axis = _per_joint(chain.axis, 1, n, "axis")
-    xs = {"sin": jnp.sin(angle), "cos": jnp.cos(angle),
-          "axis": axis / jnp.linalg.norm(axis, axis=-1, keepdims=True),
-          "origin": _per_joint(chain.origin, 1, n, "origin"),
-          "mass": _per_joint(chain.mass, 0, n, "mass"), "com": _per_joint(chain.com, 1, n, "com"),
-          "inertia": _per_joint(chain.inertia, 2, n, "inertia")}
+    angle = xp.moveaxis(q, -1, 0)
+    axis = _per_joint(chain.axis, 1, n, "axis", xp)
+    xs = {"sin": xp.sin(angle), "cos": xp.cos(angle),
+          "axis": axis / xp.linalg.norm(axis, axis=-1, keepdims=True),
+          "origin": _per_joint(chain.origin, 1, n, "origin", xp),
+          "mass": _per_joint(chain.mass, 0, n, "mass", xp), "com": _per_joint(chain.com, 1, n, "com", xp),
+          "inertia": _per_joint(chain.inertia, 2, n, "inertia", xp)}
     if chain.rotation is not None:
-        xs["rotation"] = _per_joint(chain.rotation, 2, n, "rotation")
+        xs["rotation"] = _per_joint(chain.rotation, 2, n, "rotation", xp)
     comp = {"origin": 1, "axis": 1, "com": 1, "inertia": 2, "rotation": 2}
     shapes = [x.shape[1:x.ndim - comp.get(k, 0)] for k, x in xs.items()]
-    rates = {k: _per_joint(r, 0, n, k) for k, r in (("dq", dq), ("ddq", ddq)) if r is not None}
+    rates = {k: _per_joint(r, 0, n, k, xp) for k, r in (("dq", dq), ("ddq", ddq)) if r is not None}
     shapes += [r.shape[1:] for r in rates.values()]
-    g = None if gravity is None else _float(gravity)
+    g = None if gravity is None else _float(gravity, xp)
     if g is not None:
         shapes.append(g.shape[:-1])
     if base is not None:
-        base = tuple(_float(b) for b in base)
+        base = tuple(_float(b, xp) for b in base)
         shapes += [b.shape[:-1] for b in base]
-    batch = jnp.broadcast_shapes(*shapes)
+    batch = np.broadcast_shapes(*shapes)
     xs = {k: _components(x, comp.get(k, 0)) for k, x in xs.items()}
 
     # the rates with their batch axes aligned against the scan's (n, *batch) outputs
     rates = {k: r.reshape((n,) + (1,) * (len(batch) - (r.ndim - 1)) + r.shape[1:]) for k, r in rates.items()}
-    zero, one = jnp.zeros(batch), jnp.ones(batch)
+    zero, one = xp.zeros(batch), xp.ones(batch)
     carry0 = (((one, zero, zero), (zero, one, zero), (zero, zero, one)), (zero, zero, zero))
 
     def joint(carry, x):
@@ -251,9 +290,9 @@ def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, pos
         if poses:
             out.update(rotation=r, position=p)
         # every per-joint output has the batch shape (a scan output must not change shape)
-        return (r, p), jax.tree.map(lambda y: jnp.broadcast_to(y, batch), out)
+        return (r, p), _tree_map(lambda y: xp.broadcast_to(y, batch), out)
 
-    _, ys = jax.lax.scan(joint, carry0, xs)
+    _, ys = _scan(xp, joint, carry0, xs, n)
     out = dict(rotation=None, position=None, kinetic=None, force_ang=None, force_lin=None)
     out.update(ys)
     s_ang, s_lin, m, h, ibar = (ys[k] for k in ("s_ang", "s_lin", "mass", "h", "ibar"))
@@ -262,7 +301,7 @@ def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, pos
         qd = rates["dq"]
         # v_k = v_{k-1} + S_k dq_k, and I_k v_k (moment, force)
         dw, dv = _scale(qd, s_ang), _scale(qd, s_lin)
-        w, v = _prefix(dw), _prefix(dv)
+        w, v = _prefix(dw, xp), _prefix(dv, xp)
         if base is not None:
             # a moving base: its spatial velocity (omega, 0) starts the recursion.  The linear part is 0 by
             # choosing, at each instant, the inertial frame in which the base origin is at rest (forces do not
@@ -280,7 +319,7 @@ def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, pos
             if ddq is not None:
                 qdd = rates["ddq"]
                 da, dl = _add(da, _scale(qdd, s_ang)), _add(dl, _scale(qdd, s_lin))
-            alpha, acc = _prefix(da), _prefix(dl)
+            alpha, acc = _prefix(da, xp), _prefix(dl, xp)
             if base is not None:
                 alpha = tuple(a + base[1][..., i] for i, a in enumerate(alpha))
                 acc = tuple(a + base[2][..., i] for i, a in enumerate(acc))
@@ -294,43 +333,74 @@ def _forward_pass(q, chain: SerialChain, dq=None, ddq=None, gravity=None, *, pos
     return _Pass(**out), batch
 
 
-def _prefix(x):
+def _prefix(x, xp):
     """sum_{j <= k} x_j over the joint axis (the forward recursions of velocity and acceleration)."""
-    return jax.tree.map(lambda y: jax.lax.cumsum(y, axis=0), x)
+    if xp is np:
+        return _tree_map(lambda y: np.cumsum(y, axis=0), x)
+    import jax
+
+    return _tree_map(lambda y: jax.lax.cumsum(y, axis=0), x)
 
 
-def _suffix(x):
+def _suffix(x, xp):
     """sum_{j >= k} x_j over the joint axis (the backward pass: joint k carries all that lies beyond it)."""
-    return jax.tree.map(lambda y: jax.lax.cumsum(y, axis=0, reverse=True), x)
+    if xp is np:
+        return _tree_map(lambda y: np.flip(np.cumsum(np.flip(y, axis=0), axis=0), axis=0), x)
+    import jax
+
+    return _tree_map(lambda y: jax.lax.cumsum(y, axis=0, reverse=True), x)
 
 
-def _joint_torques(fp: _Pass) -> Array:
+def _joint_torques(fp: _Pass, xp) -> Array:
     """tau_k = S_k . (sum_{j >= k} f_j), (n, *batch) (the RNEA's backward pass)."""
-    return _dot(fp.s_ang, _suffix(fp.force_ang)) + _dot(fp.s_lin, _suffix(fp.force_lin))
+    return _dot(fp.s_ang, _suffix(fp.force_ang, xp)) + _dot(fp.s_lin, _suffix(fp.force_lin, xp))
 
 
-def _last_axis(x: Array) -> Array:
+def _last_axis(x: Array, xp) -> Array:
     """(n, ...) -> (..., n)."""
-    return jnp.moveaxis(x, 0, -1)
+    return xp.moveaxis(x, 0, -1)
+
+
+def _numpy_or_jit(fn):
+    """The public form of a kernel ``fn(xp, *args)``: evaluated in numpy when no argument is a JAX array
+    (numpy in, numpy out: a command that only needs inverse dynamics or kinematics, such as ``handdyn
+    inverse``, then never imports JAX nor loads a compiled kernel), else jitted (one compilation per input
+    shape), so it composes with jit, vmap and grad as before.  The same code computes both; the two agree to
+    rounding (tests/test_chain_dynamics.py)."""
+    jitted = None
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        nonlocal jitted
+        if array_namespace(*args, *kwargs.values()) is np:
+            return fn(np, *args, **kwargs)
+        if jitted is None:
+            import jax
+            import jax.numpy as jnp
+
+            jitted = jax.jit(functools.partial(fn, jnp))
+        return jitted(*args, **kwargs)
+
+    return call
 
 
 # ----------------------------------------------------------------------------------------- public functions
 
-@jax.jit
-def forward_kinematics(q: ArrayLike, chain: SerialChain) -> SegmentPoses:
+@_numpy_or_jit
+def forward_kinematics(xp, q: ArrayLike, chain: SerialChain) -> SegmentPoses:
     """Poses of the ``n`` segment frames in base coordinates from joint angles ``q`` (rad, (..., n)).
 
     Returns :class:`SegmentPoses` with rotations (..., n, 3, 3) and origins (..., n, 3) in m; the origin of
     segment ``k``'s frame is the position of joint ``k``.
     """
-    fp, batch = _forward_pass(q, chain, poses=True)
-    rot = jnp.stack([c for row in fp.rotation for c in row], axis=-1)       # (n, ..., 9)
-    rot = jnp.moveaxis(rot.reshape(rot.shape[:-1] + (3, 3)), 0, -3)
-    return SegmentPoses(rot, jnp.moveaxis(jnp.stack(fp.position, axis=-1), 0, -2))
+    fp, batch = _forward_pass(xp, q, chain, poses=True)
+    rot = xp.stack([c for row in fp.rotation for c in row], axis=-1)       # (n, ..., 9)
+    rot = xp.moveaxis(rot.reshape(rot.shape[:-1] + (3, 3)), 0, -3)
+    return SegmentPoses(rot, xp.moveaxis(xp.stack(fp.position, axis=-1), 0, -2))
 
 
-@jax.jit
-def inverse_dynamics(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, chain: SerialChain,
+@_numpy_or_jit
+def inverse_dynamics(xp, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, chain: SerialChain,
                      gravity: Optional[ArrayLike] = None, base=None) -> Array:
     """Joint torques tau = M(q) ddq + C(q, dq) dq + g(q) (N m, (..., n)) by the RNEA.
 
@@ -339,54 +409,54 @@ def inverse_dynamics(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, chain: SerialC
     the base's motion as (angular velocity rad/s, angular acceleration rad/s^2, linear acceleration of the
     base origin m/s^2), each (..., 3) in base coordinates; None: a fixed base.
     """
-    fp, _ = _forward_pass(q, chain, dq, ddq, gravity, forces=True, base=base)
-    return _last_axis(_joint_torques(fp))
+    fp, _ = _forward_pass(xp, q, chain, dq, ddq, gravity, forces=True, base=base)
+    return _last_axis(_joint_torques(fp, xp), xp)
 
 
-@jax.jit
-def bias_forces(q: ArrayLike, dq: ArrayLike, chain: SerialChain, gravity: Optional[ArrayLike] = None) -> Array:
+@_numpy_or_jit
+def bias_forces(xp, q: ArrayLike, dq: ArrayLike, chain: SerialChain, gravity: Optional[ArrayLike] = None) -> Array:
     """Bias forces b(q, dq) = C(q, dq) dq + g(q) (N m, (..., n)): the torques that hold ``ddq = 0``.
 
     ``q`` (rad), ``dq`` (rad/s), ``gravity`` as :func:`inverse_dynamics`.  In the source convention of
     :mod:`handdyn.core.dynamics` (``M q_dd = V + tau``), ``V = -b`` (with no gravity, as there).
     """
-    fp, _ = _forward_pass(q, chain, dq, None, gravity, forces=True)
-    return _last_axis(_joint_torques(fp))
+    fp, _ = _forward_pass(xp, q, chain, dq, None, gravity, forces=True)
+    return _last_axis(_joint_torques(fp, xp), xp)
 
 
-@jax.jit
-def mass_matrix_and_bias_forces(q: ArrayLike, dq: ArrayLike, chain: SerialChain,
+@_numpy_or_jit
+def mass_matrix_and_bias_forces(xp, q: ArrayLike, dq: ArrayLike, chain: SerialChain,
                                 gravity: Optional[ArrayLike] = None) -> tuple[Array, Array]:
     """:func:`mass_matrix` (kg m^2, (..., n, n)) and :func:`bias_forces` (N m, (..., n)) from one forward
     pass: what a forward simulation needs at every stage (the kinematics, the most expensive part, is
     shared).  ``q`` (rad), ``dq`` (rad/s), ``gravity`` as :func:`inverse_dynamics`."""
-    fp, _ = _forward_pass(q, chain, dq, None, gravity, forces=True)
-    b = _joint_torques(fp)
-    return jnp.moveaxis(_crba(fp, b.shape[1:]), (0, 1), (-2, -1)), _last_axis(b)
+    fp, _ = _forward_pass(xp, q, chain, dq, None, gravity, forces=True)
+    b = _joint_torques(fp, xp)
+    return xp.moveaxis(_crba(fp, b.shape[1:], xp), (0, 1), (-2, -1)), _last_axis(b, xp)
 
 
-def _crba(fp: _Pass, batch: tuple) -> Array:
+def _crba(fp: _Pass, batch: tuple, xp) -> Array:
     """M as an (n, n, *batch) array by the CRBA: H_ij = S_i . (I^c_j S_j) for i <= j, the composite inertia
     I^c_j of segments j..n-1 being, in common base coordinates, the plain sum of their inertias."""
-    mass, h, ibar = _suffix((fp.mass, fp.h, fp.ibar))
+    mass, h, ibar = _suffix((fp.mass, fp.h, fp.ibar), xp)
     s_ang, s_lin = fp.s_ang, fp.s_lin
     f_ang = _add(_matvec(_symmetric(ibar), s_ang), _cross(h, s_lin))       # F_j = I^c_j S_j
     f_lin = _add(_scale(mass, s_lin), _cross(s_ang, h))
     g = sum(s[:, None] * f[None, :] for s, f in zip(s_ang + s_lin, f_ang + f_lin))   # G_ij = S_i . F_j
     n = g.shape[0]
-    upper = (jnp.arange(n)[:, None] <= jnp.arange(n)[None, :]).reshape((n, n) + (1,) * len(batch))
-    return jnp.where(upper, g, jnp.swapaxes(g, 0, 1))  # i <= j from the CRBA, the rest by symmetry (exact)
+    upper = (np.arange(n)[:, None] <= np.arange(n)[None, :]).reshape((n, n) + (1,) * len(batch))
+    return xp.where(upper, g, xp.swapaxes(g, 0, 1))  # i <= j from the CRBA, the rest by symmetry (exact)
 
 
-@jax.jit
-def mass_matrix(q: ArrayLike, chain: SerialChain) -> Array:
+@_numpy_or_jit
+def mass_matrix(xp, q: ArrayLike, chain: SerialChain) -> Array:
     """Joint-space mass matrix M(q) (kg m^2, (..., n, n)), symmetric positive definite, by the CRBA
     (Featherstone ch. 6).  ``q`` in rad, (..., n)."""
-    fp, batch = _forward_pass(q, chain)
-    return jnp.moveaxis(_crba(fp, batch), (0, 1), (-2, -1))
+    fp, batch = _forward_pass(xp, q, chain)
+    return xp.moveaxis(_crba(fp, batch, xp), (0, 1), (-2, -1))
 
 
-def _cholesky_solve(m: Array, rhs: Array) -> Array:
+def _cholesky_solve(m: Array, rhs: Array, xp) -> Array:
     """Solve the SPD systems m x = rhs, m (n, n, ...) and rhs (n, ...), by an unrolled Cholesky
     factorisation: elementwise over the batch (a batched LAPACK-style call on many tiny matrices is slow on
     CPU, see ``dynamics.solve3``), one division per column."""
@@ -397,7 +467,7 @@ def _cholesky_solve(m: Array, rhs: Array) -> Array:
         d = m[j, j]
         for k in range(j):
             d = d - low[j][k] ** 2
-        low[j][j] = jnp.sqrt(d)
+        low[j][j] = xp.sqrt(d)
         inv[j] = 1.0 / low[j][j]
         for i in range(j + 1, n):
             s = m[i, j]
@@ -416,55 +486,57 @@ def _cholesky_solve(m: Array, rhs: Array) -> Array:
         for k in range(i + 1, n):
             s = s - low[k][i] * x[k]
         x[i] = s * inv[i]
-    return jnp.stack(x)
+    return xp.stack(x)
 
 
 def solve_spd(m: ArrayLike, rhs: ArrayLike) -> Array:
     """Solve the symmetric positive definite systems ``m x = rhs`` (``m`` (..., n, n), ``rhs`` (..., n),
     leading axes broadcast) by an unrolled Cholesky factorisation, elementwise over the batch (see
-    ``_cholesky_solve``): the n x n solve of a mass matrix of any size."""
-    m, rhs = _float(m), _float(rhs)
-    batch = jnp.broadcast_shapes(m.shape[:-2], rhs.shape[:-1])
-    m = jnp.moveaxis(jnp.broadcast_to(m, batch + m.shape[-2:]), (-2, -1), (0, 1))
-    rhs = jnp.moveaxis(jnp.broadcast_to(rhs, batch + rhs.shape[-1:]), -1, 0)
-    return _last_axis(_cholesky_solve(m, rhs))
+    ``_cholesky_solve``): the n x n solve of a mass matrix of any size.  numpy in, numpy out; JAX arrays or
+    tracers in, JAX out."""
+    xp = array_namespace(m, rhs)
+    m, rhs = _float(m, xp), _float(rhs, xp)
+    batch = np.broadcast_shapes(m.shape[:-2], rhs.shape[:-1])
+    m = xp.moveaxis(xp.broadcast_to(m, batch + m.shape[-2:]), (-2, -1), (0, 1))
+    rhs = xp.moveaxis(xp.broadcast_to(rhs, batch + rhs.shape[-1:]), -1, 0)
+    return _last_axis(_cholesky_solve(m, rhs, xp), xp)
 
 
-@jax.jit
-def forward_dynamics(q: ArrayLike, dq: ArrayLike, tau: ArrayLike, chain: SerialChain,
+@_numpy_or_jit
+def forward_dynamics(xp, q: ArrayLike, dq: ArrayLike, tau: ArrayLike, chain: SerialChain,
                      gravity: Optional[ArrayLike] = None) -> Array:
     """Joint accelerations ddq = M(q)^-1 (tau - b(q, dq)) (rad/s^2, (..., n)).
 
     ``q`` (rad), ``dq`` (rad/s), ``tau`` (N m), each (..., n); ``gravity`` as :func:`inverse_dynamics`.
     M from the CRBA and b from the RNEA (one forward pass for both), solved by Cholesky factorisation.
     """
-    fp, batch = _forward_pass(q, chain, dq, None, gravity, forces=True)
-    rhs = jnp.moveaxis(_float(tau), -1, 0) - _joint_torques(fp)
-    return _last_axis(_cholesky_solve(_crba(fp, rhs.shape[1:]), rhs))
+    fp, batch = _forward_pass(xp, q, chain, dq, None, gravity, forces=True)
+    rhs = xp.moveaxis(_float(tau, xp), -1, 0) - _joint_torques(fp, xp)
+    return _last_axis(_cholesky_solve(_crba(fp, rhs.shape[1:], xp), rhs, xp), xp)
 
 
-@jax.jit
-def kinetic_energy(q: ArrayLike, dq: ArrayLike, chain: SerialChain) -> Array:
+@_numpy_or_jit
+def kinetic_energy(xp, q: ArrayLike, dq: ArrayLike, chain: SerialChain) -> Array:
     """Kinetic energy T = 1/2 dq^T M(q) dq (J, (...)) from ``q`` (rad) and ``dq`` (rad/s), each (..., n).
 
     Summed over the segments as 1/2 v_k . I_k v_k with their spatial velocities v_k, without forming M.
     """
-    fp, _ = _forward_pass(q, chain, dq)
-    return 0.5 * jnp.sum(fp.kinetic, axis=0)
+    fp, _ = _forward_pass(xp, q, chain, dq)
+    return 0.5 * xp.sum(fp.kinetic, axis=0)
 
 
-@jax.jit
-def potential_energy(q: ArrayLike, chain: SerialChain, gravity: Optional[ArrayLike] = None) -> Array:
+@_numpy_or_jit
+def potential_energy(xp, q: ArrayLike, chain: SerialChain, gravity: Optional[ArrayLike] = None) -> Array:
     """Gravitational potential energy U = -sum_k m_k gravity . c_k (J, (...)), zero at the base origin.
 
     ``q`` in rad, (..., n); ``gravity`` (m/s^2, (..., 3)) in base coordinates, None meaning no gravity
     (U = 0).  Its gradient in ``q`` is the gravity part g(q) of :func:`bias_forces`.
     """
-    fp, batch = _forward_pass(q, chain, gravity=gravity)
+    fp, batch = _forward_pass(xp, q, chain, gravity=gravity)
     if gravity is None:
-        return jnp.zeros(batch)
-    g = _float(gravity)
-    return -jnp.sum(_dot(fp.h, tuple(g[..., i] for i in range(3))), axis=0)
+        return xp.zeros(batch)
+    g = _float(gravity, xp)
+    return -xp.sum(_dot(fp.h, tuple(g[..., i] for i in range(3))), axis=0)
 
 
 # ------------------------------------------------------------------------------------------------ builders
@@ -482,13 +554,14 @@ def planar_chain(params: ChainParams, longitudinal_fraction: float = 0.1) -> Ser
     dynamics, and these values (a body of revolution about its long axis, thin along it) are physically
     consistent (I_x + I_y >= I_z and cyclic), as engines such as MuJoCo require.
     """
-    length, mass, com, inertia = (jnp.asarray(f) for f in (params.length, params.mass, params.com,
-                                                             params.inertia))
-    zero = jnp.zeros_like(length)
+    xp = array_namespace(params)
+    length, mass, com, inertia = (xp.asarray(f) for f in (params.length, params.mass, params.com,
+                                                           params.inertia))
+    zero = xp.zeros_like(length)
     # joint 0 at the base origin, joint k at the distal end (l_{k-1}, 0, 0) of segment k-1
-    prev = jnp.concatenate([jnp.zeros_like(length[..., :1]), length[..., :-1]], axis=-1)
-    origin = jnp.stack([prev, zero, zero], axis=-1)
-    axis = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), origin.shape)
-    com3 = jnp.stack([com, zero, zero], axis=-1)
-    diag = jnp.stack([longitudinal_fraction * inertia, inertia, inertia], axis=-1)
-    return SerialChain(origin=origin, axis=axis, mass=mass, com=com3, inertia=diag[..., None] * jnp.eye(3))
+    prev = xp.concatenate([xp.zeros_like(length[..., :1]), length[..., :-1]], axis=-1)
+    origin = xp.stack([prev, zero, zero], axis=-1)
+    axis = xp.broadcast_to(xp.array([0.0, 0.0, -1.0]), origin.shape)
+    com3 = xp.stack([com, zero, zero], axis=-1)
+    diag = xp.stack([longitudinal_fraction * inertia, inertia, inertia], axis=-1)
+    return SerialChain(origin=origin, axis=axis, mass=mass, com=com3, inertia=diag[..., None] * xp.eye(3))

@@ -26,8 +26,6 @@ The closed-form names (``solve3``, ``array_namespace``, ``joint_positions``) sta
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import chain as _generic
@@ -66,14 +64,9 @@ def chain_core_ndims(chain: Chain) -> tuple[int, ...]:
     return tuple(core[f] for f in SerialChain._fields if getattr(chain, f) is not None)
 
 
-def _is_numpy(*xs) -> bool:
-    """True when no input is a JAX array or tracer (the generic path's result is then returned as numpy)."""
-    leaves = jax.tree.leaves(xs)
-    return not any(isinstance(x, jax.Array) for x in leaves)
-
-
-def _numpy_out(out, numpy_in: bool):
-    return jax.tree.map(np.asarray, out) if numpy_in else out
+def _map_fields(f, *chains):
+    """A chain of the same type whose every (non-None) field is ``f`` of the corresponding fields."""
+    return type(chains[0])(*(None if fs[0] is None else f(*fs) for fs in zip(*chains)))
 
 
 def mass_matrix(theta, chain: Chain):
@@ -81,7 +74,7 @@ def mass_matrix(theta, chain: Chain):
     _check(chain)
     if isinstance(chain, ChainParams):
         return _planar.mass_matrix(theta, chain)
-    return _numpy_out(_generic.mass_matrix(theta, chain), _is_numpy(theta, chain))
+    return _generic.mass_matrix(theta, chain)
 
 
 def bias(theta, dtheta, chain: Chain):
@@ -90,7 +83,7 @@ def bias(theta, dtheta, chain: Chain):
     _check(chain)
     if isinstance(chain, ChainParams):
         return _planar.bias(theta, dtheta, chain)
-    return _numpy_out(-_generic.bias_forces(theta, dtheta, chain), _is_numpy(theta, dtheta, chain))
+    return -_generic.bias_forces(theta, dtheta, chain)
 
 
 def mass_and_bias(theta, dtheta, chain: Chain):
@@ -100,7 +93,7 @@ def mass_and_bias(theta, dtheta, chain: Chain):
     if isinstance(chain, ChainParams):
         return _planar.mass_matrix(theta, chain), _planar.bias(theta, dtheta, chain)
     m, b = _generic.mass_matrix_and_bias_forces(theta, dtheta, chain)
-    return _numpy_out((m, -b), _is_numpy(theta, dtheta, chain))
+    return m, -b
 
 
 def solve(m, rhs):
@@ -109,8 +102,7 @@ def solve(m, rhs):
     The choice is by the static size, so the seed hand's 3x3 solves are unchanged."""
     if np.shape(rhs)[-1] == 3 and np.shape(m)[-2:] == (3, 3):
         return solve3(m, rhs)
-    numpy_in = _is_numpy(m, rhs)
-    return _numpy_out(_generic.solve_spd(m, rhs), numpy_in)
+    return _generic.solve_spd(m, rhs)
 
 
 def inverse_dynamics(theta, dtheta, ddtheta, chain: Chain):
@@ -123,8 +115,7 @@ def inverse_dynamics(theta, dtheta, ddtheta, chain: Chain):
     _check(chain)
     if isinstance(chain, ChainParams):
         return _planar.inverse_dynamics(theta, dtheta, ddtheta, chain)
-    return _numpy_out(_generic.inverse_dynamics(theta, dtheta, ddtheta, chain),
-                      _is_numpy(theta, dtheta, ddtheta, chain))
+    return _generic.inverse_dynamics(theta, dtheta, ddtheta, chain)
 
 
 def forward_dynamics(theta, dtheta, tau, chain: Chain):
@@ -133,8 +124,7 @@ def forward_dynamics(theta, dtheta, tau, chain: Chain):
     _check(chain)
     if isinstance(chain, ChainParams):
         return _planar.forward_dynamics(theta, dtheta, tau, chain)
-    return _numpy_out(_generic.forward_dynamics(theta, dtheta, tau, chain),
-                      _is_numpy(theta, dtheta, tau, chain))
+    return _generic.forward_dynamics(theta, dtheta, tau, chain)
 
 
 def kinetic_energy(theta, dtheta, chain: Chain):
@@ -142,24 +132,26 @@ def kinetic_energy(theta, dtheta, chain: Chain):
     _check(chain)
     if isinstance(chain, ChainParams):
         return _planar.kinetic_energy(theta, dtheta, chain)
-    return _numpy_out(_generic.kinetic_energy(theta, dtheta, chain), _is_numpy(theta, dtheta, chain))
+    return _generic.kinetic_energy(theta, dtheta, chain)
 
 
 def take_chains(chain: Chain, idx) -> Chain:
     """The chains ``idx`` of a chain with a leading chain (digit) axis, as numpy arrays of the same type."""
     idx = np.asarray(idx, int)
-    return jax.tree.map(lambda a: np.asarray(a)[idx], chain)
+    return _map_fields(lambda a: np.asarray(a)[idx], chain)
 
 
 def concat_chains(chains) -> Chain:
     """Several chains with a leading chain axis concatenated along it (all of one type and layout)."""
     chains = list(chains)
-    kinds = {(type(c), jax.tree.structure(c)) for c in chains}
+    kinds = {(type(c), tuple(f is None for f in c)) for c in chains}
     if len(kinds) != 1:
         raise ValueError("chains concatenated together must be of one type and layout")
-    return jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *chains)
+    return _map_fields(lambda *a: np.concatenate([np.asarray(x) for x in a]), *chains)
 
 
 def as_jax(chain: Chain) -> Chain:
     """The chain with every field a JAX array."""
-    return jax.tree.map(jnp.asarray, chain)
+    import jax.numpy as jnp
+
+    return _map_fields(jnp.asarray, chain)

@@ -21,23 +21,36 @@ compute in numpy (see :func:`array_namespace`).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import sys
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax.numpy as jnp
+else:
+    class jnp:  # noqa: N801 -- annotations only: this module does not import JAX (see array_namespace)
+        ndarray = Any
 
 
 def array_namespace(*xs):
-    """``jax.numpy`` if any argument is a JAX array or tracer, else ``numpy``.
+    """``jax.numpy`` if any argument is a JAX array or tracer (or a tuple, such as a chain, holding one), else
+    ``numpy``.
 
     Plain numpy inputs stay in numpy: eager JAX recompiles every primitive for every new array shape, which
-    made inverse dynamics of 140 recordings of different lengths take minutes instead of a second.
+    made inverse dynamics of 140 recordings of different lengths take minutes instead of a second.  JAX is
+    not imported here: if it has not been imported, no argument can be a JAX array, and commands that only
+    compute in numpy (``handdyn inverse``) never pay for loading it.
     """
+    if "jax" not in sys.modules:
+        return np
+    import jax
+    import jax.numpy as jnp
+
     for x in xs:
         if isinstance(x, jax.Array):
             return jnp
-        if isinstance(x, tuple):  # ChainParams
+        if isinstance(x, tuple):  # ChainParams, SerialChain, a base motion
             if any(isinstance(f, jax.Array) for f in x):
                 return jnp
     return np
@@ -174,7 +187,6 @@ def inverse_dynamics(theta, dtheta, ddtheta, p: ChainParams) -> jnp.ndarray:
 def forward_dynamics(theta, dtheta, tau, p: ChainParams) -> jnp.ndarray:
     """Joint accelerations ddtheta = M^-1 (V + tau) (rad/s^2) from angles (rad), velocities (rad/s) and
     torques (N m), each (..., 3)."""
-    xp = array_namespace(theta, dtheta, tau, p)
     return solve3(mass_matrix(theta, p), bias(theta, dtheta, p) + tau)
 
 

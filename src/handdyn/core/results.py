@@ -54,15 +54,23 @@ def jsonable(obj: Any) -> Any:
 
 
 def provenance(**extra) -> dict:
-    """Software versions and time stamp recorded in every summary.json."""
-    import jax
-    import scipy
+    """Software versions and time stamp recorded in every summary.json.  The versions of scipy and JAX come
+    from their installed metadata, so that a command that does not use JAX does not import it to say so."""
+    from importlib.metadata import version
 
     from .. import __version__
 
     return {"handdyn_version": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "scipy": scipy.__version__, "jax": jax.__version__,
+            "scipy": version("scipy"), "jax": version("jax"),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **extra}
+
+
+def _fixed_margins(fig) -> bool:
+    """True when the figure's subplot margins were set (``subplots_adjust``) away from matplotlib's defaults."""
+    import matplotlib as mpl
+
+    sp = fig.subplotpars
+    return any(getattr(sp, k) != mpl.rcParams[f"figure.subplot.{k}"] for k in ("left", "right", "bottom", "top"))
 
 
 def blank_missing(df):
@@ -181,23 +189,29 @@ class OutputDir:
     def write_text(self, name: str, text: str) -> None:
         self._guard(name, lambda p: p.write_text(text, encoding="utf-8"))
 
-    def savefig(self, name: str, fig, **kw) -> None:
+    def savefig(self, name: str, fig, *, tight: bool | None = None, **kw) -> None:
+        """Write a matplotlib figure (PNG at 120 dpi unless ``dpi`` is given) and close it.  ``tight``: crop
+        to the drawn content (``bbox_inches="tight"``, one extra drawing of the figure); None (default):
+        only when the figure has neither a layout engine nor fixed margins of its own (``subplots_adjust``)."""
         import matplotlib.pyplot as plt
 
-        self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), bbox_inches="tight", **kw))
+        if tight is None:
+            tight = fig.get_layout_engine() is None and not _fixed_margins(fig)
+        extra = {"bbox_inches": "tight"} if tight else {}
+        self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), **extra, **kw))
         plt.close(fig)
 
-    def write_netcdf(self, name: str, ds, fill_value: float | None = None) -> None:
-        """Write an xarray Dataset.  Absent values must be NaN in memory; they are stored as the netCDF
-        ``_FillValue`` (``fill_value``, normally :data:`NETCDF_FILL_VALUE`), so readers see them masked,
-        not as numbers.  Infinite values, or NaN without a declared fill value, are a caller's bug."""
-        enc = {}
-        for v in ds.data_vars:
-            if np.issubdtype(ds[v].dtype, np.floating):
-                if np.isinf(ds[v].values).any():
-                    raise InternalError(f"{name}: variable '{v}' has infinite values; refusing to write them")
-                if fill_value is None and np.isnan(ds[v].values).any():
-                    raise InternalError(f"{name}: variable '{v}' has NaN values and no fill value was set")
-                if fill_value is not None:
-                    enc[v] = {"_FillValue": fill_value}
-        self._guard(name, lambda p: ds.to_netcdf(p, engine="h5netcdf", encoding=enc))
+    def write_netcdf(self, name: str, data, fill_value: float | None = None) -> None:
+        """Write a :class:`~handdyn.core.netcdf.LabelledData` as netCDF-4 (:func:`handdyn.core.netcdf.write_netcdf`,
+        readable by ``xarray.open_dataset``).  Absent values must be NaN in memory; they are stored as the
+        netCDF ``_FillValue`` (``fill_value``, normally :data:`NETCDF_FILL_VALUE`), so readers see them
+        masked, not as numbers.  Infinite values, or NaN without a declared fill value, are a caller's bug."""
+        from .netcdf import write_netcdf
+
+        def write(p):
+            try:
+                write_netcdf(p, data, fill_value)
+            except ValueError as e:
+                raise InternalError(f"{name}: {e}") from None
+
+        self._guard(name, write)

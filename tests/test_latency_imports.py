@@ -1,0 +1,46 @@
+"""Commands that do not simulate do not load what they do not use (issue 22): ``handdyn inverse`` computes
+the inverse dynamics, the 3-D view and its files in numpy, so it imports neither JAX (about 1.3 s) nor xarray
+and dask (about 1 s, imported by any xarray Dataset), on the seed hand and on the whole-hand model (the
+generic serial-chain dynamics)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import handdyn
+
+DATA = Path(handdyn.__file__).resolve().parent / "data"
+
+PROBE = """
+import json, sys
+from handdyn.cli import main
+sys.argv = ["handdyn", *sys.argv[1:]]
+try:
+    main()
+except SystemExit as e:
+    if e.code:
+        raise
+print(json.dumps({m: m in sys.modules for m in ("jax", "xarray", "dask", "scipy.signal")}))
+"""
+
+
+@pytest.mark.parametrize("example, model", [("example_grasp.csv", None), ("example_whole_hand.csv", "whole-hand")])
+def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model):
+    args = ["inverse", str(DATA / example), "-o", str(tmp_path / "out"), "-q"]
+    if model:
+        args += ["--model", model]
+    p = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    loaded = json.loads(p.stdout.strip().splitlines()[-1])
+    assert loaded == {"jax": False, "xarray": False, "dask": False, "scipy.signal": False}, loaded
+    for f in ("torques.csv", "angles.csv", "kinematics.nc", "summary.json", "hand3d.json", "angles_torques.png"):
+        assert (tmp_path / "out" / f).is_file(), f
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(tmp_path / "out" / "kinematics.nc", engine="h5netcdf") as ds:
+        assert ds["tau"].dims == ("time", "digit", "joint") and ds["tau"].attrs["units"] == "N m"
+        assert ds["time"].attrs["units"] == "s" and ds["digit"].size == (5 if model else 4)
