@@ -25,21 +25,27 @@ try:
 except SystemExit as e:
     if e.code:
         raise
-print(json.dumps({m: m in sys.modules for m in ("jax", "xarray", "dask", "scipy.signal")}))
+print(json.dumps({m: m in sys.modules for m in ("jax", "xarray", "dask", "scipy.signal", "matplotlib")}))
 """
 
 
-@pytest.mark.parametrize("example, model", [("example_grasp.csv", None), ("example_whole_hand.csv", "whole-hand")])
-def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model):
+@pytest.mark.parametrize("example, model, figure", [("example_grasp.csv", None, True),
+                                                    ("example_whole_hand.csv", "whole-hand", True),
+                                                    ("example_grasp.csv", None, False)])
+def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model, figure):
+    """... and with --no-figure not matplotlib either (its import and drawing are half the command)."""
     args = ["inverse", str(DATA / example), "-o", str(tmp_path / "out"), "-q"]
     if model:
         args += ["--model", model]
+    if not figure:
+        args.append("--no-figure")
     p = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     loaded = json.loads(p.stdout.strip().splitlines()[-1])
-    assert loaded == {"jax": False, "xarray": False, "dask": False, "scipy.signal": False}, loaded
-    for f in ("torques.csv", "angles.csv", "kinematics.nc", "summary.json", "hand3d.json", "angles_torques.png"):
+    assert loaded == {"jax": False, "xarray": False, "dask": False, "scipy.signal": False, "matplotlib": figure}, loaded
+    for f in ("torques.csv", "angles.csv", "kinematics.nc", "summary.json", "hand3d.json"):
         assert (tmp_path / "out" / f).is_file(), f
+    assert (tmp_path / "out" / "angles_torques.png").is_file() == figure
     xr = pytest.importorskip("xarray")
     with xr.open_dataset(tmp_path / "out" / "kinematics.nc", engine="h5netcdf") as ds:
         assert ds["tau"].dims == ("time", "digit", "joint") and ds["tau"].attrs["units"] == "N m"

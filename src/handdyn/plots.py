@@ -24,19 +24,26 @@ def joint_color(name: str, k: int) -> str:
     return JOINT_COLORS.get(name, _OTHER_COLORS[k % len(_OTHER_COLORS)])
 
 
+def fixed_margins(fig, *, title: bool, left: float = 0.75, right: float = 0.15, bottom: float = 0.55,
+                  wspace: float = 0.3, hspace: float = 0.25) -> None:
+    """Place a figure's subplots with fixed margins in inches (``left``, ``right``, ``bottom``; the top
+    leaves room for a suptitle when ``title``) instead of a layout engine: matplotlib's constrained layout
+    measures every tick label of every axes several times, which was most of a command's figure time
+    (issue 22); fixed margins draw once.  ``wspace``, ``hspace``: gaps as fractions of the axes' size."""
+    width, height = fig.get_size_inches()
+    top = 0.62 if title else 0.35
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wspace, hspace=hspace)
+
+
 def angles_and_torques(time, theta, tau, *, title: str = "", theta_raw=None, time_raw=None, digits=None,
                        layout=SEED_LAYOUT):
     """One column per chain of ``layout`` (the seed: 4 digits): joint angles (deg, top) and inverse-dynamics
     torques (N m, bottom); ``theta``, ``tau`` (n, C, J)."""
     C = layout.n_chains
     digits = list(range(C)) if digits is None else digits
-    width, height = 3.5 * max(C, 1), 6.0
-    fig, ax = plt.subplots(2, C, figsize=(width, height), sharex=True, squeeze=False)
-    # fixed margins (inches) instead of a layout engine: the constrained layout measured every tick label of
-    # the 2 x C axes several times and took most of the ``handdyn inverse`` figure's time (issue 22)
-    top = 0.62 if title else 0.35
-    fig.subplots_adjust(left=0.75 / width, right=1 - 0.15 / width, bottom=0.55 / height, top=1 - top / height,
-                        wspace=0.3, hspace=0.1)
+    fig, ax = plt.subplots(2, C, figsize=(3.5 * max(C, 1), 6.0), sharex=True, squeeze=False)
+    fixed_margins(fig, title=bool(title), hspace=0.1)
     for i, d in enumerate(layout.chains):
         for k, j in enumerate(layout.joints[i]):
             c = joint_color(j, k)

@@ -26,6 +26,9 @@ PalmMotionOpt = typer.Option(None, "--palm-motion", help="CSV of the palm's moti
                              "optional gravity_*; hand-frame coordinates), e.g. from handdyn angles --palm-motion: "
                              "its torques are added.")
 QuietOpt = typer.Option(False, "--quiet", "-q", help="No progress output.")
+FigureOpt = typer.Option(True, "--figure/--no-figure", help="Draw the command's PNG figure (matplotlib: about half a "
+                         "second of the command); --no-figure for loops over many files (handdyn report draws "
+                         "the folder later).")
 OutOpt = typer.Option(..., "-o", "--out", help="Results folder to create.")
 
 

@@ -12,11 +12,11 @@ from . import _options as O
 
 def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=None, hand_breadth=None,
                 fill_gaps=False, force=False, cut="none", lowpass=None, gravity=None, contact=None,
-                palm_motion=None, quiet=True) -> Path:
+                palm_motion=None, quiet=True, figure=True) -> Path:
     """Library entry point of the command; returns the results folder.  ``gravity``: a
     :class:`~handdyn.core.gravity.Gravity` or its command-line text (None: none); ``contact``: a contact-force
     CSV (:func:`handdyn.core.io.read_contact_forces`) or None; ``palm_motion``: a palm-motion CSV
-    (:func:`handdyn.core.io.read_palm_motion`) or None."""
+    (:func:`handdyn.core.io.read_palm_motion`) or None; ``figure``: draw ``angles_torques.png``."""
     import numpy as np
     import pandas as pd
 
@@ -27,7 +27,6 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
     from ..core.results import NETCDF_FILL_VALUE, OutputDir, provenance
     from ..errors import InputError
     from ..model.kinematics import hand_view
-    from ..plots import angles_and_torques
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
@@ -81,10 +80,13 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
         od.write_json("hand3d.json", hand_view(hand, trial.hand_length_m, trial.hand_breadth_m, ang["time"],
                                                {"measured": {i: kin.theta[:, i, :len(lay.joints[i])]
                                                              for i in res.digits}}))
-        fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
-                                 theta_raw=trial.angles, time_raw=trial.time, layout=lay,
-                                 title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
-        od.savefig("angles_torques.png", fig)
+        if figure:
+            from ..plots import angles_and_torques   # matplotlib only when drawing (issue 22: its import alone
+                                                     # is a quarter of the command)
+            fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
+                                     theta_raw=trial.angles, time_raw=trial.time, layout=lay,
+                                     title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
+            od.savefig("angles_torques.png", fig)
     return out
 
 
@@ -143,19 +145,21 @@ def register(app: typer.Typer) -> None:
         palm_motion: Optional[Path] = O.PalmMotionOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
+        figure: bool = O.FigureOpt,
     ):
         """Joint torques (N m) of digits 2-5 (or of the chains of --model) by inverse dynamics of the smoothed
         measurement.
 
         Writes OUT/torques.csv (time s, <chain>_<joint> N m), OUT/angles.csv (smoothed angles, deg),
         OUT/kinematics.nc (xarray: theta rad, dtheta rad/s, ddtheta rad/s^2, tau N m), OUT/summary.json (smoothing, segment lengths m,
-        masses kg, COM m, inertias kg m^2, peak torques, the gravity setting) and OUT/angles_torques.png.
+        masses kg, COM m, inertias kg m^2, peak torques, the gravity setting) and OUT/angles_torques.png (not
+        with --no-figure).
         With --gravity the torques include the weight of the segments in that orientation of the hand; with
         --contact the joint torques J^T F that hold the fingertip forces; with --palm-motion those of the
         palm's turning and acceleration (and of gravity per frame, when the file carries it).
         """
         run_inverse(trial, out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                     fill_gaps=fill_gaps, force=force, cut=cut, lowpass=lowpass, gravity=gravity, contact=contact,
-                    palm_motion=palm_motion, quiet=quiet)
+                    palm_motion=palm_motion, quiet=quiet, figure=figure)
         if not quiet:
-            typer.echo(f"wrote {out}/torques.csv, summary.json, angles_torques.png")
+            typer.echo(f"wrote {out}/torques.csv, summary.json" + (", angles_torques.png" if figure else ""))

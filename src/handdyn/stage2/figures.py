@@ -7,9 +7,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 from ..core.parameters import DIGITS  # noqa: E402
+from ..plots import fixed_margins  # noqa: E402
 from .tendons import tendon_names  # noqa: E402
 
 _STYLE = {0: ("#d62728", "-"), 1: ("#ff7f0e", "-"), 2: ("#7f7f7f", ":"), 3: ("#8c564b", ":"), 4: ("#bcbd22", ":"),
@@ -20,7 +20,8 @@ _STYLE = {0: ("#d62728", "-"), 1: ("#ff7f0e", "-"), 2: ("#7f7f7f", ":"), 3: ("#8
 def digit_forces(time, forces, digit: int = 0, *, title: str = ""):
     """Fig. 2.9-like: the 11 tendon forces (N) of one digit against time (s); forces (n, 11)."""
     names = tendon_names(DIGITS[digit])
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
+    fixed_margins(fig, title=True, wspace=0.2)
     for k in range(11):
         c, ls = _STYLE[k]
         target = ax[0] if k in (0, 1, 9, 10) else ax[1]
@@ -40,7 +41,8 @@ def all_digit_forces(time, forces, digits=None, *, title: str = ""):
     """Fig. 3.4-like: per digit (columns) flexors FDP/FDS and extensor EDC (top), intrinsics (bottom);
     forces (n, 4, 11) N."""
     digits = list(range(4)) if digits is None else list(digits)
-    fig, ax = plt.subplots(2, 4, figsize=(15, 6), sharex=True, constrained_layout=True)
+    fig, ax = plt.subplots(2, 4, figsize=(15, 6), sharex=True)
+    fixed_margins(fig, title=bool(title), hspace=0.1)
     for i, dg in enumerate(DIGITS):
         names = tendon_names(dg)
         if i not in digits:
