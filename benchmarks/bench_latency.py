@@ -1,7 +1,7 @@
 """Whole-process latency of the CLI against OpenSim's inverse dynamics (issue 22, item 1).
 
 Times whole processes, as a user starts them: ``handdyn --help``, ``inverse`` (with its figure, and
-``--no-figure``), ``fit`` (the 4 digits), ``forces`` and ``report`` on the bundled example, each a median
+``--no-figure``), ``fit`` (the 4 digits) and ``forces`` (each also ``--no-figure``) and ``report`` on the bundled example, each a median
 of ``--runs`` (5) after one warm-up run, with the minimum and maximum.  Beside them, the named baseline measured in the same run: a Python process that
 imports OpenSim, builds a 3-link planar finger (the index finger of the bundled example, its segments from
 handdyn's anthropometry, written out beforehand), runs ``InverseDynamicsTool`` on the example's index
@@ -26,7 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {"--help": 1.7, "inverse": 3.5, "inverse --no-figure": 3.5, "forces": 7.0, "fit": 10.0, "report": 7.0}
+TARGETS = {"--help": 1.7, "inverse": 3.5, "inverse --no-figure": 3.5, "forces": 7.0, "forces --no-figure": 7.0,
+           "fit": 10.0, "fit --no-figure": 10.0, "report": 7.0}
 
 OPENSIM_SCRIPT = r'''
 import sys, json
@@ -109,7 +110,10 @@ def main(argv=None) -> int:
         "inverse --no-figure": exe + ["-q", "inverse", str(trial), "-o", str(work / "inv2"), "--force",
                                       "--no-figure"],
         "fit": exe + ["-q", "fit", str(trial), "-o", str(fit_dir), "--force"],
+        "fit --no-figure": exe + ["-q", "fit", str(trial), "-o", str(work / "fit2"), "--force", "--no-figure"],
         "forces": exe + ["-q", "forces", str(trial), "-o", str(work / "frc"), "--force"],
+        "forces --no-figure": exe + ["-q", "forces", str(trial), "-o", str(work / "frc2"), "--force",
+                                     "--no-figure"],
         "report": exe + ["-q", "report", str(fit_dir), "-o", str(work / "report.html"), "--force"],
     }
     env = dict(os.environ)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.interpolate import PchipInterpolator
 from scipy.signal import butter, sosfiltfilt as scipy_sosfiltfilt
 
-from handdyn.core.filters import butter_lowpass_sos, pchip, sosfiltfilt
+from handdyn.core.filters import butter_lowpass_sos, find_peaks, pchip, sosfiltfilt
 
 
 @pytest.mark.parametrize("order", range(1, 9))
@@ -50,3 +50,21 @@ def test_pchip_equals_scipys(n, seed, holds):
     xi = np.linspace(x[0] - 0.1, x[-1] + 0.1, 301)
     np.testing.assert_allclose(pchip(x, y, xi), PchipInterpolator(x, y)(xi), rtol=1e-10,
                                atol=1e-10 * max(np.abs(y).max(), 1.0))
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(1, 300), seed=st.integers(0, 2 ** 31 - 1), levels=st.sampled_from([0, 3, 12]),
+       frac=st.floats(0.0, 0.9))
+def test_find_peaks_equals_scipys(n, seed, levels, frac):
+    """The selection rule's peaks: smooth, noisy and quantised signals (quantised: flat tops and plateaus at
+    the ends), the rule's thresholds (a fraction of the maximum for both height and prominence)."""
+    from scipy.signal import find_peaks as scipy_find_peaks
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, n)
+    x = np.sin(2 * np.pi * rng.uniform(0.5, 6) * t) + rng.normal(0, rng.uniform(0, 0.5), n)
+    if levels:
+        x = np.round(x * levels) / levels            # plateaus and flat tops
+    thr = frac * float(np.max(x))
+    expected, _ = scipy_find_peaks(x, height=thr, prominence=thr)
+    np.testing.assert_array_equal(find_peaks(x, thr, thr), expected)

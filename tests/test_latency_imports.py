@@ -50,3 +50,19 @@ def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model, figure
     with xr.open_dataset(tmp_path / "out" / "kinematics.nc", engine="h5netcdf") as ds:
         assert ds["tau"].dims == ("time", "digit", "joint") and ds["tau"].attrs["units"] == "N m"
         assert ds["time"].attrs["units"] == "s" and ds["digit"].size == (5 if model else 4)
+
+
+@pytest.mark.parametrize("command", ["forces", "fit"])
+def test_no_figure_writes_the_same_results_without_pngs(cli, tmp_path, example_csv, command):
+    """--no-figure (issue 22: the figures are about a second of fit and forces) leaves the figures out and
+    changes no result file."""
+    import pandas as pd
+
+    with_fig, without = tmp_path / "a", tmp_path / "b"
+    assert cli("-q", command, str(example_csv), "-o", str(with_fig)).code == 0
+    assert cli("-q", command, str(example_csv), "-o", str(without), "--no-figure").code == 0
+    pngs = sorted(p.name for p in with_fig.glob("*.png"))
+    assert pngs and not list(without.glob("*.png"))
+    assert sorted(p.name for p in without.iterdir()) == sorted(p.name for p in with_fig.iterdir() if p.suffix != ".png")
+    for csv in with_fig.glob("*.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(csv), pd.read_csv(without / csv.name))

@@ -177,7 +177,7 @@ def _check_strokes(strokes):
 
 def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_length=None, hand_breadth=None,
             fill_gaps=False, cut="auto", lowpass=None, select=None, force=False, quiet=True, controller="full",
-            inputs=None, map_path=None, glob="*", limit=None, strokes="1") -> Path:
+            inputs=None, map_path=None, glob="*", limit=None, strokes="1", figure=True) -> Path:
     """Library entry point of ``handdyn fit`` (a file or a folder of trial files); returns ``out``.
 
     ``controller="central"`` with ``inputs`` = k: the centralized k-input controller
@@ -187,7 +187,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     ``map_path``.  ``controller="learned"``: the same, with maps learned through the simulation by the
     tracking error of the training trials (:class:`~handdyn.stage1.population.PopulationMap`, started at
     the PCA map of their full fits) instead of PCA of the fits.  ``strokes``: "1" (the source's actuator), an N, or "auto" (N per digit by the
-    information criterion; :mod:`handdyn.stage1.strokes`)."""
+    information criterion; :mod:`handdyn.stage1.strokes`).  ``figure``: draw a single trial's three figures
+    (a folder's fits have none)."""
     from ..core.inverse import no_complete_chain
     from ..core.results import OutputDir
     from ..errors import InputError
@@ -266,7 +267,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     groups = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
     fits = fit_model_hand(kin, groups, digits, lambda: _identifier(method, model, strokes))
     with OutputDir(out, force=force) as od:
-        _write_trial(od, "", trial, trial_path, hand, kin, sel, info, fits, method, groups)
+        _write_trial(od, "", trial, trial_path, hand, kin, sel, info, fits, method, groups, figures=figure)
     return out
 
 
@@ -769,6 +770,7 @@ def register(app: typer.Typer) -> None:
         glob: str = O.GlobOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
+        figure: bool = O.FigureOpt,
     ):
         """Identify the Stage I actuator (18 parameters per digit) so that forward dynamics track the trial.
 
@@ -787,6 +789,6 @@ def register(app: typer.Typer) -> None:
         """
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                 fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
-                controller=controller, inputs=inputs, map_path=map_path, strokes=strokes, glob=glob)
+                controller=controller, inputs=inputs, map_path=map_path, strokes=strokes, glob=glob, figure=figure)
         if not quiet:
             typer.echo(f"wrote {out}")

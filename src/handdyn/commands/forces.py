@@ -129,7 +129,7 @@ def _fit_folder_table(folder: Path, trial_sha256: str) -> tuple[Path, dict]:
 def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, passive: bool = True,
                model_path=None, form: str = "printed", hand_length=None, hand_breadth=None, fill_gaps=False,
                force: bool = False, cut: str = "none", lowpass=None, gravity=None, contact=None,
-               palm_motion=None, quiet: bool = True) -> Path:
+               palm_motion=None, quiet: bool = True, figure: bool = True) -> Path:
     """Library entry point of the command; returns the results folder.  ``gravity``: a
     :class:`~handdyn.core.gravity.Gravity` or its command-line text (None: none); ``contact``: a contact-force
     CSV (:func:`handdyn.core.io.read_contact_forces`) or None; ``palm_motion``: a palm-motion CSV
@@ -145,7 +145,6 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
     from ..core.parameters import DIGITS
     from ..core.results import OutputDir, provenance
     from ..errors import InputError
-    from ..stage2 import figures
     from ..stage2.forces import NOT_COMPUTED, NOT_COMPUTED_NAME, OPTIMAL, STATUS_NAMES, TendonForceSolver
     from ..stage2.tendons import (MOMENT_MASK, N_TENDONS, ROWS, chain_tendon_params, network_chains,
                                   network_inputs, objective_mask, tendon_names, tendon_params)
@@ -307,7 +306,9 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         od.write_csv("forces.csv", df)
         od.write_csv("moment_arms.csv", dma)
         od.write_json("summary.json", summary)
-        if digits:
+        if digits and figure:
+            from ..stage2 import figures     # matplotlib only when drawing (issue 22)
+
             # the figures are drawn on the seed's four digits (the chains Stage II solves carry their names)
             F4 = np.full((n, len(DIGITS), N_TENDONS), np.nan)
             for i in digits:
@@ -346,6 +347,7 @@ def register(app: typer.Typer) -> None:
         palm_motion: Optional[Path] = O.PalmMotionOpt,
         force: bool = O.ForceOpt,
         quiet: bool = O.QuietOpt,
+        figure: bool = O.FigureOpt,
     ):
         """Forces (N) of the 11 tendons of each digit from joint torques (Stage II).
 
@@ -353,12 +355,13 @@ def register(app: typer.Typer) -> None:
         listed in summary.json not_computed (status "not computed" and why), never solved as zeros.
 
         Writes OUT/forces.csv (time s, status, <digit>_<tendon> N), OUT/moment_arms.csv
-        (<digit>_<tendon>_<joint> m), OUT/summary.json and figures forces_index.png, forces_digits.png.
+        (<digit>_<tendon>_<joint> m), OUT/summary.json and figures forces_index.png, forces_digits.png (not with
+        --no-figure).
         Frames without a non-negative solution are reported as infeasible (empty force cells).
         """
         run_forces(trial, out, from_fit=from_fit, passive=passive, model_path=model, form=form,
                    hand_length=hand_length, hand_breadth=hand_breadth, fill_gaps=fill_gaps, force=force,
                    cut=cut, lowpass=lowpass, gravity=gravity, contact=contact, palm_motion=palm_motion,
-                   quiet=quiet)
+                   quiet=quiet, figure=figure)
         if not quiet:
-            typer.echo(f"wrote {out}/forces.csv, moment_arms.csv, summary.json, forces_*.png")
+            typer.echo(f"wrote {out}/forces.csv, moment_arms.csv, summary.json" + (", forces_*.png" if figure else ""))

@@ -134,3 +134,40 @@ def pchip(x: np.ndarray, y: np.ndarray, xi: np.ndarray) -> np.ndarray:
     s = xi - x[k]
     s2 = s * s
     return 0.0 + c3[k] + c2[k] * s + c1[k] * s2 + c0[k] * (s2 * s)
+
+
+def find_peaks(x: np.ndarray, height: float, prominence: float) -> np.ndarray:
+    """Indices of the peaks of ``x`` (1-D) at least ``height`` high and at least ``prominence`` prominent; as
+    ``scipy.signal.find_peaks(x, height=height, prominence=prominence)[0]`` finds them (the selection rule's
+    peak count, without importing scipy.signal).
+
+    A peak is a sample higher than its left neighbour and than the first different sample to its right (a
+    flat top counts once, at its middle sample, rounded down); the first and last samples are never peaks.
+    Its prominence is its height above the higher of its two bases, each base the lowest sample between the
+    peak and the nearest strictly higher sample on that side (or the end of ``x``)."""
+    x = np.asarray(x, float)
+    n = x.size
+    out = []
+    i = 1
+    while i < n - 1:
+        if x[i - 1] < x[i]:
+            ahead = i + 1
+            while ahead < n - 1 and x[ahead] == x[i]:
+                ahead += 1
+            if x[ahead] < x[i]:
+                out.append((i + ahead - 1) // 2)
+                i = ahead
+                continue
+        i += 1
+    keep = []
+    for p in out:
+        top = x[p]
+        if not top >= height:
+            continue
+        higher = np.flatnonzero(x[:p] > top)
+        left = x[(higher[-1] + 1 if higher.size else 0):p + 1].min()
+        higher = np.flatnonzero(x[p + 1:] > top)
+        right = x[p:(p + 1 + higher[0] if higher.size else n)].min()
+        if top - max(left, right) >= prominence:
+            keep.append(p)
+    return np.asarray(keep, dtype=np.intp)

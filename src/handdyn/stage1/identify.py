@@ -216,7 +216,7 @@ def effective_inertia(chain: Chain, theta0, theta_end) -> np.ndarray:
     segment be thrown backwards by the proximal acceleration.  Used to design the closed-loop starts here and
     the synthetic trials' gains (:mod:`handdyn.stage1.synthetic`)."""
     d = np.asarray(theta_end) - np.asarray(theta0)
-    m = np.asarray(mass_matrix(jnp.asarray(theta_end), chain))
+    m = np.asarray(mass_matrix(np.asarray(theta_end), jax.tree.map(np.asarray, chain)))   # numpy: no eager JAX
     eff = np.einsum("...ij,...j->...i", m, d) / d
     return np.maximum(eff, np.diagonal(m, axis1=-2, axis2=-1))
 
@@ -536,8 +536,10 @@ class ActuatorIdentifier:
         if not (np.isfinite(th).all() and np.isfinite(dth).all() and np.isfinite(ddth).all()):
             raise InputError("the kinematics of a fitted digit contain NaN")
         # a time axis after the digit axis of every chain field, to broadcast against (D, N, J) states
-        tau_star = np.asarray(inverse_dynamics(jnp.asarray(th), jnp.asarray(dth), jnp.asarray(ddth),
-                                               jax.tree.map(lambda a: jnp.asarray(a)[:, None], ch)))
+        # numpy in, numpy out (core.dynamics): eager JAX on these arrays dispatched and compiled every
+        # primitive anew, about a second of every fit command (issue 22)
+        tau_star = np.asarray(inverse_dynamics(np.asarray(th), np.asarray(dth), np.asarray(ddth),
+                                               jax.tree.map(lambda a: np.asarray(a)[:, None], ch)))
         N = th.shape[1]
         oc = cfg["onset"]
         tol = np.radians(float(oc["motion_tolerance_deg"]))

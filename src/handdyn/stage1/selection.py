@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..core.filters import find_peaks
 from ..core.parameters import ModelParameters, load_model
 from .config import stage1_config
 
@@ -39,10 +40,7 @@ def _peaks(x, frac):
     top = np.max(x) if x.size else 0.0
     if top <= 0:
         return 0
-    # imported here: scipy.signal takes 1.6-2.3 s to import, and only the selection rule needs it
-    from scipy.signal import find_peaks
-
-    pk, _ = find_peaks(x, height=frac * top, prominence=frac * top)
+    pk = find_peaks(x, height=frac * top, prominence=frac * top)
     # a maximum at the window edge counts as a peak too
     n = len(pk) + int(x[0] >= frac * top and (x.size < 2 or x[0] > x[1])) \
         + int(x[-1] >= frac * top and (x.size < 2 or x[-1] > x[-2]))
