@@ -43,7 +43,7 @@ import numpy as np
 
 from ..errors import InputError
 from .actuator import bounds_array
-from .identify import ActuatorIdentifier, fit_metrics, simulate_fit, stage1_config
+from .identify import ActuatorIdentifier, host_fit_metrics, simulate_fit, stage1_config
 from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_batch
 from .solvers import LevenbergMarquardt
 from .status import FitStatus
@@ -294,7 +294,7 @@ def evaluate_hands(params, data: FitData, dt: float, cfg: dict, family: str = "g
     n = int(flat.theta.shape[1])
     sim = simulate_fit(jnp.asarray(np.asarray(params).reshape(R * D, 6, J)), flat, dt, n=n, family=family,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rm, nm = (np.asarray(a).reshape(R, D, J) for a in fit_metrics(sim.theta, sim.tau, flat))
+    rm, nm = (a.reshape(R, D, J) for a in host_fit_metrics(sim.theta, sim.tau, flat))
     return rm, nm
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from .._jitcache import cached_jit
 from ..core.dynamics import as_jax
 from ..core.parameters import load_model
-from .identify import fit_metrics, simulate_fit
+from .identify import host_fit_metrics, simulate_fit
 from .problem import padded_length
 from .simulate import rk4_replay
 
@@ -87,7 +87,7 @@ def predict_rmse(params, ident_target, model=None) -> dict:
     n = int(data.theta.shape[1])
     p = jnp.asarray(np.stack([np.asarray(params[names[di]]) for di in digits]))
     sim = simulate_fit(p, data, P.dt, n=n, family=fam, n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rm, nm = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
+    rm, nm = host_fit_metrics(sim.theta, sim.tau, data)
     return {names[di]: {"rmse_deg": rm[k], "torque_nmse": nm[k]} for k, di in enumerate(digits)}
 
 

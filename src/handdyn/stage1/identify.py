@@ -53,7 +53,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit
-from ..core.dynamics import Chain, ChainParams, inverse_dynamics, mass_matrix, n_joints, take_chains
+from ..core.dynamics import (Chain, ChainParams, array_namespace, inverse_dynamics, mass_matrix, n_joints,
+                             take_chains)
 from ..core.layout import SEED_LAYOUT
 from ..core.parameters import ModelParameters
 from ..errors import InputError
@@ -75,13 +76,20 @@ def fit_metrics(theta_sim, tau_sim, data: FitData):
     onset, ``theta_sim``/``tau_sim`` (..., n, J) against ``data``) and the frames before the onset, where the
     model holds its initial posture with zero torque (``data.pre_*``); ``(..., n, J)``.  Returns (rmse, nmse)
     (..., J)."""
+    xp = array_namespace(theta_sim, tau_sim, data)
     w = data.mask[..., None]
-    cnt = jnp.maximum(w.sum(axis=-2) + data.pre_n[..., None], 1.0)
+    cnt = xp.maximum(w.sum(axis=-2) + data.pre_n[..., None], 1.0)
     sse = ((theta_sim - data.theta) ** 2 * w).sum(axis=-2) + data.pre_sse
-    rmse = jnp.degrees(jnp.sqrt(sse / cnt))
+    rmse = xp.degrees(xp.sqrt(sse / cnt))
     tss = ((tau_sim - data.tau_star) ** 2 * w).sum(axis=-2) + data.pre_tau2
-    nmse = tss / jnp.maximum((data.tau_star**2 * w).sum(axis=-2) + data.pre_tau2, 1e-300)
+    nmse = tss / xp.maximum((data.tau_star**2 * w).sum(axis=-2) + data.pre_tau2, 1e-300)
     return rmse, nmse
+
+
+def host_fit_metrics(theta_sim, tau_sim, data: FitData) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fit_metrics` of results outside any jit, computed in numpy on host copies: eager JAX compiled
+    each of its operations anew in every process (about half a second of a ``handdyn fit``, issue 22)."""
+    return fit_metrics(np.asarray(theta_sim), np.asarray(tau_sim), jax.tree.map(np.asarray, data))
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
@@ -753,7 +761,7 @@ def _final_metrics(P, onset, params, cfg, sim_kw):
     def run(Ps, on, idx):
         data = Ps.data(on, int(cfg["pad_frames"]))
         sim = simulate_fit(jnp.asarray(params[idx]), data, Ps.dt, n=int(data.theta.shape[1]), **sim_kw)
-        return tuple(np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
+        return host_fit_metrics(sim.theta, sim.tau, data)
     return P.by_padded_length(onset, int(cfg["pad_frames"]), run)
 
 

@@ -59,7 +59,7 @@ from ..core.parameters import JOINTS, ModelParameters
 from ..errors import InputError
 from .actuator import (bounds_array, joint_labels, minimum_jerk, n_params, params_table,  # noqa: F401
                        reference, regressors)   # minimum_jerk, reference: re-exported (defined with the actuator)
-from .identify import (ActuatorIdentifier, IdentificationResult, fit_gains, fit_group, fit_metrics,
+from .identify import (ActuatorIdentifier, IdentificationResult, fit_gains, fit_group, host_fit_metrics,
                        simulate_digits, simulate_fit, stage1_solver)  # simulate_digits: re-exported
 from .parameterisation import StrokeActuator, cost_batch, residual_function, run_starts
 from .model_selection import effective_samples, information_criteria
@@ -288,7 +288,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         params = np.exp(x[:, :npar]).reshape(D, 6, J)
         st = x[:, npar:].reshape(D, K, sw)
         sim = simulate_digits(jnp.asarray(params), jnp.asarray(st), data, dt, **kw_sim)
-        rmse, nmse = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
+        rmse, nmse = host_fit_metrics(sim.theta, sim.tau, data)
         w = np.asarray(data.mask)[..., None]
         mse = (((np.asarray(sim.theta) - np.asarray(data.theta)) ** 2 * w).sum((1, 2))
                + np.asarray(data.pre_sse).sum(axis=1)) / (J * frames)
@@ -538,7 +538,7 @@ def _init_from(ident, kin, chain, digits, init, cfg, fam):
     n = int(data.theta.shape[1])
     sim = simulate_fit(jnp.asarray(params), data, ident.problem_.dt, n=n, family=fam,
                        n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
-    rmse, nmse = (np.asarray(a) for a in fit_metrics(sim.theta, sim.tau, data))
+    rmse, nmse = host_fit_metrics(sim.theta, sim.tau, data)
     cv = np.full((len(onset), 6, ident.problem_.n_joints), np.nan)
     nz = np.zeros(len(onset), int)
     ident._finish(cfg, (params, rmse, nmse, cv, onset, nz + 1, nz, nz, ["init"] * len(onset),
