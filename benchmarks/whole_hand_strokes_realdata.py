@@ -169,6 +169,14 @@ def tables(results: Path) -> None:
     fn = flex[flex.joint != "dip"].groupby(["rec", "digit"]).rmse.mean()
     print(f"digits 2-5, flexion joints only: with DIP {100 * np.mean(fw < SOURCE_GRAND_MEAN):.1f} %, "
           f"without DIP {100 * np.mean(fn < SOURCE_GRAND_MEAN):.1f} %")
+    # per subject: the pooled numbers weigh the subjects by their recordings, and subjects differ
+    df["subject"] = df.rec.str.split("_").str[0]
+    sub = df.groupby("subject").agg(recordings=("rec", "nunique"), rmse_mean=("rmse", "mean"),
+                                    rmse_median=("rmse", "median"))
+    sub["within_pct_with_dip"] = 100 * (with_dip < SOURCE_GRAND_MEAN).groupby(
+        with_dip.index.get_level_values(0).str.split("_").str[0]).mean()
+    print("\nper subject (RMSE over the 20 DOF, deg; share of digit-trials within the grand mean):")
+    print(markdown(sub))
     ns = df.drop_duplicates(["rec", "digit"]).groupby("digit").n_strokes.value_counts().unstack(fill_value=0)
     print("\nstrokes chosen by BIC per chain:")
     print(markdown(ns))
