@@ -278,3 +278,43 @@ def test_api_forces_leaves_a_digit_with_a_missing_joint_not_computed():
     ref = handdyn.forces(full)
     np.testing.assert_array_equal(res.status[:, :3], ref.status[:, :3])
     np.testing.assert_allclose(res.forces[:, :3], ref.forces[:, :3], rtol=1e-12, atol=1e-9)
+
+
+def test_frame_blocks_cut_whole_rows():
+    """The block rule: consecutive ranges covering every frame once, whole rows, at most ``block`` frames
+    unless one row is longer."""
+    from handdyn.stage2.batch import frame_blocks
+    assert frame_blocks(10, 1, 100) == [(0, 10)]
+    assert frame_blocks(0, 5, 100) == [(0, 0)]
+    assert frame_blocks(300, 40, 100) == [(0, 80), (80, 160), (160, 240), (240, 300)]
+    assert frame_blocks(300, 150, 100) == [(0, 150), (150, 300)]   # a row longer than a block stays whole
+    for n, row, block in ((1000, 7, 64), (1001, 1, 1000), (4096, 150, 32768)):
+        bl = frame_blocks(n, row, block)
+        assert bl[0][0] == 0 and bl[-1][1] == n
+        assert all(b0[1] == b1[0] for b0, b1 in zip(bl, bl[1:]))
+        assert all(a % row == 0 and (b - a <= max(block, row)) for a, b in bl)
+
+
+def test_blocked_solve_equals_one_block(params):
+    """Cutting a large batch into blocks of whole movements (the default for > ``batch.FRAME_BLOCK`` frames)
+    gives the one-block minima and counts every QP."""
+    rng = np.random.default_rng(8)
+    T, S = 30, 4
+    u = np.linspace(0, 1, T)[:, None]
+    th = np.radians([60.0, 80.0, 50.0]) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
+    tau = np.array([4e-3, 2e-3, 6e-4]) * (0.3 + np.sin(np.pi * u)) + rng.normal(0, 1e-5, (T, 3))
+    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
+    fac = rng.uniform(0.85, 1.15, (S, 1))
+    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None], pcsa=np.asarray(p0.pcsa) * fac[..., None],
+                     fmax=np.asarray(p0.fmax) * fac[..., None], chi_rb=np.full((S, 1), p0.chi_rb),
+                     chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
+                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    one = solve_tendon_forces(th[None], tau[None], ps)
+    blocked = solve_tendon_forces(th[None], tau[None], ps, block=2 * T)      # two movements per block
+    assert one.success and blocked.success and blocked.forces.shape == one.forces.shape == (S, T, 11)
+    rel = (blocked.objective - one.objective) / one.objective
+    assert np.max(np.abs(rel)) <= 1e-8, np.max(np.abs(rel))
+    assert np.allclose(blocked.alpha, one.alpha, atol=1e-6, equal_nan=True)
+    assert np.allclose(blocked.forces, one.forces, rtol=1e-6, atol=1e-9)
+    assert np.array_equal(blocked.status, one.status)
+    assert blocked.n_qp > S * T                            # the relaxations of every block at least

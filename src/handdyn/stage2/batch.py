@@ -27,6 +27,13 @@ from .qp_layout import Frames, QPLayout
 # 30,000 Monte-Carlo frames: 3 threads 3.7 s wall against 4.0 s with 2 and 6.4 s with 1; same results).
 DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
 
+# Frames a solve searches at a time (``frame_blocks``): larger batches are cut into blocks of whole
+# movements.  The search's host arrays scale with the frames searched together; beyond glibc's largest
+# reused allocation (32 MB) every array is a fresh mapping whose pages fault in on first touch.  300,000
+# Monte-Carlo frames (bench_stage2_forces): one block 9.6 s and 2.6 GB peak memory, blocks of 37,500
+# frames 7.5 s and 1.1 GB, the objectives equal to 4e-11 relative (padding of the last chunk differs).
+FRAME_BLOCK = 32768
+
 # Extra interior-point iterations of the first pass in batches of <= 256 problems (see run.cold_eval;
 # 150 frames: 31.0 instead of 32.2 ms median, measured side by side).
 SMALL_EXTRA_ITER = 4
@@ -51,6 +58,14 @@ def bucket(n: int, chunk: int) -> int:
         if n <= b and b < chunk:
             return b
     return chunk
+
+
+def frame_blocks(n: int, row: int = 1, block: int = FRAME_BLOCK) -> list[tuple[int, int]]:
+    """[start, stop) ranges that cut ``n`` frames into consecutive blocks of at most ``block`` frames, each a
+    whole number of rows of ``row`` frames (a movement's time axis stays in one block; at least one row per
+    block, however long).  One block when ``n <= block``."""
+    per = max(1, block // max(1, row)) * max(1, row)
+    return [(a, min(n, a + per)) for a in range(0, n, per)] or [(0, 0)]
 
 
 class FrameView(NamedTuple):
@@ -204,5 +219,5 @@ def take_eval(ev: Eval, idx) -> Eval:
     return Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "Problem", "FrameView", "bucket", "take", "view", "run",
+__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "frame_blocks", "take", "view", "run",
            "warm_of", "take_eval"]

@@ -46,7 +46,7 @@ import numpy as np
 
 from .._jitcache import cached_jit
 from .backends import DualNewton, InteriorPoint, QPBackend
-from .batch import DEFAULT_THREADS, Problem, run, view
+from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, run, take, view
 from .qp_layout import Frames, make_layout
 from .network import TendonNetwork, finger_network
 from .search import search_printed
@@ -260,9 +260,11 @@ def network_frames(theta, tau, network: TendonNetwork, *, tau_passive=None, cost
 
 def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", grid: int = 11, refine_iter: int = 10,
                  certify: bool = False, chunk: int = 1024, threads: int = DEFAULT_THREADS, search: str = "local",
-                 anchors=(0.0, 0.5, 1.0), step: float = 2e-3, moment_arms=None, tau_passive=None) -> ForceResult:
+                 anchors=(0.0, 0.5, 1.0), step: float = 2e-3, moment_arms=None, tau_passive=None,
+                 block: int = FRAME_BLOCK) -> ForceResult:
     """The orchestrator: solve the flattened frames ``fr`` (leading shape ``lead``) of ``problem``, check every
-    frame in physical units and assign its status (options as :func:`solve_tendon_forces`).  A network without a
+    frame in physical units and assign its status (options as :func:`solve_tendon_forces`; ``block``: frames
+    searched at a time, see :func:`~handdyn.stage2.batch.frame_blocks`).  A network without a
     searched coefficient is one convex QP per frame in either form."""
     if form not in ("printed", "variant"):
         raise ValueError("form must be 'printed' or 'variant'")
@@ -290,9 +292,17 @@ def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", g
         scale = ev.scale
         relax_res = ev.feas_res
     else:
-        best_x, best_obj, best_ok, alpha_s, lb, scale, relax_res, n_qp = search_printed(
-            frv, B, lead, grid=grid, refine_iter=refine_iter, certify=certify, search=search, anchors=anchors,
-            step=step, kw=kw)
+        # block by block (batch.frame_blocks: whole movements, bounded host memory); frames never interact
+        # across movements, so the blocks are independent searches
+        T = lead[-1] if len(lead) else 1
+        parts = []
+        for a, b in frame_blocks(B, T, block):
+            sub = frv if (a, b) == (0, B) else take(frv, np.arange(a, b))
+            parts.append(search_printed(sub, b - a, lead, grid=grid, refine_iter=refine_iter, certify=certify,
+                                        search=search, anchors=anchors, step=step, kw=kw))
+        best_x, best_obj, best_ok, alpha_s, lb, scale, relax_res = (
+            np.concatenate([p[k] for p in parts], axis=-1) for k in range(7))
+        n_qp = sum(p[7] for p in parts)
 
     # ---------------- unscale, verify in physical units, assign status -------------------------------
     x = best_x
@@ -341,7 +351,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
                         form: str = "printed", grid: int = 11, refine_iter: int = 10,
                         certify: bool = False, chunk: int = 1024, threads: int = DEFAULT_THREADS,
                         search: str = "local", anchors=(0.0, 0.5, 1.0), step: float = 2e-3,
-                        problem: Problem | None = None) -> ForceResult:
+                        problem: Problem | None = None, block: int = FRAME_BLOCK) -> ForceResult:
     """Tendon forces for every frame (pure function of arrays; batched over any leading axes).
 
     theta: (..., 3) joint angles (mcp, pip, dip) in rad; tau: (..., 3) net joint torques in N m (flexion
@@ -360,7 +370,8 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     need the search, it is treated as time: frames at odd positions along it start their search from their
     neighbours' minima (the stopping test, and so the result's accuracy, is the same).
     ``problem``: the digit's layouts with other QP backends (default ``DIGIT_PROBLEM``: interior point
-    cold, dual Newton warm).
+    cold, dual Newton warm).  ``block``: at most this many frames are searched together, in whole rows of
+    the last leading axis (:func:`~handdyn.stage2.batch.frame_blocks`: bounded memory on large batches).
     """
     if cost_mask is None:
         cost_mask = np.array([t in DEFAULT_OBJECTIVE for t in TENDONS])
@@ -371,7 +382,7 @@ def solve_tendon_forces(theta, tau, params: TendonParams, *, cost_mask=None, pas
     fr, lead, Mfull, tp = flatten_frames(theta, tau, params, passive, cost_mask)
     return solve_frames(fr, lead, problem or DIGIT_PROBLEM, form=form, grid=grid, refine_iter=refine_iter, certify=certify,
                         chunk=chunk, threads=threads, search=search, anchors=anchors, step=step, moment_arms=Mfull,
-                        tau_passive=tp)
+                        tau_passive=tp, block=block)
 
 
 def network_problem(network: TendonNetwork, *, cold: QPBackend | None = None, warm: QPBackend | None = None) -> Problem:
@@ -387,7 +398,7 @@ def solve_network_forces(theta, tau, network: TendonNetwork, *, tau_passive=None
     the digit: theta, tau (..., J) rad, N m (J = ``network.joints``); tau_passive (..., J) N m subtracted
     from tau (None: none); cost_mask (n,) bool (None: ``network.objective``); ``problem``: layouts and
     backends (default :func:`network_problem`); ``options`` as :func:`solve_tendon_forces` (grid,
-    refine_iter, certify, chunk, threads, search, anchors, step).  forces (..., n) N, alpha (..., n_alpha)."""
+    refine_iter, certify, chunk, threads, search, anchors, step, block).  forces (..., n) N, alpha (..., n_alpha)."""
     fr, lead, M, tp = network_frames(theta, tau, network, tau_passive=tau_passive, cost_mask=cost_mask)
     return solve_frames(fr, lead, problem or network_problem(network), form=form, moment_arms=M, tau_passive=tp,
                         **options)
