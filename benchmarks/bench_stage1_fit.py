@@ -8,7 +8,7 @@ iteration is extrapolated to the full 150 iterations x 4 digits, and the RMSE it
 of handdyn's batched GPS, which runs the identical search (only the integrator differs), reported beside it.
 A synthetic trial (0.5 deg noise) is used so that the result does not depend on the data files.
 
-    python benchmarks/bench_stage1_fit.py [--budget-iters 3]
+    python benchmarks/bench_stage1_fit.py [--budget-iters 3] [--runs 5]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from handdyn.core.anthropometry import hand_segments  # noqa: E402
 from handdyn.core.dynamics import ChainParams  # noqa: E402
 from handdyn.core.parameters import load_model  # noqa: E402
 from handdyn.core.signal import prepare_kinematics  # noqa: E402
+from handdyn.parallel import host_threads  # noqa: E402
 from handdyn.stage1.actuator import PARAM_NAMES, bounds_array  # noqa: E402
 from handdyn.stage1.identify import ActuatorIdentifier  # noqa: E402
 from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics  # noqa: E402
@@ -74,6 +75,7 @@ def baseline_gps(idf, k, cfg, iters):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--budget-iters", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5, help="timed identifications of handdyn lm (median)")
     a = ap.parse_args(argv)
     model = load_model()
     cfg = model.section("stage1")
@@ -81,10 +83,17 @@ def main(argv=None):
     kin = synthetic_kinematics(s, model)
     chain = ChainParams.from_segments(hand_segments(model, 0.19))
     ActuatorIdentifier("lm", model=model).fit(kin, chain)                       # compile
-    t0 = time.perf_counter(); lm = ActuatorIdentifier("lm", model=model).fit(kin, chain); t_lm = time.perf_counter() - t0
+    times = []
+    for _ in range(a.runs):
+        t0 = time.perf_counter(); lm = ActuatorIdentifier("lm", model=model).fit(kin, chain)
+        times.append(time.perf_counter() - t0)
+    t_lm = float(np.median(times))
     rm_lm = np.array([f.rmse_deg for f in lm.result_.digits.values()])
-    print(f"handdyn lm (default): 4 digits in {t_lm:.2f} s after compilation; RMSE mean {rm_lm.mean():.3f} "
+    print(f"handdyn lm (default): 4 digits in {t_lm:.2f} s after compilation (median of {a.runs}, "
+          f"{min(times):.2f}-{max(times):.2f} s; {host_threads()} host threads); RMSE mean {rm_lm.mean():.3f} "
           f"max {rm_lm.max():.3f} deg; {lm.result_.n_simulations / 4:.0f} simulations per digit")
+    print(f"TARGET (issue 22): a 4-digit trial identified in <= 1 s after compilation: "
+          f"{t_lm:.2f} s, {'met' if t_lm <= 1.0 else 'not met'}")
     t0 = time.perf_counter(); g = ActuatorIdentifier("gps", model=model).fit(kin, chain); t_g = time.perf_counter() - t0
     rm_g = np.array([f.rmse_deg for f in g.result_.digits.values()])
     it_g = np.mean([f.n_iterations for f in g.result_.digits.values()])

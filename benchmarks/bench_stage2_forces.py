@@ -134,6 +134,8 @@ def main():
     nf = args.samples * args.frames
     print(f"MONTE-CARLO {args.samples} samples x {args.frames} frames = {nf} frames: {t_mc:.2f} s "
           f"({nf / t_mc:.0f} frames/s, {mc.n_qp} QPs, {mc.message})")
+    if (args.samples, args.frames) == (2000, 150):
+        print(f"TARGET (issue 22): 300,000 frames in <= 10 s: {t_mc:.2f} s, {'met' if t_mc <= 10.0 else 'not met'}")
 
 
 if __name__ == "__main__":

@@ -190,3 +190,35 @@ def test_stroke_and_central_identifiers_take_arrays(planar2):
     c = CentralIdentifier(1, cmap, model=fast).fit_arrays(th, dth, ddth, batch(chain), DT)
     assert c.params_.shape == (1, 6, 2) and c.z_.shape == (1,) and np.isfinite(c.rmse_deg_).all()
     assert c.result_.code == 0
+
+
+def test_unit_groups_cover_every_unit_once():
+    from handdyn.stage1.parameterisation import unit_groups
+    assert [g.tolist() for g in unit_groups(4, 2)] == [[0, 1], [2, 3]]
+    assert [g.tolist() for g in unit_groups(5, 2)] == [[0, 1, 2], [3, 4, 3]]      # padded to one shape
+    assert [g.tolist() for g in unit_groups(3, 8)] == [[0], [1], [2]]
+    assert [g.tolist() for g in unit_groups(4, 1)] == [[0, 1, 2, 3]]
+
+
+def test_units_split_over_threads_give_the_one_batch_result(planar2):
+    """Stage I's units run on several host threads (``solve_units``): the same solutions as one batch."""
+    p, th, *_, data, cfg = planar2
+    J = p.shape[-1]
+    lo, hi = np.log(np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"]]).repeat(J)), \
+        np.log(np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"]]).repeat(J))
+    param = FixedBeta(tuple(np.log(p[0, 5])))
+    z_true = np.log(p[0, :5]).ravel()
+    rng = np.random.default_rng(3)
+    U = 3
+    z0 = np.clip(z_true + rng.normal(0.0, 0.3, (U, 2, z_true.size)), lo, hi)        # 3 units x 2 starts
+    dataU = jax.tree_util.tree_map(lambda a: np.repeat(np.asarray(a), U, axis=0), data)
+    kw = dict(n=int(data.theta.shape[1]), family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
+    args = (LevenbergMarquardt(iterations=6), param, z0, dataU, np.tile(lo, (U, 1)), np.tile(hi, (U, 1)), None, DT,
+            np.radians(1.0), 1.0)
+    one = run_starts(*args, threads=1, **kw)
+    split = run_starts(*args, threads=2, **kw)
+    assert split.z.shape == one.z.shape == (U, 2, 5 * J)
+    np.testing.assert_allclose(split.z, one.z, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(split.cost, one.cost, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(split.jtj, one.jtj, rtol=1e-10, atol=1e-300)
+    assert np.all(np.isfinite(one.cost)) and np.all(one.cost > 0)
