@@ -318,3 +318,20 @@ def test_blocked_solve_equals_one_block(params):
     assert np.allclose(blocked.forces, one.forces, rtol=1e-6, atol=1e-9)
     assert np.array_equal(blocked.status, one.status)
     assert blocked.n_qp > S * T                            # the relaxations of every block at least
+
+
+def test_a_small_solve_pads_every_call_to_one_size(params, monkeypatch):
+    """A solve that fits in one chunk loads few kernels (``batch.size_floor``): every compiled call of the
+    search is padded to at least the size of its first (calls with several points per frame may be larger);
+    a large solve keeps the small sizes for stragglers."""
+    from handdyn.stage2 import batch
+    assert batch.size_floor(240, 1024) == 256 and batch.size_floor(600, 1024) == 1024
+    assert batch.size_floor(5000, 1024) == 0
+    assert batch.bucket(3, 1024, 256) == 256 and batch.bucket(3, 1024) == 16 and batch.bucket(700, 1024, 256) == 1024
+    sizes = []
+    orig = batch.evaluate_packed
+    monkeypatch.setattr(batch, "evaluate_packed", lambda sub, *a, **k: sizes.append(sub.shape[0]) or orig(sub, *a, **k))
+    th, tau = random_frames(60, seed=21)                     # 240 digit-frames, about half searched
+    res = solve_tendon_forces(th, tau, params, passive=False)
+    assert res.success and len(sizes) > 5
+    assert min(sizes) == 256 and len(set(sizes)) <= 2, sorted(set(sizes))

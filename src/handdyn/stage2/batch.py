@@ -51,13 +51,24 @@ class Problem:
     warm: QPBackend = DualNewton()
 
 
-def bucket(n: int, chunk: int) -> int:
-    """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards)."""
+def bucket(n: int, chunk: int, floor: int = 0) -> int:
+    """Padded batch size: few distinct sizes (each costs one compilation, cached on disk afterwards), at
+    least ``floor`` (see :func:`size_floor`)."""
     # small sizes too: the stragglers of a chunk (a few problems) are re-solved alone
     for b in (16, 64, 128, 256, 512, 1024):
-        if n <= b and b < chunk:
+        if n <= b and b < chunk and b >= floor:
             return b
     return chunk
+
+
+def size_floor(n_frames: int, chunk: int) -> int:
+    """Smallest padded size of the calls of a solve of ``n_frames`` frames: a solve that fits in one chunk
+    pads every call (relaxation, candidates, search rounds, stragglers) to at least the size of its first,
+    so that it loads a kernel or two per backend instead of one per size.  A kernel loaded from the persistent cache costs
+    0.15-0.2 s (XLA deserialising 1.7 MB of code; measured on the 2-core machine), the padding a few ms per
+    call: the bundled example's ``forces`` loaded 13 kernels, 2.0 s of its 5.5 s.  Larger solves keep every
+    size (0): there compute, not loading, dominates."""
+    return bucket(n_frames, chunk) if n_frames <= chunk else 0
 
 
 def frame_blocks(n: int, row: int = 1, block: int = FRAME_BLOCK) -> list[tuple[int, int]]:
@@ -91,7 +102,7 @@ def view(fr: Frames, problem: Problem) -> FrameView:
 
 def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
          first_pass_iter: int = 12, threads: int = DEFAULT_THREADS, warm=None, dual_iter: int = 12,
-         dual_first: int = 4, fallback: bool = True) -> Eval | None:
+         dual_first: int = 4, fallback: bool = True, floor: int = 0) -> Eval | None:
     """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
     a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
 
@@ -104,6 +115,7 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
     depends on it); at a near-tie between two local minima of J(a_LE) that can decide which one the search
     returns (docs/stage2.md, "Speed").
     ``fallback=False``: no cold-backend fall-back (the caller only wants what the warm pass proves).
+    ``floor``: smallest padded size of a compiled call (:func:`size_floor`).
     Returns an :class:`~handdyn.stage2.backends.Eval` (host arrays, cell layout), None for no frames.
     ``fr``: the frames as a :class:`FrameView`.
     """
@@ -116,7 +128,7 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
     results: list = [None] * len(starts)
 
     def padded(idx):
-        size = bucket(idx.size, chunk)
+        size = bucket(idx.size, chunk, floor)
         return np.concatenate([idx, np.full(size - idx.size, idx[0])])
 
     def to_host(packed, n):
@@ -219,5 +231,5 @@ def take_eval(ev: Eval, idx) -> Eval:
     return Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "frame_blocks", "take", "view", "run",
+__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "size_floor", "frame_blocks", "take", "view", "run",
            "warm_of", "take_eval"]
