@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -24,21 +26,29 @@ def joint_color(name: str, k: int) -> str:
     return JOINT_COLORS.get(name, _OTHER_COLORS[k % len(_OTHER_COLORS)])
 
 
+# figures laid out by fixed_margins (weak: a closed figure leaves the set)
+_FIXED: "weakref.WeakSet" = weakref.WeakSet()
+
+
 def fixed_margins(fig, *, title: bool, left: float = 0.75, right: float = 0.15, bottom: float = 0.55,
                   wspace: float = 0.3, hspace: float = 0.25) -> None:
     """Place a figure's subplots with fixed margins in inches (``left``, ``right``, ``bottom``; the top
     leaves room for a suptitle when ``title``) instead of a layout engine: matplotlib's constrained layout
     measures every tick label of every axes several times, which was most of a command's figure time
     (issue 22); fixed margins draw once.  ``wspace``, ``hspace``: gaps as fractions of the axes' size."""
-    from matplotlib.layout_engine import PlaceHolderLayoutEngine
-
     width, height = fig.get_size_inches()
     top = 0.62 if title else 0.35
     fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
                         top=1 - top / height, wspace=wspace, hspace=hspace)
-    # A layout engine that does nothing marks the figure as laid out, so OutputDir.savefig does not crop it
-    # (cropping draws the figure once more).
-    fig.set_layout_engine(PlaceHolderLayoutEngine(adjust_compatible=True, colorbar_gridspec=True))
+    # Marked as laid out, so OutputDir.savefig does not crop it (cropping draws the figure once more).  Not
+    # by a do-nothing layout engine: matplotlib's savefig draws a figure with any layout engine once before
+    # printing it (measured: inverse's figure drawn twice, 0.2 s of a 1.05 s command).
+    _FIXED.add(fig)
+
+
+def has_fixed_margins(fig) -> bool:
+    """Whether ``fig`` was laid out by :func:`fixed_margins` (then it needs no cropping when saved)."""
+    return fig in _FIXED
 
 
 def angles_and_torques(time, theta, tau, *, title: str = "", theta_raw=None, time_raw=None, digits=None,

@@ -182,15 +182,21 @@ class OutputDir:
         self._guard(name, lambda p: p.write_text(text, encoding="utf-8"))
 
     def savefig(self, name: str, fig, *, tight: bool | None = None, **kw) -> None:
-        """Write a matplotlib figure (PNG at 120 dpi unless ``dpi`` is given) and close it.  ``tight``: crop
+        """Write a matplotlib figure (PNG at 120 dpi unless ``dpi`` is given, zlib level 1) and close it.  ``tight``: crop
         to the drawn content (``bbox_inches="tight"``, one extra drawing of the figure); None (default):
-        only when the figure has no layout engine (:func:`handdyn.plots.fixed_margins` sets one that keeps
-        its fixed margins)."""
+        only when the figure has neither a layout engine nor the fixed margins of
+        :func:`handdyn.plots.fixed_margins`."""
         import matplotlib.pyplot as plt
 
+        from ..plots import has_fixed_margins
+
         if tight is None:
-            tight = fig.get_layout_engine() is None
+            tight = fig.get_layout_engine() is None and not has_fixed_margins(fig)
         extra = {"bbox_inches": "tight"} if tight else {}
+        # zlib level 1 for PNGs: the encoder's default (6) took 85 ms of the 0.2 s save of the 8-axes
+        # inverse figure, level 1 30 ms, for a file 23 % larger (lossless either way)
+        if str(name).lower().endswith(".png"):
+            kw.setdefault("pil_kwargs", {"compress_level": 1})
         self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), **extra, **kw))
         plt.close(fig)
 

@@ -195,8 +195,10 @@ def equation_error_starts(data: FitData, dt, cfg: dict, family: str, n_starts: i
     """Initial parameter sets (D, S, 6, J) from the equation-error grid (the S best grid points per joint)
     and their torque misfits (D, S, J)."""
     lm = cfg["lm"]
-    alphas = jnp.exp(jnp.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), int(lm["grid_alpha"])))
-    betas = jnp.exp(jnp.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), int(lm["grid_beta"])))
+    # the grid on the host (numpy's linspace equals JAX's here; XLA's exp kept, since libm's differs by an
+    # ulp): one small dispatch instead of eager JAX per grid value (~90 ms of a warm fit)
+    alphas = np.asarray(jnp.exp(np.linspace(np.log(cfg["alpha_min"]), np.log(cfg["alpha_max"]), int(lm["grid_alpha"]))))
+    betas = np.asarray(jnp.exp(np.linspace(np.log(cfg["beta_min"]), np.log(cfg["beta_max"]), int(lm["grid_beta"]))))
     gains, mis = equation_error_grid(data, dt, alphas, betas, float(cfg["gain_min"]), float(cfg["gain_max"]),
                                      family=family)
     gains, mis = np.asarray(gains), np.asarray(mis)
