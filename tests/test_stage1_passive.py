@@ -180,6 +180,83 @@ def test_fit_passive_writes_net_torques_that_forces_split_back(cli, tmp_path, ex
                                    rtol=1e-9)
     r = cli("forces", example_csv, "--from-fit", out, "-o", tmp_path / "f2", "--no-passive")
     assert r.code == 2 and "leave out --no-passive" in r.err and "Traceback" not in r.err
-    r = cli("fit", example_csv, "-o", tmp_path / "f3", "--passive", "--controller", "shared-timing")
-    assert r.code == 2 and "--passive applies to the full controller only" in r.err
+    folder = tmp_path / "trials"
+    folder.mkdir()
+    (folder / "a.csv").write_bytes(example_csv.read_bytes())
+    r = cli("fit", folder, "-o", tmp_path / "f3", "--passive", "--controller", "minjerk", "--inputs", "2")
+    assert r.code == 2 and "--passive needs torques" in r.err and "Traceback" not in r.err
     assert not (tmp_path / "f2").exists() and not (tmp_path / "f3").exists()
+
+
+def _passive_columns_match(sim: pd.DataFrame, chains=("index", "middle", "ring", "little")) -> None:
+    """tau_passive_* of a simulated.csv: the model's MCP cubic at the simulated angles, nothing elsewhere."""
+    coef = chain_passive_coefficients(load_hand_model(None), range(4))
+    for i, d in enumerate(chains):
+        th = np.radians(sim[f"{d}_mcp"].to_numpy())
+        np.testing.assert_allclose(sim[f"tau_passive_{d}_mcp"], cubic_moment(th, coef[i][0]), rtol=1e-8, atol=1e-11)
+        assert np.all(sim[f"tau_passive_{d}_pip"] == 0) and np.all(sim[f"tau_passive_{d}_dip"] == 0)
+
+
+def test_shared_timing_fit_under_the_passive_moment(cli, tmp_path, example_csv):
+    """``fit --controller shared-timing --passive``: the hand is simulated under the passive MCP moment with
+    the complete-moments gain ceiling (recorded), its net torques carry tau_passive_*, its angles are not the
+    free fit's, and Stage II from it subtracts the same moment (refusing --no-passive)."""
+    from conftest import FAST_LM_TOML
+
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
+    outs = {}
+    for name, extra in (("free", []), ("passive", ["--passive"])):
+        outs[name] = tmp_path / name
+        r = cli("fit", example_csv, "-o", outs[name], "--controller", "shared-timing", "--model",
+                tmp_path / "fast.toml", "--quiet", *extra)
+        assert r.code == 0, r
+    s = json.loads((outs["passive"] / "summary.json").read_text())
+    ceiling = stage1_config().complete_moments.gain_max
+    assert s["passive"]["stage1"] is True and s["gravity"]["stage1_gain_max"] == ceiling
+    assert json.loads((outs["free"] / "summary.json").read_text())["gravity"]["stage1_gain_max"] == \
+        stage1_config().gain_max
+    gains = [s["params"][d][g][j] for d in s["params"] for g in ("kp_flex", "kp_ext", "kd_flex", "kd_ext")
+             for j in ("mcp", "pip", "dip")]
+    assert max(gains) <= ceiling * (1 + 1e-9) and max(gains) > stage1_config().gain_max   # it needs the room
+    sim, free = pd.read_csv(outs["passive"] / "simulated.csv"), pd.read_csv(outs["free"] / "simulated.csv")
+    _passive_columns_match(sim)
+    assert not any(c.startswith("tau_passive_") for c in free.columns)
+    assert np.max(np.abs(sim["index_mcp"] - free["index_mcp"])) > 0.1       # deg: the moment moves the finger
+    r = cli("forces", example_csv, "--from-fit", outs["passive"], "-o", tmp_path / "forces", "--quiet",
+            "--no-figure")
+    assert r.code == 0, r
+    assert json.loads((tmp_path / "forces" / "summary.json").read_text())["settings"]["passive_in_stage1"] is True
+    r = cli("forces", example_csv, "--from-fit", outs["passive"], "-o", tmp_path / "f2", "--no-passive")
+    assert r.code == 2 and "leave out --no-passive" in r.err
+
+
+@pytest.mark.slow
+def test_learned_central_controller_under_the_passive_moment(tmp_path):
+    """A folder run of ``--controller learned --passive``: full fits, maps and k-input fits under the passive
+    moment (the summary records it and the ceiling); the single-trial fit with the folder's map writes the
+    net torques with tau_passive_*."""
+    from conftest import FAST_LM_TOML
+
+    from handdyn.commands.fit import run_fit
+    from handdyn.core.io import write_trial_csv
+    from handdyn.stage1.synthetic import make_synthetic_trials
+
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
+    src = tmp_path / "trials"
+    src.mkdir()
+    for t in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):
+        write_trial_csv(t.trial, src / f"{t.trial.name}.csv")
+    out = tmp_path / "out"
+    run_fit(src, out, cut="none", controller="learned", inputs=1, model_path=tmp_path / "fast.toml", passive=True)
+    summ = json.loads((out / "summary.json").read_text())
+    ceiling = stage1_config().complete_moments.gain_max
+    assert summ["settings"]["passive"]["stage1"] is True and summ["settings"]["gravity"]["stage1_gain_max"] == ceiling
+    assert summ["central"]["n_trials"] == 3 and summ["central"]["digit_trials_not_finite"] == 0
+    one = tmp_path / "one"
+    f = sorted(src.glob("*.csv"))[0]
+    run_fit(f, one, cut="none", controller="learned", inputs=1, map_path=out / "controller.json",
+            model_path=tmp_path / "fast.toml", passive=True)
+    s1 = json.loads((one / "summary.json").read_text())
+    assert s1["passive"]["stage1"] is True and s1["gravity"]["stage1_gain_max"] == ceiling
+    assert all(np.isfinite(v) for d in s1["rmse_deg"].values() for v in d.values())
+    _passive_columns_match(pd.read_csv(one / "simulated.csv"))

@@ -138,10 +138,8 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
     drift = {d: drift[d] for d in lay.chains if d in drift}
     summary = _summary(trial, trial_path, model, kin, sel, info, fits, hf, method, drift)
     summary.setdefault("segments", hand.segments_table(trial.hand_length_m, trial.hand_breadth_m))
-    summary["gravity"] = dict(gravity.record)
+    summary["gravity"] = gravity.record_with(passive)
     summary["passive"] = dict(passive.record)
-    if gravity.gain_max_with(passive) is not None:
-        summary["gravity"]["stage1_gain_max"] = gravity.gain_max_with(passive)
     # A digit whose simulation is not finite after its onset (diverged) is reported, never written as NaN:
     # its columns are left out of the tables and its status says why.
     size = [len(j) for j in lay.joints]
@@ -258,6 +256,11 @@ class FitGravity(NamedTuple):
         or the passive moments, else None (the model's ``[stage1] gain_max``)."""
         return self.gain_max if self.gain_max is not None else passive.gain_max
 
+    def record_with(self, passive: "FitPassive") -> dict:
+        """``record`` for summary.json, its ``stage1_gain_max`` the ceiling a fit with ``passive`` used."""
+        ceiling = self.gain_max_with(passive)
+        return {**self.record, **({} if ceiling is None else {"stage1_gain_max": ceiling})}
+
 
 def _gravity_setting(gravity, model, control: str = "compensated") -> FitGravity:
     """The :class:`FitGravity` of a fit under ``gravity`` (None or a setting of
@@ -368,7 +371,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     held as ``gravity_control`` says (:data:`GRAVITY_CONTROLS`; None: "compensated", with every controller
     that has torques, i.e. all but minjerk; "actuator" with the full controller only; given without gravity
     it is an error, not ignored).  ``passive``: simulate the chains
-    with the passive joint moments Stage II subtracts (:func:`_passive_setting`; the full controller only).
+    with the passive joint moments Stage II subtracts (:func:`_passive_setting`; every controller with
+    torques: not the kinematic baseline).
     ``contact``: a contact-force CSV (:func:`handdyn.core.io.read_contact_forces`; one trial file, the full
     controller): compensated, the fingertip forces' torques are added to the fit's torques."""
     from ..core.inverse import no_complete_chain
@@ -420,8 +424,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     if contact is not None and (controller != "full" or Path(trial_path).is_dir()):
         raise InputError("--contact applies to one trial file with the full controller (the file holds one "
                          "trial's fingertip forces)", file=trial_path)
-    if passive and controller != "full":
-        raise InputError(f"--passive applies to the full controller only, not with --controller {controller}")
+    if passive and controller == "minjerk":
+        raise InputError("--passive needs torques: the kinematic baseline (--controller minjerk) has none")
     if gravity_control is not None and gravity.vector is None:
         raise InputError("--gravity-control says how the weight is held: it needs --gravity (an orientation or "
                          "gx,gy,gz)")
@@ -448,7 +452,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     if controller == "shared-timing":
         return _run_shared_timing(trial_path, out, hand, hand_length=hand_length, hand_breadth=hand_breadth,
                                   fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, glob=glob, limit=limit,
-                                  fg=fg)
+                                  fg=fg, fp=fp)
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
@@ -460,7 +464,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         if central[1] is None:
             raise InputError(f"--controller {controller} on one trial needs --map controller.json (written by a "
                              f"folder run with --controller {controller})")
-        return _run_central_file(trial, Path(trial_path), out, hand, cut, lowpass, central, force, fg)
+        return _run_central_file(trial, Path(trial_path), out, hand, cut, lowpass, central, force, fg, fp)
     kin, sel, info = fit_window(trial, model, cut, lowpass)
     if not kin.complete_digits():
         raise no_complete_chain(lay, kin.present, trial_path, "the fit needs them")
@@ -555,7 +559,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
             "command": "fit", **provenance(), "input": {"folder": str(folder), "n_files": len(files),
                                                         "sha256": {f.name: file_sha256(f) for f in files}},
             "settings": {"method": method, "cut": cut, "lowpass_hz": lowpass, "select": select, "strokes": strokes,
-                         "gravity": fg.record, "passive": fp.record},
+                         "gravity": fg.record_with(fp), "passive": fp.record},
             "method": method, "strokes": strokes, "wall_time_s": time.perf_counter() - t0,
             "selection_counts": {"digit_trials": n_dt,
                                  "qualifying": int(sum(v["qualifies"] for s in selection.values() for v in s.values())),
@@ -564,7 +568,8 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
             "selection": selection, "skipped": skipped, "n_digit_fits": len(df),
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
-            **({"controller": central[2], "central": _central_dir(od, prepared, full_params, hand, central, chunk)}
+            **({"controller": central[2], "central": _central_dir(od, prepared, full_params, hand, central, chunk,
+                                                                   fp)}
                if central is not None else {"controller": "full"}),
         })
     return out
@@ -583,13 +588,15 @@ def _load_map(path):
     return CentralMap.from_dict(d.get("map", d))
 
 
-def _hand_chain(hand, trial):
-    """The dynamics of all the chains of a one-group model (the central controller's hand) for ``trial``."""
-    (group,) = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m)
+def _hand_chain(hand, trial, fp: "FitPassive | None" = None):
+    """The dynamics of all the chains of a one-group model (the central controller's hand) for ``trial``,
+    carrying the passive joint moments of ``fp`` when it is on."""
+    (group,) = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m,
+                                 passive=None if fp is None else fp.coefficients)
     return group.chain
 
 
-def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
+def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassive") -> dict:
     """The central pass of a folder run: maps (given, or learned leave-one-subject-out from the folder's
     full fits), k-input fits of every trial with all the model's chains fitted, OUT/central/fits.csv and
     OUT/controller.json (the map learned from every trial, for later single-trial fits)."""
@@ -609,14 +616,14 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
     names = [p[1].name for p in hands]
     subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
     P = np.stack([full_params[n][0] for n in names])
-    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind)
+    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind, fp)
     if given is not None:
         maps, scheme = [given] * len(hands), "given map"
     else:
         by_subject = None not in subj and len(set(subj)) >= 2
         group = subj if by_subject else names
         if kind.startswith("learned"):
-            learn = _learner(hands, hand, full_params, names, X, k, digit)
+            learn = _learner(hands, hand, full_params, names, X, k, digit, fp)
             by_group = {g: learn(np.array([h != g for h in group])) for g in dict.fromkeys(group)}
             maps = [by_group[g] for g in group]
         else:
@@ -631,7 +638,8 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
         # each hand starts at its full fit's projection on its map (least squares in the map's units)
         starts = (np.stack([(x - m.mean_) @ m.weights(k) for m, x in zip(maps[sl], X[sl])])[:, None, :]
                   if k else None)
-        fits = CentralIdentifier(k, model=model, digit=digit).fit_many([p[2] for p in part], [_hand_chain(hand, p[1]) for p in part],
+        fits = CentralIdentifier(k, model=model, digit=digit, gain_max=fp.gain_max).fit_many(
+                                                          [p[2] for p in part], [_hand_chain(hand, p[1], fp) for p in part],
                                                           maps=maps[sl], starts=starts,
                                                           onsets=[full_params[p[1].name][1] for p in part])
         for p, ci in zip(part, fits):
@@ -666,7 +674,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk) -> dict:
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
-def _digit_vectors(hands, hand, full_params, names, P, kind):
+def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive"):
     """What the controller's map generates per hand: (digit parameterisation, X (R, D p) the hands' full
     fits as map vectors, the map's layout (D, rows, J)).  The boundary controllers' vectors add each digit's
     recorded start and end posture (rad, from the windows at the full fits' onsets) to its log-parameters."""
@@ -678,14 +686,14 @@ def _digit_vectors(hands, hand, full_params, names, P, kind):
     R, D, _, J = P.shape
     if kind not in BOUNDARY_CONTROLLERS:
         return SINGLE, np.log(P).reshape(R, -1), (D, 6, J)
-    data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1]) for p in hands], hand.parameters,
-                                  [full_params[n][1] for n in names])
+    data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp) for p in hands], hand.parameters,
+                                  [full_params[n][1] for n in names], fp.gain_max)
     bd = data.boundary
     X = np.concatenate([np.log(P).reshape(R, D, 6 * J), np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2)
     return BoundaryInMap(), X.reshape(R, -1), (D, 8, J)
 
 
-def _learner(hands, hand, full_params, names, X, k, digit):
+def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive"):
     """A function of a training mask (over ``hands``) that learns a :class:`PopulationMap` of k inputs over
     ``digit`` vectors from those hands' prepared windows (the full fits' onsets), started at the PCA map of
     their full fits' vectors ``X`` (R, D p)."""
@@ -697,9 +705,9 @@ def _learner(hands, hand, full_params, names, X, k, digit):
     from ..stage1.population import PopulationMap
 
     model = hand.parameters
-    data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1]) for p in hands], model,
-                                   [full_params[n][1] for n in names])
-    cfg = stage1_config(model)
+    data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp) for p in hands], model,
+                                   [full_params[n][1] for n in names], fp.gain_max)
+    cfg = stage1_config(model, fp.gain_max)
 
     def learn(train):
         idx = np.flatnonzero(train)
@@ -707,14 +715,16 @@ def _learner(hands, hand, full_params, names, X, k, digit):
     return learn
 
 
-def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None) -> dict:
+def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive=None) -> dict:
     """The simulated.csv columns of one hand fitted as a whole (central, learned or shared-timing controller):
     time, then per joint the simulated angle (deg, held at its start before the digit's onset), its torque
     (N m, 0 before the onset) and the measured angle (deg).  ``flat`` the hand's FitData (leading axis D),
     ``params`` (D, 6, J), ``onsets`` (D,) frame indices.  ``gravity``: None or (model, trial, vector (3,)
     m/s^2 in the hand frame): compensated gravity (:data:`GRAVITY_CONTROLS`), the segments' weight at the
     simulated angles added to the torque (from the start: before its onset the controller holds the
-    posture) and written as ``tau_gravity_*``."""
+    posture) and written as ``tau_gravity_*``.  ``passive``: None or the {chain: (J, 4)} passive moments the
+    chains were simulated with: added to the torque at the simulated angles (net torques, as the full
+    controller's) and written as ``tau_passive_*``."""
     import numpy as np
 
     from ..stage1.identify import simulate_fit
@@ -738,12 +748,17 @@ def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None) -> dict
         model, trial, vector = gravity
         g = gravity_torques(model, theta, range(lay.n_chains), vector, trial.hand_length_m, trial.hand_breadth_m)
         tau = tau + g
+    tp = None if passive is None else _passive_torques(passive, theta)
+    if tp is not None:
+        tau = tau + tp
     for i, d in enumerate(lay.chains):
         for m, j in enumerate(lay.joints[i]):
             cols[lay.label(i, m)] = np.degrees(theta[:, i, m]); cols[f"tau_{lay.label(i, m)}"] = tau[:, i, m]
             cols[f"measured_{lay.label(i, m)}"] = np.degrees(kin.theta[:, i, m])
             if g is not None:
                 cols[f"tau_gravity_{lay.label(i, m)}"] = g[:, i, m]
+            if tp is not None:
+                cols[f"tau_passive_{lay.label(i, m)}"] = tp[:, i, m]
     return cols
 
 
@@ -769,7 +784,8 @@ def _hand_summary(trial, trial_path, lay, controller, fitted, dt, extra: dict) -
             "units": {"angles": "deg", "torque": "N m", "time": "s", "z": "1 (log-parameter units)"}}
 
 
-def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force, fg: FitGravity) -> Path:
+def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force, fg: FitGravity,
+                      fp: "FitPassive") -> Path:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -797,11 +813,11 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
                          f"the model has {want[0]} chains x {want[2]} joints", hint="learn a map for this model "
                          "with a folder run of --controller central")
     kin, sel, info = fit_window(trial, model, cut, lowpass)
-    chain = _hand_chain(hand, trial)
+    chain = _hand_chain(hand, trial, fp)
     digit = BoundaryInMap() if boundary else SINGLE
-    ci = CentralIdentifier(k, cmap, model=model, digit=digit).fit(kin, chain)
-    cfg = stage1_config(model)
-    data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_])
+    ci = CentralIdentifier(k, cmap, model=model, digit=digit, gain_max=fp.gain_max).fit(kin, chain)
+    cfg = stage1_config(model, fp.gain_max)
+    data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_], fp.gain_max)
     flat = jax.tree_util.tree_map(lambda a: a[0], data)
     if boundary:
         # the simulation starts and ends at the generated postures (at rest), not the recorded ones
@@ -810,17 +826,18 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
         flat = flat._replace(boundary=flat.boundary._replace(
             theta0=jnp.asarray(x[:, 6 * J:7 * J]), dtheta0=jnp.asarray(rest), theta_end=jnp.asarray(x[:, 7 * J:]),
             dtheta_end=jnp.asarray(rest)))
-    cols = _hand_columns(kin, lay, flat, ci.params_, ons[0], dt, cfg, _hand_gravity(fg, hand, trial))
+    cols = _hand_columns(kin, lay, flat, ci.params_, ons[0], dt, cfg, _hand_gravity(fg, hand, trial),
+                         fp.coefficients)
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
         od.write_json("summary.json", _hand_summary(trial, trial_path, lay, controller, ci, dt, {
-            "gravity": fg.record, "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
+            "gravity": fg.record_with(fp), "passive": dict(fp.record), "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
                                  "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()}}))
     return out
 
 
 def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill_gaps, cut, lowpass, force,
-                       glob, limit, fg: FitGravity) -> Path:
+                       glob, limit, fg: FitGravity, fp: "FitPassive") -> Path:
     """``--controller shared-timing`` on one trial (OUT/simulated.csv, OUT/summary.json) or a folder (the same
     per trial in OUT/<stem>/, and OUT/shared_timing.csv: RMSE and torque NMSE per trial, chain and joint).
     No population is learned: every hand is fitted on its own (:mod:`handdyn.stage1.shared_timing`)."""
@@ -835,7 +852,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     from ..stage1.shared_timing import SharedTimingIdentifier, inputs_per_hand
 
     model, lay = hand.parameters, hand.layout
-    cfg = stage1_config(model)
+    cfg = stage1_config(model, fp.gain_max)
     folder = Path(trial_path).is_dir()
     paths = _folder_trials(Path(trial_path), glob, limit) if folder else [Path(trial_path)]
     if not paths:
@@ -850,19 +867,20 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
         for p in paths:
             trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
             kin, _, _ = fit_window(trial, model, cut, lowpass)
-            chain = _hand_chain(hand, trial)
+            chain = _hand_chain(hand, trial, fp)
             try:
-                f = SharedTimingIdentifier(model=model).fit(kin, chain)
+                f = SharedTimingIdentifier(model=model, gain_max=fp.gain_max).fit(kin, chain)
             except InputError as e:
                 raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
-            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_])
+            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fp.gain_max)
             flat = jax.tree_util.tree_map(lambda a: a[0], data)
             prefix = f"{p.stem}/" if folder else ""
             od.write_csv(f"{prefix}simulated.csv",
                          pd.DataFrame(_hand_columns(kin, lay, flat, f.params_, ons[0], dt, cfg,
-                                                    _hand_gravity(fg, hand, trial))))
+                                                    _hand_gravity(fg, hand, trial), fp.coefficients)))
             od.write_json(f"{prefix}summary.json", _hand_summary(trial, p, lay, "shared-timing", f, dt,
-                                                                 {"gravity": fg.record, **extra}))
+                                                                 {"gravity": fg.record_with(fp), "passive": dict(fp.record),
+                                                                  **extra}))
             for i, d in enumerate(lay.chains):
                 for m, j in enumerate(lay.joints[i]):
                     rows.append({"trial": p.stem, "chain": d, "joint": j, "rmse_deg": float(f.rmse_deg_[i, m]),
@@ -1026,7 +1044,8 @@ def register(app: typer.Typer) -> None:
 
         With --passive the chains carry the passive MCP moment Stage II subtracts: tau and tau_star in
         simulated.csv are then net joint torques (actuator plus passive moment), with tau_passive_* beside
-        them, and `forces --from-fit` subtracts the same moment again.
+        them, and `forces --from-fit` subtracts the same moment again. Every controller with torques takes it
+        (full, central, learned, the boundary maps, shared timing; not minjerk).
 
         Writes OUT/summary.json (per digit and joint rmse_deg and torque_nmse, parameters with units, method,
         simulations, wall time, status, selection, smoothing, inverse-simulation drift), OUT/simulated.csv

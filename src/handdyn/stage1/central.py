@@ -360,12 +360,13 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
 
 
 # ------------------------------------------------------------------------------------ from kinematics
-def prepare_each(kins, chains, model=None, onsets=None):
-    """Per-hand Stage I preparation (windows, onsets): returns (problems, onsets, stage-I config)."""
-    cfg = stage1_config(model)
+def prepare_each(kins, chains, model=None, onsets=None, gain_max: float | None = None):
+    """Per-hand Stage I preparation (windows, onsets): returns (problems, onsets, stage-I config with the
+    gain ceiling ``gain_max``, None: the model's)."""
+    cfg = stage1_config(model, gain_max)
     preps, ons = [], []
     for i, (kin, chain) in enumerate(zip(kins, chains)):
-        idf = ActuatorIdentifier("lm", model=model)
+        idf = ActuatorIdentifier("lm", model=model, gain_max=gain_max)
         on = idf.prepare(kin, chain, None, cfg)
         names = idf.digit_names_
         if len(idf.digits_) != len(names):
@@ -392,11 +393,11 @@ def _stack_prepared(preps, ons, cfg):
     return stack_hands(datas), preps[0].dt
 
 
-def prepare_hands(kins, chains, model=None, onsets=None):
+def prepare_hands(kins, chains, model=None, onsets=None, gain_max: float | None = None):
     """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
     as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
     length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
-    preps, ons, cfg = prepare_each(kins, chains, model, onsets)
+    preps, ons, cfg = prepare_each(kins, chains, model, onsets, gain_max)
     data, dt = _stack_prepared(preps, ons, cfg)
     return data, dt, np.stack(ons), preps
 
@@ -412,6 +413,8 @@ class CentralIdentifier:
     digit : what the map generates per digit: the single actuator's log-parameters (default), or with
         :class:`~handdyn.stage1.parameterisation.BoundaryInMap` also the start and end postures (a map of
         layout (D, 8, J): 6 parameter rows, then theta0 and theta_end in rad).
+    gain_max : the gains' ceiling (N m/rad, N m s/rad) the map's output is clipped to; None: the model's
+        ``[stage1] gain_max`` (chains with passive moments: ``[stage1.complete_moments] gain_max``).
 
     ``fit(kin, chain)`` sets ``z_`` (k,), ``params_`` (4, 6, 3), ``rmse_deg_`` (4, 3), ``torque_nmse_`` (4, 3),
     ``onset_index_`` (4,) and ``result_`` (:class:`CentralResult`).  Starts: z = 0 (the population mean) and
@@ -419,8 +422,10 @@ class CentralIdentifier:
     """
 
     def __init__(self, n_inputs: int, central_map: CentralMap | None = None, *, model=None,
-                 family: str | None = None, iterations: int | None = None, digit=SINGLE):
+                 family: str | None = None, iterations: int | None = None, digit=SINGLE,
+                 gain_max: float | None = None):
         self.n_inputs = int(n_inputs)
+        self.gain_max = gain_max
         self.central_map = central_map
         self.model = model
         self.family = family
@@ -438,7 +443,7 @@ class CentralIdentifier:
         maps = list(maps) if maps is not None else [self.central_map] * len(kins)
         if any(m is None for m in maps):
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
-        preps, ons, cfg = prepare_each(kins, chains, self.model, onsets)
+        preps, ons, cfg = prepare_each(kins, chains, self.model, onsets, self.gain_max)
         return self._fit_problems(preps, ons, maps, starts, cfg)
 
     def fit_arrays(self, theta, dtheta, ddtheta, chain, dt: float, starts=None) -> "CentralIdentifier":
@@ -448,8 +453,8 @@ class CentralIdentifier:
         learned for 6 D J parameters.  Sets the same attributes as :meth:`fit`, ``params_`` (D, 6, J)."""
         if self.central_map is None:
             raise InputError("the central controller needs a map (learn one from fitted trials first)")
-        cfg = stage1_config(self.model)
-        idf = ActuatorIdentifier("lm", model=self.model)
+        cfg = stage1_config(self.model, self.gain_max)
+        idf = ActuatorIdentifier("lm", model=self.model, gain_max=self.gain_max)
         on = idf.prepare_arrays(theta, dtheta, ddtheta, chain, dt, cfg)
         r = self._fit_problems([idf.problem_], [on], [self.central_map],
                                None if starts is None else np.asarray(starts)[None], cfg)[0]
@@ -489,7 +494,7 @@ class CentralIdentifier:
         out = []
         for r in range(R):
             c = CentralIdentifier(k, maps[r], model=self.model, family=fam, iterations=self.iterations,
-                                  digit=self.digit)
+                                  digit=self.digit, gain_max=self.gain_max)
             c.z_, c.params_ = res.z[r], res.params[r]
             c.rmse_deg_, c.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
             c.onset_index_ = ons[r]

@@ -13,13 +13,14 @@ code that reads a setting by its TOML name keeps working; new code uses the attr
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 from ..core.parameters import ModelParameters, load_model
-from ..errors import ModelFileError
+from ..errors import InputError, ModelFileError
 
 
 class Section(Mapping):
@@ -273,12 +274,18 @@ def _check(c: Stage1Config, file: str) -> None:
     need(c.complete_moments.gain_max > 0, "complete_moments.gain_max", "must be positive")
 
 
-def stage1_config(model: ModelParameters | None = None) -> Stage1Config:
-    """The checked Stage I configuration of ``model`` (default: the bundled model file)."""
+def stage1_config(model: ModelParameters | None = None, gain_max: float | None = None) -> Stage1Config:
+    """The checked Stage I configuration of ``model`` (default: the bundled model file); ``gain_max``: the
+    gains' ceiling (N m/rad, N m s/rad) instead of the model's ``[stage1] gain_max`` (a fit of complete
+    moments: ``[stage1.complete_moments] gain_max``), which must exceed ``gain_min``."""
     model = model or load_model()
     file = ", ".join(model.sources)
     cfg = _parse(Stage1Config, model.raw.get("stage1", {}), "stage1", file)
     _check(cfg, file)
+    if gain_max is not None:
+        if not float(gain_max) > cfg.gain_min:
+            raise InputError(f"gain_max {gain_max} must exceed the model's gain_min {cfg.gain_min}")
+        cfg = dataclasses.replace(cfg, gain_max=float(gain_max))
     return cfg
 
 

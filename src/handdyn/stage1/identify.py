@@ -45,7 +45,6 @@ are lower bounds.  Parameters with CV above ``weak_cv`` or at a bound are flagge
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import NamedTuple
 
@@ -478,11 +477,7 @@ class ActuatorIdentifier:
     def config(self) -> tuple[Stage1Config, str]:
         """(the model's checked ``[stage1]`` configuration with this identifier's ``gain_max``, the
         time-function family this identifier uses)."""
-        cfg = stage1_config(self.model)
-        if self.gain_max is not None:
-            if not float(self.gain_max) > cfg.gain_min:
-                raise InputError(f"gain_max {self.gain_max} must exceed the model's gain_min {cfg.gain_min}")
-            cfg = dataclasses.replace(cfg, gain_max=float(self.gain_max))
+        cfg = stage1_config(self.model, self.gain_max)
         fam = self.family or cfg.get("family", "gamma")
         get_family(fam)
         return cfg, fam

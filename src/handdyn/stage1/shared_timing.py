@@ -75,7 +75,7 @@ class SharedTimingIdentifier:
     Parameters
     ----------
     by_joint : share alpha and beta per joint position (True, 2J timing inputs) or per hand (False, 2).
-    model, family, iterations, n_starts : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
+    model, family, iterations, n_starts, gain_max : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
 
     ``fit(kin, chain)`` sets ``params_`` (D, 6, J), ``z_`` (k,), ``n_inputs_`` (k), ``rmse_deg_`` (D, J),
     ``torque_nmse_`` (D, J) (over each digit's whole analysis window of ``n_frames_`` (D,) frames),
@@ -85,8 +85,9 @@ class SharedTimingIdentifier:
     """
 
     def __init__(self, by_joint: bool = True, *, model=None, family: str | None = None,
-                 iterations: int | None = None, n_starts: int | None = None):
+                 iterations: int | None = None, n_starts: int | None = None, gain_max: float | None = None):
         self.by_joint = bool(by_joint)
+        self.gain_max = gain_max
         self.model = model
         self.family = family
         self.iterations = iterations
@@ -98,7 +99,7 @@ class SharedTimingIdentifier:
         return self
 
     def fit_many(self, kins, chains) -> list["SharedTimingIdentifier"]:
-        preps, ons, cfg = prepare_each(kins, chains, self.model)
+        preps, ons, cfg = prepare_each(kins, chains, self.model, gain_max=self.gain_max)
         # the hand's onset: its earliest digit's, so that every digit's motion lies in the shared window
         ons = [np.full_like(np.asarray(o), int(np.min(o))) for o in ons]
         fam = self.family or cfg.get("family", "gamma")
@@ -128,7 +129,8 @@ class SharedTimingIdentifier:
             frames = np.asarray(data.mask).sum(axis=-1) + np.asarray(data.pre_n)     # (R, D) whole windows
             for r, i in enumerate(idx):
                 f = SharedTimingIdentifier(self.by_joint, model=self.model, family=fam,
-                                           iterations=self.iterations, n_starts=self.n_starts)
+                                           iterations=self.iterations, n_starts=self.n_starts,
+                                           gain_max=self.gain_max)
                 f.z_, f.params_ = res.z[r], res.params[r]
                 f.n_inputs_ = int(W.shape[1])
                 f.rmse_deg_, f.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
