@@ -348,3 +348,32 @@ def test_import_handdyn_leaves_jax_unloaded_and_configures_it_on_import(tmp_path
     env = dict(__import__("os").environ, HANDDYN_JAX_CACHE=str(tmp_path / "cache"))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+
+
+def test_kernels_are_released_when_the_process_nears_the_mapping_limit(monkeypatch):
+    """A long run drops JAX's in-memory kernels before the process exhausts vm.max_map_count (XLA then fails
+    with 'Cannot allocate memory'); below the threshold, and within the throttle interval, nothing happens."""
+    import jax
+    import jax.numpy as jnp
+
+    from handdyn import _jitcache as jc
+
+    cleared = []
+    monkeypatch.setattr(jax, "clear_caches", lambda: cleared.append(1))
+    monkeypatch.setattr(jc, "_maps_checked", [0.0])
+    monkeypatch.setattr(jc, "_map_counts", lambda: (1000, 65530))
+    assert jc.release_kernels_if_crowded(every_s=0.0) is False and not cleared
+    monkeypatch.setattr(jc, "_map_counts", lambda: (40000, 65530))
+    assert jc.release_kernels_if_crowded(every_s=0.0) is True and cleared == [1]
+    assert jc.release_kernels_if_crowded(every_s=3600.0) is False and cleared == [1]     # throttled
+    monkeypatch.setattr(jc, "_map_counts", lambda: None)                                 # no /proc: never
+    assert jc.release_kernels_if_crowded(every_s=0.0) is False
+    monkeypatch.undo()
+    real = jc._map_counts()
+    if real is not None:                                   # Linux: the real count is a positive number
+        assert real[0] > 0 and real[1] > 0
+    # after a real release the kernels still compute (they are compiled or loaded again)
+    f = jax.jit(lambda x: x * 2.0)
+    assert float(f(jnp.float64(1.5))) == 3.0
+    jax.clear_caches()
+    assert float(f(jnp.float64(2.5))) == 5.0

@@ -88,6 +88,46 @@ def forget_traces() -> None:
     jax.clear_caches()
 
 
+# Compiled kernels stay in memory while JAX's caches hold them, and each one's machine code occupies dozens of
+# memory mappings (XLA's CPU code is many small modules).  A process that compiles or loads kernels for ever
+# new shapes (a folder fit of 140 recordings: about 2,000 mappings per recording) reaches the kernel's limit
+# on mappings per process (vm.max_map_count, 65,530 by default) after some 30 recordings, and XLA then fails
+# with "LLVM compilation error: Cannot allocate memory".  Dropping the caches unmaps them (measured: 11,621
+# -> 660 mappings); kernels still needed are loaded again from the persistent cache (0.1-0.2 s each).
+_MAPS_FRACTION = 0.5
+_MAPS_EVERY_S = 2.0
+_maps_checked = [0.0]
+
+
+def _map_counts() -> tuple[int, int] | None:
+    """(memory mappings of this process, the system's limit), or None where /proc does not tell (not Linux)."""
+    try:
+        with open("/proc/sys/vm/max_map_count", "rb") as f:
+            limit = int(f.read().strip())
+        with open("/proc/self/maps", "rb") as f:
+            return f.read().count(b"\n"), limit
+    except (OSError, ValueError):
+        return None
+
+
+def release_kernels_if_crowded(fraction: float = _MAPS_FRACTION, every_s: float = _MAPS_EVERY_S) -> bool:
+    """Drop JAX's in-memory compiled kernels (``jax.clear_caches``; traces and stored files are kept) when
+    this process's memory mappings exceed ``fraction`` of the system's limit, checked at most every
+    ``every_s`` seconds (counting costs ~40 ms at 30,000 mappings).  Called at the entry of Stage I's and
+    Stage II's batch solves, the places long runs pass through between kernels.  Returns whether it
+    dropped them."""
+    now = time.monotonic()
+    with _state_lock:
+        if now - _maps_checked[0] < every_s:
+            return False
+        _maps_checked[0] = now
+    counts = _map_counts()
+    if counts is None or counts[0] <= fraction * counts[1]:
+        return False
+    jax.clear_caches()
+    return True
+
+
 def cache_dir() -> Path | None:
     """The folder of the stored exports, or None when the cache is off."""
     if os.environ.get("HANDDYN_TRACE_CACHE", "on").strip().lower() in _OFF:

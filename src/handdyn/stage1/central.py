@@ -42,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
+from ..parallel import host_threads
 from .actuator import bounds_array
 from .identify import ActuatorIdentifier, host_fit_metrics, simulate_fit, stage1_config
-from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_batch
+from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_units
 from .solvers import LevenbergMarquardt
 from .status import FitStatus
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
@@ -268,10 +269,11 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
         free = np.full((R, k), np.inf)      # z is unbounded: the map's output is clipped to the bounds instead
         aux = (jnp.asarray(mu), jnp.asarray(W), jnp.asarray(digit_w), jnp.asarray(np.broadcast_to(llo, (R, P))),
                jnp.asarray(np.broadcast_to(lhi, (R, P))))
-        sol = solve_batch(CentralInputs(digit), solver, jnp.asarray(starts), data, jnp.asarray(-free),
-                          jnp.asarray(free), aux, dt, np.radians(float(lmc["angle_scale_deg"])),
-                          float(lmc["torque_weight"]), n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])), **kw)
-        zz, cc, na = np.asarray(sol.z), np.asarray(sol.cost), np.asarray(sol.n_accepted)
+        # the hands over the host threads (solve_units), each its own unit
+        zz, cc, na, _ = solve_units(CentralInputs(digit), solver, np.asarray(starts, float), data, -free, free, aux,
+                                    dt, np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
+                                    threads=host_threads(), n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
+                                    **kw)
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]
     x = np.clip(mu + np.einsum("rpk,rk->rp", W, z), llo, lhi)

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._jitcache import cached_jit
+from .._jitcache import cached_jit, release_kernels_if_crowded
 from ..parallel import host_threads
 from .actuator import n_params
 from .problem import FitData
@@ -231,6 +231,7 @@ def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData
     XLA releases the GIL, and one compiled batch runs on one core): (z, cost, n_accepted, J^T J) as host
     arrays with leading axes (U, S).  Units never interact, so the split changes no result beyond the
     rounding of the batch's vectorised code."""
+    release_kernels_if_crowded()
     kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
     U = z0.shape[0]
     lo, hi = (np.broadcast_to(np.asarray(b, float), (U,) + np.shape(b)[-1:]) for b in (lo, hi))

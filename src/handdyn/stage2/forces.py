@@ -44,7 +44,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._jitcache import cached_jit
+from .._jitcache import cached_jit, release_kernels_if_crowded
 from .backends import DualNewton, InteriorPoint, QPBackend
 from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, run, size_floor, take, view
 from .qp_layout import Frames, make_layout
@@ -270,6 +270,7 @@ def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", g
         raise ValueError("form must be 'printed' or 'variant'")
     if search not in ("local", "grid"):
         raise ValueError("search must be 'local' or 'grid'")
+    release_kernels_if_crowded()
     lay = problem.cell
     nt = lay.n_tendons
     B = fr.M.shape[0]
