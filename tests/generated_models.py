@@ -122,3 +122,15 @@ def planar_serial(J):
     return SerialChain(origin=np.stack([prev, zero, zero], -1), axis=np.tile([0.0, 0.0, -1.0], (J, 1)),
                        mass=mass, com=np.stack([0.45 * length, zero, zero], -1),
                        inertia=np.stack([np.diag([0.1 * i, i, i]) for i in inertia]))
+
+
+def synthetic_trial_folder(folder, n: int, seed: int = 11, **kw):
+    """``folder`` (created) holding ``n`` generated synthetic trials of 1 s (``make_synthetic_trials``, options
+    ``kw``) as CSV files named after the trials; returns the folder."""
+    from handdyn.core.io import write_trial_csv
+    from handdyn.stage1.synthetic import make_synthetic_trials
+
+    folder.mkdir()
+    for s in make_synthetic_trials(n, seed=seed, T_range=(1.0, 1.0), **kw):
+        write_trial_csv(s.trial, folder / f"{s.trial.name}.csv")
+    return folder

@@ -9,6 +9,7 @@ import pytest
 
 import handdyn  # noqa: F401
 from conftest import FAST_LM_TOML, run_main
+from generated_models import synthetic_trial_folder
 
 from handdyn.commands.fit import run_fit
 from handdyn.core.io import write_trial_csv
@@ -29,10 +30,7 @@ def run_fit_code(trial, out, *, controller, map_path, model_path) -> int:
 @pytest.mark.parametrize("controller", ["central", "learned", "central-boundary", "learned-boundary"])
 def test_fit_central_folder_then_file(tmp_path, controller):
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
-    src = tmp_path / "trials"
-    src.mkdir()
-    for s in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):
-        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    src = synthetic_trial_folder(tmp_path / "trials", 3)
     out = tmp_path / "out"
     run_fit(src, out, cut="none", controller=controller, inputs=1, model_path=tmp_path / "fast.toml")
     summ = json.loads((out / "summary.json").read_text())
@@ -76,10 +74,7 @@ def test_fit_shared_timing_folder_and_file(tmp_path, cli):
     """``--controller shared-timing``: each hand on its own (no map), one onset for all its chains, alpha and
     beta shared; a folder gets one subfolder per trial and a table; the inputs are counted in the summary."""
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
-    src = tmp_path / "trials"
-    src.mkdir()
-    for s in make_synthetic_trials(2, seed=11, T_range=(1.0, 1.0), shared_timing=True):
-        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    src = synthetic_trial_folder(tmp_path / "trials", 2, shared_timing=True)
     out = tmp_path / "out"
     run_fit(src, out, cut="none", controller="shared-timing", model_path=tmp_path / "fast.toml")
     df = pd.read_csv(out / "shared_timing.csv")
@@ -106,10 +101,7 @@ def test_fit_shared_timing_folder_and_file(tmp_path, cli):
 def test_fit_minjerk_folder(tmp_path, cli):
     """``--controller minjerk --inputs K``: the kinematic baseline from the command line, held out trial by
     trial (synthetic trials share one subject label), K numbers per hand, paths and RMSE written."""
-    src = tmp_path / "trials"
-    src.mkdir()
-    for s in make_synthetic_trials(4, seed=11, T_range=(1.0, 1.0)):
-        write_trial_csv(s.trial, src / f"{s.trial.name}.csv")
+    src = synthetic_trial_folder(tmp_path / "trials", 4)
     out = tmp_path / "out"
     r = cli("fit", src, "-o", out, "--cut", "none", "--controller", "minjerk", "--inputs", "3", "--quiet")
     assert r.code == 0, r

@@ -237,15 +237,11 @@ def test_learned_central_controller_under_the_passive_moment(tmp_path):
     net torques with tau_passive_*."""
     from conftest import FAST_LM_TOML
 
+    from generated_models import synthetic_trial_folder
     from handdyn.commands.fit import run_fit
-    from handdyn.core.io import write_trial_csv
-    from handdyn.stage1.synthetic import make_synthetic_trials
 
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
-    src = tmp_path / "trials"
-    src.mkdir()
-    for t in make_synthetic_trials(3, seed=11, T_range=(1.0, 1.0)):
-        write_trial_csv(t.trial, src / f"{t.trial.name}.csv")
+    src = synthetic_trial_folder(tmp_path / "trials", 3)
     out = tmp_path / "out"
     run_fit(src, out, cut="none", controller="learned", inputs=1, model_path=tmp_path / "fast.toml", passive=True)
     summ = json.loads((out / "summary.json").read_text())

@@ -84,6 +84,15 @@ class FixedBeta:
         return lambda z: full(jnp.concatenate([z, tail]))
 
 
+def fixed_beta_problem(p, cfg):
+    """Bounds (log), the :class:`FixedBeta` parameterisation at the generating betas and the true
+    log-parameters of the generated movement's actuator ``p`` (1, 6, J)."""
+    J = p.shape[-1]
+    lo = np.log(np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"]]).repeat(J))
+    hi = np.log(np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"]]).repeat(J))
+    return lo, hi, FixedBeta(tuple(np.log(p[0, 5]))), np.log(p[0, :5]).ravel()
+
+
 @pytest.fixture(scope="module")
 def planar2():
     chain = planar(2)
@@ -99,10 +108,7 @@ def planar2():
 def test_a_parameterisation_from_outside_is_one_class(planar2, solver):
     p, th, *_, data, cfg = planar2
     J = p.shape[-1]
-    lo, hi = np.log(np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"]]).repeat(J)), \
-        np.log(np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"]]).repeat(J))
-    param = FixedBeta(tuple(np.log(p[0, 5])))
-    z_true = np.log(p[0, :5]).ravel()
+    lo, hi, param, z_true = fixed_beta_problem(p, cfg)
     z0 = np.clip(z_true + np.random.default_rng(1).normal(0.0, 0.3, z_true.shape), lo, hi)
     n = int(data.theta.shape[1])
     kw = dict(n=n, family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
@@ -204,10 +210,7 @@ def test_units_split_over_threads_give_the_one_batch_result(planar2):
     """Stage I's units run on several host threads (``solve_units``): the same solutions as one batch."""
     p, th, *_, data, cfg = planar2
     J = p.shape[-1]
-    lo, hi = np.log(np.array([cfg["gain_min"]] * 4 + [cfg["alpha_min"]]).repeat(J)), \
-        np.log(np.array([cfg["gain_max"]] * 4 + [cfg["alpha_max"]]).repeat(J))
-    param = FixedBeta(tuple(np.log(p[0, 5])))
-    z_true = np.log(p[0, :5]).ravel()
+    lo, hi, param, z_true = fixed_beta_problem(p, cfg)
     rng = np.random.default_rng(3)
     U = 3
     z0 = np.clip(z_true + rng.normal(0.0, 0.3, (U, 2, z_true.size)), lo, hi)        # 3 units x 2 starts

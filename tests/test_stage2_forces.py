@@ -17,6 +17,22 @@ from handdyn.stage2.tendons import N_TENDONS, TendonParams, tendon_params
 MASK = np.array([1, 1, 0, 0, 0, 0, 1, 1, 1, 0, 1], bool)
 
 
+def flexion_samples(params, T: int, S: int, seed: int):
+    """An index flexion of T frames (minimum jerk to (60, 80, 50) deg, torques of free-flexion size) and S
+    parameter samples (S, 1) scaled by 0.85-1.15: the Monte-Carlo layout."""
+    rng = np.random.default_rng(seed)
+    u = np.linspace(0, 1, T)[:, None]
+    th = np.radians([60.0, 80.0, 50.0]) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
+    tau = np.array([4e-3, 2e-3, 6e-4]) * (0.3 + np.sin(np.pi * u)) + rng.normal(0, 1e-5, (T, 3))
+    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
+    fac = rng.uniform(0.85, 1.15, (S, 1))
+    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None], pcsa=np.asarray(p0.pcsa) * fac[..., None],
+                     fmax=np.asarray(p0.fmax) * fac[..., None], chi_rb=np.full((S, 1), p0.chi_rb),
+                     chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
+                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    return th, tau, ps
+
+
 @pytest.fixture(scope="module")
 def params():
     return tendon_params(handdyn.load_model())
@@ -217,17 +233,8 @@ def test_local_search_never_worse_than_grid_scan(params):
 def test_time_neighbour_phases_give_the_same_minima(params, monkeypatch):
     """The two-phase search along time (used from ``search.PHASED_MIN`` searched frames on) only changes where
     the a_LE search starts: forced on for a small movement it finds the single-phase minima."""
-    rng = np.random.default_rng(7)
     T, S = 40, 3
-    u = np.linspace(0, 1, T)[:, None]
-    th = np.radians([60.0, 80.0, 50.0]) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
-    tau = np.array([4e-3, 2e-3, 6e-4]) * (0.3 + np.sin(np.pi * u)) + rng.normal(0, 1e-5, (T, 3))
-    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
-    fac = rng.uniform(0.85, 1.15, (S, 1))
-    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None], pcsa=np.asarray(p0.pcsa) * fac[..., None],
-                     fmax=np.asarray(p0.fmax) * fac[..., None], chi_rb=np.full((S, 1), p0.chi_rb),
-                     chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
-                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    th, tau, ps = flexion_samples(params, T, S, seed=7)
     calls = []
     orig = search.search_local
     monkeypatch.setattr(search, "search_local", lambda *a, **k: calls.append(1) or orig(*a, **k))
@@ -298,17 +305,8 @@ def test_frame_blocks_cut_whole_rows():
 def test_blocked_solve_equals_one_block(params):
     """Cutting a large batch into blocks of whole movements (the default for > ``batch.FRAME_BLOCK`` frames)
     gives the one-block minima and counts every QP."""
-    rng = np.random.default_rng(8)
     T, S = 30, 4
-    u = np.linspace(0, 1, T)[:, None]
-    th = np.radians([60.0, 80.0, 50.0]) * (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5)
-    tau = np.array([4e-3, 2e-3, 6e-4]) * (0.3 + np.sin(np.pi * u)) + rng.normal(0, 1e-5, (T, 3))
-    p0 = TendonParams(*[np.asarray(f)[0] for f in params])
-    fac = rng.uniform(0.85, 1.15, (S, 1))
-    ps = p0._replace(flex_d=np.asarray(p0.flex_d) * fac[..., None, None], pcsa=np.asarray(p0.pcsa) * fac[..., None],
-                     fmax=np.asarray(p0.fmax) * fac[..., None], chi_rb=np.full((S, 1), p0.chi_rb),
-                     chi_ub=np.full((S, 1), p0.chi_ub), keps_ub=np.zeros((S, 1)), keps_rb=np.zeros((S, 1)),
-                     passive=np.broadcast_to(p0.passive, (S, 1, 4)))
+    th, tau, ps = flexion_samples(params, T, S, seed=8)
     one = solve_tendon_forces(th[None], tau[None], ps)
     blocked = solve_tendon_forces(th[None], tau[None], ps, block=2 * T)      # two movements per block
     assert one.success and blocked.success and blocked.forces.shape == one.forces.shape == (S, T, 11)
