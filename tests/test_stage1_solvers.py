@@ -225,3 +225,15 @@ def test_units_split_over_threads_give_the_one_batch_result(planar2):
     np.testing.assert_allclose(split.cost, one.cost, rtol=1e-12, atol=0)
     np.testing.assert_allclose(split.jtj, one.jtj, rtol=1e-10, atol=1e-300)
     assert np.all(np.isfinite(one.cost)) and np.all(one.cost > 0)
+
+
+def test_the_threaded_lm_kernel_has_no_lapack_custom_call():
+    """Stage I runs Levenberg-Marquardt kernels on several host threads at once (``solve_units``).  A LAPACK
+    custom call in them (XLA's batched LU waits on sub-tasks in XLA's own pool) deadlocked two such kernels
+    in the test suite, so the LM step solves its normal equations without one."""
+    lo, hi = jnp.asarray([-5.0, 0.1]), jnp.asarray([5.0, 5.0])
+    batched = jax.vmap(lambda z: LevenbergMarquardt(iterations=2).minimize(_res_jax, z, lo, hi))
+    text = jax.jit(batched).lower(jnp.ones((3, 2))).as_text()
+    assert "lapack" not in text.lower(), [ln for ln in text.splitlines() if "lapack" in ln.lower()][:3]
+    sol = batched(jnp.ones((3, 2)))
+    assert np.all(np.isfinite(np.asarray(sol.cost)))
