@@ -205,35 +205,3 @@ def test_unit_groups_cover_every_unit_once():
     assert [g.tolist() for g in unit_groups(3, 8)] == [[0], [1], [2]]
     assert [g.tolist() for g in unit_groups(4, 1)] == [[0, 1, 2, 3]]
 
-
-def test_units_split_over_threads_give_the_one_batch_result(planar2):
-    """Stage I's units run on several host threads (``solve_units``): the same solutions as one batch."""
-    p, th, *_, data, cfg = planar2
-    J = p.shape[-1]
-    lo, hi, param, z_true = fixed_beta_problem(p, cfg)
-    rng = np.random.default_rng(3)
-    U = 3
-    z0 = np.clip(z_true + rng.normal(0.0, 0.3, (U, 2, z_true.size)), lo, hi)        # 3 units x 2 starts
-    dataU = jax.tree_util.tree_map(lambda a: np.repeat(np.asarray(a), U, axis=0), data)
-    kw = dict(n=int(data.theta.shape[1]), family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
-    args = (LevenbergMarquardt(iterations=6), param, z0, dataU, np.tile(lo, (U, 1)), np.tile(hi, (U, 1)), None, DT,
-            np.radians(1.0), 1.0)
-    one = run_starts(*args, threads=1, **kw)
-    split = run_starts(*args, threads=2, **kw)
-    assert split.z.shape == one.z.shape == (U, 2, 5 * J)
-    np.testing.assert_allclose(split.z, one.z, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(split.cost, one.cost, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(split.jtj, one.jtj, rtol=1e-10, atol=1e-300)
-    assert np.all(np.isfinite(one.cost)) and np.all(one.cost > 0)
-
-
-def test_the_threaded_lm_kernel_has_no_lapack_custom_call():
-    """Stage I runs Levenberg-Marquardt kernels on several host threads at once (``solve_units``).  A LAPACK
-    custom call in them (XLA's batched LU waits on sub-tasks in XLA's own pool) deadlocked two such kernels
-    in the test suite, so the LM step solves its normal equations without one."""
-    lo, hi = jnp.asarray([-5.0, 0.1]), jnp.asarray([5.0, 5.0])
-    batched = jax.vmap(lambda z: LevenbergMarquardt(iterations=2).minimize(_res_jax, z, lo, hi))
-    text = jax.jit(batched).lower(jnp.ones((3, 2))).as_text()
-    assert "lapack" not in text.lower(), [ln for ln in text.splitlines() if "lapack" in ln.lower()][:3]
-    sol = batched(jnp.ones((3, 2)))
-    assert np.all(np.isfinite(np.asarray(sol.cost)))

@@ -42,7 +42,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
-from ..parallel import host_threads
 from .actuator import bounds_array
 from .identify import ActuatorIdentifier, host_fit_metrics, simulate_fit, stage1_config
 from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_units
@@ -272,7 +271,7 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
         # the hands over the host threads (solve_units), each its own unit
         zz, cc, na, _ = solve_units(CentralInputs(digit), solver, np.asarray(starts, float), data, -free, free, aux,
                                     dt, np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
-                                    threads=host_threads(), n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
+                                    threads=1, n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
                                     **kw)
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]

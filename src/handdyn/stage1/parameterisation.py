@@ -32,7 +32,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit, release_kernels_if_crowded
-from ..parallel import host_threads
 from .actuator import n_params
 from .problem import FitData
 from .simulate import simulate_one
@@ -267,15 +266,15 @@ def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, d
                threads: int | None = None) -> StartsResult:
     """Solve ``param``'s problem from starts ``z0`` (U, S, P) of U units (bounds ``lo``/``hi`` (U, P), ``aux``
     per-unit data or None) with any solver: a device solver (``minimize``) as compiled batches over
-    units and starts (:func:`solve_units`: the units split over ``threads`` host threads, default
-    :func:`handdyn.parallel.host_threads`), a host solver (``minimize_host``) start by start over one
+    units and starts (:func:`solve_units`: the units split over ``threads`` host threads, default 1:
+    the LM kernel's LAPACK LU must not run on several threads at once), a host solver (``minimize_host``) start by start over one
     unit's compiled residual and Jacobian.  This is the one place that knows the two kinds apart."""
     kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
     z0 = np.asarray(z0, float)
     U, S, P = z0.shape
     if hasattr(solver, "minimize"):
         z, cost, nacc, jtj = solve_units(param, solver, z0, data, lo, hi, aux, dt, angle_scale, torque_w,
-                                         threads=host_threads() if threads is None else threads, **kw)
+                                         threads=1 if threads is None else threads, **kw)
         it = int(solver.iterations)
         evals = np.full((U, S), solver.evaluations_per_start(P))
         msg = [[f"{it} Levenberg-Marquardt iterations, {int(a)} steps accepted" for a in row] for row in nacc]

@@ -31,7 +31,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.chain import solve_spd
 from .status import FitStatus
 
 FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
@@ -139,12 +138,9 @@ class LevenbergMarquardt:
             H = J.T @ J
             g = J.T @ r
             dg = jnp.diag(H)
-            # The damped normal matrix is symmetric positive definite: an unrolled Cholesky solve
-            # (core.chain.solve_spd), not LAPACK's LU.  XLA runs a batched LU as a custom call that waits
-            # on sub-tasks in XLA's own thread pool; two such kernels running at once (Stage I's units on
-            # host threads, parameterisation.solve_units) could occupy every pool thread while waiting and
-            # deadlock (seen in the test suite: both pool threads in lapack_dgetrf's ParallelBatchMap).
-            step = solve_spd(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+            # LAPACK's LU (a custom call that waits on XLA's own thread pool): kernels with it must not run
+            # on several host threads at once (parameterisation.solve_units: one thread by default)
+            step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
             first = k == 0
             # the first pass evaluates the start itself (its J is still zero, so its step is meaningless)
             zn = jnp.where(first, z, jnp.clip(z - step, lo, hi))
