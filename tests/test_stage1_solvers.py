@@ -197,11 +197,3 @@ def test_stroke_and_central_identifiers_take_arrays(planar2):
     assert c.params_.shape == (1, 6, 2) and c.z_.shape == (1,) and np.isfinite(c.rmse_deg_).all()
     assert c.result_.code == 0
 
-
-def test_unit_groups_cover_every_unit_once():
-    from handdyn.stage1.parameterisation import unit_groups
-    assert [g.tolist() for g in unit_groups(4, 2)] == [[0, 1], [2, 3]]
-    assert [g.tolist() for g in unit_groups(5, 2)] == [[0, 1, 2], [3, 4, 3]]      # padded to one shape
-    assert [g.tolist() for g in unit_groups(3, 8)] == [[0], [1], [2]]
-    assert [g.tolist() for g in unit_groups(4, 1)] == [[0, 1, 2, 3]]
-

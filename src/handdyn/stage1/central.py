@@ -268,10 +268,9 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
         free = np.full((R, k), np.inf)      # z is unbounded: the map's output is clipped to the bounds instead
         aux = (jnp.asarray(mu), jnp.asarray(W), jnp.asarray(digit_w), jnp.asarray(np.broadcast_to(llo, (R, P))),
                jnp.asarray(np.broadcast_to(lhi, (R, P))))
-        # the hands over the host threads (solve_units), each its own unit
         zz, cc, na, _ = solve_units(CentralInputs(digit), solver, np.asarray(starts, float), data, -free, free, aux,
                                     dt, np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]),
-                                    threads=1, n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
+                                    n=n, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
                                     **kw)
         best = np.argmin(np.where(np.isfinite(cc), cc, np.inf), axis=1)
         z = zz[np.arange(R), best]; cost = cc[np.arange(R), best]; nacc = na[np.arange(R), best]

@@ -23,7 +23,6 @@ by ``vmap`` (the one batching rule of Stage I's solvers).
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -212,69 +211,29 @@ def jacobian_batch(param: Parameterisation, z, data: FitData, aux, hi, dt, angle
     return jax.vmap(one)(z, data, aux, hi)
 
 
-def unit_groups(n_units: int, threads: int) -> list[np.ndarray]:
-    """Units of a batch split into ``min(threads, n_units)`` groups of equal size (the last padded with
-    repeats of its first unit, so that every group is one compiled shape): indices into the batch."""
-    g = max(1, min(int(threads), n_units))
-    size = -(-n_units // g)
-    out = []
-    for a in range(0, n_units, size):
-        idx = np.arange(a, min(n_units, a + size))
-        out.append(np.concatenate([idx, np.full(size - idx.size, idx[0])]))
-    return out
-
-
 def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData, lo, hi, aux, dt, angle_scale,
-                torque_w, *, threads: int, n: int, family: str, n_sub: int, n_grade: int):
-    """:func:`solve_batch` on host arrays, its units split over ``threads`` host threads (:func:`unit_groups`;
-    XLA releases the GIL, and one compiled batch runs on one core): (z, cost, n_accepted, J^T J) as host
-    arrays with leading axes (U, S).  Units never interact, so the split changes no result beyond the
-    rounding of the batch's vectorised code."""
+                torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
+    """:func:`solve_batch` on host arrays: (z, cost, n_accepted, J^T J) with leading axes (U, S).  One
+    compiled batch on one thread: the LM step's LAPACK LU waits on XLA's own thread pool, and two such
+    kernels on host threads at once deadlocked it (stop 40)."""
     release_kernels_if_crowded()
-    kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
-    U = z0.shape[0]
-    lo, hi = (np.broadcast_to(np.asarray(b, float), (U,) + np.shape(b)[-1:]) for b in (lo, hi))
-    groups = unit_groups(U, threads)
-    if len(groups) == 1:
-        sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt,
-                          angle_scale, torque_w, **kw)
-        return tuple(np.asarray(a) for a in sol)
-    # the per-unit data sliced on the host (numpy gathers; eager JAX indexing compiles per shape)
-    host = jax.tree_util.tree_map(np.asarray, (data, aux))
-    results: list = [None] * len(groups)
-
-    def work(k):
-        idx = groups[k]
-        d, a = jax.tree_util.tree_map(lambda x: x[idx], host)
-        sol = solve_batch(param, solver, z0[idx], d, lo[idx], hi[idx], a, dt, angle_scale, torque_w, **kw)
-        results[k] = [np.asarray(x) for x in sol]
-
-    pool = [threading.Thread(target=work, args=(k,)) for k in range(1, len(groups))]
-    for t in pool:
-        t.start()
-    work(0)
-    for t in pool:
-        t.join()
-    if any(r is None for r in results):
-        raise RuntimeError("a thread of the batched identification failed (see the message above)")
-    # the groups in order, less the padding repeats at the end of the last
-    return tuple(np.concatenate([r[i] for r in results], axis=0)[:U] for i in range(4))
+    sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt, angle_scale,
+                      torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+    return tuple(np.asarray(a) for a in sol)
 
 
 def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, data: FitData, lo, hi, aux, dt,
-               angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int,
-               threads: int | None = None) -> StartsResult:
+               angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int) -> StartsResult:
     """Solve ``param``'s problem from starts ``z0`` (U, S, P) of U units (bounds ``lo``/``hi`` (U, P), ``aux``
     per-unit data or None) with any solver: a device solver (``minimize``) as compiled batches over
-    units and starts (:func:`solve_units`: the units split over ``threads`` host threads, default 1:
-    the LM kernel's LAPACK LU must not run on several threads at once), a host solver (``minimize_host``) start by start over one
+    units and starts (:func:`solve_units`), a host solver (``minimize_host``) start by start over one
     unit's compiled residual and Jacobian.  This is the one place that knows the two kinds apart."""
     kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
     z0 = np.asarray(z0, float)
     U, S, P = z0.shape
     if hasattr(solver, "minimize"):
         z, cost, nacc, jtj = solve_units(param, solver, z0, data, lo, hi, aux, dt, angle_scale, torque_w,
-                                         threads=1 if threads is None else threads, **kw)
+                                         **kw)
         it = int(solver.iterations)
         evals = np.full((U, S), solver.evaluations_per_start(P))
         msg = [[f"{it} Levenberg-Marquardt iterations, {int(a)} steps accepted" for a in row] for row in nacc]

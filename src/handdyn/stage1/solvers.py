@@ -139,7 +139,7 @@ class LevenbergMarquardt:
             g = J.T @ r
             dg = jnp.diag(H)
             # LAPACK's LU (a custom call that waits on XLA's own thread pool): kernels with it must not run
-            # on several host threads at once (parameterisation.solve_units: one thread by default)
+            # on several host threads at once (parameterisation.solve_units)
             step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
             first = k == 0
             # the first pass evaluates the start itself (its J is still zero, so its step is meaningless)
