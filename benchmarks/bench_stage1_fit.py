@@ -27,6 +27,7 @@ from handdyn.core.anthropometry import hand_segments  # noqa: E402
 from handdyn.core.dynamics import ChainParams  # noqa: E402
 from handdyn.core.parameters import load_model  # noqa: E402
 from handdyn.core.signal import prepare_kinematics  # noqa: E402
+from handdyn.parallel import host_threads  # noqa: E402
 from handdyn.stage1.actuator import PARAM_NAMES, bounds_array  # noqa: E402
 from handdyn.stage1.identify import ActuatorIdentifier  # noqa: E402
 from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics  # noqa: E402
@@ -89,7 +90,7 @@ def main(argv=None):
     t_lm = float(np.median(times))
     rm_lm = np.array([f.rmse_deg for f in lm.result_.digits.values()])
     print(f"handdyn lm (default): 4 digits in {t_lm:.2f} s after compilation (median of {a.runs}, "
-          f"{min(times):.2f}-{max(times):.2f} s); RMSE mean {rm_lm.mean():.3f} "
+          f"{min(times):.2f}-{max(times):.2f} s; {host_threads()} host threads); RMSE mean {rm_lm.mean():.3f} "
           f"max {rm_lm.max():.3f} deg; {lm.result_.n_simulations / 4:.0f} simulations per digit")
     print(f"TARGET (issue 22): a 4-digit trial identified in <= 1 s after compilation: "
           f"{t_lm:.2f} s, {'met' if t_lm <= 1.0 else 'not met'}")

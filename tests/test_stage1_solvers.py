@@ -197,3 +197,64 @@ def test_stroke_and_central_identifiers_take_arrays(planar2):
     assert c.params_.shape == (1, 6, 2) and c.z_.shape == (1,) and np.isfinite(c.rmse_deg_).all()
     assert c.result_.code == 0
 
+
+
+def test_unit_groups_cover_every_unit_once():
+    from handdyn.stage1.parameterisation import unit_groups
+    assert [g.tolist() for g in unit_groups(4, 2)] == [[0, 1], [2, 3]]
+    assert [g.tolist() for g in unit_groups(5, 2)] == [[0, 1, 2], [3, 4, 3]]      # padded to one shape
+    assert [g.tolist() for g in unit_groups(3, 8)] == [[0], [1], [2]]
+    assert [g.tolist() for g in unit_groups(4, 1)] == [[0, 1, 2, 3]]
+
+
+def _three_units(planar2):
+    """Three units x two starts of the fixed-beta problem of ``planar2``: (solve_units args, kwargs)."""
+    p, th, *_, data, cfg = planar2
+    lo, hi, param, z_true = fixed_beta_problem(p, cfg)
+    U = 3
+    z0 = np.clip(z_true + np.random.default_rng(3).normal(0.0, 0.3, (U, 2, z_true.size)), lo, hi)
+    dataU = jax.tree_util.tree_map(lambda a: np.repeat(np.asarray(a), U, axis=0), data)
+    kw = dict(n=int(data.theta.shape[1]), family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
+    return (param, LevenbergMarquardt(iterations=6), z0, dataU, np.tile(lo, (U, 1)), np.tile(hi, (U, 1)), None, DT,
+            np.radians(1.0), 1.0), kw
+
+
+def test_units_split_over_threads_give_the_one_batch_result(planar2):
+    """Stage I's units run on several host threads (``solve_units``): the same solutions as one batch, also
+    when the threads run many such kernels at once (the LAPACK LU the LM step once used deadlocked there)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from handdyn.stage1.parameterisation import solve_units
+    args, kw = _three_units(planar2)
+    one = solve_units(*args, threads=1, **kw)
+    split = solve_units(*args, threads=2, **kw)
+    assert split[0].shape == one[0].shape == (3, 2, args[2].shape[-1])
+    np.testing.assert_allclose(split[0], one[0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(split[1], one[1], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(split[3], one[3], rtol=1e-10, atol=1e-300)
+    assert np.all(np.isfinite(one[1])) and np.all(one[1] > 0)
+    # many threaded solves at once from several caller threads: all finish, each equal to the same split
+    # run alone (groups of one unit compile to scalar code, whose rounding differs from a batch's)
+    alone = solve_units(*args, threads=3, **kw)
+    with ThreadPoolExecutor(4) as ex:
+        again = list(ex.map(lambda _: solve_units(*args, threads=3, **kw), range(8)))
+    for r in again:
+        np.testing.assert_array_equal(r[1], alone[1])
+
+
+@pytest.mark.parametrize("n_extra", [0, 2], ids=["single", "two-strokes"])
+def test_the_threaded_lm_kernel_has_no_custom_call(planar2, n_extra):
+    """The compiled LM batch runs on several host threads at once (``solve_units``).  A custom call in it that
+    waits on XLA's own pool (LAPACK's batched LU did) can occupy every pool thread and deadlock, so the
+    kernel is plain XLA code: its lowered text has no custom call, for the single actuator and for the
+    sub-movement parameter vectors (the step's Cholesky has constant code size, whatever their length)."""
+    p, th, *_, data, cfg = planar2
+    d1 = jax.tree_util.tree_map(lambda a: jnp.asarray(a[0]), data)
+    n = int(data.theta.shape[1])
+    J = p.shape[-1]
+    res = residual_function(d1, DT, n, "gamma", 1, int(cfg["grade_steps"]), np.radians(1.0), 1.0, n_extra)
+    P = 6 * J + n_extra * (2 + J)
+    lo, hi = jnp.full(P, -10.0), jnp.full(P, 10.0)
+    batched = jax.vmap(lambda z: LevenbergMarquardt(iterations=2).minimize(res, z, lo, hi))
+    text = jax.jit(batched).lower(jnp.zeros((2, P))).as_text()
+    assert "custom_call" not in text, [ln for ln in text.splitlines() if "custom_call" in ln][:3]

@@ -14,10 +14,20 @@ dropped.  Tasks must be picklable top-level functions with picklable arguments (
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
 log = logging.getLogger("handdyn.parallel")
+
+# set in a worker process of map_tasks (see _guarded): the work there is already one task per core
+_IN_WORKER = False
+
+
+def host_threads() -> int:
+    """Host threads a compiled batch may be split over (Stage I's units: ``stage1.parameterisation``): the
+    machine's cores, or 1 inside a worker process of :func:`map_tasks` (one task per core already)."""
+    return 1 if _IN_WORKER else (os.cpu_count() or 1)
 
 
 @dataclass
@@ -102,6 +112,8 @@ def _guarded(fn, item):
     """Run on a worker: user errors come back as values (not retried); other errors raise (Dask retries)."""
     from .errors import HanddynError
 
+    global _IN_WORKER
+    _IN_WORKER = True
     try:
         return fn(item)
     except HanddynError as e:

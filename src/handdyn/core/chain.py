@@ -560,6 +560,44 @@ def solve_spd(m: ArrayLike, rhs: ArrayLike) -> Array:
     return _last_axis(_cholesky_solve(m, rhs, xp), xp)
 
 
+def solve_spd_rolled(m, rhs):
+    """Solve the symmetric positive definite systems ``m x = rhs`` (``m`` (..., n, n), ``rhs`` (..., n), JAX
+    arrays or tracers) by a Cholesky factorisation written as three ``lax.fori_loop`` over the columns
+    (factor, forward and back substitution): code of constant size, whatever ``n``.
+
+    Why beside :func:`solve_spd`: the unrolled factorisation there is the fast one for a mass matrix
+    (n <= 6), but its code grows as n^3, and inside Stage I's Levenberg-Marquardt step (n up to the 60-odd
+    parameters of a sub-movement fit) it blew up XLA's compilation (a test worker reached 18 GB).  LAPACK's
+    batched LU (``jnp.linalg.solve``) is a custom call that waits on XLA's own thread pool, so kernels with it
+    must not run on several host threads at once (they deadlocked); this one is plain XLA code."""
+    import jax
+    import jax.numpy as jnp
+
+    m = jnp.asarray(m, dtype=jnp.float64)
+    rhs = jnp.asarray(rhs, dtype=jnp.float64)
+    n = m.shape[-1]
+    rows = jnp.arange(n)
+
+    def factor(j, low):
+        # column j of L: (m[:, j] - L L[j, :]^T) / L[j, j]; L's columns >= j are still zero
+        col = m[..., :, j] - jnp.einsum("...ik,...k->...i", low, low[..., j, :])
+        d = jnp.sqrt(col[..., j])
+        return low.at[..., :, j].set(jnp.where(rows >= j, col / d[..., None], 0.0))
+
+    low = jax.lax.fori_loop(0, n, factor, jnp.zeros(jnp.broadcast_shapes(m.shape, rhs.shape[:-1] + (n, n)), m.dtype))
+    diag = jnp.diagonal(low, axis1=-2, axis2=-1)
+
+    def forward(i, y):  # L y = rhs (y's entries >= i still zero)
+        return y.at[..., i].set((rhs[..., i] - jnp.sum(low[..., i, :] * y, -1)) / diag[..., i])
+
+    def back(t, x):  # L^T x = y (x's entries <= i still zero)
+        i = n - 1 - t
+        return x.at[..., i].set((y[..., i] - jnp.sum(low[..., :, i] * x, -1)) / diag[..., i])
+
+    y = jax.lax.fori_loop(0, n, forward, jnp.zeros(diag.shape, m.dtype))
+    return jax.lax.fori_loop(0, n, back, jnp.zeros(diag.shape, m.dtype))
+
+
 @_numpy_or_jit
 def forward_dynamics(xp, q: ArrayLike, dq: ArrayLike, tau: ArrayLike, chain: SerialChain,
                      gravity: Optional[ArrayLike] = None) -> Array:

@@ -23,6 +23,7 @@ by ``vmap`` (the one batching rule of Stage I's solvers).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -31,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit, release_kernels_if_crowded
+from ..parallel import host_threads
 from .actuator import n_params
 from .problem import FitData
 from .simulate import simulate_one
@@ -211,15 +213,60 @@ def jacobian_batch(param: Parameterisation, z, data: FitData, aux, hi, dt, angle
     return jax.vmap(one)(z, data, aux, hi)
 
 
+def unit_groups(n_units: int, threads: int) -> list[np.ndarray]:
+    """Units of a batch split into ``min(threads, n_units)`` groups of equal size (the last padded with
+    repeats of its first unit, so that every group is one compiled shape): indices into the batch."""
+    g = max(1, min(int(threads), n_units))
+    size = -(-n_units // g)
+    out = []
+    for a in range(0, n_units, size):
+        idx = np.arange(a, min(n_units, a + size))
+        out.append(np.concatenate([idx, np.full(size - idx.size, idx[0])]))
+    return out
+
+
 def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData, lo, hi, aux, dt, angle_scale,
-                torque_w, *, n: int, family: str, n_sub: int, n_grade: int):
-    """:func:`solve_batch` on host arrays: (z, cost, n_accepted, J^T J) with leading axes (U, S).  One
-    compiled batch on one thread: the LM step's LAPACK LU waits on XLA's own thread pool, and two such
-    kernels on host threads at once deadlocked it (stop 40)."""
+                torque_w, *, n: int, family: str, n_sub: int, n_grade: int, threads: int | None = None):
+    """:func:`solve_batch` on host arrays, its units split over ``threads`` host threads (default
+    :func:`handdyn.parallel.host_threads`; :func:`unit_groups`): (z, cost, n_accepted, J^T J) with leading
+    axes (U, S).  One compiled batch runs on one core and XLA releases the GIL, so the groups run side by
+    side.  Units never interact: the split changes no result beyond the rounding of the batch's vectorised
+    code.  The kernels must not wait on XLA's own thread pool (a LAPACK custom call did, and two of them
+    deadlocked: the LM step solves by ``core.chain.solve_spd_rolled``; tested)."""
     release_kernels_if_crowded()
-    sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt, angle_scale,
-                      torque_w, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
-    return tuple(np.asarray(a) for a in sol)
+    kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
+    z0 = np.asarray(z0, float)
+    U = z0.shape[0]
+    lo, hi = (np.broadcast_to(np.asarray(b, float), (U,) + np.shape(b)[-1:]) for b in (lo, hi))
+    groups = unit_groups(U, host_threads() if threads is None else threads)
+    if len(groups) == 1:
+        sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt,
+                          angle_scale, torque_w, **kw)
+        return tuple(np.asarray(a) for a in sol)
+    # the per-unit data sliced on the host (numpy gathers; eager JAX indexing compiles per shape)
+    host = jax.tree_util.tree_map(np.asarray, (data, aux))
+    results: list = [None] * len(groups)
+    errors: list = []
+
+    def work(k):
+        try:
+            idx = groups[k]
+            d, a = jax.tree_util.tree_map(lambda x: x[idx], host)
+            sol = solve_batch(param, solver, z0[idx], d, lo[idx], hi[idx], a, dt, angle_scale, torque_w, **kw)
+            results[k] = [np.asarray(x) for x in sol]
+        except BaseException as e:     # re-raised in the caller's thread below
+            errors.append(e)
+
+    pool = [threading.Thread(target=work, args=(k,), daemon=True) for k in range(1, len(groups))]
+    for t in pool:
+        t.start()
+    work(0)
+    for t in pool:
+        t.join()
+    if errors:
+        raise errors[0]
+    # the groups in order, less the padding repeats at the end of the last
+    return tuple(np.concatenate([r[i] for r in results], axis=0)[:U] for i in range(4))
 
 
 def run_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, data: FitData, lo, hi, aux, dt,

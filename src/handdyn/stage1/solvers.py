@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core.chain import solve_spd_rolled
 from .status import FitStatus
 
 FD_STEP = 1e-6  # forward-difference step in log-parameters (the fixed-step integrator is smooth in them)
@@ -138,9 +139,10 @@ class LevenbergMarquardt:
             H = J.T @ J
             g = J.T @ r
             dg = jnp.diag(H)
-            # LAPACK's LU (a custom call that waits on XLA's own thread pool): kernels with it must not run
-            # on several host threads at once (parameterisation.solve_units)
-            step = jnp.linalg.solve(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
+            # the damped normal matrix is symmetric positive definite: a Cholesky solve of constant code
+            # size (core.chain.solve_spd_rolled), not LAPACK's LU, whose custom call waits on XLA's own
+            # thread pool and deadlocked two kernels on host threads (parameterisation.solve_units)
+            step = solve_spd_rolled(H + lam * jnp.diag(dg + 1e-12 * jnp.max(dg)), g)
             first = k == 0
             # the first pass evaluates the start itself (its J is still zero, so its step is meaningless)
             zn = jnp.where(first, z, jnp.clip(z - step, lo, hi))
