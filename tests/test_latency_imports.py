@@ -33,7 +33,8 @@ print(json.dumps({m: m in sys.modules for m in ("jax", "xarray", "dask", "scipy.
                                                     ("example_whole_hand.csv", "whole-hand", True),
                                                     ("example_grasp.csv", None, False)])
 def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model, figure):
-    """... and with --no-figure not matplotlib either (its import and drawing are half the command)."""
+    """... and not matplotlib either: with --no-figure nothing draws, and with the figure its drawing process
+    (handdyn.figure_process, forked at the start) imports matplotlib and draws it, beside the computation."""
     args = ["inverse", str(DATA / example), "-o", str(tmp_path / "out"), "-q"]
     if model:
         args += ["--model", model]
@@ -42,7 +43,7 @@ def test_inverse_imports_neither_jax_nor_xarray(tmp_path, example, model, figure
     p = subprocess.run([sys.executable, "-c", PROBE, *args], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     loaded = json.loads(p.stdout.strip().splitlines()[-1])
-    assert loaded == {"jax": False, "xarray": False, "dask": False, "scipy.signal": False, "matplotlib": figure}, loaded
+    assert loaded == {"jax": False, "xarray": False, "dask": False, "scipy.signal": False, "matplotlib": False}, loaded
     for f in ("torques.csv", "angles.csv", "kinematics.nc", "summary.json", "hand3d.json"):
         assert (tmp_path / "out" / f).is_file(), f
     assert (tmp_path / "out" / "angles_torques.png").is_file() == figure

@@ -205,13 +205,16 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
     if figures:
-        from ..stage1 import figures as F
-
-        od.savefig(f"{prefix}trajectories.png", F.trajectories_figure(hf, groups, layout=lay,
-                                                                     title=f"{trial.name}: flexion plane"))
-        od.savefig(f"{prefix}angles.png", F.angles_figure(hf, layout=lay, title=f"{trial.name}: measured vs simulated"))
-        od.savefig(f"{prefix}torque_components.png", F.torque_components_figure(hf, layout=lay,
-                                                                               title=f"{trial.name}: torques"))
+        # drawn by the command's drawing processes when they run (od.figure: the functions by name, so that
+        # matplotlib is imported there); the identification result is not drawn and stays here
+        drawn = hf._replace(result_=None)
+        F = "handdyn.stage1.figures"
+        od.figure(f"{prefix}trajectories.png", f"{F}:trajectories_figure", drawn, groups, layout=lay,
+                  title=f"{trial.name}: flexion plane")
+        od.figure(f"{prefix}angles.png", f"{F}:angles_figure", drawn, layout=lay,
+                  title=f"{trial.name}: measured vs simulated")
+        od.figure(f"{prefix}torque_components.png", f"{F}:torque_components_figure", drawn, layout=lay,
+                  title=f"{trial.name}: torques")
     return hf
 
 
@@ -1054,6 +1057,9 @@ def register(app: typer.Typer) -> None:
         With --controller central or learned a folder also gets OUT/central/fits.csv (k-input fits, maps
         learned without each trial's subject) and OUT/controller.json (the map); one trial needs --map.
         """
+        if figure and controller == "full" and not trial.is_dir():
+            from ..figure_process import start
+            start()     # the figures' processes fork now, before JAX: matplotlib loads beside it
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                 fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, select=select, force=force, quiet=quiet,
                 controller=controller, inputs=inputs, map_path=map_path, strokes=strokes, glob=glob, figure=figure,

@@ -331,17 +331,19 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
         od.write_csv("moment_arms.csv", dma)
         od.write_json("summary.json", summary)
         if digits and figure:
-            from ..stage2 import figures     # matplotlib only when drawing (issue 22)
-
             # the figures are drawn on the seed's four digits (the chains Stage II solves carry their names)
             F4 = np.full((n, len(DIGITS), N_TENDONS), np.nan)
             for i in digits:
                 F4[:, DIGITS.index(lay.chains[i])] = F[:, i]
             seed_digits = [DIGITS.index(d) for d in names]
             title = f"{trial_path.stem}: tendon forces ({form} eq. 2.13, passive {'on' if passive else 'off'})"
+            # by name: matplotlib only where they are drawn, the command's drawing processes when they run
+            names = {d: tendon_names(d) for d in DIGITS}
             if 0 in seed_digits:
-                od.savefig("forces_index.png", figures.digit_forces(t, F4[:, 0], 0, title=title))
-            od.savefig("forces_digits.png", figures.all_digit_forces(t, F4, seed_digits, title=title))
+                od.figure("forces_index.png", "handdyn.stage2.figures:digit_forces", t, F4[:, 0], 0, title=title,
+                          names=names[DIGITS[0]])
+            od.figure("forces_digits.png", "handdyn.stage2.figures:all_digit_forces", t, F4, seed_digits,
+                      title=title, names=names)
     return out
 
 
@@ -383,6 +385,9 @@ def register(app: typer.Typer) -> None:
         --no-figure).
         Frames without a non-negative solution are reported as infeasible (empty force cells).
         """
+        if figure:
+            from ..figure_process import start
+            start(2)    # the figures' processes fork now, before JAX: matplotlib loads beside it
         run_forces(trial, out, from_fit=from_fit, passive=passive, model_path=model, form=form,
                    hand_length=hand_length, hand_breadth=hand_breadth, fill_gaps=fill_gaps, force=force,
                    cut=cut, lowpass=lowpass, gravity=gravity, contact=contact, palm_motion=palm_motion,

@@ -81,12 +81,11 @@ def run_inverse(trial_path: Path, out: Path, *, model_path=None, hand_length=Non
                                                {"measured": {i: kin.theta[:, i, :len(lay.joints[i])]
                                                              for i in res.digits}}))
         if figure:
-            from ..plots import angles_and_torques   # matplotlib only when drawing (issue 22: its import alone
-                                                     # is a quarter of the command)
-            fig = angles_and_torques(kin.time + kin.t_offset, kin.theta, res.tau, digits=res.digits,
-                                     theta_raw=trial.angles, time_raw=trial.time, layout=lay,
-                                     title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
-            od.savefig("angles_torques.png", fig)
+            # by name: matplotlib is imported only where the figure is drawn (issue 22: its import alone is
+            # a quarter of the command), in the command's drawing process when it runs
+            od.figure("angles_torques.png", "handdyn.plots:angles_and_torques", kin.time + kin.t_offset,
+                      kin.theta, res.tau, digits=res.digits, theta_raw=trial.angles, time_raw=trial.time,
+                      layout=lay, title=f"{trial.name}: smoothed angles and inverse-dynamics torques")
     return out
 
 
@@ -158,6 +157,9 @@ def register(app: typer.Typer) -> None:
         --contact the joint torques J^T F that hold the fingertip forces; with --palm-motion those of the
         palm's turning and acceleration (and of gravity per frame, when the file carries it).
         """
+        if figure:
+            from ..figure_process import start
+            start(1)    # the figure's process forks now: matplotlib loads beside the computation
         run_inverse(trial, out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
                     fill_gaps=fill_gaps, force=force, cut=cut, lowpass=lowpass, gravity=gravity, contact=contact,
                     palm_motion=palm_motion, quiet=quiet, figure=figure)

@@ -104,6 +104,29 @@ def check_output(path: str | Path, force: bool = False) -> None:
             break
 
 
+def save_figure(fig, path: str | Path, *, tight: bool | None = None, **kw) -> None:
+    """Write a matplotlib figure to ``path`` and close it: PNG at 120 dpi unless ``dpi`` is given, zlib level 1.
+    ``tight``: crop to the drawn content (``bbox_inches="tight"``, one extra drawing of the figure); None
+    (default): only when the figure has neither a layout engine nor the fixed margins of
+    :func:`handdyn.plots.fixed_margins`.  The one way every command (and its drawing processes,
+    :mod:`handdyn.figure_process`) writes a figure."""
+    import matplotlib.pyplot as plt
+
+    from ..plots import has_fixed_margins
+
+    if tight is None:
+        tight = fig.get_layout_engine() is None and not has_fixed_margins(fig)
+    extra = {"bbox_inches": "tight"} if tight else {}
+    # zlib level 1 for PNGs: the encoder's default (6) took 85 ms of the 0.2 s save of the 8-axes
+    # inverse figure, level 1 30 ms, for a file 23 % larger (lossless either way)
+    if str(path).lower().endswith(".png"):
+        kw.setdefault("pil_kwargs", {"compress_level": 1})
+    try:
+        fig.savefig(path, dpi=kw.pop("dpi", 120), **extra, **kw)
+    finally:
+        plt.close(fig)
+
+
 class OutputDir:
     """Atomic results folder.
 
@@ -115,6 +138,7 @@ class OutputDir:
         self.final = Path(path)
         self.force = force
         self.tmp: Path | None = None
+        self._figures = 0       # figures sent to the drawing processes, not yet waited for
 
     def __enter__(self) -> "OutputDir":
         if self.final.exists() and not self.force:
@@ -131,7 +155,18 @@ class OutputDir:
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self.tmp is not None
+        if exc_type is None:
+            try:
+                self.wait_figures()
+            except BaseException:
+                shutil.rmtree(self.tmp, ignore_errors=True)
+                raise
         if exc_type is not None:
+            if self._figures:       # let the drawing processes finish with the folder before it goes
+                try:
+                    self.wait_figures()
+                except BaseException:
+                    pass
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
         old = None
@@ -182,23 +217,36 @@ class OutputDir:
         self._guard(name, lambda p: p.write_text(text, encoding="utf-8"))
 
     def savefig(self, name: str, fig, *, tight: bool | None = None, **kw) -> None:
-        """Write a matplotlib figure (PNG at 120 dpi unless ``dpi`` is given, zlib level 1) and close it.  ``tight``: crop
-        to the drawn content (``bbox_inches="tight"``, one extra drawing of the figure); None (default):
-        only when the figure has neither a layout engine nor the fixed margins of
-        :func:`handdyn.plots.fixed_margins`."""
-        import matplotlib.pyplot as plt
+        """Write a matplotlib figure (:func:`save_figure`: PNG at 120 dpi unless ``dpi`` is given) and close
+        it."""
+        self._guard(name, lambda p: save_figure(fig, p, tight=tight, **kw))
 
-        from ..plots import has_fixed_margins
+    def figure(self, name: str, draw, *args, tight: bool | None = None, save_kw: dict | None = None,
+               **kwargs) -> None:
+        """Write the figure ``draw(*args, **kwargs)`` (``draw`` a module-level function returning a matplotlib
+        figure, or its ``"module:function"`` name; its arguments picklable) as ``name``: drawn by the
+        command's drawing processes when they run (:mod:`handdyn.figure_process`; the folder is put in place
+        once they have written it), else here and now.  ``tight`` and ``save_kw`` as :meth:`savefig`."""
+        from ..figure_process import draw_later, resolve
 
-        if tight is None:
-            tight = fig.get_layout_engine() is None and not has_fixed_margins(fig)
-        extra = {"bbox_inches": "tight"} if tight else {}
-        # zlib level 1 for PNGs: the encoder's default (6) took 85 ms of the 0.2 s save of the 8-axes
-        # inverse figure, level 1 30 ms, for a file 23 % larger (lossless either way)
-        if str(name).lower().endswith(".png"):
-            kw.setdefault("pil_kwargs", {"compress_level": 1})
-        self._guard(name, lambda p: fig.savefig(p, dpi=kw.pop("dpi", 120), **extra, **kw))
-        plt.close(fig)
+        save = {"tight": tight, **(save_kw or {})}
+        if draw_later(self.path(name), draw, args, kwargs, save):
+            self._figures += 1
+        else:
+            self.savefig(name, resolve(draw)(*args, **kwargs), **save)
+
+    def wait_figures(self) -> None:
+        """Block until the figures sent to the drawing processes are written (raises if one failed)."""
+        if self._figures:
+            from ..figure_process import pool
+
+            self._figures = 0
+            p = pool()
+            if p is not None:
+                try:
+                    p.wait()
+                except OSError as e:
+                    raise OutputError(f"{self.final}: cannot write a figure: {e.strerror}") from None
 
     def write_netcdf(self, name: str, data, fill_value: float | None = None) -> None:
         """Write a :class:`~handdyn.core.netcdf.LabelledData` as netCDF-4 (:func:`handdyn.core.netcdf.write_netcdf`,

@@ -7,9 +7,26 @@
 :class:`TendonForceSolver`); ``figures`` the force-profile plots.
 """
 
-from .forces import STATUS_NAMES, ForceResult, TendonForceSolver, solve_network_forces, solve_tendon_forces
-from .network import MomentArm, NetworkError, NetworkRow, Term, TendonNetwork, finger_network
-from .tendons import TENDONS, TendonParams, moment_arms, passive_torque, tendon_names, tendon_params
+# Imported on first use (PEP 562), like the package's own API: ``handdyn.stage2.figures`` is imported by a
+# drawing process that has no JAX (handdyn.figure_process), and the solvers below import it.
+_API = {
+    **{n: ("forces", n) for n in ("STATUS_NAMES", "ForceResult", "TendonForceSolver", "solve_network_forces",
+                                  "solve_tendon_forces")},
+    **{n: ("network", n) for n in ("MomentArm", "NetworkError", "NetworkRow", "Term", "TendonNetwork",
+                                   "finger_network")},
+    **{n: ("tendons", n) for n in ("TENDONS", "TendonParams", "moment_arms", "passive_torque", "tendon_names",
+                                   "tendon_params")},
+}
+
+
+def __getattr__(name):
+    if name in _API:
+        import importlib
+
+        mod, attr = _API[name]
+        return getattr(importlib.import_module(f"{__name__}.{mod}"), attr)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["TENDONS", "TendonParams", "tendon_params", "tendon_names", "moment_arms", "passive_torque",
            "solve_tendon_forces", "solve_network_forces", "TendonForceSolver", "ForceResult", "STATUS_NAMES",

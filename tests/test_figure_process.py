@@ -1,0 +1,129 @@
+"""Figures drawn by forked processes (handdyn.figure_process): the same files as drawn in-process, errors
+reported, no hang when a drawing process dies.  Each case runs in a fresh interpreter without JAX (the
+test process has JAX, and the pool forks only before it)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the drawing processes fork (Linux)")
+
+PRELUDE = textwrap.dedent("""
+    import os, signal, sys
+    from pathlib import Path
+    import numpy as np
+    from handdyn import figure_process as fp
+    from handdyn.core.results import OutputDir
+    from handdyn.errors import HanddynError
+
+    def lines(t, y, *, title=""):
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(figsize=(4, 3))
+        ax.plot(t, y)
+        ax.set_title(title)
+        return fig
+
+    def broken(t):
+        raise ValueError("no figure today")
+
+    out = Path(sys.argv[1])
+    t = np.linspace(0, 1, 50)
+""")
+
+
+def run(body: str, tmp_path: Path) -> subprocess.CompletedProcess:
+    script = tmp_path / "case.py"
+    script.write_text(PRELUDE + textwrap.dedent(body))
+    return subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=120)
+
+
+def test_a_pool_draws_the_files_drawn_in_process(tmp_path):
+    r = run("""
+        assert fp.start(2) is not None and "jax" not in sys.modules
+        with OutputDir(out / "pool") as od:
+            od.figure("a.png", lines, t, t**2, title="first")
+            od.figure("sub/b.png", "handdyn.plots:angles_and_torques", t, np.zeros((50, 4, 3)),
+                      np.zeros((50, 4, 3)), title="zeros")
+        fp.stop()
+        assert fp.pool() is None
+        with OutputDir(out / "here") as od:       # no pool: drawn in this process
+            od.figure("a.png", lines, t, t**2, title="first")
+            od.figure("sub/b.png", "handdyn.plots:angles_and_torques", t, np.zeros((50, 4, 3)),
+                      np.zeros((50, 4, 3)), title="zeros")
+        print("ok")
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in ("a.png", "sub/b.png"):
+        pool, here = (tmp_path / "pool" / name).read_bytes(), (tmp_path / "here" / name).read_bytes()
+        assert len(pool) > 1000 and pool == here, name
+
+
+def test_a_failed_drawing_is_an_error_and_no_folder(tmp_path):
+    r = run("""
+        fp.start(1)
+        try:
+            with OutputDir(out / "res") as od:
+                od.figure("good.png", lines, t, t)
+                od.figure("bad.png", broken, t)
+        except HanddynError as e:
+            print("ERROR", type(e).__name__, str(e).splitlines()[0])
+        assert not (out / "res").exists()
+        with OutputDir(out / "after") as od:       # the pool still draws
+            od.figure("good.png", lines, t, t)
+        assert (out / "after" / "good.png").stat().st_size > 1000
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "ERROR InternalError a figure could not be drawn: bad.png: ValueError: no figure today" in r.stdout
+
+
+def test_a_dead_drawing_process_is_reported_not_waited_for(tmp_path):
+    r = run("""
+        pool = fp.start(1)
+        pid = pool._children[0][0]
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        try:
+            with OutputDir(out / "res") as od:
+                od.figure("a.png", lines, t, t)
+        except HanddynError as e:
+            print("ERROR", str(e))
+        assert not (out / "res").exists()
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "a.png: the drawing process ended without writing it" in r.stdout
+
+
+def test_no_fork_once_jax_is_imported(tmp_path):
+    r = run("""
+        import jax
+        assert not fp.can_fork() and fp.start(2) is None
+        with OutputDir(out / "res") as od:       # drawn here instead
+            od.figure("a.png", lines, t, t)
+        assert (out / "res" / "a.png").exists()
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_cli_draws_in_its_drawing_process(tmp_path):
+    """``handdyn inverse`` as a user runs it (a fresh process: the pool forks) writes its figure, the same
+    pixels as drawn in-process (here, where JAX is imported and no pool runs)."""
+    import numpy as np
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from handdyn.cli import app
+
+    example = Path(__file__).resolve().parents[1] / "src" / "handdyn" / "data" / "example_grasp.csv"
+    r = subprocess.run([sys.executable, "-m", "handdyn", "inverse", str(example), "-o", str(tmp_path / "cli")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = CliRunner().invoke(app, ["inverse", str(example), "-o", str(tmp_path / "here")])
+    assert res.exit_code == 0, res.output
+    a, b = (np.asarray(Image.open(tmp_path / d / "angles_torques.png")) for d in ("cli", "here"))
+    assert a.shape == b.shape and a.shape[0] > 300
+    assert np.array_equal(a, b)
