@@ -127,3 +127,40 @@ def test_the_cli_draws_in_its_drawing_process(tmp_path):
     a, b = (np.asarray(Image.open(tmp_path / d / "angles_torques.png")) for d in ("cli", "here"))
     assert a.shape == b.shape and a.shape[0] > 300
     assert np.array_equal(a, b)
+
+
+def test_the_fit_figures_load_and_draw_without_jax(tmp_path):
+    """What ``fit`` sends its drawing processes (``commands.fit.fit_figures``) unpickles and draws in an
+    interpreter without JAX: a pickle that named a JAX-importing class (the HandFit) made each drawing
+    process import JAX first, a second of the command."""
+    import pickle
+
+    import numpy as np
+
+    from handdyn.commands.fit import fit_figures
+    from handdyn.core.layout import SEED_LAYOUT
+    from handdyn.model import load_hand_model
+    from handdyn.stage1.identify import HandFit
+
+    n = 40
+    z = np.zeros((n, 4, 3))
+    theta = np.linspace(0.0, 1.0, n)[:, None, None] * np.ones((1, 4, 3))
+    hf = HandFit(np.linspace(0.0, 0.4, n), theta, theta, z, z, z, z, np.zeros((4, 3)), np.zeros((4, 3)),
+                 np.ones((4, 6, 3)), np.zeros(4, int), result_=object())
+    groups = load_hand_model(None).chain_groups(0.19, 0.085)
+    jobs = fit_figures(hf, groups, SEED_LAYOUT, "t")
+    (tmp_path / "jobs.pkl").write_bytes(pickle.dumps(jobs))
+    probe = textwrap.dedent(f"""
+        import pickle, sys
+        from pathlib import Path
+        from handdyn.figure_process import resolve
+        from handdyn.core.results import save_figure
+        jobs = pickle.loads(Path({str(tmp_path / 'jobs.pkl')!r}).read_bytes())
+        for name, draw, args, kwargs in jobs:
+            save_figure(resolve(draw)(*args, **kwargs), Path({str(tmp_path)!r}) / name)
+        print("jax" in sys.modules)
+    """)
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "False"
+    assert all((tmp_path / name).stat().st_size > 1000 for name, *_ in jobs)

@@ -205,17 +205,27 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
     if figures:
-        # drawn by the command's drawing processes when they run (od.figure: the functions by name, so that
-        # matplotlib is imported there); the identification result is not drawn and stays here
-        drawn = hf._replace(result_=None)
-        F = "handdyn.stage1.figures"
-        od.figure(f"{prefix}trajectories.png", f"{F}:trajectories_figure", drawn, groups, layout=lay,
-                  title=f"{trial.name}: flexion plane")
-        od.figure(f"{prefix}angles.png", f"{F}:angles_figure", drawn, layout=lay,
-                  title=f"{trial.name}: measured vs simulated")
-        od.figure(f"{prefix}torque_components.png", f"{F}:torque_components_figure", drawn, layout=lay,
-                  title=f"{trial.name}: torques")
+        for name, draw, args, kwargs in fit_figures(hf, groups, lay, trial.name):
+            od.figure(f"{prefix}{name}", draw, *args, **kwargs)
     return hf
+
+
+def fit_figures(hf, groups, layout, name: str) -> list[tuple[str, str, tuple, dict]]:
+    """The figures of one fitted trial as (file name, drawing function's ``"module:function"`` name, args,
+    kwargs) for :meth:`~handdyn.core.results.OutputDir.figure`.  They are drawn by the command's drawing
+    processes when they run (:mod:`handdyn.figure_process`), which import neither matplotlib's users here
+    nor JAX: the functions go by name, and the fit by its arrays (a plain namespace, not the
+    :class:`~handdyn.stage1.identify.HandFit`, whose module imports JAX when a pickle is loaded; its
+    identification result is not drawn)."""
+    from types import SimpleNamespace
+
+    drawn = SimpleNamespace(**{k: v for k, v in hf._asdict().items() if k != "result_"})
+    F = "handdyn.stage1.figures"
+    return [("trajectories.png", f"{F}:trajectories_figure", (drawn, groups),
+             {"layout": layout, "title": f"{name}: flexion plane"}),
+            ("angles.png", f"{F}:angles_figure", (drawn,), {"layout": layout, "title": f"{name}: measured vs simulated"}),
+            ("torque_components.png", f"{F}:torque_components_figure", (drawn,),
+             {"layout": layout, "title": f"{name}: torques"})]
 
 
 def _identifier(method, model, strokes, gain_max=None):
