@@ -67,3 +67,20 @@ def test_no_figure_writes_the_same_results_without_pngs(cli, tmp_path, example_c
     assert sorted(p.name for p in without.iterdir()) == sorted(p.name for p in with_fig.iterdir() if p.suffix != ".png")
     for csv in with_fig.glob("*.csv"):
         pd.testing.assert_frame_equal(pd.read_csv(csv), pd.read_csv(without / csv.name))
+
+
+@pytest.mark.parametrize("args, code", [(["forces", "/no/such/trial.csv", "-o", "OUT"], 2),
+                                        (["forces", "--no-such-option"], 2), (["--help"], 0)])
+def test_a_command_with_jax_loaded_ends_with_its_code_and_its_output(tmp_path, args, code):
+    """``cli.main`` ends a process that loaded JAX without the runtime's teardown (0.3 s): the exit status,
+    the error line and buffered standard output all survive that (stdout a pipe, so block-buffered)."""
+    args = [a.replace("OUT", str(tmp_path / "out")) for a in args]
+    probe = ("import sys, jax; sys.argv = ['handdyn', *sys.argv[1:]]\n"
+             "from handdyn.cli import main\nprint('before'); main()\n")
+    p = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, timeout=300)
+    assert p.returncode == code, (p.returncode, p.stderr)
+    assert p.stdout.startswith("before")
+    if code == 0:
+        assert "forces" in p.stdout and p.stdout.rstrip().endswith("╯")      # the whole help, flushed
+    else:
+        assert p.stderr.strip(), "an error line"

@@ -54,36 +54,68 @@ def _root(
 _register_all()
 
 
+def _skip_runtime_teardown() -> None:
+    """The last exit handler of a command that loaded JAX: flush what the process wrote, then end it
+    without the interpreter's teardown of JAX's runtime (its client, thread pools and loaded kernels:
+    0.3 s of every such command on the 2-core machine, issue 22), which writes nothing.  Registered first,
+    so it runs after every other exit handler (they run last-in, first-out); non-daemon threads are joined
+    before any of them, and every result file is complete (written atomically) by then."""
+    if "jax" not in sys.modules:
+        return          # nothing to skip: the usual exit
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(_EXIT_CODE[0])
+
+
+_EXIT_CODE = [0]
+
+
+def _exit(code: int):
+    """``sys.exit(code)``, the code kept for :func:`_skip_runtime_teardown`."""
+    _EXIT_CODE[0] = code
+    sys.exit(code)
+
+
 def main() -> None:
     """Entry point: run the app and turn handdyn errors into one line and an exit code."""
+    import atexit
+
+    atexit.register(_skip_runtime_teardown)
     try:
         rc = app(standalone_mode=False)
         # Without standalone mode typer turns an interrupt (SIGINT) into a returned 130, not an exception.
         if isinstance(rc, int) and rc != 0:
             if rc == 130:
                 typer.echo("handdyn: interrupted (finished work is kept; re-run to resume)", err=True)
-            sys.exit(rc)
+            _exit(rc)
     except HanddynError as e:
         kind = "internal error" if isinstance(e, InternalError) else "error"
         typer.echo(f"handdyn: {kind}: {e}", err=True)
-        sys.exit(e.exit_code)
+        _exit(e.exit_code)
     except (typer.Exit, SystemExit) as e:  # normal exits
         code = getattr(e, "exit_code", getattr(e, "code", 0))
-        sys.exit(code if isinstance(code, int) else 0)
+        _exit(code if isinstance(code, int) else 0)
     except typer.Abort:
         typer.echo("handdyn: aborted", err=True)
-        sys.exit(130)
+        _exit(130)
     except KeyboardInterrupt:
         typer.echo("handdyn: interrupted (finished work is kept; re-run to resume)", err=True)
-        sys.exit(130)
+        _exit(130)
     except Exception as e:  # click usage errors and the unexpected
         if hasattr(e, "show") and hasattr(e, "exit_code"):  # click/typer usage errors
             e.show()
-            sys.exit(e.exit_code)
+            _exit(e.exit_code)
         if os.environ.get("HANDDYN_DEBUG"):
+            _EXIT_CODE[0] = 1       # the traceback's exit status, also past _skip_runtime_teardown
             raise
         typer.echo(f"handdyn: internal error: {type(e).__name__}: {e} (set HANDDYN_DEBUG=1 for details)", err=True)
-        sys.exit(1)
+        _exit(1)
 
 
 if __name__ == "__main__":
