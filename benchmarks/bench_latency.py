@@ -2,7 +2,7 @@
 
 Times whole processes, as a user starts them: ``handdyn --help``, ``inverse`` (with its figure, and
 ``--no-figure``), ``fit`` (the 4 digits) and ``forces`` (each also ``--no-figure``) and ``report`` on the bundled example, each a median
-of ``--runs`` (5) after one warm-up run, with the minimum and maximum.  Beside them, the named baseline measured in the same run: a Python process that
+of ``--runs`` (5) rounds after one warm-up run, with the minimum and maximum (a round runs every command once).  Beside them, the named baseline measured in the same run: a Python process that
 imports OpenSim, builds a 3-link planar finger (the index finger of the bundled example, its segments from
 handdyn's anthropometry, written out beforehand), runs ``InverseDynamicsTool`` on the example's index
 angles (a .mot written beforehand) and writes the result.  Ratios to it are the targets of issue 22 (warm
@@ -126,7 +126,13 @@ def main(argv=None) -> int:
             results.setdefault(name, {})["cold_s"] = timed(cmd, cold_env)
     for name, cmd in commands.items():
         timed(cmd, env)                                   # warm-up (fills the caches)
-        ts = [timed(cmd, env) for _ in range(a.runs)]
+    # rounds: every command once per round, so that a drift of the machine's speed during the run (35 %
+    # within one session, seen) moves the baseline with the commands instead of between them
+    times: dict[str, list[float]] = {name: [] for name in commands}
+    for _ in range(a.runs):
+        for name, cmd in commands.items():
+            times[name].append(timed(cmd, env))
+    for name, ts in times.items():
         results.setdefault(name, {}).update(median_s=statistics.median(ts), min_s=min(ts), max_s=max(ts))
     base = results["OpenSim ID (baseline)"]["median_s"]
     print(f"{'command':24s} {'median s':>9s} {'min':>7s} {'max':>7s} {'x OpenSim':>10s} {'target':>7s}"

@@ -31,18 +31,26 @@ _HEADER = struct.Struct("<Q")
 _POOL: "FigurePool | None" = None
 
 
-def _send(fd: int, obj) -> None:
+def _message(obj) -> bytes:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    view = memoryview(_HEADER.pack(len(data)) + data)
+    return _HEADER.pack(len(data)) + data
+
+
+def _write_all(fd: int, message: bytes) -> None:
+    view = memoryview(message)
     while view:
         view = view[os.write(fd, view):]
 
 
-def _send_quietly(fd: int, obj) -> None:
-    """:func:`_send` from a writer thread: a child that died is reported by :meth:`FigurePool.wait` (its
-    result pipe ends), not by a traceback of this thread."""
+def _send(fd: int, obj) -> None:
+    _write_all(fd, _message(obj))
+
+
+def _write_quietly(fd: int, message: bytes) -> None:
+    """:func:`_write_all` from a writer thread: a child that died is reported by :meth:`FigurePool.wait`
+    (its result pipe ends), not by a traceback of this thread."""
     try:
-        _send(fd, obj)
+        _write_all(fd, message)
     except OSError:
         pass
 
@@ -119,10 +127,11 @@ class FigurePool:
             self._next += 1
             child = key % len(self._children)
             self._pending[key] = (child, str(path.name))
-        job = (key, str(path), draw, args, kwargs, save_kw)
-        # written from a thread: a child busy drawing reads its next job only afterwards, and a large job
-        # must not hold the parent up meanwhile
-        t = threading.Thread(target=_send_quietly, args=(self._children[child][1], job), daemon=True)
+        # pickled now (a snapshot: the caller may change its arrays afterwards), written from a thread: a
+        # child busy drawing reads its next job only afterwards, and a large job must not hold the parent
+        # up meanwhile
+        message = _message((key, str(path), draw, args, kwargs, save_kw))
+        t = threading.Thread(target=_write_quietly, args=(self._children[child][1], message), daemon=True)
         t.start()
         self._writers.append(t)
 

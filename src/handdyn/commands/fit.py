@@ -132,6 +132,10 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
 
     model, lay = hand.parameters, kin.layout
     hf = hand_fit(kin, fits)
+    if figures:
+        # first: the drawing processes (when they run, od.figure) draw while the rest is computed and written
+        for name, draw, args, kwargs in fit_figures(hf, groups, lay, trial.name):
+            od.figure(f"{prefix}{name}", draw, *args, **kwargs)
     drift = {}
     for _, idf in fits:
         drift.update(inverse_simulation_drift(idf))
@@ -204,9 +208,6 @@ def _write_trial(od, prefix, trial, trial_path, hand, kin, sel, info, fits, meth
     tau_cols = {f"{c}_moment": frame[f"tau_{c}"].to_numpy() for c in labels}
     write_mot(od.path(f"{prefix}torques.sto"), frame["time"].to_numpy(), tau_cols, in_degrees=False,
               name="handdyn actuator torques", kind="sto", force=True, metadata={"units": "N*m"})
-    if figures:
-        for name, draw, args, kwargs in fit_figures(hf, groups, lay, trial.name):
-            od.figure(f"{prefix}{name}", draw, *args, **kwargs)
     return hf
 
 
