@@ -187,9 +187,13 @@ def can_fork() -> bool:
 
 
 def start(n: int = 2) -> "FigurePool | None":
-    """Fork ``n`` drawing processes for this command, when :func:`can_fork`; else None (figures are then
-    drawn in the calling process).  Idempotent within a process."""
+    """Fork ``n`` drawing processes for this command (at most ``HANDDYN_FIGURE_PROCESSES`` when set; 0 turns
+    them off), when :func:`can_fork`; else None (figures are then drawn in the calling process).
+    Idempotent within a process."""
     global _POOL
+    cap = os.environ.get("HANDDYN_FIGURE_PROCESSES", "").strip()
+    if cap.isdigit():
+        n = min(n, int(cap))
     if _POOL is None and n > 0 and can_fork():
         import atexit
 
