@@ -31,6 +31,11 @@ PRELUDE = textwrap.dedent("""
     def broken(t):
         raise ValueError("no figure today")
 
+    def slow(t, seconds):
+        import time
+        time.sleep(seconds)
+        return lines(t, t)
+
     out = Path(sys.argv[1])
     t = np.linspace(0, 1, 50)
 """)
@@ -61,6 +66,28 @@ def test_a_pool_draws_the_files_drawn_in_process(tmp_path):
     for name in ("a.png", "sub/b.png"):
         pool, here = (tmp_path / "pool" / name).read_bytes(), (tmp_path / "here" / name).read_bytes()
         assert len(pool) > 1000 and pool == here, name
+
+
+def test_figures_go_to_whichever_drawing_process_is_idle(tmp_path):
+    """A slow figure holds up only its own process: the next two are drawn by the other meanwhile."""
+    r = run("""
+        import time
+        fp.start(2)
+        with OutputDir(out / "res") as od:
+            od.figure("slow.png", slow, t, 3.0)
+            time.sleep(0.2)
+            od.figure("fast1.png", lines, t, t)
+            od.figure("fast2.png", lines, t, t)
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < 2.5 and not all((od.tmp / f).exists() for f in ("fast1.png", "fast2.png")):
+                time.sleep(0.05)
+            print("fast drawn", all((od.tmp / f).exists() for f in ("fast1.png", "fast2.png")),
+                  "slow drawn", (od.tmp / "slow.png").exists())
+        print("all", sorted(p.name for p in (out / "res").iterdir()))
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "fast drawn True slow drawn False" in r.stdout
+    assert "all ['fast1.png', 'fast2.png', 'slow.png']" in r.stdout
 
 
 def test_a_failed_drawing_is_an_error_and_no_folder(tmp_path):

@@ -46,15 +46,6 @@ def _send(fd: int, obj) -> None:
     _write_all(fd, _message(obj))
 
 
-def _write_quietly(fd: int, message: bytes) -> None:
-    """:func:`_write_all` from a writer thread: a child that died is reported by :meth:`FigurePool.wait`
-    (its result pipe ends), not by a traceback of this thread."""
-    try:
-        _write_all(fd, message)
-    except OSError:
-        pass
-
-
 def _read_exact(fd: int, n: int) -> bytes | None:
     parts, got = [], 0
     while got < n:
@@ -100,14 +91,14 @@ def _child(jobs: int, results: int) -> None:
 
 
 class FigurePool:
-    """Forked drawing processes (see the module docstring); use :func:`start` and :func:`pool`."""
+    """Forked drawing processes (see the module docstring); use :func:`start` and :func:`pool`.
+
+    Each figure goes to whichever child is idle (figures differ in cost: the 12-axes torque figure of
+    ``fit`` takes about twice the others), through a dispatcher thread of the parent that writes the jobs
+    and reads the results, so the command's own thread never waits on a pipe until :meth:`wait`."""
 
     def __init__(self, n: int):
         self._children: list[tuple[int, int, int]] = []    # (pid, job fd, result fd)
-        self._pending: dict[int, tuple[int, str]] = {}     # key -> (child, file name)
-        self._next = 0
-        self._lock = threading.Lock()
-        self._writers: list[threading.Thread] = []
         for _ in range(n):
             jr, jw = os.pipe()
             rr, rw = os.pipe()
@@ -119,53 +110,103 @@ class FigurePool:
                 _child(jr, rw)
             os.close(jr); os.close(rw)
             self._children.append((pid, jw, rr))
+        self._cond = threading.Condition()
+        self._queue: list[tuple[int, str, bytes]] = []     # (key, file name, message) not yet sent
+        self._idle = list(range(n))
+        self._busy: dict[int, tuple[int, str]] = {}         # child -> (key, file name) it draws
+        self._done: list[tuple[str, str | None, str | None]] = []   # (file name, kind, text) not yet waited
+        self._open = 0                                      # submitted, not yet done
+        self._next = 0
+        self._dispatcher: threading.Thread | None = None
 
     def submit(self, path: Path, draw: Callable, args: tuple, kwargs: dict, save_kw: dict) -> None:
         """Queue one figure: ``draw(*args, **kwargs)`` is drawn by a child and saved at ``path``."""
-        with self._lock:
+        # pickled now: a snapshot (the caller may change its arrays afterwards)
+        with self._cond:
             key = self._next
             self._next += 1
-            child = key % len(self._children)
-            self._pending[key] = (child, str(path.name))
-        # pickled now (a snapshot: the caller may change its arrays afterwards), written from a thread: a
-        # child busy drawing reads its next job only afterwards, and a large job must not hold the parent
-        # up meanwhile
-        message = _message((key, str(path), draw, args, kwargs, save_kw))
-        t = threading.Thread(target=_write_quietly, args=(self._children[child][1], message), daemon=True)
-        t.start()
-        self._writers.append(t)
+            message = _message((key, str(path), draw, args, kwargs, save_kw))
+            self._queue.append((key, path.name, message))
+            self._open += 1
+            if self._dispatcher is None:
+                self._dispatcher = threading.Thread(target=self._dispatch, name="handdyn-figures", daemon=True)
+                self._dispatcher.start()
+            self._cond.notify_all()
+
+    def _dispatch(self) -> None:
+        """The dispatcher thread: send queued jobs to idle children, collect their results."""
+        import select
+
+        while True:
+            with self._cond:
+                while self._queue and self._idle:
+                    child = self._idle.pop(0)
+                    key, name, message = self._queue.pop(0)
+                    self._busy[child] = (key, name)
+                    try:
+                        # an idle child is blocked reading its pipe: this write returns as it reads
+                        _write_all(self._children[child][1], message)
+                    except OSError:
+                        pass            # a dead child: its result pipe ends below
+                if not self._children:          # closed
+                    return
+                if not self._busy:
+                    self._cond.wait(0.5)
+                    continue
+                fds = {self._children[c][2]: c for c in self._busy}
+            try:
+                ready, _, _ = select.select(list(fds), [], [], 0.5)
+            except (OSError, ValueError):       # the pool was closed meanwhile
+                return
+            for fd in ready:
+                child = fds[fd]
+                try:
+                    got = _receive(fd)
+                except (OSError, ValueError):
+                    got = None
+                with self._cond:
+                    if not self._children:
+                        return
+                    key, name = self._busy.pop(child)
+                    if got is None:         # the child died: its job fails, the others go elsewhere
+                        self._done.append((name, "error", "the drawing process ended without writing it"))
+                        if not any(c != child and (c in self._idle or c in self._busy)
+                                   for c in range(len(self._children))):
+                            for _, qname, _ in self._queue:     # no child left: nothing will draw these
+                                self._done.append((qname, "error", "no drawing process left to draw it"))
+                                self._open -= 1
+                            self._queue.clear()
+                    else:
+                        self._done.append((name, got[1], got[2]))
+                        self._idle.append(child)
+                    self._open -= 1
+                    self._cond.notify_all()
 
     def wait(self) -> None:
         """Block until every queued figure is written; raise OutputError for a figure the disk refused,
         InternalError for one whose drawing failed."""
         from .errors import InternalError, OutputError
 
-        for t in self._writers:
-            t.join()
-        self._writers.clear()
-        errors, refused = [], []
-        while self._pending:
-            key = next(iter(self._pending))
-            child, name = self._pending[key]
-            got = _receive(self._children[child][2])
-            if got is None:
-                errors.append(f"{name}: the drawing process ended without writing it")
-                self._pending = {k: v for k, v in self._pending.items() if v[0] != child}
-                continue
-            done, kind, text = got
-            child_name = self._pending.pop(done, (child, name))[1]
-            if kind == "os":
-                refused.append(text)
-            elif kind is not None:
-                errors.append(f"{child_name}: {text.strip().splitlines()[-1]}\n{text}")
+        with self._cond:
+            while self._open > 0:
+                self._cond.wait()
+            done, self._done = self._done, []
+        refused = [text for _, kind, text in done if kind == "os"]
+        failed = [(name, text) for name, kind, text in done if kind not in (None, "os")]
         if refused:
             raise OutputError(refused[0])
-        if errors:
-            raise InternalError("a figure could not be drawn: " + errors[0])
+        if failed:
+            name, text = failed[0]
+            lines = text.strip().splitlines()
+            raise InternalError(f"a figure could not be drawn: {name}: {lines[-1]}" +
+                                ("" if len(lines) == 1 else "\n" + text))
 
     def close(self) -> None:
         """Close the children's job pipes (they exit) and reap them."""
-        for pid, jw, rr in self._children:
+        with self._cond:
+            children, self._children = self._children, []
+            self._cond.notify_all()
+        for pid, jw, rr in children:
             for fd in (jw, rr):
                 try:
                     os.close(fd)
@@ -175,7 +216,6 @@ class FigurePool:
                 os.waitpid(pid, 0)
             except ChildProcessError:
                 pass
-        self._children.clear()
 
 
 def can_fork() -> bool:
