@@ -202,7 +202,11 @@ class FigurePool:
                                 ("" if len(lines) == 1 else "\n" + text))
 
     def close(self) -> None:
-        """Close the children's job pipes (they exit) and reap them."""
+        """End the children and reap them.  Called after :meth:`wait` (or when the command failed), so a
+        child can only be idle or drawing a figure nobody waits for: it is terminated rather than waited
+        for (one still importing matplotlib would hold up the exit of a command that failed early by 0.3 s)."""
+        import signal
+
         with self._cond:
             children, self._children = self._children, []
             self._cond.notify_all()
@@ -212,6 +216,11 @@ class FigurePool:
                     os.close(fd)
                 except OSError:
                     pass
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        for pid, _, _ in children:
             try:
                 os.waitpid(pid, 0)
             except ChildProcessError:
@@ -248,7 +257,7 @@ def pool() -> "FigurePool | None":
 
 
 def stop() -> None:
-    """End the drawing processes (without waiting for queued figures)."""
+    """End the drawing processes (without waiting for queued figures: :meth:`FigurePool.close`)."""
     global _POOL
     if _POOL is not None:
         p, _POOL = _POOL, None

@@ -1068,7 +1068,7 @@ def register(app: typer.Typer) -> None:
         With --controller central or learned a folder also gets OUT/central/fits.csv (k-input fits, maps
         learned without each trial's subject) and OUT/controller.json (the map); one trial needs --map.
         """
-        if figure and controller == "full" and not trial.is_dir():
+        if figure and controller == "full" and trial.is_file():
             from ..figure_process import start
             start()     # the figures' processes fork now, before JAX: matplotlib loads beside it
         run_fit(trial, out, method=method, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,

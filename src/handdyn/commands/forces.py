@@ -385,7 +385,7 @@ def register(app: typer.Typer) -> None:
         --no-figure).
         Frames without a non-negative solution are reported as infeasible (empty force cells).
         """
-        if figure:
+        if figure and trial.is_file():
             from ..figure_process import start
             start(2)    # the figures' processes fork now, before JAX: matplotlib loads beside it
         run_forces(trial, out, from_fit=from_fit, passive=passive, model_path=model, form=form,

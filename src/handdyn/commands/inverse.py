@@ -157,7 +157,7 @@ def register(app: typer.Typer) -> None:
         --contact the joint torques J^T F that hold the fingertip forces; with --palm-motion those of the
         palm's turning and acceleration (and of gravity per frame, when the file carries it).
         """
-        if figure:
+        if figure and trial.is_file():
             from ..figure_process import start
             start(1)    # the figure's process forks now: matplotlib loads beside the computation
         run_inverse(trial, out, model_path=model, hand_length=hand_length, hand_breadth=hand_breadth,
