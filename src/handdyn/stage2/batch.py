@@ -31,7 +31,8 @@ DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
 # movements.  The search's host arrays scale with the frames searched together; beyond glibc's largest
 # reused allocation (32 MB) every array is a fresh mapping whose pages fault in on first touch.  300,000
 # Monte-Carlo frames (bench_stage2_forces): one block 9.6 s and 2.6 GB peak memory, blocks of 37,500
-# frames 7.5 s and 1.1 GB, the objectives equal to 4e-11 relative (padding of the last chunk differs).
+# frames 7.5 s and 1.1 GB, the objectives equal to 4e-11 relative (padding of the last chunk differs);
+# with this value, 32,768 (a whole number of 1,024-problem chunks), 8.45 s and 1.1 GB.
 FRAME_BLOCK = 32768
 
 # Extra interior-point iterations of the first pass in batches of <= 256 problems (see run.cold_eval;
