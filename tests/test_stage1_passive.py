@@ -213,6 +213,8 @@ def test_shared_timing_fit_under_the_passive_moment(cli, tmp_path, example_csv):
     s = json.loads((outs["passive"] / "summary.json").read_text())
     ceiling = stage1_config().complete_moments.gain_max
     assert s["passive"]["stage1"] is True and s["gravity"]["stage1_gain_max"] == ceiling
+    # the record describes the columns this controller writes (no tau_star)
+    assert "tau_passive_" in s["passive"]["torques"] and "tau_star" not in s["passive"]["torques"]
     assert json.loads((outs["free"] / "summary.json").read_text())["gravity"]["stage1_gain_max"] == \
         stage1_config().gain_max
     gains = [s["params"][d][g][j] for d in s["params"] for g in ("kp_flex", "kp_ext", "kd_flex", "kd_ext")

@@ -313,6 +313,15 @@ class FitPassive(NamedTuple):
     def on(self) -> bool:
         return self.coefficients is not None
 
+    def hand_record(self) -> dict:
+        """``record`` for the controllers that fit a hand as a whole (central, learned, the boundary maps,
+        shared timing): their simulated.csv has no ``tau_star`` column, so the record does not describe one."""
+        if not self.on:
+            return dict(self.record)
+        return {**self.record, "torques": "tau = actuator + passive moment at the simulated angles (tau_passive_*); "
+                                          "the actuator tracked the measured movement's inverse-dynamics torque "
+                                          "less the passive moment at the measured angles"}
+
 
 def _passive_setting(passive: bool, hand) -> FitPassive:
     """The :class:`FitPassive` of a fit: with ``passive`` the chains that have a tendon network carry the
@@ -845,7 +854,7 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
         od.write_json("summary.json", _hand_summary(trial, trial_path, lay, controller, ci, dt, {
-            "gravity": fg.record_with(fp), "passive": dict(fp.record), "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
+            "gravity": fg.record_with(fp), "passive": fp.hand_record(), "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
                                  "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()}}))
     return out
 
@@ -893,7 +902,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
                          pd.DataFrame(_hand_columns(kin, lay, flat, f.params_, ons[0], dt, cfg,
                                                     _hand_gravity(fg, hand, trial), fp.coefficients)))
             od.write_json(f"{prefix}summary.json", _hand_summary(trial, p, lay, "shared-timing", f, dt,
-                                                                 {"gravity": fg.record_with(fp), "passive": dict(fp.record),
+                                                                 {"gravity": fg.record_with(fp), "passive": fp.hand_record(),
                                                                   **extra}))
             for i, d in enumerate(lay.chains):
                 for m, j in enumerate(lay.joints[i]):
