@@ -160,9 +160,6 @@ def test_fit_compensated_adds_the_weight_and_forces_balance_it(cli, tmp_path, ex
 
 
 def test_fit_names_gravity_settings_it_cannot_use(cli, tmp_path, example_csv):
-    r = cli("fit", example_csv, "-o", tmp_path / "a", "--gravity", "palm-down", "--controller", "shared-timing",
-            "--gravity-control", "actuator")
-    assert r.code == 2 and "--gravity-control actuator applies to the full controller only" in r.err
     r = cli("fit", tmp_path, "-o", tmp_path / "e", "--gravity", "palm-down", "--controller", "minjerk",
             "--inputs", "4")
     assert r.code == 2 and "the kinematic baseline (--controller minjerk) has none" in r.err
@@ -172,7 +169,7 @@ def test_fit_names_gravity_settings_it_cannot_use(cli, tmp_path, example_csv):
     assert r.code == 2 and "--gravity: 'sideways'" in r.err
     r = cli("fit", example_csv, "-o", tmp_path / "d", "--gravity-control", "actuator")
     assert r.code == 2 and "--gravity-control says how the weight is held: it needs --gravity" in r.err
-    assert not any((tmp_path / k).exists() for k in "abcde")
+    assert not any((tmp_path / k).exists() for k in "bcde")
 
 
 def test_gain_ceiling_below_the_models_floor_is_named():
@@ -216,3 +213,58 @@ def test_shared_timing_compensated_adds_the_weight(cli, tmp_path, example_csv):
                                        atol=1e-9 * np.abs(f1[f"tau_{c}"]).max())
     assert "tau_gravity_index_mcp" not in f0
     assert np.abs(f1["tau_gravity_index_mcp"].iloc[0]) > 1e-3          # held before the onset
+
+
+def test_shared_timing_with_the_actuator_holding_the_weight(cli, tmp_path, example_csv):
+    """``--gravity-control actuator`` with a hand-as-a-whole controller (here shared timing): the chains are
+    simulated under gravity and the actuator tracks the complete torque with the complete-moments ceiling,
+    so the fit is not the free one; simulated.csv's torques are the actuator's alone (the weight is not
+    added on top), with tau_gravity_* beside them."""
+    outs = {}
+    for name, extra in (("free", []), ("actuator", ["--gravity", "palm-down", "--gravity-control", "actuator"])):
+        outs[name] = tmp_path / name
+        r = cli("fit", example_csv, "-o", outs[name], "--controller", "shared-timing", "--quiet", *extra)
+        assert r.code == 0, r
+    s0, s1 = (json.loads((outs[k] / "summary.json").read_text()) for k in ("free", "actuator"))
+    ceiling = stage1_config(load_hand_model(None).parameters).complete_moments.gain_max
+    assert s1["gravity"]["control"] == "actuator" and s1["gravity"]["stage1_gain_max"] == ceiling
+    assert s0["gravity"]["stage1_gain_max"] < ceiling
+    r0, r1 = (np.array([[v for v in d.values()] for d in s["rmse_deg"].values()]) for s in (s0, s1))
+    # the weight is in the simulation: as with the full controller, the source's actuator cannot hold it
+    # (no holding term), and the angles miss by degrees where the free fit tracks within a fraction of one
+    # (the higher ceiling alone would not make the fit worse)
+    assert np.all(np.isfinite(r1)) and np.median(r1) > 5 * np.median(r0)
+    f0, f1 = (pd.read_csv(outs[k] / "simulated.csv") for k in ("free", "actuator"))
+    c = "index_mcp"
+    assert f"tau_gravity_{c}" in f1 and np.max(np.abs(f1[f"tau_gravity_{c}"])) > 1e-3
+    # the actuator's own torque holds the weight: it is not the free torque plus the weight
+    assert not np.allclose(f1[f"tau_{c}"], f0[f"tau_{c}"] + f1[f"tau_gravity_{c}"], rtol=0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_central_controller_with_the_actuator_holding_the_weight(tmp_path):
+    """A folder run of ``--controller central --gravity palm-down --gravity-control actuator``: full fits,
+    map and k-input fits under gravity with the complete-moments ceiling (recorded); the single-trial fit
+    with the folder's map writes the actuator's torques with tau_gravity_* beside them."""
+    from conftest import FAST_LM_TOML
+
+    from generated_models import synthetic_trial_folder
+    from handdyn.commands.fit import run_fit
+
+    (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
+    src = synthetic_trial_folder(tmp_path / "trials", 3)
+    kw = dict(cut="none", controller="central", inputs=1, model_path=tmp_path / "fast.toml", gravity="palm-down",
+              gravity_control="actuator")
+    run_fit(src, tmp_path / "out", **kw)
+    summ = json.loads((tmp_path / "out" / "summary.json").read_text())
+    ceiling = stage1_config().complete_moments.gain_max
+    g = summ["settings"]["gravity"]
+    assert g["control"] == "actuator" and g["stage1_gain_max"] == ceiling
+    assert summ["central"]["n_trials"] == 3 and summ["central"]["digit_trials_not_finite"] == 0
+    f = sorted(src.glob("*.csv"))[0]
+    run_fit(f, tmp_path / "one", map_path=tmp_path / "out" / "controller.json", **kw)
+    s1 = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert s1["gravity"]["control"] == "actuator" and s1["gravity"]["stage1_gain_max"] == ceiling
+    assert all(np.isfinite(v) for d in s1["rmse_deg"].values() for v in d.values())
+    sim = pd.read_csv(tmp_path / "one" / "simulated.csv")
+    assert any(c.startswith("tau_gravity_") for c in sim.columns)

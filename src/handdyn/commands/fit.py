@@ -392,7 +392,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     information criterion; :mod:`handdyn.stage1.strokes`).  ``figure``: draw a single trial's three figures
     (a folder's fits have none).  ``gravity``: None or a setting of :func:`handdyn.core.gravity.as_gravity`,
     held as ``gravity_control`` says (:data:`GRAVITY_CONTROLS`; None: "compensated", with every controller
-    that has torques, i.e. all but minjerk; "actuator" with the full controller only; given without gravity
+    that has torques, i.e. all but minjerk; "actuator" with the same ones: the chains simulated under
+    gravity and the complete-moments ceiling, the maps of a folder learned from full fits under it; given without gravity
     it is an error, not ignored).  ``passive``: simulate the chains
     with the passive joint moments Stage II subtracts (:func:`_passive_setting`; every controller with
     torques: not the kinematic baseline).
@@ -440,10 +441,6 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     gravity = as_gravity(gravity)
     if gravity.vector is not None and controller == "minjerk":
         raise InputError("--gravity needs torques: the kinematic baseline (--controller minjerk) has none")
-    if gravity.vector is not None and controller != "full" and gravity_control == "actuator":
-        raise InputError(f"--gravity-control actuator applies to the full controller only, not with --controller "
-                         f"{controller} (its maps and shared timing are fitted without gravity; compensated, the "
-                         "default, adds the weight to their torques)")
     if contact is not None and (controller != "full" or Path(trial_path).is_dir()):
         raise InputError("--contact applies to one trial file with the full controller (the file holds one "
                          "trial's fingertip forces)", file=trial_path)
@@ -592,7 +589,7 @@ def _run_dir(folder: Path, out: Path, *, hand, method, hand_length, hand_breadth
             "table_rmse_deg": table["json"], "grand_mean_rmse_deg": table["grand_mean"],
             "source_table_2_2_grand_mean_deg": 2.32,
             **({"controller": central[2], "central": _central_dir(od, prepared, full_params, hand, central, chunk,
-                                                                   fp)}
+                                                                   fp, fg)}
                if central is not None else {"controller": "full"}),
         })
     return out
@@ -611,15 +608,17 @@ def _load_map(path):
     return CentralMap.from_dict(d.get("map", d))
 
 
-def _hand_chain(hand, trial, fp: "FitPassive | None" = None):
+def _hand_chain(hand, trial, fp: "FitPassive | None" = None, fg: "FitGravity | None" = None):
     """The dynamics of all the chains of a one-group model (the central controller's hand) for ``trial``,
-    carrying the passive joint moments of ``fp`` when it is on."""
+    carrying the passive joint moments of ``fp`` when it is on, and the weight of ``fg`` when the actuator
+    holds it (``--gravity-control actuator``: simulated, and in the reference torque)."""
     (group,) = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m,
-                                 passive=None if fp is None else fp.coefficients)
+                                 passive=None if fp is None else fp.coefficients,
+                                 gravity=None if fg is None else fg.chains)
     return group.chain
 
 
-def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassive") -> dict:
+def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassive", fg: FitGravity) -> dict:
     """The central pass of a folder run: maps (given, or learned leave-one-subject-out from the folder's
     full fits), k-input fits of every trial with all the model's chains fitted, OUT/central/fits.csv and
     OUT/controller.json (the map learned from every trial, for later single-trial fits)."""
@@ -639,14 +638,14 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
     names = [p[1].name for p in hands]
     subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
     P = np.stack([full_params[n][0] for n in names])
-    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind, fp)
+    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind, fp, fg)
     if given is not None:
         maps, scheme = [given] * len(hands), "given map"
     else:
         by_subject = None not in subj and len(set(subj)) >= 2
         group = subj if by_subject else names
         if kind.startswith("learned"):
-            learn = _learner(hands, hand, full_params, names, X, k, digit, fp)
+            learn = _learner(hands, hand, full_params, names, X, k, digit, fp, fg)
             by_group = {g: learn(np.array([h != g for h in group])) for g in dict.fromkeys(group)}
             maps = [by_group[g] for g in group]
         else:
@@ -661,8 +660,8 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
         # each hand starts at its full fit's projection on its map (least squares in the map's units)
         starts = (np.stack([(x - m.mean_) @ m.weights(k) for m, x in zip(maps[sl], X[sl])])[:, None, :]
                   if k else None)
-        fits = CentralIdentifier(k, model=model, digit=digit, gain_max=fp.gain_max).fit_many(
-                                                          [p[2] for p in part], [_hand_chain(hand, p[1], fp) for p in part],
+        fits = CentralIdentifier(k, model=model, digit=digit, gain_max=fg.gain_max_with(fp)).fit_many(
+                                                          [p[2] for p in part], [_hand_chain(hand, p[1], fp, fg) for p in part],
                                                           maps=maps[sl], starts=starts,
                                                           onsets=[full_params[p[1].name][1] for p in part])
         for p, ci in zip(part, fits):
@@ -697,7 +696,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
-def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive"):
+def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", fg: FitGravity):
     """What the controller's map generates per hand: (digit parameterisation, X (R, D p) the hands' full
     fits as map vectors, the map's layout (D, rows, J)).  The boundary controllers' vectors add each digit's
     recorded start and end posture (rad, from the windows at the full fits' onsets) to its log-parameters."""
@@ -709,14 +708,14 @@ def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive"):
     R, D, _, J = P.shape
     if kind not in BOUNDARY_CONTROLLERS:
         return SINGLE, np.log(P).reshape(R, -1), (D, 6, J)
-    data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp) for p in hands], hand.parameters,
-                                  [full_params[n][1] for n in names], fp.gain_max)
+    data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp, fg) for p in hands], hand.parameters,
+                                  [full_params[n][1] for n in names], fg.gain_max_with(fp))
     bd = data.boundary
     X = np.concatenate([np.log(P).reshape(R, D, 6 * J), np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2)
     return BoundaryInMap(), X.reshape(R, -1), (D, 8, J)
 
 
-def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive"):
+def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive", fg: FitGravity):
     """A function of a training mask (over ``hands``) that learns a :class:`PopulationMap` of k inputs over
     ``digit`` vectors from those hands' prepared windows (the full fits' onsets), started at the PCA map of
     their full fits' vectors ``X`` (R, D p)."""
@@ -728,9 +727,9 @@ def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive"):
     from ..stage1.population import PopulationMap
 
     model = hand.parameters
-    data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp) for p in hands], model,
-                                   [full_params[n][1] for n in names], fp.gain_max)
-    cfg = stage1_config(model, fp.gain_max)
+    data, dt, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp, fg) for p in hands], model,
+                                   [full_params[n][1] for n in names], fg.gain_max_with(fp))
+    cfg = stage1_config(model, fg.gain_max_with(fp))
 
     def learn(train):
         idx = np.flatnonzero(train)
@@ -743,9 +742,10 @@ def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive
     time, then per joint the simulated angle (deg, held at its start before the digit's onset), its torque
     (N m, 0 before the onset) and the measured angle (deg).  ``flat`` the hand's FitData (leading axis D),
     ``params`` (D, 6, J), ``onsets`` (D,) frame indices.  ``gravity``: None or (model, trial, vector (3,)
-    m/s^2 in the hand frame): compensated gravity (:data:`GRAVITY_CONTROLS`), the segments' weight at the
-    simulated angles added to the torque (from the start: before its onset the controller holds the
-    posture) and written as ``tau_gravity_*``.  ``passive``: None or the {chain: (J, 4)} passive moments the
+    m/s^2 in the hand frame, compensated): the segments' weight at the simulated angles (:data:`GRAVITY_CONTROLS`),
+    written as ``tau_gravity_*`` and, compensated, added to the torque (from the start: before its onset the
+    controller holds the posture; under actuator control the torque is the actuator's alone, 0 before the
+    onset as the full controller's).  ``passive``: None or the {chain: (J, 4)} passive moments the
     chains were simulated with: added to the torque at the simulated angles (net torques, as the full
     controller's) and written as ``tau_passive_*``."""
     import numpy as np
@@ -768,9 +768,10 @@ def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive
     if gravity is not None:
         from ..core.gravity import gravity_torques
 
-        model, trial, vector = gravity
+        model, trial, vector, compensated = gravity
         g = gravity_torques(model, theta, range(lay.n_chains), vector, trial.hand_length_m, trial.hand_breadth_m)
-        tau = tau + g
+        if compensated:     # else the actuator's own torque already holds the weight
+            tau = tau + g
     tp = None if passive is None else _passive_torques(passive, theta)
     if tp is not None:
         tau = tau + tp
@@ -786,8 +787,9 @@ def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive
 
 
 def _hand_gravity(fg: FitGravity, hand, trial):
-    """:func:`_hand_columns`' ``gravity`` of a hand fitted as a whole: compensated only (None without)."""
-    return None if fg.setting.vector is None else (hand, trial, fg.setting.vector)
+    """:func:`_hand_columns`' ``gravity`` of a hand fitted as a whole: (hand, trial, vector, whether the
+    controller adds the weight to the actuator's torque), None without gravity."""
+    return None if fg.setting.vector is None else (hand, trial, fg.setting.vector, fg.compensated)
 
 
 def _hand_summary(trial, trial_path, lay, controller, fitted, dt, extra: dict) -> dict:
@@ -836,11 +838,11 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
                          f"the model has {want[0]} chains x {want[2]} joints", hint="learn a map for this model "
                          "with a folder run of --controller central")
     kin, sel, info = fit_window(trial, model, cut, lowpass)
-    chain = _hand_chain(hand, trial, fp)
+    chain = _hand_chain(hand, trial, fp, fg)
     digit = BoundaryInMap() if boundary else SINGLE
-    ci = CentralIdentifier(k, cmap, model=model, digit=digit, gain_max=fp.gain_max).fit(kin, chain)
-    cfg = stage1_config(model, fp.gain_max)
-    data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_], fp.gain_max)
+    ci = CentralIdentifier(k, cmap, model=model, digit=digit, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
+    cfg = stage1_config(model, fg.gain_max_with(fp))
+    data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_], fg.gain_max_with(fp))
     flat = jax.tree_util.tree_map(lambda a: a[0], data)
     if boundary:
         # the simulation starts and ends at the generated postures (at rest), not the recorded ones
@@ -875,7 +877,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     from ..stage1.shared_timing import SharedTimingIdentifier, inputs_per_hand
 
     model, lay = hand.parameters, hand.layout
-    cfg = stage1_config(model, fp.gain_max)
+    cfg = stage1_config(model, fg.gain_max_with(fp))
     folder = Path(trial_path).is_dir()
     paths = _folder_trials(Path(trial_path), glob, limit) if folder else [Path(trial_path)]
     if not paths:
@@ -890,12 +892,12 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
         for p in paths:
             trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
             kin, _, _ = fit_window(trial, model, cut, lowpass)
-            chain = _hand_chain(hand, trial, fp)
+            chain = _hand_chain(hand, trial, fp, fg)
             try:
-                f = SharedTimingIdentifier(model=model, gain_max=fp.gain_max).fit(kin, chain)
+                f = SharedTimingIdentifier(model=model, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
             except InputError as e:
                 raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
-            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fp.gain_max)
+            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fg.gain_max_with(fp))
             flat = jax.tree_util.tree_map(lambda a: a[0], data)
             prefix = f"{p.stem}/" if folder else ""
             od.write_csv(f"{prefix}simulated.csv",
