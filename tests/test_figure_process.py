@@ -108,21 +108,29 @@ def test_a_failed_drawing_is_an_error_and_no_folder(tmp_path):
     assert "ERROR InternalError a figure could not be drawn: bad.png: ValueError: no figure today" in r.stdout
 
 
-def test_a_dead_drawing_process_is_reported_not_waited_for(tmp_path):
+def test_what_a_dead_drawing_process_leaves_is_drawn_by_the_command(tmp_path):
+    """A drawing process that dies (killed, out of memory) is not waited for: its figure and the ones still
+    queued are drawn by the command itself, with a warning, the same files."""
     r = run("""
         pool = fp.start(1)
         pid = pool._children[0][0]
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
-        try:
-            with OutputDir(out / "res") as od:
-                od.figure("a.png", lines, t, t)
-        except HanddynError as e:
-            print("ERROR", str(e))
-        assert not (out / "res").exists()
+        with OutputDir(out / "res") as od:
+            od.figure("a.png", lines, t, t, title="first")
+            od.figure("b.png", lines, t, t**2)
+        with OutputDir(out / "later") as od:      # after the death is known: drawn here at once
+            od.figure("c.png", lines, t, t)
+        fp.stop()
+        with OutputDir(out / "here") as od:
+            od.figure("a.png", lines, t, t, title="first")
+        print("ok")
     """, tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "a.png: the drawing process ended without writing it" in r.stdout
+    assert "its drawing process ended; drawn in the command's process" in r.stderr
+    assert (tmp_path / "res" / "b.png").stat().st_size > 1000
+    assert (tmp_path / "later" / "c.png").stat().st_size > 1000
+    assert (tmp_path / "res" / "a.png").read_bytes() == (tmp_path / "here" / "a.png").read_bytes()
 
 
 def test_no_fork_once_jax_is_imported(tmp_path):

@@ -18,6 +18,7 @@ as an :class:`~handdyn.errors.InternalError`; a child that dies is reported the 
 
 from __future__ import annotations
 
+import logging
 import os
 import pickle
 import struct
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 _HEADER = struct.Struct("<Q")
+log = logging.getLogger("handdyn.figures")
 _POOL: "FigurePool | None" = None
 
 
@@ -113,7 +115,9 @@ class FigurePool:
         self._cond = threading.Condition()
         self._queue: list[tuple[int, str, bytes]] = []     # (key, file name, message) not yet sent
         self._idle = list(range(n))
-        self._busy: dict[int, tuple[int, str]] = {}         # child -> (key, file name) it draws
+        self._busy: dict[int, tuple[int, str, bytes]] = {}  # child -> (key, file name, message) it draws
+        self._orphans: list[bytes] = []                     # jobs of children that died: drawn in wait()
+        self._dead: set[int] = set()
         self._done: list[tuple[str, str | None, str | None]] = []   # (file name, kind, text) not yet waited
         self._open = 0                                      # submitted, not yet done
         self._next = 0
@@ -126,6 +130,9 @@ class FigurePool:
             key = self._next
             self._next += 1
             message = _message((key, str(path), draw, args, kwargs, save_kw))
+            if len(self._dead) == len(self._children):     # none left: drawn by wait()
+                self._orphans.append(message)
+                return
             self._queue.append((key, path.name, message))
             self._open += 1
             if self._dispatcher is None:
@@ -142,7 +149,7 @@ class FigurePool:
                 while self._queue and self._idle:
                     child = self._idle.pop(0)
                     key, name, message = self._queue.pop(0)
-                    self._busy[child] = (key, name)
+                    self._busy[child] = (key, name, message)
                     try:
                         # an idle child is blocked reading its pipe: this write returns as it reads
                         _write_all(self._children[child][1], message)
@@ -167,14 +174,16 @@ class FigurePool:
                 with self._cond:
                     if not self._children:
                         return
-                    key, name = self._busy.pop(child)
-                    if got is None:         # the child died: its job fails, the others go elsewhere
-                        self._done.append((name, "error", "the drawing process ended without writing it"))
-                        if not any(c != child and (c in self._idle or c in self._busy)
-                                   for c in range(len(self._children))):
-                            for _, qname, _ in self._queue:     # no child left: nothing will draw these
-                                self._done.append((qname, "error", "no drawing process left to draw it"))
-                                self._open -= 1
+                    key, name, message = self._busy.pop(child)
+                    if got is None:
+                        # the child died (killed, out of memory): its figure is drawn by the parent in
+                        # wait(), and so are the queued ones once no child is left
+                        log.warning("figure %s: its drawing process ended; drawn in the command's process", name)
+                        self._orphans.append(message)
+                        self._dead.add(child)
+                        if len(self._dead) == len(self._children):
+                            self._orphans.extend(m for _, _, m in self._queue)
+                            self._open -= len(self._queue)
                             self._queue.clear()
                     else:
                         self._done.append((name, got[1], got[2]))
@@ -191,6 +200,14 @@ class FigurePool:
             while self._open > 0:
                 self._cond.wait()
             done, self._done = self._done, []
+            orphans, self._orphans = self._orphans, []
+        for message in orphans:         # what a dead child left: drawn here, as without the pool
+            key, path, draw, args, kwargs, save_kw = pickle.loads(message[_HEADER.size:])
+            from .core.results import save_figure
+            try:
+                save_figure(resolve(draw)(*args, **kwargs), Path(path), **save_kw)
+            except OSError as e:
+                done.append((Path(path).name, "os", f"{path}: cannot write: {e.strerror}"))
         refused = [text for _, kind, text in done if kind == "os"]
         failed = [(name, text) for name, kind, text in done if kind not in (None, "os")]
         if refused:
