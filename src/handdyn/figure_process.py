@@ -12,7 +12,9 @@ Fork, not spawn: a spawned child would import Python and handdyn again (0.3 s). 
 while it is safe: on Linux, before JAX (whose threads a fork does not carry) and outside a worker process;
 otherwise :func:`start` does nothing and figures are drawn in the parent as before.  A child writes files
 only inside the results folder's temporary directory, and exits with ``os._exit`` (never the parent's
-``atexit`` handlers or buffered output).  A child that fails reports its traceback, which the parent raises
+``atexit`` handlers or buffered output).  The jobs travel pickled, the one use of pickle in handdyn
+(allowed by ``tests/robustness/test_safety.py`` for this module only): between a process and its own forked
+child, over anonymous pipes only they hold, never from a file or from outside the process.  A child that fails reports its traceback, which the parent raises
 as an :class:`~handdyn.errors.InternalError`; a child that dies is reported the same way.
 """
 

@@ -41,11 +41,35 @@ def _violations(path: Path) -> list[str]:
     return out
 
 
+# The one exception, and exactly what it may do: handdyn.figure_process pickles figure jobs to the drawing
+# processes it forked itself, over anonymous pipes only they and the command hold.  Nothing it unpickles
+# comes from a file or from outside the process (the data are the command's own arrays).
+_ALLOWED = {"figure_process.py": {"import pickle"}}
+
+
+def _unexcused(path: Path) -> list[str]:
+    allowed = _ALLOWED.get(path.name, set())
+    return [v for v in _violations(path) if v.split(" ", 1)[1] not in allowed]
+
+
 def test_no_unsafe_deserialisation_or_code_execution_in_the_package():
     files = sorted(SRC.rglob("*.py"))
     assert len(files) > 30
-    bad = [v for p in files for v in _violations(p)]
+    bad = [v for p in files for v in _unexcused(p)]
     assert not bad, bad
+
+
+def test_the_pickle_exception_is_the_drawing_processes_pipes_only():
+    """figure_process reads pickles only from its pipes (``os.read`` on a file descriptor), never opens a
+    file, and is the only module allowed pickle."""
+    src = (SRC / "figure_process.py").read_text(encoding="utf-8")
+    tree = ast.parse(src)
+    calls = {(n.func.value.id, n.func.attr) for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and isinstance(n.func, ast.Attribute) and isinstance(n.func.value, ast.Name)}
+    assert ("pickle", "loads") in calls and ("pickle", "load") not in calls
+    assert not any(isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "open"
+                   for n in ast.walk(tree))
+    assert set(_ALLOWED) == {"figure_process.py"}
 
 
 def test_the_scanner_finds_what_it_looks_for(tmp_path):
