@@ -88,8 +88,10 @@ def fit_metrics(theta_sim, tau_sim, data: FitData):
 
 def host_fit_metrics(theta_sim, tau_sim, data: FitData) -> tuple[np.ndarray, np.ndarray]:
     """:func:`fit_metrics` of results outside any jit, computed in numpy on host copies: eager JAX compiled
-    each of its operations anew in every process (about half a second of a ``handdyn fit``, issue 22)."""
-    return fit_metrics(np.asarray(theta_sim), np.asarray(tau_sim), jax.tree.map(np.asarray, data))
+    each of its operations anew in every process (about half a second of a ``handdyn fit``, issue 22).  A
+    simulation that diverged gives infinite metrics, which the fit's status reports (not a numpy warning)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return fit_metrics(np.asarray(theta_sim), np.asarray(tau_sim), jax.tree.map(np.asarray, data))
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
