@@ -84,3 +84,21 @@ def test_a_command_with_jax_loaded_ends_with_its_code_and_its_output(tmp_path, a
         assert "forces" in p.stdout and p.stdout.rstrip().endswith("╯")      # the whole help, flushed
     else:
         assert p.stderr.strip(), "an error line"
+
+
+@pytest.mark.parametrize("case", ["missing", "no-hand-length", "bad-option"])
+def test_fit_refuses_bad_input_before_loading_jax(tmp_path, case):
+    """``handdyn fit`` checks its options and reads its trial before it loads JAX (about 1 s here): a bad
+    input is a one-line error, exit 2, at the cost of reading it."""
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,index_mcp\n0,1\n")
+    args = {"missing": ["fit", str(tmp_path / "nope.csv"), "-o", str(tmp_path / "o")],
+            "no-hand-length": ["fit", str(bad), "-o", str(tmp_path / "o")],
+            "bad-option": ["fit", str(DATA / "example_grasp.csv"), "-o", str(tmp_path / "o"), "--cut", "sometimes"]}[case]
+    probe = ("import json, sys\nfrom handdyn.cli import main\nsys.argv = ['handdyn', *sys.argv[1:]]\n"
+             "try:\n    main()\nexcept SystemExit as e:\n    print(json.dumps([e.code, 'jax' in sys.modules]))\n")
+    p = subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, timeout=300)
+    code, jax_loaded = json.loads(p.stdout.strip().splitlines()[-1])
+    assert code == 2 and not jax_loaded, (code, jax_loaded, p.stderr)
+    assert len(p.stderr.strip().splitlines()) == 1 and p.stderr.startswith("handdyn: error:"), p.stderr
+    assert not (tmp_path / "o").exists()

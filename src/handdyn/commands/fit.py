@@ -331,11 +331,12 @@ def _passive_setting(passive: bool, hand) -> FitPassive:
     import numpy as np
 
     from ..stage1.config import stage1_config
-    from ..stage2.tendons import chain_passive_coefficients
 
     if not passive:
         return FitPassive({"stage1": False, "torques": "without passive joint moments (the source's Stage I)"},
                           None)
+    from ..stage2.tendons import chain_passive_coefficients     # JAX: only when the moments are on
+
     hand_passive = hand.parameters.raw.get("tendons", {}).get("passive_mcp", {})
     coef = chain_passive_coefficients(hand, range(hand.n_chains))
     lay = hand.layout
@@ -402,12 +403,11 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     from ..core.inverse import no_complete_chain
     from ..core.results import OutputDir
     from ..errors import InputError
-    from ..stage1.hand import fit_model_hand
     from ..stage1.selection import fit_window
 
     if cut not in ("auto", "none"):
         raise InputError(f"--cut must be 'auto' or 'none', not {cut!r}")
-    from ..stage1.identify import METHODS
+    from ..stage1.config import METHODS     # without JAX: options and the trial are checked before it loads
     if method not in METHODS:
         raise InputError(f"--method must be one of {', '.join(METHODS)}, not {method!r}")
     if controller not in CONTROLLERS:
@@ -497,6 +497,8 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         forces.at(kin.time + kin.t_offset, lay.n_chains)     # the file must cover the window: checked before fitting
     groups = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m, gravity=fg.chains,
                                passive=fp.coefficients)
+    from ..stage1.hand import fit_model_hand    # JAX: loaded once the inputs are known to be good
+
     fits = fit_model_hand(kin, groups, digits, lambda: _identifier(method, model, strokes, fg.gain_max_with(fp)))
     with OutputDir(out, force=force) as od:
         _write_trial(od, "", trial, trial_path, hand, kin, sel, info, fits, method, groups, fg, fp, figures=figure,

@@ -65,7 +65,7 @@ from .problem import FitData, FitProblem
 from .parameterisation import SINGLE, cost_batch, run_starts, simulate_actuator
 from .simulate import simulate_one
 from .solvers import BoundedTrustRegion, LevenbergMarquardt
-from .config import Stage1Config, stage1_config  # noqa: F401  (stage1_config re-exported)
+from .config import METHODS, Stage1Config, stage1_config  # noqa: F401  (METHODS, stage1_config re-exported)
 from .status import FitStatus, assess, is_success, worst
 
 
@@ -430,8 +430,6 @@ class IdentificationResult(NamedTuple):
 
 
 # ------------------------------------------------------------------------------------- estimator
-# identification methods: the source's pattern search and the least-squares solvers of handdyn.stage1.solvers
-METHODS = ("lm", "gps", "trf")
 
 
 class ActuatorIdentifier:
