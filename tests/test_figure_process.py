@@ -199,3 +199,15 @@ def test_the_fit_figures_load_and_draw_without_jax(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "False"
     assert all((tmp_path / name).stat().st_size > 1000 for name, *_ in jobs)
+
+
+def test_the_figure_modules_and_the_tendon_set_load_without_jax():
+    """A drawing process resolves ``handdyn.stage2.figures`` and ``handdyn.stage1.figures`` by name; neither
+    they nor the tendon set they name (``stage2.tendons``) import JAX (it would cost each drawing process
+    about a second before its first figure)."""
+    probe = ("import sys\nimport handdyn.stage2.figures, handdyn.stage1.figures, handdyn.plots\n"
+             "from handdyn.stage2.tendons import tendon_names\n"
+             "assert tendon_names('little')[8] == 'adq'\nprint('jax' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"

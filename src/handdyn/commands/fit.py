@@ -331,12 +331,11 @@ def _passive_setting(passive: bool, hand) -> FitPassive:
     import numpy as np
 
     from ..stage1.config import stage1_config
+    from ..stage2.tendons import chain_passive_coefficients
 
     if not passive:
         return FitPassive({"stage1": False, "torques": "without passive joint moments (the source's Stage I)"},
                           None)
-    from ..stage2.tendons import chain_passive_coefficients     # JAX: only when the moments are on
-
     hand_passive = hand.parameters.raw.get("tendons", {}).get("passive_mcp", {})
     coef = chain_passive_coefficients(hand, range(hand.n_chains))
     lay = hand.layout

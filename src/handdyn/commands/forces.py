@@ -338,12 +338,10 @@ def run_forces(trial_path: Path, out: Path, *, from_fit: Optional[Path] = None, 
             seed_digits = [DIGITS.index(d) for d in names]
             title = f"{trial_path.stem}: tendon forces ({form} eq. 2.13, passive {'on' if passive else 'off'})"
             # by name: matplotlib only where they are drawn, the command's drawing processes when they run
-            labels = {d: tendon_names(d) for d in DIGITS}
             if 0 in seed_digits:
-                od.figure("forces_index.png", "handdyn.stage2.figures:digit_forces", t, F4[:, 0], 0, title=title,
-                          names=labels[DIGITS[0]])
+                od.figure("forces_index.png", "handdyn.stage2.figures:digit_forces", t, F4[:, 0], 0, title=title)
             od.figure("forces_digits.png", "handdyn.stage2.figures:all_digit_forces", t, F4, seed_digits,
-                      title=title, names=labels)
+                      title=title)
     return out
 
 

@@ -10,26 +10,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from ..core.parameters import DIGITS  # noqa: E402
 from ..plots import fixed_margins  # noqa: E402
+from .tendons import tendon_names  # noqa: E402
 
 _STYLE = {0: ("#d62728", "-"), 1: ("#ff7f0e", "-"), 2: ("#7f7f7f", ":"), 3: ("#8c564b", ":"), 4: ("#bcbd22", ":"),
           5: ("#17becf", ":"), 6: ("#9467bd", "--"), 7: ("#2ca02c", "--"), 8: ("#1f77b4", "--"), 9: ("#000000", "-"),
           10: ("#e377c2", "-")}
 
 
-def _names(digit: str, names) -> tuple[str, ...]:
-    """The digit's 11 tendon names: ``names`` when given (a caller with the solvers loaded passes them, so
-    that a drawing process never imports JAX through them), else :func:`~handdyn.stage2.tendons.tendon_names`."""
-    if names is not None:
-        return tuple(names)
-    from .tendons import tendon_names
-
-    return tendon_names(digit)
-
-
-def digit_forces(time, forces, digit: int = 0, *, title: str = "", names=None):
-    """Fig. 2.9-like: the 11 tendon forces (N) of one digit against time (s); forces (n, 11); ``names`` the
-    digit's 11 tendon names (None: :func:`~handdyn.stage2.tendons.tendon_names`)."""
-    names = _names(DIGITS[digit], names)
+def digit_forces(time, forces, digit: int = 0, *, title: str = ""):
+    """Fig. 2.9-like: the 11 tendon forces (N) of one digit against time (s); forces (n, 11)."""
+    names = tendon_names(DIGITS[digit])
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.2))
     fixed_margins(fig, title=True, wspace=0.2)
     for k in range(11):
@@ -47,23 +37,23 @@ def digit_forces(time, forces, digit: int = 0, *, title: str = "", names=None):
     return fig
 
 
-def all_digit_forces(time, forces, digits=None, *, title: str = "", names=None):
+def all_digit_forces(time, forces, digits=None, *, title: str = ""):
     """Fig. 3.4-like: per digit (columns) flexors FDP/FDS and extensor EDC (top), intrinsics (bottom);
-    forces (n, 4, 11) N; ``names`` {digit: its 11 tendon names} (None: from the tendon set)."""
+    forces (n, 4, 11) N."""
     digits = list(range(4)) if digits is None else list(digits)
     fig, ax = plt.subplots(2, 4, figsize=(15, 6), sharex=True)
     fixed_margins(fig, title=bool(title), hspace=0.1)
     for i, dg in enumerate(DIGITS):
-        names_i = _names(dg, None if names is None else names[dg])
+        names = tendon_names(dg)
         if i not in digits:
             ax[0, i].set_title(f"{dg} (not modelled)")
             continue
         for k in (0, 1, 9, 10):
             c, ls = _STYLE[k]
-            ax[0, i].plot(time, forces[:, i, k], color=c, ls=ls, label=names_i[k].upper())
+            ax[0, i].plot(time, forces[:, i, k], color=c, ls=ls, label=names[k].upper())
         for k in (6, 7, 8):
             c, ls = _STYLE[k]
-            ax[1, i].plot(time, forces[:, i, k], color=c, ls=ls, label=names_i[k].upper())
+            ax[1, i].plot(time, forces[:, i, k], color=c, ls=ls, label=names[k].upper())
         ax[0, i].set_title(dg)
         ax[1, i].set_xlabel("time (s)")
     ax[0, 0].set_ylabel("extrinsic force (N)")

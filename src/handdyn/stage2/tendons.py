@@ -18,15 +18,21 @@ index finger, and passes it to the solver together with angles of shape (1, T, 3
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..core.chain import cubic_moment
 from ..core.parameters import DIGITS, JOINTS, ModelParameters
 from ..errors import ModelFileError
 from ..model.file import NETWORK_AXES
+
+if TYPE_CHECKING:
+    import jax.numpy as jnp
+
+# JAX is imported by the three functions that compute with it (excursion_g, moment_arms, passive_torque),
+# not by this module: the tendon set, its names and parameters load without it (the figures' drawing
+# processes, handdyn.figure_process, name the tendons and never import JAX).
 
 TENDONS: tuple[str, ...] = ("fdp", "fds", "te", "es", "ub", "rb", "lum", "ri", "ui", "edc", "eip")
 N_TENDONS = 11
@@ -253,6 +259,8 @@ def excursion_g(theta):
     g(theta) = theta / (2 sin^2(theta/2)) - cot(theta/2); g(0) = 0, g(pi/2) = pi/2 - 1.  Near 0 the
     closed form cancels catastrophically, so its Taylor series theta/3 + theta^3/90 + theta^5/2520 is used.
     """
+    import jax.numpy as jnp
+
     th = jnp.asarray(theta)
     small = jnp.abs(th) < 1e-2
     ts = jnp.where(small, 1.0, th)
@@ -267,6 +275,8 @@ def moment_arms(theta, p: TendonParams):
 
     theta: (..., 3) flexion angles (mcp, pip, dip) in rad; ``p`` broadcasts against theta's leading axes.
     """
+    import jax.numpy as jnp
+
     th = jnp.asarray(theta)
     g = excursion_g(th)                                        # (..., 3)
     fd = jnp.asarray(p.flex_d) + jnp.asarray(p.flex_y) * g[..., None, :]   # (..., 2, 3)
@@ -287,6 +297,8 @@ def moment_arms(theta, p: TendonParams):
 
 def passive_torque(theta, p: TendonParams):
     """Passive joint torque (..., 3) in N m (mcp, pip, dip): the cubic of eq. 4.3 at the MCP, 0 elsewhere."""
+    import jax.numpy as jnp
+
     th = jnp.asarray(theta)
     mcp = cubic_moment(th[..., 0], jnp.asarray(p.passive), jnp)
     z = jnp.zeros_like(mcp)
