@@ -14,8 +14,10 @@ otherwise :func:`start` does nothing and figures are drawn in the parent as befo
 only inside the results folder's temporary directory, and exits with ``os._exit`` (never the parent's
 ``atexit`` handlers or buffered output).  The jobs travel pickled, the one use of pickle in handdyn
 (allowed by ``tests/robustness/test_safety.py`` for this module only): between a process and its own forked
-child, over anonymous pipes only they hold, never from a file or from outside the process.  A child that fails reports its traceback, which the parent raises
-as an :class:`~handdyn.errors.InternalError`; a child that dies is reported the same way.
+child, over anonymous pipes only they hold, never from a file or from outside the process.  A drawing that
+fails is reported with its traceback, which the parent raises as an :class:`~handdyn.errors.InternalError`
+(a disk error as an :class:`~handdyn.errors.OutputError`); what a child that dies leaves is drawn by the
+parent itself.
 """
 
 from __future__ import annotations
@@ -69,25 +71,33 @@ def _receive(fd: int):
     return None if body is None else pickle.loads(body)
 
 
+def _draw(job) -> tuple[str | None, str | None]:
+    """Draw and save one job ``(key, path, draw, args, kwargs)``: (None, None), or ("os", the disk's one-line
+    answer), or ("error", the traceback).  What a drawing process does, and what the parent does with the
+    jobs of one that died."""
+    from .core.results import save_figure
+
+    _, path, draw, args, kwargs = job
+    try:
+        save_figure(resolve(draw)(*args, **kwargs), Path(path))
+        return None, None
+    except OSError as e:
+        return "os", f"{path}: cannot write: {e.strerror}"
+    except BaseException:
+        return "error", traceback.format_exc()
+
+
 def _child(jobs: int, results: int) -> None:
     """The child's loop: import matplotlib now, then draw every job until the parent closes the pipe."""
     code = 0
     try:
         from . import plots  # noqa: F401  (matplotlib, Agg backend)
-        from .core.results import save_figure
 
         while True:
             job = _receive(jobs)
             if job is None:
                 break
-            key, path, draw, args, kwargs, save_kw = job
-            try:
-                save_figure(resolve(draw)(*args, **kwargs), Path(path), **save_kw)
-                _send(results, (key, None, None))
-            except OSError as e:        # the disk's answer, for the parent's one-line OutputError
-                _send(results, (key, "os", f"{path}: cannot write: {e.strerror}"))
-            except BaseException:
-                _send(results, (key, "error", traceback.format_exc()))
+            _send(results, (job[0], *_draw(job)))
     except BaseException:       # KeyboardInterrupt, a broken pipe: the parent reports a missing figure
         code = 1
     finally:
@@ -125,13 +135,13 @@ class FigurePool:
         self._next = 0
         self._dispatcher: threading.Thread | None = None
 
-    def submit(self, path: Path, draw: Callable, args: tuple, kwargs: dict, save_kw: dict) -> None:
+    def submit(self, path: Path, draw: Callable, args: tuple, kwargs: dict) -> None:
         """Queue one figure: ``draw(*args, **kwargs)`` is drawn by a child and saved at ``path``."""
         # pickled now: a snapshot (the caller may change its arrays afterwards)
         with self._cond:
             key = self._next
             self._next += 1
-            message = _message((key, str(path), draw, args, kwargs, save_kw))
+            message = _message((key, str(path), draw, args, kwargs))
             if len(self._dead) == len(self._children):     # none left: drawn by wait()
                 self._orphans.append(message)
                 return
@@ -204,12 +214,8 @@ class FigurePool:
             done, self._done = self._done, []
             orphans, self._orphans = self._orphans, []
         for message in orphans:         # what a dead child left: drawn here, as without the pool
-            key, path, draw, args, kwargs, save_kw = pickle.loads(message[_HEADER.size:])
-            from .core.results import save_figure
-            try:
-                save_figure(resolve(draw)(*args, **kwargs), Path(path), **save_kw)
-            except OSError as e:
-                done.append((Path(path).name, "os", f"{path}: cannot write: {e.strerror}"))
+            job = pickle.loads(message[_HEADER.size:])
+            done.append((Path(job[1]).name, *_draw(job)))
         refused = [text for _, kind, text in done if kind == "os"]
         failed = [(name, text) for name, kind, text in done if kind not in (None, "os")]
         if refused:
@@ -305,12 +311,12 @@ def to_host(tree):
     return jax.tree_util.tree_map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, tree)
 
 
-def draw_later(path: Path, draw: Callable[..., Any], args: tuple, kwargs: dict, save_kw: dict) -> bool:
+def draw_later(path: Path, draw: Callable[..., Any], args: tuple, kwargs: dict) -> bool:
     """Send a figure to the running pool (its arrays as host arrays, :func:`to_host`); False when there is
     none (the caller draws it itself)."""
     if _POOL is None:
         return False
-    _POOL.submit(path, draw, to_host(tuple(args)), to_host(dict(kwargs)), save_kw)
+    _POOL.submit(path, draw, to_host(tuple(args)), to_host(dict(kwargs)))
     return True
 
 

@@ -155,18 +155,13 @@ class OutputDir:
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         assert self.tmp is not None
-        if exc_type is None:
-            try:
-                self.wait_figures()
-            except BaseException:
+        try:
+            self.wait_figures()     # the drawing processes finish with the folder before it is moved or goes
+        except BaseException:
+            if exc_type is None:
                 shutil.rmtree(self.tmp, ignore_errors=True)
                 raise
         if exc_type is not None:
-            if self._figures:       # let the drawing processes finish with the folder before it goes
-                try:
-                    self.wait_figures()
-                except BaseException:
-                    pass
             shutil.rmtree(self.tmp, ignore_errors=True)
             return False
         old = None
@@ -221,19 +216,18 @@ class OutputDir:
         it."""
         self._guard(name, lambda p: save_figure(fig, p, tight=tight, **kw))
 
-    def figure(self, name: str, draw, *args, tight: bool | None = None, save_kw: dict | None = None,
-               **kwargs) -> None:
+    def figure(self, name: str, draw, *args, **kwargs) -> None:
         """Write the figure ``draw(*args, **kwargs)`` (``draw`` a module-level function returning a matplotlib
-        figure, or its ``"module:function"`` name; its arguments picklable) as ``name``: drawn by the
-        command's drawing processes when they run (:mod:`handdyn.figure_process`; the folder is put in place
-        once they have written it), else here and now.  ``tight`` and ``save_kw`` as :meth:`savefig`."""
+        figure, or its ``"module:function"`` name; its arguments picklable) as ``name``, saved as
+        :meth:`savefig` does: drawn by the command's drawing processes when they run
+        (:mod:`handdyn.figure_process`; the folder is put in place once they have written it), else here
+        and now."""
         from ..figure_process import draw_later, resolve
 
-        save = {"tight": tight, **(save_kw or {})}
-        if draw_later(self.path(name), draw, args, kwargs, save):
+        if draw_later(self.path(name), draw, args, kwargs):
             self._figures += 1
         else:
-            self.savefig(name, resolve(draw)(*args, **kwargs), **save)
+            self.savefig(name, resolve(draw)(*args, **kwargs))
 
     def wait_figures(self) -> None:
         """Block until the figures sent to the drawing processes are written (raises if one failed)."""
@@ -243,10 +237,7 @@ class OutputDir:
             self._figures = 0
             p = pool()
             if p is not None:
-                try:
-                    p.wait()
-                except OSError as e:
-                    raise OutputError(f"{self.final}: cannot write a figure: {e.strerror}") from None
+                p.wait()
 
     def write_netcdf(self, name: str, data, fill_value: float | None = None) -> None:
         """Write a :class:`~handdyn.core.netcdf.LabelledData` as netCDF-4 (:func:`handdyn.core.netcdf.write_netcdf`,

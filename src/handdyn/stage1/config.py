@@ -200,12 +200,12 @@ class Stage1Config(Section):
     complete_moments: CompleteMomentsConfig
 
 
-#: when the least-squares methods search the onset (``[stage1.lm] onset_search``): only for digits whose
-#: torque NMSE exceeds the tolerance (SPEC 5.4, the source's rule) or for every digit
 # identification methods: the source's pattern search and the least-squares solvers of handdyn.stage1.solvers
 # (here, without JAX, so that a command checks its options before loading it)
 METHODS = ("lm", "gps", "trf")
 
+#: when the least-squares methods search the onset (``[stage1.lm] onset_search``): only for digits whose
+#: torque NMSE exceeds the tolerance (SPEC 5.4, the source's rule) or for every digit
 ONSET_SEARCHES = ("torque-tolerance", "always")
 
 

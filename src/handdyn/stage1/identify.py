@@ -430,8 +430,6 @@ class IdentificationResult(NamedTuple):
 
 
 # ------------------------------------------------------------------------------------- estimator
-
-
 class ActuatorIdentifier:
     """Identify Stage I actuator parameters per digit (scikit-learn-like).
 
