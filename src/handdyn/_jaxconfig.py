@@ -37,8 +37,10 @@ def configure(jax) -> None:
         try:
             Path(cache).mkdir(parents=True, exist_ok=True)
             jax.config.update("jax_compilation_cache_dir", cache)
-            # Cache even quick compilations: the CLI compiles many small kernels.
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+            # Cache every compilation, even the quickest: a short command compiles a dozen tiny kernels
+            # (eager jnp calls, the jitted helpers' small shapes) at 8-55 ms each, and reads each back
+            # from the cache in 1-4 ms (handdyn fit on the bundled example: 0.12 s saved, issue 22).
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
         except OSError:  # read-only home: run without the cache rather than fail
             pass

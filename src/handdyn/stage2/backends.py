@@ -155,14 +155,22 @@ def evaluate(fr: Frames, lo, hi, warm, max_iter, *, layout: QPLayout, backend: Q
                 sol.infeasible)
 
 
-def _evaluate_packed(frp, lo, hi, warm, max_iter, layout, backend, kappa):
+def _evaluate_packed(frp, lo, hi, warm, max_iter, kappa, layout, backend):
     """:func:`evaluate` over packed frames in (:func:`pack_frames`), a packed evaluation out."""
     return pack_eval(evaluate(unpack_frames(frp, layout), lo, hi, warm, max_iter, layout=layout, backend=backend,
                               kappa=kappa), layout)
 
 
-# max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation
-evaluate_packed = cached_jit(_evaluate_packed, static_argnames=("layout", "backend", "kappa"))
+# max_iter is traced (a loop bound), so the short first pass and the long second pass share one compilation;
+# so is kappa (the form), so the printed form and its variant comparison share one too: a kernel loaded from
+# the persistent cache costs 0.15-0.3 s, which is what a short ``forces`` spends on its own work (issue 22)
+_evaluate_packed_jit = cached_jit(_evaluate_packed, static_argnames=("layout", "backend"))
+
+
+def evaluate_packed(frp, lo, hi, warm, max_iter, *, layout: QPLayout, backend: QPBackend, kappa: int):
+    """Compiled :func:`evaluate` over packed frames (:func:`pack_frames`) with ``kappa`` 0 (printed form) or 1
+    (variant): one compilation serves both; a packed evaluation (:func:`pack_eval`) out."""
+    return _evaluate_packed_jit(frp, lo, hi, warm, max_iter, np.float64(kappa), layout=layout, backend=backend)
 
 
 __all__ = ["BackendSolution", "QPBackend", "InteriorPoint", "DualNewton", "Eval", "eval_rows", "split",

@@ -144,7 +144,7 @@ class QPLayout:
     # ---------------------------------------------------------------------------------------------------
     def build(self, fr: Frames, lo, hi, kappa: int):
         """Scaled QP batch (batch last) for a in [lo, hi] (cell layout) or a = lo (point layout); kappa = 1 keeps
-        the ``variant_only`` terms.  Returns the batch and the force scale s (N) of every frame, (B,).
+        the ``variant_only`` terms (a Python number or a traced 0. / 1.: kappa v is the same number either way).  Returns the batch and the force scale s (N) of every frame, (B,).
 
         The problem is positively homogeneous in (tau, right-hand-side parameters): dividing by s makes b and
         the typical x O(1), which the solvers' absolute tolerances assume."""
@@ -215,7 +215,12 @@ class QPLayout:
         Written as the solver had it before this layout existed, operation for operation (inside a compiled
         evaluation XLA fuses and rounds what it is given: ``-x9 + -x10`` there is not ``-(x9 + x10)`` in the
         last bit, and the a_LE search's steps depend on it): the coefficient of a ``variant_only`` term is
-        c kappa, a Python number; a group whose coefficients are all -1 is -(x_1 + x_2 + ...)."""
+        c kappa, a Python number; a group whose coefficients are all -1 is -(x_1 + x_2 + ...).
+
+        ``kappa`` may also be traced (0. or 1., inside a compiled evaluation that serves both forms): then
+        both expressions are formed and the one of the form selected, each rounded as with a Python kappa."""
+        if not isinstance(kappa, (int, float)):
+            return jnp.where(kappa != 0, self.dobj(x, lam, 1), self.dobj(x, lam, 0))
         acc = None
         for expr, rows in self._dobj_groups:
             cs = [c * kappa if vo else c for c, _, vo in expr]
