@@ -46,6 +46,8 @@ def main(argv=None):
     ap.add_argument("--glob", default="*_r1.csv")
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--variants", default="joint,hand", help="joint: alpha, beta per joint position; hand: one pair")
+    ap.add_argument("--strokes", type=int, default=1,
+                    help="strokes per digit N (the extra strokes' onsets and durations shared by the digits)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--delta-bic-from", type=Path, default=None,
                     help="population_realdata JSON whose kinematic-baseline rows give the full fits' mean BIC")
@@ -57,8 +59,9 @@ def main(argv=None):
     summary = {}
     for variant in a.variants.split(","):
         by_joint = variant == "joint"
+        tag = variant if a.strokes == 1 else f"{variant}-strokes{a.strokes}"
         for s in subjects:
-            out = a.work / f"{variant}_{s}.json"
+            out = a.work / f"{tag}_{s}.json"
             if out.exists():
                 continue
             t0 = time.perf_counter()
@@ -68,8 +71,9 @@ def main(argv=None):
                 tr = read_trial(f, hand_length_mm=HAND_MM)
                 kin, _, _ = fit_window(tr, model, "auto", None)
                 kins.append(kin); chains.append(trial_chain(model, tr)[1])
-            fits = SharedTimingIdentifier(by_joint, model=model).fit_many(kins, chains)
-            rec = {"variant": variant, "subject": s, "recordings": [f.stem for f in mine],
+            fits = SharedTimingIdentifier(by_joint, n_strokes=a.strokes, model=model).fit_many(kins, chains)
+            rec = {"variant": tag, "subject": s, "recordings": [f.stem for f in mine],
+                   "strokes": [f.strokes_.tolist() for f in fits],
                    "rmse_deg": [f.rmse_deg_.tolist() for f in fits],
                    "torque_nmse": [f.torque_nmse_.tolist() for f in fits],
                    "onset": [int(f.onset_index_[0]) for f in fits], "n_inputs_fitted": fits[0].n_inputs_,
@@ -78,24 +82,24 @@ def main(argv=None):
             tmp = out.with_suffix(".part")
             tmp.write_text(json.dumps(rec))
             tmp.replace(out)
-            print(f"{variant} {s}: {len(mine)} hands, RMSE {np.mean(rec['rmse_deg']):.2f} deg "
+            print(f"{tag} {s}: {len(mine)} hands, RMSE {np.mean(rec['rmse_deg']):.2f} deg "
                   f"({rec['wall_s']:.0f} s)", flush=True)
-        recs = [json.loads(p.read_text()) for p in sorted(a.work.glob(f"{variant}_*.json"))]
+        recs = [json.loads(p.read_text()) for p in sorted(a.work.glob(f"{tag}_s*.json"))]
         if not recs:
             continue
         rm = np.concatenate([np.asarray(r["rmse_deg"]) for r in recs])         # (hands, 4, 3)
-        n_in = inputs_per_hand(4, 3, by_joint)
+        n_in = inputs_per_hand(4, 3, by_joint, a.strokes)
         bic = np.concatenate([[criteria_from_rmse(np.asarray(h), np.asarray(fr), r["dt"], r["cutoff_hz"], n_in)["bic"]
                                for h, fr in zip(r["rmse_deg"], r["frames"])] for r in recs])
-        summary[variant] = {"hands": int(len(rm)), "inputs_fitted": int(recs[0]["n_inputs_fitted"]),
+        summary[tag] = {"hands": int(len(rm)), "inputs_fitted": int(recs[0]["n_inputs_fitted"]),
                             "inputs_per_hand": int(n_in), "grand_mean_rmse_deg": float(rm.mean()),
                             "median_digit_rmse_deg": float(np.median(rm.mean(axis=2))),
                             "per_joint_mean_deg": rm.mean(axis=(0, 1)).tolist(),
                             "per_digit_mean_deg": rm.mean(axis=(0, 2)).tolist(),
                             "mean_bic_per_hand": float(bic.mean()),
                             "wall_s": float(sum(r["wall_s"] for r in recs))}
-        e = summary[variant]
-        print(f"{variant}: {e['hands']} hands, {e['inputs_per_hand']} inputs per hand ({e['inputs_fitted']} fitted), "
+        e = summary[tag]
+        print(f"{tag}: {e['hands']} hands, {e['inputs_per_hand']} inputs per hand ({e['inputs_fitted']} fitted), "
               f"grand mean {e['grand_mean_rmse_deg']:.2f} deg, median digit {e['median_digit_rmse_deg']:.2f}, "
               f"per joint {np.round(e['per_joint_mean_deg'], 2).tolist()}, mean BIC {e['mean_bic_per_hand']:.1f}")
     if a.delta_bic_from is not None:

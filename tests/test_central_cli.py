@@ -27,7 +27,8 @@ def run_fit_code(trial, out, *, controller, map_path, model_path) -> int:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["central", "learned", "central-boundary", "learned-boundary"])
+@pytest.mark.parametrize("controller", ["central", "learned", "central-boundary", "learned-boundary",
+                                        "learned-strokes"])
 def test_fit_central_folder_then_file(tmp_path, controller):
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     src = synthetic_trial_folder(tmp_path / "trials", 3)
@@ -36,15 +37,19 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     summ = json.loads((out / "summary.json").read_text())
     c = summ["central"]
     assert summ["controller"] == controller and c["inputs"] == 1 and c["n_trials"] == 3
-    boundary = controller.endswith("-boundary")
+    strokes = controller == "learned-strokes"
+    boundary = controller.endswith("-boundary") or strokes
     assert ("learned" in c["map"]) == controller.startswith("learned")
     assert ("postures generated" in c["map"]) == boundary
+    assert ("sub-movement" in c["map"]) == strokes
     assert c["cross_validation"] == "leave-one-trial-out"      # synthetic trials share one subject label
     df = pd.read_csv(out / "central" / "fits.csv")
     assert len(df) == 12 and np.isfinite(df.filter(like="rmse_").to_numpy()).all()
     ctl = json.loads((out / "controller.json").read_text())
-    # the boundary maps generate 6 parameters and 2 postures per joint: 4 digits x 8 x 3
-    assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == (96 if boundary else 72) and len(ctl["trials"]) == 3
+    # the boundary maps generate 6 parameters and 2 postures per joint: 4 digits x 8 x 3; the strokes map
+    # one stroke per digit too (onset, duration, 3 shifts): 4 x 29
+    p = 29 if strokes else 24 if boundary else 18
+    assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == 4 * p and len(ctl["trials"]) == 3
     assert ctl["controller"] == controller
     one = tmp_path / "one"
     f = sorted(src.glob("*.csv"))[0]
@@ -58,12 +63,16 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     assert {"time", "index_mcp", "tau_little_dip", "measured_ring_pip"} <= set(sim.columns)
     if boundary:
         # the simulation starts at the generated posture: the first simulated frame is the map's theta0
-        mu = np.asarray(ctl["map"]["mean"]).reshape(4, 8, 3)
-        W = np.asarray(ctl["map"]["components"])[:, :1].reshape(4, 8, 3)
-        th0 = np.degrees(mu[0, 6] + W[0, 6] * s1["z"][0])
+        mu = np.asarray(ctl["map"]["mean"]).reshape(4, p)
+        W = np.asarray(ctl["map"]["components"])[:, :1].reshape(4, p)
+        th0 = np.degrees(mu[0, p - 6:p - 3] + W[0, p - 6:p - 3] * s1["z"][0])
         np.testing.assert_allclose(sim[["index_mcp", "index_pip", "index_dip"]].to_numpy()[0], th0, atol=1e-6)
+        if strokes:
+            # the generated stroke, in seconds of the window: (onset, duration) fractions times T
+            st = s1["strokes"]["index"][0]
+            assert 0 <= st["onset_s"] and 0 < st["duration_s"] and set(st["shift_deg"]) == {"mcp", "pip", "dip"}
         # a map of the other kind is refused with one line
-        other = "central" if controller == "central-boundary" else "learned"
+        other = {"central-boundary": "central", "learned-strokes": "learned-boundary"}.get(controller, "learned")
         r = run_fit_code(f, tmp_path / "other", controller=other, map_path=out / "controller.json",
                          model_path=tmp_path / "fast.toml")
         assert r == 2
@@ -96,6 +105,19 @@ def test_fit_shared_timing_folder_and_file(tmp_path, cli):
     r = cli("fit", sorted(src.glob("*.csv"))[0], "-o", tmp_path / "bad", "--controller", "shared-timing",
             "--inputs", "3")
     assert r.code == 2 and "shared-timing" in r.err and "Traceback" not in r.err
+    r = cli("fit", sorted(src.glob("*.csv"))[0], "-o", tmp_path / "bad2", "--controller", "shared-timing",
+            "--strokes", "auto")
+    assert r.code == 2 and "--strokes auto" in r.err and "Traceback" not in r.err
+    # two strokes: the extra stroke's onset and duration shared by the chains, counted as inputs
+    two = tmp_path / "two"
+    r = cli("fit", sorted(src.glob("*.csv"))[0], "-o", two, "--cut", "none", "--controller", "shared-timing",
+            "--strokes", "2", "--model", tmp_path / "fast.toml", "--quiet")
+    assert r.code == 0, r
+    s2 = json.loads((two / "summary.json").read_text())
+    assert s2["n_strokes"] == 2 and s2["inputs"] == 54 + 2 + 12 + 1 + 4 + 48 and len(s2["z"]) == 68
+    st = [s2["strokes"][d][0] for d in ("index", "middle", "ring", "little")]
+    assert len({(x["onset_s"], x["duration_s"]) for x in st}) == 1      # shared by the chains
+    assert np.isfinite(pd.read_csv(two / "simulated.csv")["index_mcp"]).all()
 
 
 def test_fit_minjerk_folder(tmp_path, cli):

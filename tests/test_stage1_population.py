@@ -210,3 +210,72 @@ def test_minimum_jerk_synergies_recover_a_generated_hand():
     assert f3.rmse_deg.mean() > 1.0
     with pytest.raises(Exception):
         MinimumJerkSynergies(1)
+
+
+def test_relative_strokes_are_the_stroke_actuator_in_window_units(cfg):
+    """RelativeStrokeActuator's residuals are StrokeActuator's at the strokes' absolute timing (u T, v T), the
+    two conversions are inverse, and its bounds do not depend on the window (a map over many hands needs
+    that; StrokeActuator's are refused)."""
+    from handdyn.errors import InputError
+    from handdyn.stage1.parameterisation import RelativeStrokeActuator, StrokeActuator
+    rng = np.random.default_rng(8)
+    data, dt = _digits(rng, 6)
+    n = int(data.theta.shape[1])
+    kw = dict(n=n, family="gamma", n_sub=1, n_grade=int(cfg["grade_steps"]))
+    logp = np.log(np.tile(np.array([3e-3, 1e-3, 2e-4, 2e-4, 12.0, 5.0])[:, None], (4, 1, 3)).reshape(4, 18))
+    rel = RelativeStrokeActuator(2)
+    st = np.array([[0.2, 0.4, 0.1, -0.2, 0.05], [0.5, 0.3, -0.1, 0.1, 0.0]])
+    z = np.concatenate([logp, np.tile(st.ravel(), (4, 1))], axis=1)
+    T = np.asarray(data.boundary.T)
+    za = np.stack([rel.absolute(z[i], T[i], 3) for i in range(4)])
+    np.testing.assert_allclose(za[:, 18 + 0], 0.2 * T)
+    np.testing.assert_allclose(za[:, 18 + 6], 0.3 * T)
+    np.testing.assert_allclose(np.stack([rel.relative(za[i], T[i], 3) for i in range(4)]), z, rtol=1e-14)
+    r_rel = np.asarray(residual_batch(rel, jnp.asarray(z), data, None, dt, 1.0, 1.0, **kw))
+    r_abs = np.asarray(residual_batch(StrokeActuator(2), jnp.asarray(za), data, None, dt, 1.0, 1.0, **kw))
+    np.testing.assert_allclose(r_rel, r_abs, rtol=1e-12, atol=1e-14)
+    lo, hi = digit_bounds(BoundaryInMap(rel), cfg, 3)
+    assert lo.shape == hi.shape == (BoundaryInMap(rel).size(3),)
+    np.testing.assert_allclose(lo[18:20], [0.0, rel.duration_min])
+    np.testing.assert_allclose(hi[18:20], [1.0 - rel.duration_min, 1.0])
+    np.testing.assert_allclose(hi[20:23], np.radians(cfg["strokes"]["max_shift_deg"]))
+    with pytest.raises(InputError, match="depend on each window"):
+        digit_bounds(StrokeActuator(1), cfg, 3)
+
+
+def test_learned_stroke_map_finds_the_sub_movement_the_single_map_cannot(cfg):
+    """Hands with a sub-movement (one stroke per digit at a common phase of the movement, 35 % to 75 % of
+    T, whose size is a second latent input): the map learned over RelativeStrokeActuator vectors, started
+    with a null stroke at another phase, finds the stroke's timing and size and fits held-out hands at the
+    noise level with k = 2; the single actuator's learned map cannot, at any k."""
+    from handdyn.stage1.parameterisation import RelativeStrokeActuator
+    from handdyn.stage1.synthetic import with_strokes
+    R, R_test = 12, 3
+    L = latent_hands(1, n_pop=2, n_test=R + R_test, seed=3, T=0.6)
+    amp = np.random.default_rng(5).normal(0, 1, R + R_test)
+    base = np.radians(np.array([-12.0, -12.0, -8.0]))
+    st = np.zeros((R + R_test, 4, 1, 5))
+    st[..., 0, 0], st[..., 0, 1] = 0.35, 0.4
+    st[..., 0, 2:] = base * (1.5 + 0.5 * amp)[:, None, None]
+    S = with_strokes(L, st, seed=1)
+    train = jax.tree_util.tree_map(lambda a: a[:R], S.data)
+    test = jax.tree_util.tree_map(lambda a: a[R:], S.data)
+    X = np.log(L.params_true).reshape(R + R_test, 4, 18)[:R]
+    rel = RelativeStrokeActuator(1)
+    null = np.broadcast_to(rel.null_strokes(3), (R, 4, 5))
+    Xs = np.concatenate([X, null], axis=2).reshape(R, -1)
+    rmse = {}
+    for name, digit, Xi in (("single", SINGLE, X.reshape(R, -1)), ("strokes", rel, Xs)):
+        for k in (1, 2):
+            pm = PopulationMap(k, digit=digit, iterations=8).fit(train, L.dt, cfg, Xi)
+            assert pm.success_ and np.all(np.diff(pm.cost_) < 0)
+            rmse[name, k] = float(fit_central(test, L.dt, pm.mean_, pm.weights(), cfg, iterations=12,
+                                              digit=digit).rmse_deg.mean())
+            if name == "strokes":
+                mean_stroke = pm.mean_.reshape(4, 23)[:, 18:]
+                assert pm.to_dict()["digit_vector"] == [4, 23]
+    # the stroke's phase and mean size come back (truth 0.35, 0.40; shifts 1.5 x base)
+    np.testing.assert_allclose(mean_stroke[:, :2], [[0.35, 0.40]] * 4, atol=0.02)
+    np.testing.assert_allclose(mean_stroke[:, 2:], np.tile(1.5 * base, (4, 1)), atol=np.radians(2.0))
+    assert rmse["strokes", 2] < 0.3                     # the generated angles' noise is 0.2 deg
+    assert rmse["strokes", 2] < 0.4 * min(rmse["single", 1], rmse["single", 2])

@@ -62,3 +62,45 @@ def test_shared_timing_tracks_hands_that_share_it_and_not_those_that_do_not():
           "independent hands", rm[False].mean(axis=(1, 2)).round(3))
     assert rm[True].max() < 0.6                               # within the 0.5 deg noise at every joint
     assert rm[False].mean() > 1.5 * rm[True].mean()
+
+
+def test_shared_stroke_weights_share_onset_and_duration_and_free_the_shifts():
+    D, J, K = 4, 3, 2
+    W = shared_timing_weights(D, J, True, n_extra=K)
+    p = 6 * J + (2 + J) * K
+    k = 2 * J + 4 * D * J + (2 + D * J) * K
+    assert W.shape == (D * p, k) and np.all(W.sum(axis=1) == 1)
+    np.testing.assert_array_equal(W.reshape(D, p, k)[:, :6 * J, :2 * J + 4 * D * J],
+                                  shared_timing_weights(D, J, True).reshape(D, 6 * J, -1))   # N = 1 unchanged
+    z = np.random.default_rng(2).normal(size=k)
+    x = (W @ z).reshape(D, p)
+    st = x[:, 6 * J:].reshape(D, K, 2 + J)
+    assert np.all(st[:, :, :2] == st[:1, :, :2])             # onsets and durations shared by the digits
+    assert len(np.unique(st[:, :, 2:])) == D * K * J          # every digit's shifts its own
+    assert inputs_per_hand(D, J, True, n_strokes=K + 1) == k + 1 + D + 4 * D * J
+
+
+@pytest.mark.slow
+def test_shared_timing_with_a_shared_stroke():
+    """Hands whose digits share their timing and one extra stroke's onset and duration (shifts per digit) are
+    tracked within the noise by shared timing with two strokes; with one stroke they are not."""
+    model = load_model()
+    chain = ChainParams.from_segments(hand_segments(model, 0.19))
+    trials = make_synthetic_trials(2, seed=4, model=model, shared_timing=True, sub_movements=1, noise_deg=0.5,
+                                   T_range=(1.0, 1.0))
+    kins = [synthetic_kinematics(st, model) for st in trials]
+    one = SharedTimingIdentifier(model=model).fit_many(kins, [chain] * 2)
+    two = SharedTimingIdentifier(n_strokes=2, model=model).fit_many(kins, [chain] * 2)
+    for st, f1, f2 in zip(trials, one, two):
+        assert f2.strokes_.shape == (4, 1, 5) and f2.n_inputs_ == 54 + 2 + 12 and f2.result_.success
+        assert np.all(f2.strokes_[:, :, :2] == f2.strokes_[:1, :, :2])
+        assert f1.strokes_.shape == (4, 0, 5)
+        assert f2.rmse_deg_.mean() <= f1.rmse_deg_.mean()
+        # the stroke comes back near its generated duration, and its onset within 0.12 s (the hand's detected
+        # onset and its fitted activation trade off against the stroke's start)
+        assert abs(f2.strokes_[0, 0, 1] - st.strokes[0, 0, 1]) < 0.04
+        assert abs(f2.strokes_[0, 0, 0] - st.strokes[0, 0, 0]) < 0.12
+    r1 = np.mean([f.rmse_deg_.mean() for f in one]); r2 = np.mean([f.rmse_deg_.mean() for f in two])
+    print("shared timing with a shared stroke, RMSE deg: N = 1", round(r1, 3), "N = 2", round(r2, 3))
+    assert max(f.rmse_deg_.max() for f in two) < 1.0          # every joint within twice the 0.5 deg noise
+    assert r1 > 2 * r2

@@ -13,9 +13,13 @@ from . import _options as O
 #: the controllers of a fit: the full one (6 parameters per joint), the central one from k inputs through
 #: the PCA map of fitted trials, the same through a map learned by the tracking error, and shared timing
 #: (the chains share onset and time functions; issue 23)
-CONTROLLERS = ("full", "central", "learned", "central-boundary", "learned-boundary", "shared-timing", "minjerk")
+CONTROLLERS = ("full", "central", "learned", "central-boundary", "learned-boundary", "learned-strokes",
+               "shared-timing", "minjerk")
 #: the controllers whose map generates the start and end postures too (BoundaryInMap digit vectors)
-BOUNDARY_CONTROLLERS = ("central-boundary", "learned-boundary")
+BOUNDARY_CONTROLLERS = ("central-boundary", "learned-boundary", "learned-strokes")
+#: the controllers whose map generates a sub-movement per chain too (two strokes, their timing relative to
+#: the window: RelativeStrokeActuator inside BoundaryInMap)
+STROKE_CONTROLLERS = ("learned-strokes",)
 
 
 def _fitted(fits) -> list[int]:
@@ -423,10 +427,11 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
             raise InputError("--controller minjerk needs a folder of trials (its synergies are learned from the "
                              "other subjects' trials)", file=trial_path)
     elif controller == "shared-timing":
-        if inputs is not None or map_path is not None or select or _check_strokes(strokes) != "1":
+        if inputs is not None or map_path is not None or select or _check_strokes(strokes) == "auto":
             raise InputError("--controller shared-timing fits each hand on its own (its inputs are fixed by the "
-                             "model: alpha, beta per joint and 4 gains per joint and chain): do not combine it "
-                             "with --inputs, --map, --select or --strokes")
+                             "model: alpha, beta per joint, 4 gains per joint and chain, and with --strokes N "
+                             "the extra strokes' shared onsets and durations and each chain's shifts): do not "
+                             "combine it with --inputs, --map, --select or --strokes auto")
     elif controller != "full":
         if inputs is None or int(inputs) < 0:
             raise InputError(f"--controller {controller} needs --inputs K (K >= 0 inputs)")
@@ -471,7 +476,7 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     if controller == "shared-timing":
         return _run_shared_timing(trial_path, out, hand, hand_length=hand_length, hand_breadth=hand_breadth,
                                   fill_gaps=fill_gaps, cut=cut, lowpass=lowpass, force=force, glob=glob, limit=limit,
-                                  fg=fg, fp=fp)
+                                  fg=fg, fp=fp, n_strokes=int(strokes))
     if Path(trial_path).is_dir():
         return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
@@ -680,16 +685,20 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
                     else CentralMap(k).fit(X, log=True, layout=layout))
     od.write_json("controller.json", {"inputs": k, "controller": kind, "map": full_map.to_dict(), "trials": names,
                                       "chains": list(lay.chains), "joints": list(joints),
-                                      "digit_vector": ("6 log-parameter rows, theta0 and theta_end (rad) per joint"
-                                                       if kind in BOUNDARY_CONTROLLERS else
-                                                       "6 log-parameter rows per joint")})
+                                      "digit_vector": (
+                                          "6 log-parameter rows per joint (row-major), then one stroke (onset and "
+                                          "duration as fractions of the window, one target shift per joint, rad), "
+                                          "then theta0 and theta_end (rad) per joint" if kind in STROKE_CONTROLLERS
+                                          else "6 log-parameter rows, theta0 and theta_end (rad) per joint"
+                                          if kind in BOUNDARY_CONTROLLERS else "6 log-parameter rows per joint")})
     rm = df[[f"rmse_{j}" for j in joints]].to_numpy(float)
     nm = df[[f"nmse_{j}" for j in joints]].to_numpy(float)
     fin = np.isfinite(rm).all(axis=1) & np.isfinite(nm).all(axis=1)
     # over the digit-trials whose k-input fit is finite: one diverged fit does not void the others' numbers
     return {"inputs": k, "map": "given" if given is not None else
             ("learned through the simulation (PopulationMap)" if kind.startswith("learned") else "PCA of the full fits")
-            + (", start and end postures generated" if kind in BOUNDARY_CONTROLLERS else ""),
+            + (", start and end postures generated" if kind in BOUNDARY_CONTROLLERS else "")
+            + (", one sub-movement per chain generated" if kind in STROKE_CONTROLLERS else ""),
             "cross_validation": scheme, "n_trials": len(hands),
             "grand_mean_rmse_deg": float(rm[fin].mean()) if fin.any() else None,
             "torque_nmse_median": float(np.median(nm[fin])) if fin.any() else None,
@@ -704,7 +713,7 @@ def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", f
     import numpy as np
 
     from ..stage1.central import prepare_hands
-    from ..stage1.parameterisation import SINGLE, BoundaryInMap
+    from ..stage1.parameterisation import SINGLE
 
     R, D, _, J = P.shape
     if kind not in BOUNDARY_CONTROLLERS:
@@ -712,8 +721,25 @@ def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", f
     data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp, fg) for p in hands], hand.parameters,
                                   [full_params[n][1] for n in names], fg.gain_max_with(fp))
     bd = data.boundary
-    X = np.concatenate([np.log(P).reshape(R, D, 6 * J), np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2)
-    return BoundaryInMap(), X.reshape(R, -1), (D, 8, J)
+    digit = controller_digit(kind)
+    # a strokes map starts from the single-actuator fits with a null stroke (it learns the stroke itself)
+    strokes = ([np.broadcast_to(digit.inner.null_strokes(J), (R, D, digit.inner.size(J) - 6 * J))]
+               if kind in STROKE_CONTROLLERS else [])
+    X = np.concatenate([np.log(P).reshape(R, D, 6 * J)] + strokes + [np.asarray(bd.theta0), np.asarray(bd.theta_end)],
+                       axis=2)
+    p = digit.size(J)
+    return digit, X.reshape(R, -1), (D, p // J, J) if p % J == 0 else (D, p)
+
+
+def controller_digit(kind: str):
+    """The per-chain parameterisation a controller's map generates (:mod:`handdyn.stage1.parameterisation`):
+    the single actuator's log-parameters; with the boundary controllers also the start and end postures;
+    with ``learned-strokes`` one sub-movement too (onset and duration as fractions of the window, J shifts)."""
+    from ..stage1.parameterisation import SINGLE, BoundaryInMap, RelativeStrokeActuator
+
+    if kind in STROKE_CONTROLLERS:
+        return BoundaryInMap(RelativeStrokeActuator(1))
+    return BoundaryInMap() if kind in BOUNDARY_CONTROLLERS else SINGLE
 
 
 def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive", fg: FitGravity):
@@ -738,7 +764,7 @@ def _learner(hands, hand, full_params, names, X, k, digit, fp: "FitPassive", fg:
     return learn
 
 
-def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive=None) -> dict:
+def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive=None, strokes=None) -> dict:
     """The simulated.csv columns of one hand fitted as a whole (central, learned or shared-timing controller):
     time, then per joint the simulated angle (deg, held at its start before the digit's onset), its torque
     (N m, 0 before the onset) and the measured angle (deg).  ``flat`` the hand's FitData (leading axis D),
@@ -748,14 +774,18 @@ def _hand_columns(kin, lay, flat, params, onsets, dt, cfg, gravity=None, passive
     controller holds the posture; under actuator control the torque is the actuator's alone, 0 before the
     onset as the full controller's).  ``passive``: None or the {chain: (J, 4)} passive moments the
     chains were simulated with: added to the torque at the simulated angles (net torques, as the full
-    controller's) and written as ``tau_passive_*``."""
+    controller's) and written as ``tau_passive_*``.  ``strokes``: None or (D, K, 2 + J) sub-movements (onset
+    and duration in s from the chain's onset, shifts rad) the chains are simulated with."""
+    import jax.numpy as jnp
     import numpy as np
 
-    from ..stage1.identify import simulate_fit
+    from ..stage1.identify import simulate_digits
 
     n = int(flat.theta.shape[1])
-    sim = simulate_fit(np.asarray(params), flat, dt, n=n, family=cfg.get("family", "gamma"),
-                       n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
+    D, J = np.shape(params)[0], np.shape(params)[-1]
+    st = jnp.zeros((D, 0, 2 + J)) if strokes is None else jnp.asarray(strokes, dtype=float)
+    sim = simulate_digits(jnp.asarray(params), st, flat, dt, n=n, family=cfg.get("family", "gamma"),
+                          n_sub=int(cfg["substeps"]), n_grade=int(cfg["grade_steps"]))
     cols = {"time": kin.time + kin.t_offset}
     N = kin.time.size
     theta = np.zeros((N,) + tuple(np.shape(kin.theta)[1:]))
@@ -817,8 +847,6 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     import numpy as np
     import pandas as pd
 
-    from ..stage1.parameterisation import SINGLE, BoundaryInMap
-
     from ..core.results import OutputDir
     from ..errors import InputError
     from ..stage1.central import CentralIdentifier, prepare_hands
@@ -828,42 +856,63 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     model, lay = hand.parameters, hand.layout
     k, cmap, controller = central
     boundary = controller in BOUNDARY_CONTROLLERS
+    digit = controller_digit(controller)
     J = len(lay.joints[0])
-    want = (lay.n_chains, 8 if boundary else 6, J)
+    p = digit.size(J)
+    want = (lay.n_chains, p // J, J) if p % J == 0 else (lay.n_chains, p)
     if tuple(cmap.layout_) != want:
-        if cmap.layout_[0] == want[0] and cmap.layout_[2] == J:
-            raise InputError(f"the controller map {'does not generate' if boundary else 'generates'} the start and "
-                             f"end postures: it is not a --controller {controller} map",
+        if cmap.layout_[0] == want[0] and (len(cmap.layout_) == 2 or cmap.layout_[-1] == J):
+            raise InputError(f"the controller map generates {int(np.prod(cmap.layout_[1:]))} numbers per chain; "
+                             f"a --controller {controller} map generates {p}: it is another controller's map",
                              hint="use the controller its folder run was made with")
-        raise InputError(f"the controller map is for hands of {cmap.layout_[0]} chains x {cmap.layout_[2]} joints; "
-                         f"the model has {want[0]} chains x {want[2]} joints", hint="learn a map for this model "
+        raise InputError(f"the controller map is for hands of {cmap.layout_[0]} chains x {cmap.layout_[-1]} joints; "
+                         f"the model has {want[0]} chains x {J} joints", hint="learn a map for this model "
                          "with a folder run of --controller central")
     kin, sel, info = fit_window(trial, model, cut, lowpass)
     chain = _hand_chain(hand, trial, fp, fg)
-    digit = BoundaryInMap() if boundary else SINGLE
     ci = CentralIdentifier(k, cmap, model=model, digit=digit, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
     cfg = stage1_config(model, fg.gain_max_with(fp))
     data, dt, ons, _ = prepare_hands([kin], [chain], model, [ci.onset_index_], fg.gain_max_with(fp))
     flat = jax.tree_util.tree_map(lambda a: a[0], data)
+    strokes = None
     if boundary:
         # the simulation starts and ends at the generated postures (at rest), not the recorded ones
-        x = np.asarray(ci.result_.x).reshape(lay.n_chains, 8 * J)
+        x = np.asarray(ci.result_.x).reshape(lay.n_chains, p)
         rest = np.zeros((lay.n_chains, J))
         flat = flat._replace(boundary=flat.boundary._replace(
-            theta0=jnp.asarray(x[:, 6 * J:7 * J]), dtheta0=jnp.asarray(rest), theta_end=jnp.asarray(x[:, 7 * J:]),
+            theta0=jnp.asarray(x[:, p - 2 * J:p - J]), dtheta0=jnp.asarray(rest), theta_end=jnp.asarray(x[:, p - J:]),
             dtheta_end=jnp.asarray(rest)))
+        if controller in STROKE_CONTROLLERS:
+            # the generated strokes, their timing from fractions of each chain's window to seconds
+            T = np.asarray(flat.boundary.T)
+            inner = digit.inner
+            strokes = np.stack([inner.absolute(x[i, :inner.size(J)], T[i], J)[6 * J:]
+                                for i in range(lay.n_chains)]).reshape(lay.n_chains, int(inner.n_extra), 2 + J)
     cols = _hand_columns(kin, lay, flat, ci.params_, ons[0], dt, cfg, _hand_gravity(fg, hand, trial),
-                         fp.coefficients)
+                         fp.coefficients, strokes)
     with OutputDir(out, force=force) as od:
         od.write_csv("simulated.csv", pd.DataFrame(cols))
-        od.write_json("summary.json", _hand_summary(trial, trial_path, lay, controller, ci, dt, {
-            "gravity": fg.record_with(fp), "passive": fp.hand_record(), "inputs": k, "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
-                                 "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()}}))
+        extra = {"gravity": fg.record_with(fp), "passive": fp.hand_record(), "inputs": k,
+                 "map": {"n_samples": int(cmap.n_samples_), "max_inputs": cmap.max_inputs,
+                         "explained_variance_ratio": cmap.explained_variance_ratio_[:max(k, 1)].tolist()}}
+        if strokes is not None:
+            extra["strokes"] = _strokes_record(strokes, lay)
+        od.write_json("summary.json", _hand_summary(trial, trial_path, lay, controller, ci, dt, extra))
     return out
 
 
+def _strokes_record(strokes, lay) -> dict:
+    """summary.json's ``strokes`` of a hand fitted as a whole: per chain its extra strokes (D, K, 2 + J),
+    onset after the chain's onset and duration (s), target shifts (deg)."""
+    import numpy as np
+
+    return {d: [{"onset_s": float(st[0]), "duration_s": float(st[1]),
+                 "shift_deg": {j: float(np.degrees(v)) for j, v in zip(lay.joints[i], st[2:])}}
+                for st in np.asarray(strokes)[i]] for i, d in enumerate(lay.chains)}
+
+
 def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill_gaps, cut, lowpass, force,
-                       glob, limit, fg: FitGravity, fp: "FitPassive") -> Path:
+                       glob, limit, fg: FitGravity, fp: "FitPassive", n_strokes: int = 1) -> Path:
     """``--controller shared-timing`` on one trial (OUT/simulated.csv, OUT/summary.json) or a folder (the same
     per trial in OUT/<stem>/, and OUT/shared_timing.csv: RMSE and torque NMSE per trial, chain and joint).
     No population is learned: every hand is fitted on its own (:mod:`handdyn.stage1.shared_timing`)."""
@@ -884,10 +933,13 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     if not paths:
         raise InputError(f"no trial files matching {glob!r}", file=trial_path)
     D, J = lay.n_chains, len(lay.joints[0])
-    extra = {"inputs": inputs_per_hand(D, J), "inputs_counted": (
-        f"{inputs_per_hand(D, J) - 1 - D - 4 * D * J} fitted (alpha, beta per joint position shared by the "
-        f"chains, 4 gains per joint and chain), the shared onset, {D} window ends and {4 * D * J} recorded start "
-        "and end angles and velocities")}
+    K = n_strokes - 1
+    n_in = inputs_per_hand(D, J, n_strokes=n_strokes)
+    extra = {"inputs": n_in, "n_strokes": n_strokes, "inputs_counted": (
+        f"{n_in - 1 - D - 4 * D * J} fitted (alpha, beta per joint position shared by the "
+        f"chains, 4 gains per joint and chain" + (f", {K} extra stroke(s): onset and duration shared by the chains, "
+                                                   "a target shift per joint and chain" if K else "") +
+        f"), the shared onset, {D} window ends and {4 * D * J} recorded start and end angles and velocities")}
     rows = []
     with OutputDir(out, force=force) as od:
         for p in paths:
@@ -895,7 +947,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
             kin, _, _ = fit_window(trial, model, cut, lowpass)
             chain = _hand_chain(hand, trial, fp, fg)
             try:
-                f = SharedTimingIdentifier(model=model, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
+                f = SharedTimingIdentifier(n_strokes=n_strokes, model=model, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
             except InputError as e:
                 raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
             data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fg.gain_max_with(fp))
@@ -903,10 +955,12 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
             prefix = f"{p.stem}/" if folder else ""
             od.write_csv(f"{prefix}simulated.csv",
                          pd.DataFrame(_hand_columns(kin, lay, flat, f.params_, ons[0], dt, cfg,
-                                                    _hand_gravity(fg, hand, trial), fp.coefficients)))
-            od.write_json(f"{prefix}summary.json", _hand_summary(trial, p, lay, "shared-timing", f, dt,
-                                                                 {"gravity": fg.record_with(fp), "passive": fp.hand_record(),
-                                                                  **extra}))
+                                                    _hand_gravity(fg, hand, trial), fp.coefficients,
+                                                    f.strokes_ if K else None)))
+            rec = {"gravity": fg.record_with(fp), "passive": fp.hand_record(), **extra}
+            if K:
+                rec["strokes"] = _strokes_record(f.strokes_, lay)
+            od.write_json(f"{prefix}summary.json", _hand_summary(trial, p, lay, "shared-timing", f, dt, rec))
             for i, d in enumerate(lay.chains):
                 for m, j in enumerate(lay.joints[i]):
                     rows.append({"trial": p.stem, "chain": d, "joint": j, "rmse_deg": float(f.rmse_deg_[i, m]),
@@ -1042,10 +1096,10 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials), 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials), 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'learned-strokes' (as learned-boundary, with one sub-movement per chain generated too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
-        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md)."),
+        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md); with --controller shared-timing, N strokes whose extra onsets and durations the chains share."),
         gravity: Optional[str] = O.GravityOpt,
         gravity_control: Optional[str] = typer.Option(None, "--gravity-control", help="With --gravity: 'compensated' (default; the controller adds the segments' weight to the identified actuator, an internal model of gravity) or 'actuator' (the actuator alone holds it, simulated under gravity with the gain ceiling of \\[stage1.complete_moments])."),
         contact: Optional[Path] = typer.Option(None, "--contact", help="CSV of fingertip forces on an object (as for `inverse --contact`): compensated, the controller adds their joint torques J(q)^T F at the simulated posture to the fitted actuator; simulated.csv gains tau_contact_*. One trial file, the full controller."),

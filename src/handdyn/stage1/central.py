@@ -44,7 +44,8 @@ import numpy as np
 from ..errors import InputError
 from .actuator import bounds_array
 from .identify import ActuatorIdentifier, host_fit_metrics, simulate_fit, stage1_config
-from .parameterisation import SINGLE, BoundaryInMap, CentralInputs, SingleActuator, residual_batch, solve_units
+from .parameterisation import (SINGLE, BoundaryInMap, CentralInputs, RelativeStrokeActuator, SingleActuator,
+                               residual_batch, solve_units)
 from .solvers import LevenbergMarquardt
 from .status import FitStatus
 from .problem import FitData, FitProblem, padded_length, padded_length_classes
@@ -154,8 +155,9 @@ class CentralMap:
             m.explained_variance_ = np.asarray(d["explained_variance"], float)
             m.explained_variance_ratio_ = np.asarray(d["explained_variance_ratio"], float)
             m.n_samples_ = int(d["n_samples"])
-            # maps stored before the layout was recorded are the seed hand's
-            m.layout_ = tuple(int(v) for v in d.get("shape", SEED_LAYOUT))
+            # maps stored before the layout was recorded are the seed hand's; a learned map over vectors that
+            # are no rows x joints grid (the stroke maps) records (digits, numbers per digit)
+            m.layout_ = tuple(int(v) for v in d.get("shape", d.get("digit_vector", SEED_LAYOUT)))
         except (KeyError, TypeError, ValueError) as e:
             raise InputError(f"not a central-controller map: {e}") from None
         if m.mean_.shape != (m.n_params_,) or m.components_.shape[0] != m.n_params_:
@@ -215,17 +217,25 @@ def stack_hands(datas: list[FitData]) -> FitData:
 
 def digit_bounds(digit, cfg: dict, n_joints: int) -> tuple[np.ndarray, np.ndarray]:
     """Bounds (p,) of one digit's vector under the parameterisation ``digit``: the log of the actuator's
-    bounds (``[stage1]``), then for :class:`~handdyn.stage1.parameterisation.BoundaryInMap` the postures'
-    (POSTURE_BOUNDS_RAD per joint, a numerical guard, not a joint range)."""
+    bounds (``[stage1]``); for :class:`~handdyn.stage1.parameterisation.RelativeStrokeActuator` then each
+    stroke's (onset and duration as fractions of the window, target shifts within +-max_shift_deg of
+    ``[stage1.strokes]``); for :class:`~handdyn.stage1.parameterisation.BoundaryInMap` the inner vector's,
+    then the postures' (POSTURE_BOUNDS_RAD per joint, a numerical guard, not a joint range).  A
+    :class:`~handdyn.stage1.parameterisation.StrokeActuator` (timing in s) has bounds that depend on each
+    window: refused."""
+    if isinstance(digit, BoundaryInMap):
+        ilo, ihi = digit_bounds(digit.inner, cfg, n_joints)
+        a, b = POSTURE_BOUNDS_RAD
+        return (np.concatenate([ilo, np.full(2 * n_joints, a)]), np.concatenate([ihi, np.full(2 * n_joints, b)]))
     lo, hi = bounds_array(cfg, n_joints)
     llo, lhi = np.log(lo).ravel(), np.log(hi).ravel()
-    if isinstance(digit, BoundaryInMap):
-        if not isinstance(digit.inner, SingleActuator):
-            raise InputError("a population map over the postures is implemented for the single actuator only")
-        a, b = POSTURE_BOUNDS_RAD
-        return (np.concatenate([llo, np.full(2 * n_joints, a)]), np.concatenate([lhi, np.full(2 * n_joints, b)]))
+    if isinstance(digit, RelativeStrokeActuator):
+        slo, shi = digit.stroke_bounds(np.radians(float(cfg["strokes"]["max_shift_deg"])), n_joints)
+        K = int(digit.n_extra)
+        return np.concatenate([llo] + [slo] * K), np.concatenate([lhi] + [shi] * K)
     if not isinstance(digit, SingleActuator):
-        raise InputError(f"no bounds for a central map over {digit!r} (its bounds depend on each window)")
+        raise InputError(f"no bounds for a central map over {digit!r} (its bounds depend on each window: "
+                         "use RelativeStrokeActuator for strokes)")
     return llo, lhi
 
 
@@ -237,12 +247,14 @@ def actuator_params(x, digit, D: int, J: int) -> np.ndarray:
 
 
 def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma", *, starts=None,
-                digit_w=None, iterations: int | None = None, digit=SINGLE) -> CentralResult:
+                digit_w=None, iterations: int | None = None, digit=SINGLE, bounds=None) -> CentralResult:
     """Identify the k inputs of R hands (``data`` with leading axes (R, D): D digits of J joints, P = D x
     ``digit.size(J)`` (6 D J for the single actuator) map outputs per hand); ``mu`` (R, P) or (P,), ``W``
     (R, P, k) or (P, k); ``starts`` (R, S, k) (default z = 0, the population mean); ``digit_w`` (R, D) which
     digits are fitted (default all).  Metrics are over every digit (the unfitted ones are then predictions).
-    ``cfg`` is the ``[stage1]`` table."""
+    ``cfg`` is the ``[stage1]`` table.  ``bounds``: (lo, hi) of the hands' vectors, each (R, P) or (P,)
+    (default :func:`digit_bounds` of ``digit`` for every digit; a parameterisation whose bounds depend on
+    the windows, such as :class:`~handdyn.stage1.parameterisation.StrokeActuator`, needs them given)."""
     R = int(data.theta.shape[0])
     D, J = int(data.theta.shape[1]), int(data.theta.shape[-1])
     P = D * digit.size(J)
@@ -256,8 +268,11 @@ def fit_central(data: FitData, dt: float, mu, W, cfg: dict, family: str = "gamma
     k = W.shape[-1]
     starts = np.zeros((R, 1, k)) if starts is None else np.asarray(starts, float).reshape(R, -1, k)
     digit_w = np.ones((R, D)) if digit_w is None else np.asarray(digit_w, float)
-    dlo, dhi = digit_bounds(digit, cfg, J)
-    llo, lhi = np.tile(dlo, D), np.tile(dhi, D)
+    if bounds is None:
+        dlo, dhi = digit_bounds(digit, cfg, J)
+        llo, lhi = np.tile(dlo, D), np.tile(dhi, D)
+    else:
+        llo, lhi = (np.broadcast_to(np.asarray(b, float), (R, P)) for b in bounds)
     lmc = cfg["lm"]
     n = int(data.theta.shape[2])
     kw = dict(family=family, n_grade=int(cfg["grade_steps"]))

@@ -3,13 +3,15 @@
 A parameterisation maps the parameter vector ``z`` of one *unit* (a digit, or a whole hand) to the residual
 vector of its simulated movement against the measurement over the whole analysis window (SPEC 5.3 weights:
 kinematic residuals in rad / angle_scale, torque residuals sqrt(w) (tau - tau*) / rms(tau*), and the frames
-before the onset as one residual per joint and kind).  Four are implemented:
+before the onset as one residual per joint and kind).  Five are implemented:
 
 * :class:`SingleActuator` -- the source's two-component actuator per joint: z = the 6J log-parameters of a
   chain of J joints (PARAM_NAMES rows x joints, row-major);
 * :class:`StrokeActuator` -- the same actuator with ``n_extra`` sub-movements (:mod:`handdyn.stage1.strokes`):
   z = 6J log-parameters then ``n_extra`` x (onset s, duration s, J target shifts rad);
-* :class:`BoundaryInMap` -- any of the two with the start and end postures as parameters too (instead of
+* :class:`RelativeStrokeActuator` -- the same with the strokes' onsets and durations as fractions of the
+  window's movement time, so that its bounds are the same for every window (a population map needs that);
+* :class:`BoundaryInMap` -- any of these with the start and end postures as parameters too (instead of
   the recording's): what a model that generates the whole movement from a few inputs needs;
 * :class:`CentralInputs` -- the central controller (:mod:`handdyn.stage1.central`,
   :mod:`handdyn.stage1.population`): z = the k inputs of one hand of D digits; their digit vectors (the
@@ -110,6 +112,62 @@ class StrokeActuator:
         return residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, int(self.n_extra))
 
 
+@dataclass(frozen=True)
+class RelativeStrokeActuator:
+    """The N-stroke actuator with its strokes' timing in units of the window: z = 6J log-parameters, then
+    ``n_extra`` x (onset u, duration v, J target shifts rad), the stroke starting u T after the digit's onset
+    and lasting v T, with T the window's movement time (``d.boundary.T``, s).  :class:`StrokeActuator` holds
+    onsets and durations in seconds, so its bounds depend on each window; here they do not (u in
+    [0, 1 - ``duration_min``], v in [``duration_min``, 1]), which is what a population map over many hands'
+    vectors needs (the same u means the same phase of every movement).  ``duration_min``: the shortest
+    stroke, a fraction of T (0.15 of a 1 s movement is the ``[stage1.strokes]`` min_duration_s).  ``aux``
+    unused."""
+
+    n_extra: int
+    duration_min: float = 0.15
+
+    def size(self, n_joints: int) -> int:
+        return n_params(n_joints) + int(self.n_extra) * (2 + n_joints)
+
+    def stroke_bounds(self, max_shift_rad: float, n_joints: int) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (2 + J,) of one stroke's (u, v, shifts)."""
+        dmin = float(self.duration_min)
+        lo = np.concatenate([[0.0, dmin], np.full(n_joints, -float(max_shift_rad))])
+        hi = np.concatenate([[1.0 - dmin, 1.0], np.full(n_joints, float(max_shift_rad))])
+        return lo, hi
+
+    def null_strokes(self, n_joints: int) -> np.ndarray:
+        """(n_extra * (2 + J),) strokes that change nothing (no shift), each starting at 30 % of the window
+        and lasting half of it: the stroke part of a vector built from a single-actuator fit, where a
+        population map over these vectors starts (what it learns about the strokes it learns from the
+        tracking error)."""
+        one = np.concatenate([[0.3, 0.5], np.zeros(n_joints)])
+        return np.tile(one, int(self.n_extra))
+
+    def absolute(self, z, T, n_joints: int):
+        """z with the strokes' (u, v) as (onset s, duration s) for a window of movement time ``T`` (s): the
+        :class:`StrokeActuator` vector of the same movement (numpy or traced)."""
+        xp = jnp if isinstance(z, jax.Array) or isinstance(T, jax.Array) else np
+        npar = n_params(n_joints)
+        st = z[npar:].reshape(int(self.n_extra), 2 + n_joints)
+        timing = st[:, :2] * T
+        return xp.concatenate([z[:npar], xp.concatenate([timing, st[:, 2:]], axis=1).ravel()])
+
+    def relative(self, z, T, n_joints: int):
+        """Inverse of :meth:`absolute`: a :class:`StrokeActuator` vector (onsets, durations in s) in units of
+        ``T``."""
+        z = np.asarray(z, float)
+        npar = n_params(n_joints)
+        st = z[npar:].reshape(int(self.n_extra), 2 + n_joints).copy()
+        st[:, :2] /= float(T)
+        return np.concatenate([z[:npar], st.ravel()])
+
+    def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
+        J = d.theta.shape[-1]
+        inner = residual_function(d, dt, n, family, n_sub, n_grade, angle_scale, torque_w, int(self.n_extra))
+        return lambda z: inner(self.absolute(z, d.boundary.T, J))
+
+
 SINGLE = SingleActuator()
 
 
@@ -122,7 +180,7 @@ class BoundaryInMap:
     time T stays the window's.  The frames before the onset are compared with the parameterised start
     posture (exactly, through ``FitData.pre_sum``).  ``aux`` is passed to ``inner``."""
 
-    inner: SingleActuator | StrokeActuator = SINGLE
+    inner: SingleActuator | StrokeActuator | RelativeStrokeActuator = SINGLE
 
     def size(self, n_joints: int) -> int:
         return self.inner.size(n_joints) + 2 * n_joints
@@ -153,7 +211,7 @@ class CentralInputs:
     digit vectors are ``clip(mu + W z, llo, lhi)`` (z itself is unbounded: the map's output is clipped to the
     bounds instead)."""
 
-    digit: SingleActuator | StrokeActuator | BoundaryInMap = SINGLE
+    digit: SingleActuator | StrokeActuator | RelativeStrokeActuator | BoundaryInMap = SINGLE
 
     def residual(self, d, aux, dt, angle_scale, torque_w, *, n, family, n_sub, n_grade):
         mu, W, digit_w, llo, lhi = aux

@@ -8,7 +8,11 @@ digits differ only in how strongly each joint is driven.  For a hand of D chains
 * the time functions shared across the digits, per joint position (``by_joint=True``: alpha_j and beta_j of
   joint j are the same in every digit, 2J inputs) or for the whole hand (``by_joint=False``: one alpha and
   one beta, 2 inputs);
-* the four gains (Kp_f, Kp_e, Kd_f, Kd_e) of every joint of every digit free (4DJ inputs).
+* the four gains (Kp_f, Kp_e, Kd_f, Kd_e) of every joint of every digit free (4DJ inputs);
+* with ``n_strokes`` N > 1, the sub-movement actuator (:mod:`handdyn.stage1.strokes`): the onset and the
+  duration of every extra stroke shared by the digits too (2 (N - 1) inputs; they all start at the hand's
+  onset, so the same seconds are the same instant for every digit), each digit's target shifts its own
+  (J (N - 1) per digit).
 
 In log-parameters this is an affine map with a fixed 0/1 matrix, ``log p = clip(W z)``
 (:func:`shared_timing_weights`), so the identification is the central controller's
@@ -16,6 +20,10 @@ In log-parameters this is an affine map with a fixed 0/1 matrix, ``log p = clip(
 through the shared entries).  The starts are those of the full identification
 (:func:`~handdyn.stage1.identify.screened_starts`, per digit) projected onto the shared subspace (the
 least-squares projection averages the digits' log alpha and log beta).
+
+With strokes the identification starts from the N = 1 solution (every extra stroke null: no shift, so the
+start is that solution's movement) at a few phases of the shortest window (onset at 20 % and 45 %, lasting
+30 % and 55 %), and keeps the best, so it is never worse than N = 1 in the cost.
 
 How it counts inputs (the issue's rule: every number fitted per hand or taken from its recording): the
 ``n_inputs`` fitted numbers, the onset (1), the digits' window ends (D) and the recorded start and end
@@ -30,7 +38,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from .central import CentralResult, fit_central, prepare_each, stack_hands
+from .central import CentralResult, digit_bounds, fit_central, prepare_each, stack_hands
+from .parameterisation import SINGLE
 from .identify import screened_starts
 from .problem import padded_length, padded_length_classes
 
@@ -38,28 +47,57 @@ from .problem import padded_length, padded_length_classes
 TIMING_ROWS = (4, 5)
 
 
-def shared_timing_weights(n_digits: int, n_joints: int, by_joint: bool = True) -> np.ndarray:
-    """W (6 D J, k) with k = n_timing + 4 D J: column c of z sets the log-parameters of the rows where W is 1.
-    The first 2J (``by_joint``) or 2 columns are the shared log alpha and log beta, then the gains of every
-    digit (digit-major, PARAM_NAMES rows 0-3, joints)."""
-    D, J = int(n_digits), int(n_joints)
+def shared_timing_weights(n_digits: int, n_joints: int, by_joint: bool = True, n_extra: int = 0) -> np.ndarray:
+    """W (D p, k) with p = 6J + (2 + J) ``n_extra`` (a :class:`~handdyn.stage1.parameterisation.StrokeActuator`
+    vector per digit) and k = n_timing + 4 D J + (2 + D J) ``n_extra``: column c of z sets the entries of the
+    digits' vectors where W is 1.  The first 2J (``by_joint``) or 2 columns are the shared log alpha and log
+    beta, then the gains of every digit (digit-major, PARAM_NAMES rows 0-3, joints), then each extra
+    stroke's shared onset and duration (s), then the digits' target shifts (stroke-major, digit, joint; rad)."""
+    D, J, K = int(n_digits), int(n_joints), int(n_extra)
     nt = 2 * J if by_joint else 2
-    W = np.zeros((D, 6, J, nt + 4 * D * J))
+    ng = nt + 4 * D * J
+    W = np.zeros((D, 6 * J + (2 + J) * K, ng + (2 + D * J) * K))
     for d in range(D):
+        lp = W[d, :6 * J].reshape(6, J, -1)
         for i, row in enumerate(TIMING_ROWS):
             for j in range(J):
-                W[d, row, j, i * J + j if by_joint else i] = 1.0
+                lp[row, j, i * J + j if by_joint else i] = 1.0
         for row in range(4):
             for j in range(J):
-                W[d, row, j, nt + (d * 4 + row) * J + j] = 1.0
-    return W.reshape(D * 6 * J, -1)
+                lp[row, j, nt + (d * 4 + row) * J + j] = 1.0
+        for e in range(K):
+            base = 6 * J + (2 + J) * e
+            W[d, base, ng + 2 * e] = 1.0                       # onset, shared
+            W[d, base + 1, ng + 2 * e + 1] = 1.0               # duration, shared
+            for j in range(J):
+                W[d, base + 2 + j, ng + 2 * K + (e * D + d) * J + j] = 1.0
+    return W.reshape(D * W.shape[1], -1)
 
 
-def inputs_per_hand(n_digits: int, n_joints: int, by_joint: bool = True) -> int:
+def inputs_per_hand(n_digits: int, n_joints: int, by_joint: bool = True, n_strokes: int = 1) -> int:
     """Every number of one hand's shared-timing model: the fitted inputs, the shared onset, the D window ends
     and the recorded start and end angles and velocities (4 D J)."""
     D, J = int(n_digits), int(n_joints)
-    return shared_timing_weights(D, J, by_joint).shape[1] + 1 + D + 4 * D * J
+    return shared_timing_weights(D, J, by_joint, int(n_strokes) - 1).shape[1] + 1 + D + 4 * D * J
+
+
+def stroke_bounds(T, cfg: dict, n_joints: int, n_extra: int):
+    """Bounds (R, D, (2 + J) n_extra) of shared strokes for hands whose digits' movement times are ``T``
+    (R, D) s: every digit's stroke lies within the hand's shortest window (onset >= 0 and at most T_min -
+    min_duration_s, duration in [min_duration_s, T_min]), shifts within +-max_shift_deg; the same for every
+    digit, so that a shared onset or duration is never clipped differently in two digits."""
+    T = np.asarray(T, float)
+    sc = cfg["strokes"]
+    dmin, smax = float(sc["min_duration_s"]), np.radians(float(sc["max_shift_deg"]))
+    tmin = np.broadcast_to(T.min(axis=-1, keepdims=True), T.shape)
+    one_lo = [np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * int(n_joints)
+    one_hi = [np.maximum(tmin - dmin, 0.0), np.maximum(tmin, dmin)] + [np.full_like(T, smax)] * int(n_joints)
+    return (np.concatenate([np.stack(one_lo, -1)] * int(n_extra), -1),
+            np.concatenate([np.stack(one_hi, -1)] * int(n_extra), -1))
+
+
+#: phases of the shortest window where the extra strokes start (onset, duration as fractions of it)
+STROKE_STARTS = ((0.2, 0.3), (0.2, 0.55), (0.45, 0.3), (0.45, 0.55))
 
 
 def project(log_params, W) -> np.ndarray:
@@ -75,18 +113,24 @@ class SharedTimingIdentifier:
     Parameters
     ----------
     by_joint : share alpha and beta per joint position (True, 2J timing inputs) or per hand (False, 2).
+    n_strokes : N, strokes per digit (1: the source's actuator); the extra strokes' onsets and durations
+        are shared by the digits, their target shifts are each digit's.
     model, family, iterations, n_starts, gain_max : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
 
-    ``fit(kin, chain)`` sets ``params_`` (D, 6, J), ``z_`` (k,), ``n_inputs_`` (k), ``rmse_deg_`` (D, J),
+    ``fit(kin, chain)`` sets ``params_`` (D, 6, J), ``strokes_`` (D, N - 1, 2 + J) (onset and duration s
+    after the hand's onset, shifts rad), ``z_`` (k,), ``n_inputs_`` (k), ``rmse_deg_`` (D, J),
     ``torque_nmse_`` (D, J) (over each digit's whole analysis window of ``n_frames_`` (D,) frames),
     ``onset_index_`` (D,) (all equal: the hand's onset) and ``result_``
     (:class:`~handdyn.stage1.central.CentralResult`).  ``fit_many(kins, chains)`` returns one fitted
     identifier per hand (batched by padded window length).
     """
 
-    def __init__(self, by_joint: bool = True, *, model=None, family: str | None = None,
+    def __init__(self, by_joint: bool = True, *, n_strokes: int = 1, model=None, family: str | None = None,
                  iterations: int | None = None, n_starts: int | None = None, gain_max: float | None = None):
         self.by_joint = bool(by_joint)
+        self.n_strokes = int(n_strokes)
+        if self.n_strokes < 1:
+            raise InputError(f"n_strokes must be at least 1, not {n_strokes}")
         self.gain_max = gain_max
         self.model = model
         self.family = family
@@ -126,12 +170,17 @@ class SharedTimingIdentifier:
                               iterations=self.iterations)
             if not res.success:
                 raise InputError("shared-timing fit: the simulation is not finite for some hand")
+            K = self.n_strokes - 1
+            strokes = np.zeros((len(idx), D, 0, 2 + J))
+            if K:
+                res, strokes = self._add_strokes(res, data, dt, cfg, fam, K)
+                W = shared_timing_weights(D, J, self.by_joint, K)
             frames = np.asarray(data.mask).sum(axis=-1) + np.asarray(data.pre_n)     # (R, D) whole windows
             for r, i in enumerate(idx):
-                f = SharedTimingIdentifier(self.by_joint, model=self.model, family=fam,
+                f = SharedTimingIdentifier(self.by_joint, n_strokes=self.n_strokes, model=self.model, family=fam,
                                            iterations=self.iterations, n_starts=self.n_starts,
                                            gain_max=self.gain_max)
-                f.z_, f.params_ = res.z[r], res.params[r]
+                f.z_, f.params_, f.strokes_ = res.z[r], res.params[r], strokes[r]
                 f.n_inputs_ = int(W.shape[1])
                 f.rmse_deg_, f.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
                 f.onset_index_ = np.asarray(ons[i])
@@ -139,3 +188,32 @@ class SharedTimingIdentifier:
                 f.result_ = CentralResult(*(np.asarray(v)[r] if isinstance(v, np.ndarray) else v for v in res))
                 out[i] = f
         return out
+
+    def _add_strokes(self, res1, data, dt, cfg, fam, K: int):
+        """The shared-stroke fit of the hands of ``data`` from their N = 1 result ``res1``: starts at the N = 1
+        inputs with K null strokes (no shift: every start is the N = 1 movement) at the phases of
+        :data:`STROKE_STARTS`, one LM over all inputs, the best start kept.  Returns the result and the strokes (R, D, K, 2 + J)."""
+        from .parameterisation import StrokeActuator
+        R, D, J = int(data.theta.shape[0]), int(data.theta.shape[1]), int(data.theta.shape[-1])
+        W = shared_timing_weights(D, J, self.by_joint, K)
+        k1 = int(res1.z.shape[1])
+        T = np.asarray(data.boundary.T)
+        tmin = T.min(axis=1)
+        starts = []
+        for u, v in STROKE_STARTS:
+            z = np.zeros((R, W.shape[1]))
+            z[:, :k1] = res1.z
+            z[:, k1:k1 + 2 * K:2] = u * tmin[:, None]
+            z[:, k1 + 1:k1 + 2 * K:2] = v * tmin[:, None]
+            starts.append(z)
+        starts = np.stack(starts, 1)                                        # (R, S, k)
+        lo_s, hi_s = stroke_bounds(T, cfg, J, K)
+        dlo, dhi = digit_bounds(SINGLE, cfg, J)
+        lo = np.concatenate([np.broadcast_to(dlo, (R, D, dlo.size)), lo_s], -1).reshape(R, -1)
+        hi = np.concatenate([np.broadcast_to(dhi, (R, D, dhi.size)), hi_s], -1).reshape(R, -1)
+        res = fit_central(data, dt, np.zeros(W.shape[0]), W, cfg, fam, starts=starts, iterations=self.iterations,
+                          digit=StrokeActuator(K), bounds=(lo, hi))
+        if not res.success:
+            raise InputError("shared-timing fit with strokes: the simulation is not finite for some hand")
+        strokes = res.x.reshape(R, D, -1)[..., 6 * J:].reshape(R, D, K, 2 + J)
+        return res, strokes

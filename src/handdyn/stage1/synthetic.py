@@ -111,7 +111,8 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
 
     ``sub_movements`` > 0 adds that many extra strokes per digit (:func:`draw_strokes`): the movement
     flexes in steps through intermediate target postures.  ``shared_timing``: the four digits of a trial
-    share alpha and beta per joint (the shared-timing hypothesis, :mod:`handdyn.stage1.shared_timing`)."""
+    share alpha and beta per joint (the shared-timing hypothesis, :mod:`handdyn.stage1.shared_timing`), and
+    their extra strokes' onsets and durations."""
     model = model or load_model()
     rng = np.random.default_rng(seed)
     seg = hand_segments(model, hand_length_mm / 1e3)
@@ -132,7 +133,7 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
         z = jnp.zeros_like(jnp.asarray(th0))
         bd = Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T)
         if sub_movements:
-            strokes = draw_strokes(rng, th0, th_end, T, sub_movements)
+            strokes = draw_strokes(rng, th0, th_end, T, sub_movements, shared=shared_timing)
             sim = simulate_strokes(params, strokes, chain, bd, dt, n, family=family)
         else:
             strokes = None
@@ -153,15 +154,19 @@ def make_synthetic_trials(n_trials: int, *, seed: int = 0, model: ModelParameter
     return out
 
 
-def draw_strokes(rng, theta0, theta_end, T: float, K: int) -> np.ndarray:
+def draw_strokes(rng, theta0, theta_end, T: float, K: int, shared: bool = False) -> np.ndarray:
     """Extra strokes (batch, 4, K, 5) for movements from ``theta0`` to ``theta_end`` (batch, 4, 3) rad in
     ``T`` s.  Stroke k + 1 (k = 1..K) starts at (0.25 + 0.5 (k - 1 + U[0.3, 0.6]) / K) T, lasts
     U[0.2, 0.35] T / K, and carries a fraction U[0.4, 0.6] / K of the net flexion (one fraction for a
     digit's joints, so the digit pauses as a whole): stroke 1 flexes to an intermediate posture, the later
-    strokes complete the flexion after a pause, as in the two-peaked velocity profiles of real grasps."""
+    strokes complete the flexion after a pause, as in the two-peaked velocity profiles of real grasps.
+    ``shared``: every digit of the batch gets the first draw's onsets and durations (trials are assembled
+    from digits of different draws, as :func:`_draw`'s shared timing)."""
     B = theta0.shape[0]
     onset = (0.25 + 0.5 * (np.arange(K) + rng.uniform(0.3, 0.6, (B, 4, K))) / K) * T
     dur = rng.uniform(0.2, 0.35, (B, 4, K)) / K * T
+    if shared:
+        onset, dur = np.broadcast_to(onset[:1, :1], onset.shape), np.broadcast_to(dur[:1, :1], dur.shape)
     frac = rng.uniform(0.4, 0.6, (B, 4, K)) / K
     shift = -frac[..., None] * (np.asarray(theta_end) - np.asarray(theta0))[:, :, None, :]
     return np.concatenate([onset[..., None], dur[..., None], shift], axis=-1)
@@ -371,6 +376,35 @@ def latent_hands(k_true: int, *, n_pop: int = 40, n_test: int = 2, seed: int = 0
                    # the hands start at their onset: no frames before it
                    jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4, 3)), jnp.zeros((n_test, 4)))
     return LatentHands(pop, data, params, zt, mu, W, dt)
+
+
+def with_strokes(L: LatentHands, strokes_rel, *, seed: int = 0, noise_deg: float = 0.2) -> LatentHands:
+    """The test hands of ``L`` simulated again with sub-movements (:mod:`handdyn.stage1.strokes`):
+    ``strokes_rel`` (n_test, 4, K, 2 + 3) per digit K strokes as :class:`~handdyn.stage1.parameterisation.
+    RelativeStrokeActuator` holds them (onset and duration as fractions of the digit's movement time T, then
+    the target shifts, rad); the same actuator parameters, boundary and windows, new Gaussian angle noise of
+    ``noise_deg``; the torque 'measurement' is the simulated torque."""
+    d = L.data
+    R, D, npad, J = (int(v) for v in d.theta.shape)
+    n = int(np.asarray(d.mask)[0, 0].sum())
+    st = np.array(strokes_rel, float)
+    T = np.asarray(d.boundary.T)
+    st[..., 0] *= T[..., None]
+    st[..., 1] *= T[..., None]
+    sim = simulate(L.params_true, d.chain, d.boundary, L.dt, n, strokes=jnp.asarray(st))
+    rng = np.random.default_rng(seed)
+    theta = np.asarray(sim.theta) + np.radians(noise_deg) * rng.normal(size=sim.theta.shape)
+
+    def padded(a, hold):
+        o = np.zeros((R, D, npad, J))
+        o[..., :n, :] = a
+        if hold:
+            o[..., n:, :] = a[..., -1:, :]
+        return jnp.asarray(o)
+
+    data = d._replace(theta=padded(theta, True), dtheta=padded(np.asarray(sim.dtheta), False),
+                      tau_star=padded(np.asarray(sim.tau), False))
+    return L._replace(data=data)
 
 
 def weakly_identified_fits(x_true, H, *, rng, scale: float = 0.03, floor: float = 1e-3) -> np.ndarray:
