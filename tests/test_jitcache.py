@@ -377,3 +377,45 @@ def test_kernels_are_released_when_the_process_nears_the_mapping_limit(monkeypat
     assert float(f(jnp.float64(1.5))) == 3.0
     jax.clear_caches()
     assert float(f(jnp.float64(2.5))) == 5.0
+
+
+_LAPACK_CHILD = textwrap.dedent("""
+    import json, sys
+    import jax, jax.numpy as jnp, numpy as np
+    from handdyn import _jitcache as jc
+    plain = jc.cached_jit(lambda x: jnp.sin(x) @ x)
+    solve = jc.cached_jit(lambda a, b: jnp.linalg.solve(a, b))
+    a = np.eye(3) * 2.0 + 0.1
+    y = plain(a)
+    before = "scipy.linalg" in sys.modules
+    x = solve(a, np.ones(3))
+    print(json.dumps({"stats": jc.stats, "scipy_linalg_before_solve": before,
+                      "y": [float(v).hex() for v in np.asarray(y).ravel()],
+                      "x": [float(v).hex() for v in np.asarray(x)]}))
+""")
+
+
+def test_a_stored_module_without_custom_calls_skips_the_lapack_registration(tmp_path):
+    """Loading a stored kernel that has no custom call does not register JAX's LAPACK handlers (which
+    imports all of scipy.linalg, 0.15-0.2 s of a short command); one with a LAPACK call still does, and both
+    give plain jax.jit's numbers."""
+    script = tmp_path / "child.py"
+    script.write_text(_LAPACK_CHILD)
+    env = dict(os.environ, HANDDYN_JAX_CACHE=str(tmp_path / "jax"),
+               PYTHONPATH=os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
+    env.pop("HANDDYN_TRACE_CACHE", None)
+
+    def child():
+        r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        return json.loads(r.stdout.strip().splitlines()[-1])
+    child()
+    two = child()
+    assert two["stats"]["loaded"] == 2
+    assert two["scipy_linalg_before_solve"] is False
+    a = np.eye(3) * 2.0 + 0.1
+    np.testing.assert_array_equal([float.fromhex(v) for v in two["x"]], np.asarray(jax.jit(
+        lambda a, b: jnp.linalg.solve(a, b))(a, np.ones(3))))
+    np.testing.assert_array_equal([float.fromhex(v) for v in two["y"]],
+                                  np.asarray(jax.jit(lambda x: jnp.sin(x) @ x)(a)).ravel())
+    assert jc._uses_custom_calls(b"..stablehlo.custom_call..") and not jc._uses_custom_calls(b"stablehlo.add")

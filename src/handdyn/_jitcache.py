@@ -211,6 +211,40 @@ def _trace_context() -> tuple:
         return ()
 
 
+# Calling a stored module makes JAX register its CPU LAPACK handlers first, which imports all of
+# scipy.linalg for the BLAS/LAPACK function pointers: 0.15-0.2 s of a short command (``forces``, ``fit``),
+# although no handdyn kernel calls LAPACK (Stage I's and Stage II's solves are written out in XLA
+# operations).  A module without any custom call needs no handler, so for such a module the registration
+# is skipped while it is lowered (a thread-local flag: other threads' lowerings are untouched).
+_no_custom_calls = threading.local()
+
+
+def _uses_custom_calls(mlir_bytes: bytes) -> bool:
+    """Whether a serialized StableHLO module has a custom call (the op's name is in the bytecode's strings;
+    a false positive only costs the registration)."""
+    return b"custom_call" in bytes(mlir_bytes)
+
+
+def _install_lapack_guard() -> None:
+    try:
+        from jax._src.export import _export as _ex
+        orig = _ex._ensure_backends_initialized
+    except Exception:   # private API gone: JAX registers the handlers as before
+        return
+    if getattr(orig, "handdyn_guard", False):
+        return
+
+    def ensure_backends_initialized(platforms):
+        if getattr(_no_custom_calls, "on", False):
+            return None
+        return orig(platforms)
+    ensure_backends_initialized.handdyn_guard = True
+    _ex._ensure_backends_initialized = ensure_backends_initialized
+
+
+_install_lapack_guard()
+
+
 class _Entry:
     """A callable over the flat dynamic leaves built from an :class:`~jax.export.Exported`."""
 
@@ -220,9 +254,16 @@ class _Entry:
         call.__name__ = call.__qualname__ = name
         self.jitted = jax.jit(call)
         self.out_tree = out_tree
+        self.lapack_free = not _uses_custom_calls(exp.mlir_module_serialized)
 
     def __call__(self, leaves):
-        return self.out_tree.unflatten(self.jitted(*leaves))
+        if not self.lapack_free:
+            return self.out_tree.unflatten(self.jitted(*leaves))
+        _no_custom_calls.on = True
+        try:
+            return self.out_tree.unflatten(self.jitted(*leaves))
+        finally:
+            _no_custom_calls.on = False
 
 
 def _encode_tree(td) -> dict:
