@@ -319,7 +319,8 @@ def prediction(a, work, data, preps, onsets, windows, full_log, subj, stems, dt,
         seen_data, seen = seen_part(test, [windows[i] for i in te_idx], [taus[i] for i in te_idx],
                                     [onsets[i] for i in te_idx], a.predict)
         win_te, on_te = [windows[i] for i in te_idx], [onsets[i] for i in te_idx]
-        jobs = [(h, k) for h in ("pca", "learned", "pca-boundary", "learned-boundary", "minjerk") for k in pks]
+        jobs = [(h, k) for h in ("pca", "learned", "pca-boundary", "learned-boundary") + STROKES + ("minjerk",)
+                for k in pks]
         jobs += [("full", 72), ("mean-movement", 0)]
         for hyp, k in jobs:
             out = work / f"predict_{hyp}_k{k:02d}_{s}.json"
