@@ -216,9 +216,11 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-def test_fresh_process_loads_instead_of_tracing(tmp_path):
+def _child_runner(tmp_path, source: str):
+    """A function that runs ``source`` in a fresh Python process with the trace cache on and its caches
+    under ``tmp_path``, and returns the JSON of its last output line."""
     script = tmp_path / "child.py"
-    script.write_text(_CHILD)
+    script.write_text(source)
     env = dict(os.environ, HANDDYN_JAX_CACHE=str(tmp_path / "jax"),
                PYTHONPATH=os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
     env.pop("HANDDYN_TRACE_CACHE", None)
@@ -227,6 +229,11 @@ def test_fresh_process_loads_instead_of_tracing(tmp_path):
         r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
         return json.loads(r.stdout.strip().splitlines()[-1])
+    return child
+
+
+def test_fresh_process_loads_instead_of_tracing(tmp_path):
+    child = _child_runner(tmp_path, _CHILD)
     one, two = child(), child()
     assert one["traces"] == 1 and one["stats"]["written"] == 1
     assert two["traces"] == 0 and two["stats"]["loaded"] == 1 and two["stats"]["exported"] == 0
@@ -399,16 +406,7 @@ def test_a_stored_module_without_custom_calls_skips_the_lapack_registration(tmp_
     """Loading a stored kernel that has no custom call does not register JAX's LAPACK handlers (which
     imports all of scipy.linalg, 0.15-0.2 s of a short command); one with a LAPACK call still does, and both
     give plain jax.jit's numbers."""
-    script = tmp_path / "child.py"
-    script.write_text(_LAPACK_CHILD)
-    env = dict(os.environ, HANDDYN_JAX_CACHE=str(tmp_path / "jax"),
-               PYTHONPATH=os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
-    env.pop("HANDDYN_TRACE_CACHE", None)
-
-    def child():
-        r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0, r.stderr
-        return json.loads(r.stdout.strip().splitlines()[-1])
+    child = _child_runner(tmp_path, _LAPACK_CHILD)
     child()
     two = child()
     assert two["stats"]["loaded"] == 2
