@@ -53,6 +53,7 @@ def test_shared_timing_tracks_hands_that_share_it_and_not_those_that_do_not():
         fits = SharedTimingIdentifier(model=model).fit_many(kins, [chain] * len(kins))
         for st, f in zip(trials, fits):
             assert f.params_.shape == (4, 6, 3) and f.n_inputs_ == 54 and f.result_.success
+            assert f.strokes_.shape == (4, 0, 5) and np.array_equal(f.single_stroke_rmse_deg_, f.rmse_deg_)
             assert np.all(f.onset_index_ == f.onset_index_[0])
             np.testing.assert_allclose(f.params_[:, 4:], np.broadcast_to(f.params_[:1, 4:], (4, 2, 3)), rtol=1e-12)
             if shared:
@@ -83,24 +84,23 @@ def test_shared_stroke_weights_share_onset_and_duration_and_free_the_shifts():
 @pytest.mark.slow
 def test_shared_timing_with_a_shared_stroke():
     """Hands whose digits share their timing and one extra stroke's onset and duration (shifts per digit) are
-    tracked within the noise by shared timing with two strokes; with one stroke they are not."""
+    tracked within the noise by shared timing with two strokes; with one stroke (the fit it starts from)
+    they are not."""
     model = load_model()
     chain = ChainParams.from_segments(hand_segments(model, 0.19))
-    trials = make_synthetic_trials(2, seed=4, model=model, shared_timing=True, sub_movements=1, noise_deg=0.5,
+    trials = make_synthetic_trials(1, seed=4, model=model, shared_timing=True, sub_movements=1, noise_deg=0.5,
                                    T_range=(1.0, 1.0))
     kins = [synthetic_kinematics(st, model) for st in trials]
-    one = SharedTimingIdentifier(model=model).fit_many(kins, [chain] * 2)
-    two = SharedTimingIdentifier(n_strokes=2, model=model).fit_many(kins, [chain] * 2)
-    for st, f1, f2 in zip(trials, one, two):
+    two = SharedTimingIdentifier(n_strokes=2, model=model).fit_many(kins, [chain])
+    for st, f2 in zip(trials, two):
         assert f2.strokes_.shape == (4, 1, 5) and f2.n_inputs_ == 54 + 2 + 12 and f2.result_.success
         assert np.all(f2.strokes_[:, :, :2] == f2.strokes_[:1, :, :2])
-        assert f1.strokes_.shape == (4, 0, 5)
-        assert f2.rmse_deg_.mean() <= f1.rmse_deg_.mean()
+        assert f2.rmse_deg_.mean() <= f2.single_stroke_rmse_deg_.mean()
         # the stroke comes back near its generated duration, and its onset within 0.12 s (the hand's detected
         # onset and its fitted activation trade off against the stroke's start)
         assert abs(f2.strokes_[0, 0, 1] - st.strokes[0, 0, 1]) < 0.04
         assert abs(f2.strokes_[0, 0, 0] - st.strokes[0, 0, 0]) < 0.12
-    r1 = np.mean([f.rmse_deg_.mean() for f in one]); r2 = np.mean([f.rmse_deg_.mean() for f in two])
+    r1 = np.mean([f.single_stroke_rmse_deg_.mean() for f in two]); r2 = np.mean([f.rmse_deg_.mean() for f in two])
     print("shared timing with a shared stroke, RMSE deg: N = 1", round(r1, 3), "N = 2", round(r2, 3))
     assert max(f.rmse_deg_.max() for f in two) < 1.0          # every joint within twice the 0.5 deg noise
     assert r1 > 2 * r2

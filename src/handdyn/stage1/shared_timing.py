@@ -119,6 +119,7 @@ class SharedTimingIdentifier:
 
     ``fit(kin, chain)`` sets ``params_`` (D, 6, J), ``strokes_`` (D, N - 1, 2 + J) (onset and duration s
     after the hand's onset, shifts rad), ``z_`` (k,), ``n_inputs_`` (k), ``rmse_deg_`` (D, J),
+    ``single_stroke_rmse_deg_`` (D, J) (the N = 1 fit the strokes started from; ``rmse_deg_`` for N = 1),
     ``torque_nmse_`` (D, J) (over each digit's whole analysis window of ``n_frames_`` (D,) frames),
     ``onset_index_`` (D,) (all equal: the hand's onset) and ``result_``
     (:class:`~handdyn.stage1.central.CentralResult`).  ``fit_many(kins, chains)`` returns one fitted
@@ -172,6 +173,7 @@ class SharedTimingIdentifier:
                 raise InputError("shared-timing fit: the simulation is not finite for some hand")
             K = self.n_strokes - 1
             strokes = np.zeros((len(idx), D, 0, 2 + J))
+            single = res
             if K:
                 res, strokes = self._add_strokes(res, data, dt, cfg, fam, K)
                 W = shared_timing_weights(D, J, self.by_joint, K)
@@ -181,6 +183,7 @@ class SharedTimingIdentifier:
                                            iterations=self.iterations, n_starts=self.n_starts,
                                            gain_max=self.gain_max)
                 f.z_, f.params_, f.strokes_ = res.z[r], res.params[r], strokes[r]
+                f.single_stroke_rmse_deg_ = single.rmse_deg[r]
                 f.n_inputs_ = int(W.shape[1])
                 f.rmse_deg_, f.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
                 f.onset_index_ = np.asarray(ons[i])
