@@ -74,6 +74,7 @@ def main(argv=None):
             fits = SharedTimingIdentifier(by_joint, n_strokes=a.strokes, model=model).fit_many(kins, chains)
             rec = {"variant": tag, "subject": s, "recordings": [f.stem for f in mine],
                    "strokes": [f.strokes_.tolist() for f in fits],
+                   "single_stroke_rmse_deg": [f.single_stroke_rmse_deg_.tolist() for f in fits],
                    "rmse_deg": [f.rmse_deg_.tolist() for f in fits],
                    "torque_nmse": [f.torque_nmse_.tolist() for f in fits],
                    "onset": [int(f.onset_index_[0]) for f in fits], "n_inputs_fitted": fits[0].n_inputs_,
@@ -97,6 +98,10 @@ def main(argv=None):
                             "per_joint_mean_deg": rm.mean(axis=(0, 1)).tolist(),
                             "per_digit_mean_deg": rm.mean(axis=(0, 2)).tolist(),
                             "mean_bic_per_hand": float(bic.mean()),
+                            # the N = 1 fits the strokes started from (the same hands and windows)
+                            "single_stroke_grand_mean_rmse_deg": float(np.mean(np.concatenate(
+                                [np.asarray(r["single_stroke_rmse_deg"]) for r in recs]))) if all(
+                                "single_stroke_rmse_deg" in r for r in recs) else None,
                             "wall_s": float(sum(r["wall_s"] for r in recs))}
         e = summary[tag]
         print(f"{tag}: {e['hands']} hands, {e['inputs_per_hand']} inputs per hand ({e['inputs_fitted']} fitted), "
