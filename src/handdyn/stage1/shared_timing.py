@@ -38,10 +38,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from .central import CentralResult, digit_bounds, fit_central, prepare_each, stack_hands
-from .parameterisation import SINGLE
+from .central import CentralResult, fit_central, prepare_each, stack_hands
 from .identify import screened_starts
 from .problem import padded_length, padded_length_classes
+from .strokes import vector_bounds
 
 #: rows of the 6 actuator parameters (PARAM_NAMES order) that the digits share: alpha and beta
 TIMING_ROWS = (4, 5)
@@ -79,21 +79,6 @@ def inputs_per_hand(n_digits: int, n_joints: int, by_joint: bool = True, n_strok
     and the recorded start and end angles and velocities (4 D J)."""
     D, J = int(n_digits), int(n_joints)
     return shared_timing_weights(D, J, by_joint, int(n_strokes) - 1).shape[1] + 1 + D + 4 * D * J
-
-
-def stroke_bounds(T, cfg: dict, n_joints: int, n_extra: int):
-    """Bounds (R, D, (2 + J) n_extra) of shared strokes for hands whose digits' movement times are ``T``
-    (R, D) s: every digit's stroke lies within the hand's shortest window (onset >= 0 and at most T_min -
-    min_duration_s, duration in [min_duration_s, T_min]), shifts within +-max_shift_deg; the same for every
-    digit, so that a shared onset or duration is never clipped differently in two digits."""
-    T = np.asarray(T, float)
-    sc = cfg["strokes"]
-    dmin, smax = float(sc["min_duration_s"]), np.radians(float(sc["max_shift_deg"]))
-    tmin = np.broadcast_to(T.min(axis=-1, keepdims=True), T.shape)
-    one_lo = [np.zeros_like(T), np.full_like(T, dmin)] + [np.full_like(T, -smax)] * int(n_joints)
-    one_hi = [np.maximum(tmin - dmin, 0.0), np.maximum(tmin, dmin)] + [np.full_like(T, smax)] * int(n_joints)
-    return (np.concatenate([np.stack(one_lo, -1)] * int(n_extra), -1),
-            np.concatenate([np.stack(one_hi, -1)] * int(n_extra), -1))
 
 
 #: phases of the shortest window where the extra strokes start (onset, duration as fractions of it)
@@ -210,10 +195,9 @@ class SharedTimingIdentifier:
             z[:, k1 + 1:k1 + 2 * K:2] = v * tmin[:, None]
             starts.append(z)
         starts = np.stack(starts, 1)                                        # (R, S, k)
-        lo_s, hi_s = stroke_bounds(T, cfg, J, K)
-        dlo, dhi = digit_bounds(SINGLE, cfg, J)
-        lo = np.concatenate([np.broadcast_to(dlo, (R, D, dlo.size)), lo_s], -1).reshape(R, -1)
-        hi = np.concatenate([np.broadcast_to(dhi, (R, D, dhi.size)), hi_s], -1).reshape(R, -1)
+        # every digit's strokes bounded by the hand's shortest window: a shared onset or duration is never
+        # clipped differently in two digits
+        lo, hi = (b.reshape(R, -1) for b in vector_bounds(cfg, np.repeat(tmin, D), K, J))
         res = fit_central(data, dt, np.zeros(W.shape[0]), W, cfg, fam, starts=starts, iterations=self.iterations,
                           digit=StrokeActuator(K), bounds=(lo, hi))
         if not res.success:

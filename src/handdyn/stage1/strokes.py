@@ -206,7 +206,7 @@ def _bounds(cfg, T, n_joints: int = 3):
     return lo, hi
 
 
-def _xbounds(cfg, T, K, n_joints: int = 3):
+def vector_bounds(cfg, T, K, n_joints: int = 3):
     """Bounds (D, 6J + (2 + J) K) of the parameter vectors of digits with K extra strokes."""
     lo, hi = bounds_array(cfg, n_joints)
     slo, shi = _bounds(cfg, T, n_joints)
@@ -340,7 +340,7 @@ def add_strokes(P: FitProblem, onset, params1, cfg: dict, family: str, n_max: in
         fams = [(xg, ccost), (xs, fcost), (xe, ecost)]
         orders = [np.argsort(np.where(np.isfinite(c), c, np.inf), axis=1) for _, c in fams]
         starts = np.stack([fams[i % 3][0][np.arange(D), orders[i % 3][:, i // 3]] for i in range(S)], axis=1)
-        xlo, xhi = _xbounds(cfg, T, K, J)
+        xlo, xhi = vector_bounds(cfg, T, K, J)
         sol = run_starts(solver, StrokeActuator(K), starts, data, xlo, xhi, None, dt, ascale, tw, **kw_fit)
         z, c = sol.z, sol.cost
         c = np.where(np.isfinite(c), c, np.inf)
