@@ -727,8 +727,14 @@ def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", f
                if kind in STROKE_CONTROLLERS else [])
     X = np.concatenate([np.log(P).reshape(R, D, 6 * J)] + strokes + [np.asarray(bd.theta0), np.asarray(bd.theta_end)],
                        axis=2)
-    p = digit.size(J)
-    return digit, X.reshape(R, -1), (D, p // J, J) if p % J == 0 else (D, p)
+    return digit, X.reshape(R, -1), _map_layout(digit, D, J)
+
+
+def _map_layout(digit, n_chains: int, n_joints: int) -> tuple:
+    """The layout a map of ``digit`` vectors is stored with: (chains, rows, joints) where the vector is a rows
+    x joints grid, else (chains, numbers per chain) (the stroke maps)."""
+    p = digit.size(n_joints)
+    return (n_chains, p // n_joints, n_joints) if p % n_joints == 0 else (n_chains, p)
 
 
 def controller_digit(kind: str):
@@ -859,7 +865,7 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     digit = controller_digit(controller)
     J = len(lay.joints[0])
     p = digit.size(J)
-    want = (lay.n_chains, p // J, J) if p % J == 0 else (lay.n_chains, p)
+    want = _map_layout(digit, lay.n_chains, J)
     if tuple(cmap.layout_) != want:
         if cmap.layout_[0] == want[0] and (len(cmap.layout_) == 2 or cmap.layout_[-1] == J):
             raise InputError(f"the controller map generates {int(np.prod(cmap.layout_[1:]))} numbers per chain; "
