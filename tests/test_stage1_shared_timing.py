@@ -8,7 +8,9 @@ import pytest
 from handdyn.core.anthropometry import hand_segments
 from handdyn.core.dynamics import ChainParams
 from handdyn.core.parameters import load_model
-from handdyn.stage1.shared_timing import (SharedTimingIdentifier, inputs_per_hand, project,
+from handdyn.errors import InputError
+from handdyn.model import load_hand_model
+from handdyn.stage1.shared_timing import (SharedTimingIdentifier, inputs_per_hand, joint_roles, project,
                                           shared_timing_weights)
 from handdyn.stage1.synthetic import make_synthetic_trials, synthetic_kinematics
 
@@ -104,3 +106,50 @@ def test_shared_timing_with_a_shared_stroke():
     print("shared timing with a shared stroke, RMSE deg: N = 1", round(r1, 3), "N = 2", round(r2, 3))
     assert max(f.rmse_deg_.max() for f in two) < 1.0          # every joint within twice the 0.5 deg noise
     assert r1 > 2 * r2
+
+
+def test_joint_roles_pair_the_thumb_with_the_fingers_by_homology():
+    """The whole hand's thumb (CMC flexion, CMC ab/adduction, MCP, IP) shares its time functions with the
+    fingers' (MCP ab/adduction, MCP, PIP, DIP) by role: flexion joints counted from the tip, ab/adduction with
+    ab/adduction; the seed's fingers keep their places, so their map is the one of today."""
+    seed = load_hand_model(None)
+    r, names = joint_roles(seed)
+    np.testing.assert_array_equal(r, np.tile(np.arange(3), (4, 1)))
+    assert names == ("mcp", "pip", "dip")
+    np.testing.assert_array_equal(shared_timing_weights(4, 3, True, 1, r), shared_timing_weights(4, 3, True, 1))
+    hand = load_hand_model("whole-hand")
+    r, names = joint_roles(hand)
+    role = {(c.name, j): int(r[i, k]) for i, c in enumerate(hand.chains) for k, j in enumerate(c.joint_names)}
+    for finger in ("index", "middle", "ring", "little"):
+        assert role["thumb", "cmc_fe"] == role[finger, "mcp"]
+        assert role["thumb", "cmc_aa"] == role[finger, "mcp_aa"]
+        assert role["thumb", "mcp"] == role[finger, "pip"]
+        assert role["thumb", "ip"] == role[finger, "dip"]
+    assert len(set(role.values())) == 4 and names == ("cmc_fe/mcp", "cmc_aa/mcp_aa", "mcp/pip", "ip/dip")
+    D, J = 5, 4
+    W = shared_timing_weights(D, J, True, roles=r)
+    z = np.random.default_rng(3).normal(size=W.shape[1])
+    p = (W @ z).reshape(D, 6, J)
+    for row in (4, 5):                                       # alpha and beta: equal within a role, else not
+        vals = {role[c.name, j]: p[i, row, k] for i, c in enumerate(hand.chains) for k, j in enumerate(c.joint_names)}
+        for (c, j), q in role.items():
+            i = hand.chain_names.index(c)
+            assert p[i, row, hand.chains[i].joint_names.index(j)] == vals[q]
+        assert len(set(vals.values())) == 4
+    assert len(np.unique(p[:, :4])) == 4 * D * J              # every gain free
+    # 8 timing and 80 gains fitted; the shared onset, 5 window ends, 80 recorded start and end states
+    assert W.shape[1] == 88 and inputs_per_hand(D, J, roles=r) == 88 + 1 + 5 + 80
+    with pytest.raises(InputError, match="roles"):
+        shared_timing_weights(D, J, True, roles=r[:4])
+
+
+def test_joint_roles_refuse_chains_of_different_sizes(tmp_path):
+    """Shared timing pairs joints of chains of one size: a model with a three-joint and a four-joint chain is
+    refused by name."""
+    hand = load_hand_model("whole-hand")
+    from dataclasses import replace
+
+    short = replace(hand.chains[1], joints=hand.chains[1].joints[1:], segments=hand.chains[1].segments[1:])
+    mixed = replace(hand, chains=(hand.chains[0], short) + tuple(hand.chains[2:]))
+    with pytest.raises(InputError, match="one size"):
+        joint_roles(mixed)

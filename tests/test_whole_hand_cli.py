@@ -245,6 +245,54 @@ def test_ten_generated_whole_hand_trials_below_one_degree():
     assert max(worst) < 1.0, worst
 
 
+@pytest.mark.slow
+@FITS
+def test_shared_timing_on_the_whole_hand(generated, tmp_path, cli):
+    """``--controller shared-timing`` on the whole hand (issue 23): the thumb shares its time functions with the
+    fingers by role (CMC flexion with the MCPs, CMC ab/adduction with the MCP ab/adductions, MCP with the
+    PIPs, IP with the DIPs).  Generated hands whose chains share them so (0.5 deg noise) are tracked within
+    1 deg at every degree of freedom by 88 fitted inputs (instead of 120), with the hand's onset searched
+    (the whole hand's ``onset_search = "always"``); the hand generated with every chain's own timing is
+    tracked markedly worse (the hypothesis can lose)."""
+    from handdyn.examples import glove_table, make_whole_hand_trials
+    from handdyn.stage1.shared_timing import joint_roles
+
+    hand = load_hand_model("whole-hand")
+    roles, _ = joint_roles(hand)
+    worst, means = [], []
+    for seed in (1, 2):
+        st = make_whole_hand_trials(hand, 1, seed=seed, timing_roles=roles, hand_length_mm=HAND_MM)[0]
+        assert st.params[0, 4, 0] == st.params[1, 4, 1]          # thumb CMC FE and index MCP: one alpha
+        src = tmp_path / f"shared{seed}"
+        src.mkdir()
+        pd.DataFrame(glove_table(st, seed)).to_csv(src / "glove.csv", index=False, float_format="%.6f")
+        (src / "glove.json").write_text(json.dumps({"hand_length_mm": HAND_MM, "subject": "gen"}), encoding="utf-8")
+        out = tmp_path / f"st{seed}"
+        r = cli("fit", src / "glove.csv", "--model", "whole-hand", "--controller", "shared-timing", "-o", out,
+                "-q", "--no-figure")
+        assert r.code == 0, r
+        s = json.loads((out / "summary.json").read_text())
+        assert s["inputs"] == 174 and s["timing_roles"] == ["cmc_fe/mcp", "cmc_aa/mcp_aa", "mcp/pip", "ip/dip"]
+        prm = s["params"]
+        for f in ("index", "middle", "ring", "little"):
+            for a, b in (("cmc_fe", "mcp"), ("cmc_aa", "mcp_aa"), ("mcp", "pip"), ("ip", "dip")):
+                for row in ("alpha", "beta"):
+                    assert prm["thumb"][row][a] == pytest.approx(prm[f][row][b], rel=1e-12)
+        assert len(set(s["onset_s"].values())) == 1
+        rm = [v for c in s["rmse_deg"].values() for v in c.values()]
+        worst.append(max(rm)); means.append(float(np.mean(rm)))
+    out = tmp_path / "own"
+    r = cli("fit", generated[0], "--model", "whole-hand", "--controller", "shared-timing", "-o", out, "-q",
+            "--no-figure")
+    assert r.code == 0, r
+    own = float(np.mean([v for c in json.loads((out / "summary.json").read_text())["rmse_deg"].values()
+                         for v in c.values()]))
+    print("whole-hand shared timing, RMSE deg: shared hands worst", np.round(worst, 3), "mean", np.round(means, 3),
+          "; a hand of independent chains mean", round(own, 3))
+    assert max(worst) < 1.0
+    assert own > 1.5 * max(means)
+
+
 # ---------------------------------------------------------------------------------------------- real data
 @pytest.mark.slow
 @pytest.mark.shared_data

@@ -463,11 +463,16 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
     model, lay = hand.parameters, hand.layout
     fg = _gravity_setting(gravity, model, gravity_control or "compensated")
     fp = _passive_setting(passive, hand)
-    if (central is not None or controller in ("shared-timing", "minjerk")) and len(hand.group_index()) != 1:
-        # one map generates one stacked problem: chains of different joints (or kinds) do not stack
-        raise InputError("the central controller (Ch. V) maps chains that share their joints (one chain group); "
-                         "the model's chains form the groups " + "; ".join(
-                             ", ".join(lay.chains[i] for i in g) for g in hand.group_index()), file=model_path,
+    # shared timing pairs the chains' joints by role, so chains of one size stack (the whole hand's thumb
+    # beside its fingers); a map generates one stacked problem of chains that share their joints
+    by_size = controller == "shared-timing"
+    if (central is not None or controller in ("shared-timing", "minjerk")) and len(hand.group_index(
+            by_size=by_size)) != 1:
+        raise InputError(("shared timing couples chains of one size and kind" if by_size else
+                          "the central controller (Ch. V) maps chains that share their joints (one chain group)") +
+                         "; the model's chains form the groups " + "; ".join(
+                             ", ".join(lay.chains[i] for i in g) for g in hand.group_index(by_size=by_size)),
+                         file=model_path,
                          hint="fit with --controller full")
     if controller == "minjerk":
         return _run_minjerk(Path(trial_path), out, hand, int(inputs), hand_length=hand_length,
@@ -614,13 +619,15 @@ def _load_map(path):
     return CentralMap.from_dict(d.get("map", d))
 
 
-def _hand_chain(hand, trial, fp: "FitPassive | None" = None, fg: "FitGravity | None" = None):
+def _hand_chain(hand, trial, fp: "FitPassive | None" = None, fg: "FitGravity | None" = None,
+                by_size: bool = False):
     """The dynamics of all the chains of a one-group model (the central controller's hand) for ``trial``,
     carrying the passive joint moments of ``fp`` when it is on, and the weight of ``fg`` when the actuator
-    holds it (``--gravity-control actuator``: simulated, and in the reference torque)."""
+    holds it (``--gravity-control actuator``: simulated, and in the reference torque).  ``by_size``: the
+    chains need only one size and kind (:meth:`handdyn.model.Model.group_index`)."""
     (group,) = hand.chain_groups(trial.hand_length_m, trial.hand_breadth_m,
                                  passive=None if fp is None else fp.coefficients,
-                                 gravity=None if fg is None else fg.chains)
+                                 gravity=None if fg is None else fg.chains, by_size=by_size)
     return group.chain
 
 
@@ -835,11 +842,12 @@ def _hand_summary(trial, trial_path, lay, controller, fitted, dt, extra: dict) -
     from ..core.results import provenance
     from ..stage1.actuator import params_table
 
-    joints = lay.joints[0]
-    per = lambda a: {d: {j: float(a[i, m]) for m, j in enumerate(joints)} for i, d in enumerate(lay.chains)}
+    # each chain's own joints (a shared-timing hand may hold chains of different joints)
+    per = lambda a: {d: {j: float(a[i, m]) for m, j in enumerate(lay.joints[i])} for i, d in enumerate(lay.chains)}
     return {"command": "fit", **provenance(), "controller": controller, **extra,
             "input": {"file": str(trial_path), "sha256": trial.extra.get("sha256"), **trial.metadata()},
-            "z": fitted.z_.tolist(), "params": params_table(fitted.params_, lay.chains, joints),
+            "z": fitted.z_.tolist(),
+            "params": {d: params_table(fitted.params_[i], joint_names=lay.joints[i]) for i, d in enumerate(lay.chains)},
             "rmse_deg": per(fitted.rmse_deg_), "torque_nmse": per(fitted.torque_nmse_),
             "onset_s": {d: float(fitted.onset_index_[i] * dt) for i, d in enumerate(lay.chains)},
             "success": bool(fitted.result_.success), "message": fitted.result_.message,
@@ -930,7 +938,7 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
     from ..stage1.central import prepare_hands
     from ..stage1.identify import stage1_config
     from ..stage1.selection import fit_window
-    from ..stage1.shared_timing import SharedTimingIdentifier, inputs_per_hand
+    from ..stage1.shared_timing import SharedTimingIdentifier, inputs_per_hand, joint_roles
 
     model, lay = hand.parameters, hand.layout
     cfg = stage1_config(model, fg.gain_max_with(fp))
@@ -940,23 +948,27 @@ def _run_shared_timing(trial_path, out, hand, *, hand_length, hand_breadth, fill
         raise InputError(f"no trial files matching {glob!r}", file=trial_path)
     D, J = lay.n_chains, len(lay.joints[0])
     K = n_strokes - 1
-    n_in = inputs_per_hand(D, J, n_strokes=n_strokes)
-    extra = {"inputs": n_in, "n_strokes": n_strokes, "inputs_counted": (
-        f"{n_in - 1 - D - 4 * D * J} fitted (alpha, beta per joint position shared by the "
-        f"chains, 4 gains per joint and chain" + (f", {K} extra stroke(s): onset and duration shared by the chains, "
-                                                   "a target shift per joint and chain" if K else "") +
+    roles, role_names = joint_roles(hand)
+    n_in = inputs_per_hand(D, J, n_strokes=n_strokes, roles=roles)
+    extra = {"inputs": n_in, "n_strokes": n_strokes, "timing_roles": list(role_names), "inputs_counted": (
+        f"{n_in - 1 - D - 4 * D * J} fitted (alpha, beta per joint role shared by the chains: "
+        f"{', '.join(role_names)}; 4 gains per joint and chain" + (
+            f"; {K} extra stroke(s): onset and duration shared by the chains, a target shift per joint and "
+            "chain" if K else "") +
         f"), the shared onset, {D} window ends and {4 * D * J} recorded start and end angles and velocities")}
     rows = []
     with OutputDir(out, force=force) as od:
         for p in paths:
             trial = O.read(p, hand_length, hand_breadth, fill_gaps, lay)
             kin, _, _ = fit_window(trial, model, cut, lowpass)
-            chain = _hand_chain(hand, trial, fp, fg)
+            chain = _hand_chain(hand, trial, fp, fg, by_size=True)
             try:
-                f = SharedTimingIdentifier(n_strokes=n_strokes, model=model, gain_max=fg.gain_max_with(fp)).fit(kin, chain)
+                f = SharedTimingIdentifier(n_strokes=n_strokes, roles=roles, model=model,
+                                           gain_max=fg.gain_max_with(fp)).fit(kin, chain)
             except InputError as e:
                 raise InputError(e.reason, file=p, column=e.column, hint=e.hint) from None
-            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fg.gain_max_with(fp))
+            data, dt, ons, _ = prepare_hands([kin], [chain], model, [f.onset_index_], fg.gain_max_with(fp),
+                                             same_joints=False)
             flat = jax.tree_util.tree_map(lambda a: a[0], data)
             prefix = f"{p.stem}/" if folder else ""
             od.write_csv(f"{prefix}simulated.csv",

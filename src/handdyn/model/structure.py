@@ -354,17 +354,20 @@ class Model:
             return 1.0
         return thickness_scale(self.parameters, hand_length_m, hand_breadth_m)
 
-    def group_index(self, generic: bool = False) -> tuple[tuple[int, ...], ...]:
+    def group_index(self, generic: bool = False, by_size: bool = False) -> tuple[tuple[int, ...], ...]:
         """The chains (indices) of each of :meth:`chain_groups`' groups, without building their dynamics:
         chains with the same joint names and the same kind (planar three-link or generic; all generic when
-        ``generic``, as under gravity or with passive moments), in the order of each group's first chain."""
+        ``generic``, as under gravity or with passive moments), in the order of each group's first chain.
+        ``by_size``: chains with the same number of joints and the same kind, whatever their joints' names
+        (the whole hand's thumb beside its fingers: a controller that couples every chain of a hand)."""
         keys: dict = {}
         for i, c in enumerate(self.chains):
-            keys.setdefault((not generic and c.is_planar_three_link(), c.joint_names), []).append(i)
+            keys.setdefault((not generic and c.is_planar_three_link(), c.n_joints if by_size else c.joint_names),
+                            []).append(i)
         return tuple(tuple(idx) for idx in keys.values())
 
     def chain_groups(self, hand_length_m: float, hand_breadth_m: float | None = None,
-                     gravity=None, passive=None) -> tuple[ChainGroup, ...]:
+                     gravity=None, passive=None, by_size: bool = False) -> tuple[ChainGroup, ...]:
         """The model's chains for a hand of length ``hand_length_m`` and breadth ``hand_breadth_m`` (m), in
         :class:`ChainGroup` s: chains with the same joint names and the same kind are stacked together, in
         the order of their first chain.  Planar three-link chains take the closed form (the seed's four
@@ -379,12 +382,15 @@ class Model:
 
         ``passive``: None (the source's Stage I: no passive tissue) or {chain index: (J, 4) cubic coefficients
         per joint} (:attr:`~handdyn.core.chain.SerialChain.passive`; a chain not named gets zeros); with it,
-        too, every chain takes the generic serial chain, carrying its passive joint moments."""
+        too, every chain takes the generic serial chain, carrying its passive joint moments.
+
+        ``by_size``: chains are grouped by their number of joints and kind only (:meth:`group_index`); a
+        group's ``joint_names`` are then its first chain's, and each chain's own are its :class:`Chain`'s."""
         scale = self.thickness_scale(hand_length_m, hand_breadth_m)
         g = None if gravity is None else np.asarray(gravity, float).reshape(3)
         generic = g is not None or passive is not None
         groups = []
-        for idx in self.group_index(generic=generic):
+        for idx in self.group_index(generic=generic, by_size=by_size):
             planar = not generic and self.chains[idx[0]].is_planar_three_link()
             names = self.chains[idx[0]].joint_names
             chain = (self.planar_params if planar else self.serial_chains)(hand_length_m, scale, list(idx))

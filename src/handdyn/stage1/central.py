@@ -375,14 +375,15 @@ def rmse_vs_k(data: FitData, dt: float, maps: list[CentralMap], ks, cfg: dict, f
 
 
 # ------------------------------------------------------------------------------------ from kinematics
-def prepare_each(kins, chains, model=None, onsets=None, gain_max: float | None = None):
+def prepare_each(kins, chains, model=None, onsets=None, gain_max: float | None = None, same_joints: bool = True):
     """Per-hand Stage I preparation (windows, onsets): returns (problems, onsets, stage-I config with the
-    gain ceiling ``gain_max``, None: the model's)."""
+    gain ceiling ``gain_max``, None: the model's).  ``same_joints`` False: the chains need only the same
+    number of joints (:meth:`~handdyn.stage1.identify.ActuatorIdentifier.prepare`)."""
     cfg = stage1_config(model, gain_max)
     preps, ons = [], []
     for i, (kin, chain) in enumerate(zip(kins, chains)):
         idf = ActuatorIdentifier("lm", model=model, gain_max=gain_max)
-        on = idf.prepare(kin, chain, None, cfg)
+        on = idf.prepare(kin, chain, None, cfg, same_joints)
         names = idf.digit_names_
         if len(idf.digits_) != len(names):
             # every whole-hand controller (central, learned, shared timing, the kinematic baseline) needs them all
@@ -408,11 +409,11 @@ def _stack_prepared(preps, ons, cfg):
     return stack_hands(datas), preps[0].dt
 
 
-def prepare_hands(kins, chains, model=None, onsets=None, gain_max: float | None = None):
+def prepare_hands(kins, chains, model=None, onsets=None, gain_max: float | None = None, same_joints: bool = True):
     """FitData (R, 4) of R hands from their kinematics and (4, 3) chains, with the onsets of Stage I (detected
     as :class:`~handdyn.stage1.identify.ActuatorIdentifier` does, or ``onsets`` (R, 4) given), padded to one
     length.  Every hand needs all four digits recorded.  Returns (data, dt, onsets (R, 4), preps)."""
-    preps, ons, cfg = prepare_each(kins, chains, model, onsets, gain_max)
+    preps, ons, cfg = prepare_each(kins, chains, model, onsets, gain_max, same_joints)
     data, dt = _stack_prepared(preps, ons, cfg)
     return data, dt, np.stack(ons), preps
 

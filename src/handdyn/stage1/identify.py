@@ -502,13 +502,14 @@ class ActuatorIdentifier:
         self.prepare(kin, chain, digits, cfg)
         return dict(self.onsets_)
 
-    def prepare(self, kin, chain, digits, cfg) -> np.ndarray:
+    def prepare(self, kin, chain, digits, cfg, same_joints: bool = True) -> np.ndarray:
         """Prepare the fit without fitting: the chains ``digits`` (indices into ``kin.layout``'s chains;
         default every complete one) of ``kin`` under configuration ``cfg`` (:meth:`config`).  ``chain`` holds
         their dynamics with a leading chain axis: either every chain of the layout (the seed: 4 digits) or
         the chains ``digits`` in that order; the chains fitted together share the number of joints J and
-        their names (a :class:`handdyn.model.ChainGroup`).  Results are named by the layout's chain and joint
-        names.  Sets ``problem_`` (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``;
+        their names (a :class:`handdyn.model.ChainGroup`; with ``same_joints`` False only J: a controller that
+        couples chains of different joints, such as a whole hand's shared timing).  Results are named by the
+        layout's chain and joint names (the first fitted chain's joints).  Sets ``problem_`` (:class:`~handdyn.stage1.problem.FitProblem`), ``onsets_`` and ``digits_``;
         returns the onset frame index of each prepared digit."""
         lay = kin.layout
         dt = float(kin.time[1] - kin.time[0])
@@ -516,7 +517,7 @@ class ActuatorIdentifier:
         if not digits:
             raise InputError("no chain has all its joints recorded; nothing to identify")
         J = n_joints(chain)
-        names = {lay.joints[i] for i in digits}
+        names = {lay.joints[i] if same_joints else len(lay.joints[i]) for i in digits}
         if len(names) != 1 or len(lay.joints[digits[0]]) != J:
             raise InputError(f"chains fitted together need the same {J} joints; chains "
                              f"{[lay.chains[i] for i in digits]} have {sorted(names)}")
@@ -771,7 +772,7 @@ def _final_metrics(P, onset, params, cfg, sim_kw):
     return P.by_padded_length(onset, int(cfg["pad_frames"]), run)
 
 
-def _latest_onsets(P, cfg) -> np.ndarray:
+def latest_onsets(P, cfg) -> np.ndarray:
     """The latest admissible onset (frame) of each digit of prepared data ``P``: before its first motion
     (``P.onset_limit``) and at least ``[stage1.onset] min_simulated_frames`` before the window's end, never
     below 0."""
@@ -813,7 +814,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw)
     dt = P.dt
     M = int(g["max_onset_moves"])
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
-    latest = _latest_onsets(P, cfg)
+    latest = latest_onsets(P, cfg)
     lo, hi = bounds_array(cfg, P.n_joints)
     zlo, zhi = np.log(lo).ravel(), np.log(hi).ravel()
     onset, z, cost, H = np.array(onset), z.copy(), cost.copy(), H.copy()
@@ -867,7 +868,7 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
     # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
-    latest = _latest_onsets(P, cfg)
+    latest = latest_onsets(P, cfg)
     for _ in range(int(g["max_onset_moves"])):
         need = r["nmse"].max(axis=1) >= tol
         if not need.any():

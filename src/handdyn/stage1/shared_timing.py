@@ -4,10 +4,15 @@ A structured hypothesis of issue 23 (minimum input): one central command times t
 digits differ only in how strongly each joint is driven.  For a hand of D chains of J joints:
 
 * one movement onset for the hand: the earliest of its digits' Stage I onsets (so that no digit's motion
-  falls before its window; SPEC 5.4, docs/fit-window.md);
-* the time functions shared across the digits, per joint position (``by_joint=True``: alpha_j and beta_j of
-  joint j are the same in every digit, 2J inputs) or for the whole hand (``by_joint=False``: one alpha and
-  one beta, 2 inputs);
+  falls before its window; SPEC 5.4, docs/fit-window.md), searched from there as Stage I searches a digit's
+  when the model asks for it (``[stage1.lm] onset_search = "always"``, the whole hand's setting: the earliest
+  of twenty noisy joints' detections is early);
+* the chains may differ in their joints (the whole hand: a thumb of CMC flexion and ab/adduction, MCP and
+  IP beside fingers of MCP ab/adduction and flexion, PIP and DIP): their joints are paired by role
+  (:func:`joint_roles`: flexion joints counted from the tip, the others from the base);
+* the time functions shared across the digits, per joint role (``by_joint=True``: alpha_j and beta_j of
+  role j are the same in every digit, 2R inputs; R = J for the seed's fingers) or for the whole hand
+  (``by_joint=False``: one alpha and one beta, 2 inputs);
 * the four gains (Kp_f, Kp_e, Kd_f, Kd_e) of every joint of every digit free (4DJ inputs);
 * with ``n_strokes`` N > 1, the sub-movement actuator (:mod:`handdyn.stage1.strokes`): the onset and the
   duration of every extra stroke shared by the digits too (2 (N - 1) inputs; they all start at the hand's
@@ -38,8 +43,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from .central import CentralResult, fit_central, prepare_each, stack_hands
-from .identify import screened_starts
+from .central import CentralResult, digit_bounds, fit_central, prepare_each, stack_hands
+from .identify import latest_onsets, screened_starts
 from .problem import padded_length, padded_length_classes
 from .strokes import vector_bounds
 
@@ -47,21 +52,74 @@ from .strokes import vector_bounds
 TIMING_ROWS = (4, 5)
 
 
-def shared_timing_weights(n_digits: int, n_joints: int, by_joint: bool = True, n_extra: int = 0) -> np.ndarray:
+def joint_roles(model) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Which joints of a model's chains share their time functions under ``by_joint`` shared timing: roles
+    (C, J) (an index per chain and joint; the chains must have J joints each) and a label per role.
+
+    Joints are paired by homology, not by their place in the chain.  A flexion joint is one whose axis is
+    parallel (within 10 deg, at the zero posture, in the chain's base frame) to the chain's last joint's,
+    and flexion joints are counted from the tip: every chain's distal flexion joint shares one role, the
+    next proximal another, and so on, so that the thumb's CMC flexion, MCP and IP pair with a finger's MCP,
+    PIP and DIP (the project's rule: the CMC is the two-degree-of-freedom joint at the base of the thumb's
+    mobile chain, as the MCP is a finger's).  The other joints (ab/adduction, rotation) are counted from the
+    base in a role of their own per place: the thumb's CMC ab/adduction pairs with a finger's MCP
+    ab/adduction.  For the seed's planar fingers every joint is a flexion joint and the roles are the
+    joints' places (0, 1, 2).  Roles are numbered in order of first appearance, chain by chain."""
+    sizes = {c.n_joints for c in model.chains}
+    if len(sizes) != 1:
+        raise InputError(f"shared timing pairs the joints of chains of one size; the model's chains have "
+                         f"{sorted(sizes)} joints")
+    keys, labels = {}, {}
+    roles = np.zeros((model.n_chains, sizes.pop()), int)
+    for i, c in enumerate(model.chains):
+        sc = model.serial_chain(i, 1.0, 1.0)
+        axes, R = [], np.eye(3)
+        for k in range(c.n_joints):
+            a = np.asarray(sc.axis[k], float)
+            axes.append(R @ (a / np.linalg.norm(a)))
+            if sc.rotation is not None:
+                R = R @ np.asarray(sc.rotation[k], float)
+        flex = [abs(float(a @ axes[-1])) > np.cos(np.radians(10.0)) for a in axes]
+        n_flex, n_other = sum(flex), 0
+        for k, j in enumerate(c.joints):
+            if flex[k]:
+                n_flex -= 1
+                key = ("flexion", n_flex)          # 0: the distal one
+            else:
+                key, n_other = ("other", n_other), n_other + 1
+            roles[i, k] = keys.setdefault(key, len(keys))
+            labels.setdefault(key, [])
+            if j.name not in labels[key]:
+                labels[key].append(j.name)
+    return roles, tuple("/".join(labels[k]) for k in keys)
+
+
+def _roles(D: int, J: int, roles) -> np.ndarray:
+    r = np.tile(np.arange(J), (D, 1)) if roles is None else np.asarray(roles, int)
+    if r.shape != (D, J) or r.min() < 0:
+        raise InputError(f"shared-timing roles must be ({D}, {J}) non-negative integers, not shape {r.shape}")
+    return r
+
+
+def shared_timing_weights(n_digits: int, n_joints: int, by_joint: bool = True, n_extra: int = 0,
+                          roles=None) -> np.ndarray:
     """W (D p, k) with p = 6J + (2 + J) ``n_extra`` (a :class:`~handdyn.stage1.parameterisation.StrokeActuator`
     vector per digit) and k = n_timing + 4 D J + (2 + D J) ``n_extra``: column c of z sets the entries of the
-    digits' vectors where W is 1.  The first 2J (``by_joint``) or 2 columns are the shared log alpha and log
-    beta, then the gains of every digit (digit-major, PARAM_NAMES rows 0-3, joints), then each extra
-    stroke's shared onset and duration (s), then the digits' target shifts (stroke-major, digit, joint; rad)."""
+    digits' vectors where W is 1.  The first 2R (``by_joint``: R roles, ``roles`` (D, J), default the joint's
+    place j, so R = J; :func:`joint_roles`) or 2 columns are the shared log alpha and log beta, then the
+    gains of every digit (digit-major, PARAM_NAMES rows 0-3, joints), then each extra stroke's shared onset
+    and duration (s), then the digits' target shifts (stroke-major, digit, joint; rad)."""
     D, J, K = int(n_digits), int(n_joints), int(n_extra)
-    nt = 2 * J if by_joint else 2
+    rl = _roles(D, J, roles)
+    nr = int(rl.max()) + 1
+    nt = 2 * nr if by_joint else 2
     ng = nt + 4 * D * J
     W = np.zeros((D, 6 * J + (2 + J) * K, ng + (2 + D * J) * K))
     for d in range(D):
         lp = W[d, :6 * J].reshape(6, J, -1)
         for i, row in enumerate(TIMING_ROWS):
             for j in range(J):
-                lp[row, j, i * J + j if by_joint else i] = 1.0
+                lp[row, j, i * nr + rl[d, j] if by_joint else i] = 1.0
         for row in range(4):
             for j in range(J):
                 lp[row, j, nt + (d * 4 + row) * J + j] = 1.0
@@ -74,11 +132,11 @@ def shared_timing_weights(n_digits: int, n_joints: int, by_joint: bool = True, n
     return W.reshape(D * W.shape[1], -1)
 
 
-def inputs_per_hand(n_digits: int, n_joints: int, by_joint: bool = True, n_strokes: int = 1) -> int:
+def inputs_per_hand(n_digits: int, n_joints: int, by_joint: bool = True, n_strokes: int = 1, roles=None) -> int:
     """Every number of one hand's shared-timing model: the fitted inputs, the shared onset, the D window ends
     and the recorded start and end angles and velocities (4 D J)."""
     D, J = int(n_digits), int(n_joints)
-    return shared_timing_weights(D, J, by_joint, int(n_strokes) - 1).shape[1] + 1 + D + 4 * D * J
+    return shared_timing_weights(D, J, by_joint, int(n_strokes) - 1, roles).shape[1] + 1 + D + 4 * D * J
 
 
 #: phases of the shortest window where the extra strokes start (onset, duration as fractions of it)
@@ -92,12 +150,41 @@ def project(log_params, W) -> np.ndarray:
     return (x @ W) / W.sum(axis=0)
 
 
+def _hand_rows(res: CentralResult, rows) -> CentralResult:
+    """The hands ``rows`` of a batch's result (arrays keep their leading hand axis)."""
+    rows = list(rows)
+    return CentralResult(*(np.asarray(v)[rows] if isinstance(v, np.ndarray) else v for v in res))
+
+
+def _stack_rows(parts: list[CentralResult]) -> CentralResult:
+    """Results of single hands (or batches) as one batch, in order."""
+    first = parts[0]
+    vals = []
+    for k, v in enumerate(first):
+        if isinstance(v, np.ndarray):
+            vals.append(np.concatenate([np.asarray(p[k]) for p in parts]))
+        elif k == CentralResult._fields.index("success"):
+            vals.append(all(bool(p.success) for p in parts))
+        else:
+            vals.append(v)
+    return CentralResult(*vals)
+
+
+def _per_unit(a, U: int):
+    """``a`` repeated on a new leading axis of ``U`` units (the per-unit ``aux`` of a batch)."""
+    return np.broadcast_to(np.asarray(a, float), (U,) + np.shape(a)).copy()
+
+
 class SharedTimingIdentifier:
     """Identify hands under shared timing (scikit-learn-like).
 
     Parameters
     ----------
-    by_joint : share alpha and beta per joint position (True, 2J timing inputs) or per hand (False, 2).
+    by_joint : share alpha and beta per joint role (True, 2R timing inputs: R = J places by default) or per
+        hand (False, 2).
+    roles : (D, J) the role of every chain's joints (:func:`joint_roles`; default the joint's place j).
+    onset_search : search the hand's shared onset (True), keep the detected one (False), or follow the model's
+        ``[stage1.lm] onset_search`` (None: search when it is "always", as the whole hand's model sets it).
     n_strokes : N, strokes per digit (1: the source's actuator); the extra strokes' onsets and durations
         are shared by the digits, their target shifts are each digit's.
     model, family, iterations, n_starts, gain_max : as for :class:`~handdyn.stage1.identify.ActuatorIdentifier`.
@@ -106,14 +193,17 @@ class SharedTimingIdentifier:
     after the hand's onset, shifts rad), ``z_`` (k,), ``n_inputs_`` (k), ``rmse_deg_`` (D, J),
     ``single_stroke_rmse_deg_`` (D, J) (the N = 1 fit the strokes started from; ``rmse_deg_`` for N = 1),
     ``torque_nmse_`` (D, J) (over each digit's whole analysis window of ``n_frames_`` (D,) frames),
-    ``onset_index_`` (D,) (all equal: the hand's onset) and ``result_``
+    ``onset_index_`` (D,) (all equal: the hand's onset), ``onset_moves_`` (the onset moves kept) and ``result_``
     (:class:`~handdyn.stage1.central.CentralResult`).  ``fit_many(kins, chains)`` returns one fitted
     identifier per hand (batched by padded window length).
     """
 
-    def __init__(self, by_joint: bool = True, *, n_strokes: int = 1, model=None, family: str | None = None,
-                 iterations: int | None = None, n_starts: int | None = None, gain_max: float | None = None):
+    def __init__(self, by_joint: bool = True, *, n_strokes: int = 1, roles=None, onset_search: bool | None = None,
+                 model=None, family: str | None = None, iterations: int | None = None, n_starts: int | None = None,
+                 gain_max: float | None = None):
         self.by_joint = bool(by_joint)
+        self.onset_search = onset_search
+        self.roles = None if roles is None else np.asarray(roles, int)
         self.n_strokes = int(n_strokes)
         if self.n_strokes < 1:
             raise InputError(f"n_strokes must be at least 1, not {n_strokes}")
@@ -129,14 +219,21 @@ class SharedTimingIdentifier:
         return self
 
     def fit_many(self, kins, chains) -> list["SharedTimingIdentifier"]:
-        preps, ons, cfg = prepare_each(kins, chains, self.model, gain_max=self.gain_max)
+        # the chains may differ in their joints (the whole hand: a thumb beside the fingers), paired by roles
+        preps, ons, cfg = prepare_each(kins, chains, self.model, gain_max=self.gain_max, same_joints=False)
         # the hand's onset: its earliest digit's, so that every digit's motion lies in the shared window
         ons = [np.full_like(np.asarray(o), int(np.min(o))) for o in ons]
         fam = self.family or cfg.get("family", "gamma")
         pad = int(cfg["pad_frames"])
         lmc = cfg["lm"]
         S = int(self.n_starts or lmc["n_starts"])
+        search = (lmc["onset_search"] == "always") if self.onset_search is None else bool(self.onset_search)
+        K = self.n_strokes - 1
         out: list = [None] * len(preps)
+        single: list = [None] * len(preps)              # each hand's N = 1 result (R = 1)
+        moves = np.zeros(len(preps), int)
+        if search:
+            ons = [self._grid_onset(p, o, cfg, fam, S) for p, o in zip(preps, ons)]
         lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
         # one batch per padded length (the batching rule of Stage I: a hand's fit does not depend on the others)
         for idx in padded_length_classes(lengths, pad):
@@ -145,37 +242,128 @@ class SharedTimingIdentifier:
             datas = [preps[i].data(ons[i], n) for i in idx]
             data = stack_hands(datas)
             dt = preps[idx[0]].dt
-            D, J = int(data.theta.shape[1]), int(data.theta.shape[-1])
-            W = shared_timing_weights(D, J, self.by_joint)
-            kw = dict(n=n, family=fam, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
-                      n_grade=int(cfg["grade_steps"]))
-            # the full identification's starts per digit (rank s of every digit together), projected
-            z0 = np.stack([screened_starts(d, dt, cfg, S, **kw)[0] for d in datas])      # (R, D, S, 6J)
-            starts = project(np.moveaxis(z0, 2, 1).reshape(len(idx), S, -1), W)       # (R, S, k)
-            res = fit_central(data, dt, np.zeros(W.shape[0]), W, cfg, fam, starts=starts,
+            W = shared_timing_weights(int(data.theta.shape[1]), int(data.theta.shape[-1]), self.by_joint,
+                                      roles=self.roles)
+            res = fit_central(data, dt, np.zeros(W.shape[0]), W, cfg, fam, starts=self._starts(datas, dt, cfg, fam, S, W),
                               iterations=self.iterations)
             if not res.success:
                 raise InputError("shared-timing fit: the simulation is not finite for some hand")
-            K = self.n_strokes - 1
+            for r, i in enumerate(idx):
+                single[i] = _hand_rows(res, [r])
+        if search:
+            for i in range(len(preps)):
+                ons[i], single[i], moves[i] = self._move_onset(preps[i], ons[i], single[i], cfg, fam)
+        lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
+        for idx in padded_length_classes(lengths, pad):
+            idx = [int(i) for i in idx]
+            n = padded_length(max(lengths[i] for i in idx), pad)
+            data = stack_hands([preps[i].data(ons[i], n) for i in idx])
+            dt = preps[idx[0]].dt
+            D, J = int(data.theta.shape[1]), int(data.theta.shape[-1])
+            res = one = _stack_rows([single[i] for i in idx])
             strokes = np.zeros((len(idx), D, 0, 2 + J))
-            single = res
             if K:
-                res, strokes = self._add_strokes(res, data, dt, cfg, fam, K)
-                W = shared_timing_weights(D, J, self.by_joint, K)
+                res, strokes = self._add_strokes(one, data, dt, cfg, fam, K)
+            W = shared_timing_weights(D, J, self.by_joint, K, self.roles)
             frames = np.asarray(data.mask).sum(axis=-1) + np.asarray(data.pre_n)     # (R, D) whole windows
             for r, i in enumerate(idx):
-                f = SharedTimingIdentifier(self.by_joint, n_strokes=self.n_strokes, model=self.model, family=fam,
+                f = SharedTimingIdentifier(self.by_joint, n_strokes=self.n_strokes, roles=self.roles,
+                                           onset_search=self.onset_search, model=self.model, family=fam,
                                            iterations=self.iterations, n_starts=self.n_starts,
                                            gain_max=self.gain_max)
                 f.z_, f.params_, f.strokes_ = res.z[r], res.params[r], strokes[r]
-                f.single_stroke_rmse_deg_ = single.rmse_deg[r]
+                f.single_stroke_rmse_deg_ = one.rmse_deg[r]
                 f.n_inputs_ = int(W.shape[1])
                 f.rmse_deg_, f.torque_nmse_ = res.rmse_deg[r], res.torque_nmse[r]
                 f.onset_index_ = np.asarray(ons[i])
+                f.onset_moves_ = int(moves[i])
                 f.n_frames_ = frames[r].astype(int)
                 f.result_ = CentralResult(*(np.asarray(v)[r] if isinstance(v, np.ndarray) else v for v in res))
                 out[i] = f
         return out
+
+    @staticmethod
+    def _starts(datas, dt, cfg, fam, S: int, W) -> np.ndarray:
+        """Starts (R, S, k) of hands ``datas`` (FitData (D, ...) each, one padded length): the full
+        identification's screened starts per digit (rank s of every digit together), projected on ``W``."""
+        kw = dict(n=int(datas[0].theta.shape[1]), family=fam, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])),
+                  n_grade=int(cfg["grade_steps"]))
+        z0 = np.stack([screened_starts(d, dt, cfg, S, **kw)[0] for d in datas])      # (R, D, S, 6J)
+        return project(np.moveaxis(z0, 2, 1).reshape(len(datas), S, -1), W)
+
+    def _grid_onset(self, prep, onset, cfg, fam, S: int) -> np.ndarray:
+        """Where the hand's onset search starts: onsets from the detected one (the earliest digit's) to the
+        latest admissible one (no digit's first motion left out) in steps of ``[stage1.gps] onset_step_s``,
+        at most 2 ``max_onset_moves`` + 1 of them spread evenly, each fitted from its own projected starts by
+        a short Levenberg-Marquardt (a quarter of the iterations, at least 3) in one batch; the cheapest.
+        Why: the earliest of many noisy joints' detections is early, and a solution fitted there (a slow
+        activation that waits out the early frames) makes a later onset look worse to the local moves of
+        :meth:`_move_onset` than it is."""
+        g = cfg["gps"]
+        pad = int(cfg["pad_frames"])
+        step = max(1, int(round(float(g["onset_step_s"]) / prep.dt)))
+        first, latest = int(onset[0]), int(np.min(latest_onsets(prep, cfg)))
+        grid = np.arange(first, max(first, latest) + 1, step)
+        M = 2 * int(g["max_onset_moves"]) + 1
+        if grid.size > M:
+            grid = np.unique(np.round(np.linspace(first, grid[-1], M)).astype(int))
+        if grid.size <= 1:
+            return np.asarray(onset)
+        D, J = prep.n_digits, prep.n_joints
+        W = shared_timing_weights(D, J, self.by_joint, roles=self.roles)
+        n = padded_length(int(prep.window_lengths(np.full(D, grid[0])).max()), pad)
+        datas = [prep.data(np.full(D, c), n) for c in grid]
+        its = max(3, int(self.iterations or cfg["lm"]["iterations"]) // 4)
+        r = fit_central(stack_hands(datas), prep.dt, np.zeros(W.shape[0]), W, cfg, fam,
+                        starts=self._starts(datas, prep.dt, cfg, fam, S, W), iterations=its)
+        c = np.where(np.isfinite(r.cost), r.cost, np.inf)
+        return np.full_like(np.asarray(onset), int(grid[int(np.argmin(c))]) if np.isfinite(c).any() else int(onset[0]))
+
+    def _move_onset(self, prep, onset, res1, cfg, fam):
+        """The hand's shared onset searched as Stage I's least-squares identification searches a digit's
+        (SPEC 5.4): candidates up to ``[stage1.gps]
+        max_onset_moves`` steps of ``onset_step_s`` either way, never past the first motion of any digit, are
+        screened with one simulation of the current solution each; the Levenberg-Marquardt restarts from it at
+        the cheapest, and the move is kept when the whole-window cost falls (it includes the frames before
+        the onset, so a later onset cannot gain by leaving motion out); repeated from a kept move.  Returns
+        (onset (D,), the hand's N = 1 result, moves kept)."""
+        from .parameterisation import SINGLE, CentralInputs, cost_batch
+
+        g = cfg["gps"]
+        pad = int(cfg["pad_frames"])
+        M = int(g["max_onset_moves"])
+        step = max(1, int(round(float(g["onset_step_s"]) / prep.dt)))
+        latest = int(np.min(latest_onsets(prep, cfg)))
+        lmc = cfg["lm"]
+        weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
+        kw = dict(family=fam, n_sub=int(cfg.get("fit_substeps", cfg["substeps"])), n_grade=int(cfg["grade_steps"]))
+        D, J = prep.n_digits, prep.n_joints
+        W = shared_timing_weights(D, J, self.by_joint, roles=self.roles)
+        P = W.shape[0]
+        dlo, dhi = digit_bounds(SINGLE, cfg, J)
+        aux1 = (np.zeros(P), W, np.ones(D), np.tile(dlo, D), np.tile(dhi, D))
+        on, res, moves = int(onset[0]), res1, 0
+        for _ in range(M):
+            cands = [int(c) for c in np.unique(np.clip(on + step * np.r_[-M:0, 1:M + 1], 0, latest)) if c != on]
+            if not cands:
+                break
+            # one batch of the candidates, padded to the longest: a screening only picks where to restart
+            n = padded_length(int(prep.window_lengths(np.full(D, min(cands))).max()), pad)
+            data = stack_hands([prep.data(np.full(D, c), n) for c in cands])
+            U = len(cands)
+            aux = tuple(_per_unit(a, U) for a in aux1)
+            cost = np.asarray(cost_batch(CentralInputs(SINGLE), np.repeat(res.z, U, 0), data, aux, prep.dt,
+                                         *weights, n=n, **kw))
+            if not np.isfinite(cost).any():
+                break
+            c = cands[int(np.argmin(cost))]
+            nc = padded_length(int(prep.window_lengths(np.full(D, c)).max()), pad)
+            rc = fit_central(stack_hands([prep.data(np.full(D, c), nc)]), prep.dt, np.zeros(P), W, cfg, fam,
+                             starts=res.z[:, None], iterations=self.iterations)
+            if not (rc.success and np.isfinite(rc.cost[0]) and rc.cost[0] < res.cost[0]):
+                break
+            on, res, moves = c, rc, moves + 1
+        return np.full_like(np.asarray(onset), on), res, moves
 
     def _add_strokes(self, res1, data, dt, cfg, fam, K: int):
         """The shared-stroke fit of the hands of ``data`` from their N = 1 result ``res1``: starts at the N = 1
@@ -183,7 +371,7 @@ class SharedTimingIdentifier:
         :data:`STROKE_STARTS`, one LM over all inputs, the best start kept.  Returns the result and the strokes (R, D, K, 2 + J)."""
         from .parameterisation import StrokeActuator
         R, D, J = int(data.theta.shape[0]), int(data.theta.shape[1]), int(data.theta.shape[-1])
-        W = shared_timing_weights(D, J, self.by_joint, K)
+        W = shared_timing_weights(D, J, self.by_joint, K, self.roles)
         k1 = int(res1.z.shape[1])
         T = np.asarray(data.boundary.T)
         tmin = T.min(axis=1)

@@ -52,14 +52,16 @@ class SyntheticTrial(NamedTuple):
     strokes: np.ndarray | None = None
 
 
-def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2), shared_timing: bool = False):
+def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2), shared_timing: bool = False,
+          timing=None):
     """Parameters (..., 6, 3) drawn through closed-loop properties at the end of the movement: natural
     frequency omega in [8, 16] / T (rad/s; ``omega_T``) per digit, damping ratio zeta in [0.8, 2.5] per joint, split
     between the flexor and the extensor (q ~ 1 and s = beta at u = 1) by uniform fractions in [0.2, 0.95];
     alpha ~ U[6, 30] 1/s per digit; joints of a digit within +-20 % of the digit's omega and alpha;
     beta ~ U[1, 20] per joint; gains clipped to ``gain_bounds`` (the source's 1e-6..1e-2 N m/rad, N m s/rad).
     ``inertia_diag`` (..., 3) kg m^2 from :func:`effective_inertia`.  ``shared_timing``: alpha and beta of
-    the first draw for every digit of the batch (per joint; :mod:`handdyn.stage1.shared_timing`)."""
+    the first draw for every digit of the batch (per joint; :mod:`handdyn.stage1.shared_timing`).  ``timing``:
+    (alpha, beta) given instead, each broadcast to (..., J) (1/s, 1)."""
     shape = inertia_diag.shape
     T = np.asarray(T)[..., None]
     # frequency and activation rate shared by the joints of a digit (within +-20 %): joints with very
@@ -72,6 +74,8 @@ def _draw(rng, inertia_diag, T, omega_T=(8.0, 16.0), gain_bounds=(1e-6, 1e-2), s
     if shared_timing:
         first = (0,) * (len(shape) - 1)
         alpha, beta = (np.broadcast_to(a[first], shape) for a in (alpha, beta))
+    if timing is not None:
+        alpha, beta = (np.broadcast_to(np.asarray(a, float), shape) for a in timing)
     k = inertia_diag * omega**2
     d = 2.0 * zeta * np.sqrt(k * inertia_diag)
     f1, f2 = rng.uniform(0.2, 0.95, shape), rng.uniform(0.2, 0.95, shape)
@@ -218,7 +222,8 @@ DEFAULT_NET_DEG = (25.0, 75.0)
 def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: float = 190.0,
                       noise_deg: float = 0.5, fs: float = 120.0, pre_s: float = 0.3, post_s: float = 0.3,
                       T_range=(0.8, 1.4), family: str = "gamma", start_deg=None, net_deg=None,
-                      omega_T=(8.0, 16.0), max_rounds: int = 40, batch: int = 64) -> list[SyntheticTrial]:
+                      omega_T=(8.0, 16.0), max_rounds: int = 40, batch: int = 64,
+                      timing_roles=None) -> list[SyntheticTrial]:
     """``n_trials`` synthetic trials of any :class:`handdyn.model.Model` (the whole hand, a user's chains):
     every chain of the model driven from rest by drawn actuator parameters (:func:`_draw`, the same
     closed-loop rule as :func:`make_synthetic_trials`), kept by the same :func:`plausible` filter, sampled at
@@ -233,6 +238,10 @@ def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: fl
     named take :data:`DEFAULT_START_DEG` and :data:`DEFAULT_NET_DEG` (the last joint of a chain x 0.6).
     ``omega_T``: the range of natural frequency x T of :func:`_draw`; the gains are clipped to the model's
     ``[stage1]`` gain bounds (so that the identification can reach the truth).
+
+    ``timing_roles`` (C, J) ints (:func:`handdyn.stage1.shared_timing.joint_roles`): the chains share their
+    time functions by role, the shared-timing hypothesis of the whole hand: per round one alpha ~ U[6, 30]
+    1/s and one beta ~ U[1, 20] per role, every joint of that role in every chain and draw taking them.
 
     Returns :class:`SyntheticTrial` s with ``params`` (C, 6, J), ``theta_true`` and ``tau_true`` (n_T, C, J)
     in the model's layout (NaN in the padding of shorter chains)."""
@@ -252,6 +261,10 @@ def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: fl
         n_T = int(round(T * 120)) + 1
         n = n_T + int(round(post_s * 120))
         per_chain = {}
+        if timing_roles is not None:
+            roles = np.asarray(timing_roles, int)
+            nr = int(roles.max()) + 1
+            role_alpha, role_beta = rng.uniform(6.0, 30.0, nr), rng.uniform(1.0, 20.0, nr)
         for g in groups:
             Cg, Jg = len(g.index), g.n_joints
             lo0 = np.array([start_deg.get(j, DEFAULT_START_DEG)[0] for j in g.joint_names])
@@ -266,8 +279,12 @@ def make_model_trials(model, n_trials: int, *, seed: int = 0, hand_length_mm: fl
                     scale = 0.6 if (j not in net_deg and k == Jg - 1) else 1.0
                     net[..., k] = rng.uniform(abs(lo), abs(hi), (batch, Cg)) * np.sign(hi) * scale
             th_end = th0 + np.radians(net)
+            timing = None
+            if timing_roles is not None:
+                r = roles[list(g.index)][None]                         # (1, Cg, Jg)
+                timing = (role_alpha[r], role_beta[r])
             params = _draw(rng, effective_inertia(g.chain, th0, th_end), np.full((batch, Cg), T), omega_T,
-                           gain_bounds)
+                           gain_bounds, timing=timing)
             z = jnp.zeros_like(jnp.asarray(th0))
             sim = simulate(params, g.chain, Boundary(jnp.asarray(th0), z, jnp.asarray(th_end), z, T), dt, n,
                            family=family)
