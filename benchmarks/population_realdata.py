@@ -59,9 +59,14 @@ D, J = 4, 3
 FROM_RECORDING = 4 * D * J + 2 * D       # start/end angles and velocities, window durations and onsets
 TIMING_ONLY = 2 * D
 HYPOTHESES = ("pca", "learned", "pca-boundary", "learned-boundary", "learned-strokes",
-              "learned-strokes-from-boundary", "minjerk")
-#: the hypotheses whose map generates one sub-movement per digit too
-STROKES = ("learned-strokes", "learned-strokes-from-boundary")
+              "learned-strokes-from-boundary", "learned-strokes-3", "minjerk")
+#: the hypotheses whose map generates sub-movements per digit too (one; two for learned-strokes-3)
+STROKES = ("learned-strokes", "learned-strokes-from-boundary", "learned-strokes-3")
+
+
+def extra_strokes(hyp: str) -> int:
+    """The sub-movements a strokes hypothesis's map generates per digit beyond the first stroke."""
+    return 2 if hyp == "learned-strokes-3" else 1
 #: generated-boundary hypotheses: the map generates the start and end postures (rest to rest)
 GENERATED = ("pca-boundary", "learned-boundary") + STROKES
 
@@ -97,7 +102,7 @@ def boundary_map_start(work: Path, k: int, s: str, xb_train, train, dt, cfg, ite
 def hypothesis_digit(hyp: str):
     """The per-digit parameterisation a hypothesis's map generates."""
     if hyp in STROKES:
-        return BoundaryInMap(RelativeStrokeActuator(1))
+        return BoundaryInMap(RelativeStrokeActuator(extra_strokes(hyp)))
     return BoundaryInMap() if hyp in GENERATED else SINGLE
 
 
@@ -155,8 +160,10 @@ def main(argv=None):
     bd = data.boundary
     xb = np.concatenate([full_log.reshape(R, D, 6 * J), np.asarray(bd.theta0), np.asarray(bd.theta_end)],
                         axis=2).reshape(R, -1)
-    xs = np.concatenate([full_log.reshape(R, D, 6 * J), np.broadcast_to(RelativeStrokeActuator(1).null_strokes(J), (R, D, 2 + J)),
-                         np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2).reshape(R, -1)
+    # the strokes maps start from the full fits with null strokes (K of them: the map learns them itself)
+    xs = {K: np.concatenate([full_log.reshape(R, D, 6 * J),
+                             np.broadcast_to(RelativeStrokeActuator(K).null_strokes(J), (R, D, (2 + J) * K)),
+                             np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2).reshape(R, -1) for K in (1, 2)}
     print(f"{R} hands of {len(set(subj))} subjects, {n} frames padded ({time.perf_counter() - t_start:.0f} s)",
           flush=True)
     ks = [int(k) for k in a.ks.split(",")]
@@ -166,7 +173,8 @@ def main(argv=None):
         tr_idx, te_idx = np.flatnonzero(subj != s), np.flatnonzero(subj == s)
         train, test = take(data, tr_idx), take(data, te_idx)
         for hyp in hyps:
-            digit, X = hypothesis_digit(hyp), xs if hyp in STROKES else xb if hyp in GENERATED else full_log
+            digit = hypothesis_digit(hyp)
+            X = xs[extra_strokes(hyp)] if hyp in STROKES else xb if hyp in GENERATED else full_log
             prev = None
             for k in ks:
                 out = work / f"{hyp}_k{k:02d}_{s}.json"
@@ -371,7 +379,9 @@ def pareto_figure(summary: dict, path: Path) -> None:
     names = {"pca": "PCA map, recorded boundary", "learned": "learned map, recorded boundary",
              "pca-boundary": "PCA map, postures generated", "learned-boundary": "learned map, postures generated",
              "learned-strokes": "learned map, two strokes, postures generated",
-             "learned-strokes-from-boundary": "the same, started at the learned map", "minjerk": "kinematic baseline (minimum jerk)"}
+             "learned-strokes-from-boundary": "the same, started at the learned map",
+             "learned-strokes-3": "learned map, three strokes, postures generated",
+             "minjerk": "kinematic baseline (minimum jerk)"}
     for hyp, label in names.items():
         rows = sorted((r["inputs_per_hand"], r["grand_mean_rmse_deg"]) for r in summary["table"] if r["hypothesis"] == hyp)
         if rows:

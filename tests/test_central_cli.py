@@ -33,11 +33,14 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     (tmp_path / "fast.toml").write_text(FAST_LM_TOML)
     src = synthetic_trial_folder(tmp_path / "trials", 3)
     out = tmp_path / "out"
-    run_fit(src, out, cut="none", controller=controller, inputs=1, model_path=tmp_path / "fast.toml")
+    strokes = controller == "learned-strokes"
+    # the strokes map with three strokes per chain (two generated sub-movements: the general case; the
+    # default is two strokes); the single trial below takes the count from its map
+    run_fit(src, out, cut="none", controller=controller, inputs=1, model_path=tmp_path / "fast.toml",
+            strokes="3" if strokes else "1")
     summ = json.loads((out / "summary.json").read_text())
     c = summ["central"]
     assert summ["controller"] == controller and c["inputs"] == 1 and c["n_trials"] == 3
-    strokes = controller == "learned-strokes"
     boundary = controller.endswith("-boundary") or strokes
     assert ("learned" in c["map"]) == controller.startswith("learned")
     assert ("postures generated" in c["map"]) == boundary
@@ -47,10 +50,10 @@ def test_fit_central_folder_then_file(tmp_path, controller):
     assert len(df) == 12 and np.isfinite(df.filter(like="rmse_").to_numpy()).all()
     ctl = json.loads((out / "controller.json").read_text())
     # the boundary maps generate 6 parameters and 2 postures per joint: 4 digits x 8 x 3; the strokes map
-    # one stroke per digit too (onset, duration, 3 shifts): 4 x 29
-    p = 29 if strokes else 24 if boundary else 18
+    # two strokes per digit too (each onset, duration, 3 shifts): 4 x 34
+    p = 34 if strokes else 24 if boundary else 18
     assert ctl["inputs"] == 1 and len(ctl["map"]["mean"]) == 4 * p and len(ctl["trials"]) == 3
-    assert ctl["controller"] == controller
+    assert ctl["controller"] == controller and ctl.get("n_strokes") == (3 if strokes else None)
     one = tmp_path / "one"
     f = sorted(src.glob("*.csv"))[0]
     run_fit(f, one, cut="none", controller=controller, inputs=1, map_path=out / "controller.json",
@@ -69,8 +72,9 @@ def test_fit_central_folder_then_file(tmp_path, controller):
         np.testing.assert_allclose(sim[["index_mcp", "index_pip", "index_dip"]].to_numpy()[0], th0, atol=1e-6)
         if strokes:
             # the generated stroke, in seconds of the window: (onset, duration) fractions times T
-            st = s1["strokes"]["index"][0]
-            assert 0 <= st["onset_s"] and 0 < st["duration_s"] and set(st["shift_deg"]) == {"mcp", "pip", "dip"}
+            assert len(s1["strokes"]["index"]) == 2
+            for st in s1["strokes"]["index"]:
+                assert 0 <= st["onset_s"] and 0 < st["duration_s"] and set(st["shift_deg"]) == {"mcp", "pip", "dip"}
         # a map of the other kind is refused with one line
         other = {"central-boundary": "central", "learned-strokes": "learned-boundary"}.get(controller, "learned")
         r = run_fit_code(f, tmp_path / "other", controller=other, map_path=out / "controller.json",
@@ -173,7 +177,9 @@ def test_fit_central_bad_input(cli, tmp_path):
                       (["--controller", "central", "--inputs", "2"], "--map"),
                       (["--inputs", "2"], "learned only"),
                       (["--controller", "middle"], "--controller"),
-                      (["--controller", "central", "--inputs", "2", "--map", str(tmp_path / "nope.json")], "map")):
+                      (["--controller", "central", "--inputs", "2", "--map", str(tmp_path / "nope.json")], "map"),
+                      (["--controller", "central", "--inputs", "2", "--strokes", "2"], "--controller central"),
+                      (["--controller", "learned-strokes", "--inputs", "2", "--strokes", "auto"], "N >= 2")):
         r = cli("fit", str(tmp_path / "syn.csv"), "-o", str(tmp_path / "o"), *args)
         assert r.code == 2 and msg in r.err and "Traceback" not in r.err, (args, r)
 

@@ -437,7 +437,15 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
             raise InputError(f"--controller {controller} needs --inputs K (K >= 0 inputs)")
         if select:
             raise InputError("the central controller drives all the hand's chains: do not combine it with --select")
-        central = (int(inputs), _load_map(map_path) if map_path is not None else None, controller)
+        # learned-strokes: N strokes per chain (N - 1 generated sub-movements); None: the default (2 for a
+        # folder's new map; a single trial's from its map)
+        n_str = None
+        if controller in STROKE_CONTROLLERS and _check_strokes(strokes) != "1":
+            if _check_strokes(strokes) == "auto" or int(strokes) < 2:
+                raise InputError(f"--controller {controller} generates N >= 2 strokes per chain (--strokes N, "
+                                 f"default 2), not --strokes {strokes}")
+            n_str = int(strokes)
+        central = (int(inputs), _load_map(map_path) if map_path is not None else None, controller, n_str)
     elif inputs is not None or map_path is not None:
         raise InputError("--inputs and --map apply to --controller central or learned only")
     from ..core.gravity import as_gravity
@@ -454,8 +462,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         raise InputError("--gravity-control says how the weight is held: it needs --gravity (an orientation or "
                          "gx,gy,gz)")
     strokes = _check_strokes(strokes)
-    if central is not None and strokes != "1":
-        raise InputError("--strokes applies to the full controller only, not with --controller central")
+    if central is not None and strokes != "1" and controller not in STROKE_CONTROLLERS:
+        raise InputError(f"--strokes applies to the full, shared-timing and learned-strokes controllers, not "
+                         f"with --controller {controller}")
     from ..core.results import check_output
 
     check_output(out, force)
@@ -486,7 +495,9 @@ def run_fit(trial_path: Path, out: Path, *, method="lm", model_path=None, hand_l
         return _run_dir(Path(trial_path), out, hand=hand, method=method, hand_length=hand_length,
                         hand_breadth=hand_breadth, fill_gaps=fill_gaps, cut=cut, lowpass=lowpass,
                         select=(True if select is None else select) if central is None else False, force=force,
-                        quiet=quiet, central=central, glob=glob, limit=limit, strokes=strokes,
+                        quiet=quiet, central=central, glob=glob, limit=limit,
+                        # a map starts from single-actuator full fits (learned-strokes adds null strokes)
+                        strokes=strokes if central is None else "1",
                         fg=fg, fp=fp)
     trial = O.read(trial_path, hand_length, hand_breadth, fill_gaps, lay)
     if central is not None:
@@ -643,7 +654,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
     from ..stage1.central import CentralIdentifier, CentralMap
 
     model, lay = hand.parameters, hand.layout
-    k, given, kind = central
+    k, given, kind, n_str = central
     hands = [p for p in prepared if p[1].name in full_params and np.isfinite(full_params[p[1].name][0]).all()]
     if len(hands) < (1 if given is not None else 3):
         raise InputError(f"the central controller needs trials with all {lay.n_chains} chains "
@@ -651,7 +662,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
     names = [p[1].name for p in hands]
     subj = [str(p[1].subject) if p[1].subject is not None else None for p in hands]
     P = np.stack([full_params[n][0] for n in names])
-    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind, fp, fg)
+    digit, X, layout = _digit_vectors(hands, hand, full_params, names, P, kind, fp, fg, n_str or 2)
     if given is not None:
         maps, scheme = [given] * len(hands), "given map"
     else:
@@ -692,10 +703,13 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
                     else CentralMap(k).fit(X, log=True, layout=layout))
     od.write_json("controller.json", {"inputs": k, "controller": kind, "map": full_map.to_dict(), "trials": names,
                                       "chains": list(lay.chains), "joints": list(joints),
+                                      **({"n_strokes": int(digit.inner.n_extra) + 1} if kind in STROKE_CONTROLLERS
+                                         else {}),
                                       "digit_vector": (
-                                          "6 log-parameter rows per joint (row-major), then one stroke (onset and "
-                                          "duration as fractions of the window, one target shift per joint, rad), "
-                                          "then theta0 and theta_end (rad) per joint" if kind in STROKE_CONTROLLERS
+                                          f"6 log-parameter rows per joint (row-major), then {digit.inner.n_extra} "
+                                          "stroke(s) (each: onset and duration as fractions of the window, one "
+                                          "target shift per joint, rad), then theta0 and theta_end (rad) per joint"
+                                          if kind in STROKE_CONTROLLERS
                                           else "6 log-parameter rows, theta0 and theta_end (rad) per joint"
                                           if kind in BOUNDARY_CONTROLLERS else "6 log-parameter rows per joint")})
     rm = df[[f"rmse_{j}" for j in joints]].to_numpy(float)
@@ -705,7 +719,7 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
     return {"inputs": k, "map": "given" if given is not None else
             ("learned through the simulation (PopulationMap)" if kind.startswith("learned") else "PCA of the full fits")
             + (", start and end postures generated" if kind in BOUNDARY_CONTROLLERS else "")
-            + (", one sub-movement per chain generated" if kind in STROKE_CONTROLLERS else ""),
+            + (f", {digit.inner.n_extra} sub-movement(s) per chain generated" if kind in STROKE_CONTROLLERS else ""),
             "cross_validation": scheme, "n_trials": len(hands),
             "grand_mean_rmse_deg": float(rm[fin].mean()) if fin.any() else None,
             "torque_nmse_median": float(np.median(nm[fin])) if fin.any() else None,
@@ -713,10 +727,11 @@ def _central_dir(od, prepared, full_params, hand, central, chunk, fp: "FitPassiv
             "inputs_per_trial": zs, "files": ["central/fits.csv", "controller.json"]}
 
 
-def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", fg: FitGravity):
+def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", fg: FitGravity, n_strokes: int = 2):
     """What the controller's map generates per hand: (digit parameterisation, X (R, D p) the hands' full
     fits as map vectors, the map's layout (D, rows, J)).  The boundary controllers' vectors add each digit's
-    recorded start and end posture (rad, from the windows at the full fits' onsets) to its log-parameters."""
+    recorded start and end posture (rad, from the windows at the full fits' onsets) to its log-parameters;
+    the strokes controller's ``n_strokes`` - 1 null strokes between them."""
     import numpy as np
 
     from ..stage1.central import prepare_hands
@@ -728,7 +743,7 @@ def _digit_vectors(hands, hand, full_params, names, P, kind, fp: "FitPassive", f
     data, _, _, _ = prepare_hands([p[2] for p in hands], [_hand_chain(hand, p[1], fp, fg) for p in hands], hand.parameters,
                                   [full_params[n][1] for n in names], fg.gain_max_with(fp))
     bd = data.boundary
-    digit = controller_digit(kind)
+    digit = controller_digit(kind, n_strokes)
     # a strokes map starts from the single-actuator fits with a null stroke (it learns the stroke itself)
     strokes = ([np.broadcast_to(digit.inner.null_strokes(J), (R, D, digit.inner.size(J) - 6 * J))]
                if kind in STROKE_CONTROLLERS else [])
@@ -744,14 +759,15 @@ def _map_layout(digit, n_chains: int, n_joints: int) -> tuple:
     return (n_chains, p // n_joints, n_joints) if p % n_joints == 0 else (n_chains, p)
 
 
-def controller_digit(kind: str):
+def controller_digit(kind: str, n_strokes: int = 2):
     """The per-chain parameterisation a controller's map generates (:mod:`handdyn.stage1.parameterisation`):
     the single actuator's log-parameters; with the boundary controllers also the start and end postures;
-    with ``learned-strokes`` one sub-movement too (onset and duration as fractions of the window, J shifts)."""
+    with ``learned-strokes`` ``n_strokes`` - 1 sub-movements too (each: onset and duration as fractions of
+    the window, J shifts)."""
     from ..stage1.parameterisation import SINGLE, BoundaryInMap, RelativeStrokeActuator
 
     if kind in STROKE_CONTROLLERS:
-        return BoundaryInMap(RelativeStrokeActuator(1))
+        return BoundaryInMap(RelativeStrokeActuator(int(n_strokes) - 1))
     return BoundaryInMap() if kind in BOUNDARY_CONTROLLERS else SINGLE
 
 
@@ -868,10 +884,14 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     from ..stage1.selection import fit_window
 
     model, lay = hand.parameters, hand.layout
-    k, cmap, controller = central
+    k, cmap, controller, n_str = central
     boundary = controller in BOUNDARY_CONTROLLERS
-    digit = controller_digit(controller)
     J = len(lay.joints[0])
+    if controller in STROKE_CONTROLLERS and n_str is None and len(cmap.layout_) == 2:
+        # the strokes a stored map generates, from its numbers per chain: 8 J + (2 + J) per extra stroke
+        extra = (int(cmap.layout_[1]) - 8 * J) / (2 + J)
+        n_str = int(extra) + 1 if extra >= 1 and extra == int(extra) else 2
+    digit = controller_digit(controller, n_str or 2)
     p = digit.size(J)
     want = _map_layout(digit, lay.n_chains, J)
     if tuple(cmap.layout_) != want:
@@ -1114,10 +1134,10 @@ def register(app: typer.Typer) -> None:
         lowpass: Optional[float] = O.CutoffOpt,
         select: Optional[bool] = typer.Option(None, "--select/--all-digits",
                                               help="Fit only digits passing the 'well-coordinated' selection (default for a folder) or every complete digit (default for one file)."),
-        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials), 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'learned-strokes' (as learned-boundary, with one sub-movement per chain generated too), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
+        controller: str = typer.Option("full", "--controller", help="'full' (72 parameters, digits independent), 'central' (all 72 generated from --inputs K inputs through the PCA map of fitted trials), 'learned' (the same through a map learned by the tracking error of the trials), 'central-boundary' / 'learned-boundary' (the map generates the start and end postures too), 'learned-strokes' (as learned-boundary, with N - 1 sub-movements per chain generated too: --strokes N, default 2), 'minjerk' (the kinematic baseline: minimum jerk in K - 2 postural synergies, a folder) or 'shared-timing' (the chains share onset and time functions, each keeps its gains; no map), docs/controller.md."),
         inputs: Optional[int] = typer.Option(None, "--inputs", help="Number K of inputs of the central controller."),
         map_path: Optional[Path] = typer.Option(None, "--map", help="controller.json of a previous folder run with --controller central (required for one trial)."),
-        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md); with --controller shared-timing, N strokes whose extra onsets and durations the chains share."),
+        strokes: str = typer.Option("1", "--strokes", help="Sub-movements per digit: 1 (the source's actuator), N, or 'auto' (N = 1..3 chosen per digit by BIC; see docs/strokes.md); with --controller shared-timing, N strokes whose extra onsets and durations the chains share; with --controller learned-strokes, N >= 2 strokes per chain generated by the map (default 2; a single trial with --map takes its map's)."),
         gravity: Optional[str] = O.GravityOpt,
         gravity_control: Optional[str] = typer.Option(None, "--gravity-control", help="With --gravity: 'compensated' (default; the controller adds the segments' weight to the identified actuator, an internal model of gravity) or 'actuator' (the actuator alone holds it, simulated under gravity with the gain ceiling of \\[stage1.complete_moments])."),
         contact: Optional[Path] = typer.Option(None, "--contact", help="CSV of fingertip forces on an object (as for `inverse --contact`): compensated, the controller adds their joint torques J(q)^T F at the simulated posture to the fitted actuator; simulated.csv gains tau_contact_*. One trial file, the full controller."),

@@ -137,12 +137,14 @@ class RelativeStrokeActuator:
         return lo, hi
 
     def null_strokes(self, n_joints: int) -> np.ndarray:
-        """(n_extra * (2 + J),) strokes that change nothing (no shift), each starting at 30 % of the window
-        and lasting half of it: the stroke part of a vector built from a single-actuator fit, where a
-        population map over these vectors starts (what it learns about the strokes it learns from the
-        tracking error)."""
-        one = np.concatenate([[0.3, 0.5], np.zeros(n_joints)])
-        return np.tile(one, int(self.n_extra))
+        """(n_extra * (2 + J),) strokes that change nothing (no shift), lasting half of the window and
+        starting 30 % of it apart, centred on 30 % (one stroke: at 30 %; two: at 15 % and 45 %): the stroke
+        part of a vector built from a single-actuator fit, where a population map over these vectors starts
+        (what it learns about the strokes it learns from the tracking error).  Apart, because two null
+        strokes at one phase would have equal derivatives, and a map could never tell them apart."""
+        K = int(self.n_extra)
+        return np.concatenate([np.concatenate([[0.3 + 0.3 * (e - (K - 1) / 2), 0.5], np.zeros(n_joints)])
+                               for e in range(K)]) if K else np.zeros(0)
 
     def absolute(self, z, T, n_joints: int):
         """z with the strokes' (u, v) as (onset s, duration s) for a window of movement time ``T`` (s): the
