@@ -22,6 +22,8 @@ the other subjects' hands only, and the subject's hands fit only their k inputs.
   same k and held-out subject (from ``--work``; a null stroke reproduces its movements exactly, the
   training hands' inputs fitted under it as a held-out hand's are): 8 more linearisations from where the
   single-stroke map's training stopped;
+* ``learned-strokes-3`` -- as ``learned-strokes`` over the three-stroke actuator (two sub-movements), its
+  null strokes at 15 % and 45 % of the window;
 * ``minjerk`` -- the kinematic baseline (:class:`MinimumJerkSynergies`) with the same k.
 
 Inputs per hand are counted honestly (every number taken from the held-out recording counts):
