@@ -72,7 +72,7 @@ def test_figures_go_to_whichever_drawing_process_is_idle(tmp_path):
     """A slow figure holds up only its own process: the next two are drawn by the other meanwhile."""
     r = run("""
         import time
-        fp.start(2)
+        fp.start(2, spare_core=False)     # two processes whatever the cores: the dispatcher is under test
         with OutputDir(out / "res") as od:
             od.figure("slow.png", slow, t, 3.0)
             time.sleep(0.2)

@@ -260,11 +260,20 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and "jax" not in sys.modules and host_threads() > 1
 
 
-def start(n: int = 2) -> "FigurePool | None":
-    """Fork ``n`` drawing processes for this command (at most ``HANDDYN_FIGURE_PROCESSES`` when set; 0 turns
-    them off), when :func:`can_fork`; else None (figures are then drawn in the calling process).
-    Idempotent within a process."""
+def start(n: int = 2, *, spare_core: bool = True) -> "FigurePool | None":
+    """Fork ``n`` drawing processes for this command, with ``spare_core`` at most one fewer than the cores
+    (the command keeps one; at most ``HANDDYN_FIGURE_PROCESSES`` when set; 0 turns them off), when
+    :func:`can_fork`; else None (figures are then drawn in the calling process).  Idempotent within a
+    process.
+
+    Why one fewer than the cores: every drawing process imports matplotlib (0.5 s of CPU here) before it
+    draws, and on 2 cores a second one competes with the command itself.  Measured on the bundled example,
+    alternating 5 rounds (stop 43): ``forces`` 2.76 s with two drawing processes, 2.49 s with one; ``fit``
+    (three figures) 3.52 and 3.48 s."""
+    from .parallel import host_threads
+
     global _POOL
+    n = min(int(n), max(1, host_threads() - 1)) if spare_core else int(n)
     cap = os.environ.get("HANDDYN_FIGURE_PROCESSES", "").strip()
     if cap.isdigit():
         n = min(n, int(cap))
