@@ -888,9 +888,10 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     boundary = controller in BOUNDARY_CONTROLLERS
     J = len(lay.joints[0])
     if controller in STROKE_CONTROLLERS and n_str is None and len(cmap.layout_) == 2:
-        # the strokes a stored map generates, from its numbers per chain: 8 J + (2 + J) per extra stroke
-        extra = (int(cmap.layout_[1]) - 8 * J) / (2 + J)
-        n_str = int(extra) + 1 if extra >= 1 and extra == int(extra) else 2
+        # the strokes a stored map generates: the N whose vector has the map's numbers per chain (none: the
+        # layout check below names the mismatch)
+        n_str = next((N for N in range(2, 10) if controller_digit(controller, N).size(J) == int(cmap.layout_[1])),
+                     None)
     digit = controller_digit(controller, n_str or 2)
     p = digit.size(J)
     want = _map_layout(digit, lay.n_chains, J)

@@ -151,8 +151,8 @@ def project(log_params, W) -> np.ndarray:
 
 
 def _hand_rows(res: CentralResult, rows) -> CentralResult:
-    """The hands ``rows`` of a batch's result (arrays keep their leading hand axis)."""
-    rows = list(rows)
+    """The hands ``rows`` of a batch's result: a list keeps the arrays' leading hand axis, an int drops it."""
+    rows = rows if isinstance(rows, (int, np.integer)) else list(rows)
     return CentralResult(*(np.asarray(v)[rows] if isinstance(v, np.ndarray) else v for v in res))
 
 
@@ -278,7 +278,7 @@ class SharedTimingIdentifier:
                 f.onset_index_ = np.asarray(ons[i])
                 f.onset_moves_ = int(moves[i])
                 f.n_frames_ = frames[r].astype(int)
-                f.result_ = CentralResult(*(np.asarray(v)[r] if isinstance(v, np.ndarray) else v for v in res))
+                f.result_ = _hand_rows(res, r)
                 out[i] = f
         return out
 
