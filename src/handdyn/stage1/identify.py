@@ -780,6 +780,19 @@ def latest_onsets(P, cfg) -> np.ndarray:
     return np.maximum(np.minimum(lens - int(cfg["onset"]["min_simulated_frames"]), np.asarray(P.onset_limit)), 0)
 
 
+def onset_step(cfg, dt: float) -> int:
+    """Frames of one onset move (``[stage1.gps] onset_step_s`` at the sampling interval ``dt`` s, at least 1)."""
+    return max(1, int(round(float(cfg["gps"]["onset_step_s"]) / float(dt))))
+
+
+def onset_candidates(onset: int, cfg, dt: float, latest: int) -> list[int]:
+    """The onsets (frames) one search round tries from ``onset``: up to ``[stage1.gps] max_onset_moves``
+    steps of :func:`onset_step` either way, within 0 ... ``latest``, without ``onset`` itself (SPEC 5.4)."""
+    M = int(cfg["gps"]["max_onset_moves"])
+    c = np.unique(np.clip(int(onset) + onset_step(cfg, dt) * np.r_[-M:0, 1:M + 1], 0, int(latest)))
+    return [int(v) for v in c if v != int(onset)]
+
+
 def _screen_one(Ps, on, z, cfg, weights, fit_kw):
     """Least-squares cost of one log-parameter set per digit (D, 6J) on prepared data ``Ps`` from onsets
     ``on``; ``weights`` (angle scale rad, torque weight)."""
@@ -813,7 +826,6 @@ def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw)
     g = cfg["gps"]
     dt = P.dt
     M = int(g["max_onset_moves"])
-    step = max(1, int(round(float(g["onset_step_s"]) / dt)))
     latest = latest_onsets(P, cfg)
     lo, hi = bounds_array(cfg, P.n_joints)
     zlo, zhi = np.log(lo).ravel(), np.log(hi).ravel()
@@ -825,8 +837,7 @@ def _move_onsets(P, cfg, onset, z, cost, H, code, need, weights, solver, fit_kw)
     for _ in range(M):
         if not active.any():
             break
-        pairs = [(d, int(c)) for d in np.flatnonzero(active)
-                 for c in np.unique(np.clip(onset[d] + step * np.r_[-M:0, 1:M + 1], 0, latest[d])) if c != onset[d]]
+        pairs = [(d, c) for d in np.flatnonzero(active) for c in onset_candidates(onset[d], cfg, dt, latest[d])]
         if not pairs:
             break
         ds = np.array([d for d, _ in pairs]); cs = np.array([c for _, c in pairs])
@@ -865,7 +876,7 @@ def _fit_gps(ident, P, cfg, onset, sim_kw):
     r = gps_batch(data, dt, np.repeat(x0[None], D, 0), cfg, n=n, **sim_kw)
     nsim, nit = r["n_simulations"].copy(), r["iterations"].copy()
     tol = float(cfg["torque_nmse_tol"])
-    step = max(1, int(round(float(g["onset_step_s"]) / dt)))
+    step = onset_step(cfg, dt)
     # the source moves the onset while the torque NMSE is above the tolerance; never past the digit's first
     # motion (the metrics cover the whole window, so a later onset pays for what it leaves out anyway)
     latest = latest_onsets(P, cfg)

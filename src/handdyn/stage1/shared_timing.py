@@ -44,7 +44,7 @@ import numpy as np
 
 from ..errors import InputError
 from .central import CentralResult, digit_bounds, fit_central, prepare_each, stack_hands
-from .identify import latest_onsets, screened_starts
+from .identify import latest_onsets, onset_candidates, onset_step, screened_starts
 from .problem import padded_length, padded_length_classes
 from .strokes import vector_bounds
 
@@ -235,12 +235,13 @@ class SharedTimingIdentifier:
         if search:
             ons = [self._grid_onset(p, o, cfg, fam, S) for p, o in zip(preps, ons)]
         lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
+        batches = {}                     # the N = 1 batches' data, for the rest of the fit where no onset moved
         # one batch per padded length (the batching rule of Stage I: a hand's fit does not depend on the others)
         for idx in padded_length_classes(lengths, pad):
             idx = [int(i) for i in idx]
             n = padded_length(max(lengths[i] for i in idx), pad)
             datas = [preps[i].data(ons[i], n) for i in idx]
-            data = stack_hands(datas)
+            data = batches[tuple(idx)] = stack_hands(datas)
             dt = preps[idx[0]].dt
             W = shared_timing_weights(int(data.theta.shape[1]), int(data.theta.shape[-1]), self.by_joint,
                                       roles=self.roles)
@@ -253,11 +254,14 @@ class SharedTimingIdentifier:
         if search:
             for i in range(len(preps)):
                 ons[i], single[i], moves[i] = self._move_onset(preps[i], ons[i], single[i], cfg, fam)
-        lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
+            batches = {}
+            lengths = [int(p.window_lengths(o).max()) for p, o in zip(preps, ons)]
         for idx in padded_length_classes(lengths, pad):
             idx = [int(i) for i in idx]
             n = padded_length(max(lengths[i] for i in idx), pad)
-            data = stack_hands([preps[i].data(ons[i], n) for i in idx])
+            data = batches.get(tuple(idx))
+            if data is None:
+                data = stack_hands([preps[i].data(ons[i], n) for i in idx])
             dt = preps[idx[0]].dt
             D, J = int(data.theta.shape[1]), int(data.theta.shape[-1])
             res = one = _stack_rows([single[i] for i in idx])
@@ -299,12 +303,10 @@ class SharedTimingIdentifier:
         Why: the earliest of many noisy joints' detections is early, and a solution fitted there (a slow
         activation that waits out the early frames) makes a later onset look worse to the local moves of
         :meth:`_move_onset` than it is."""
-        g = cfg["gps"]
         pad = int(cfg["pad_frames"])
-        step = max(1, int(round(float(g["onset_step_s"]) / prep.dt)))
         first, latest = int(onset[0]), int(np.min(latest_onsets(prep, cfg)))
-        grid = np.arange(first, max(first, latest) + 1, step)
-        M = 2 * int(g["max_onset_moves"]) + 1
+        grid = np.arange(first, max(first, latest) + 1, onset_step(cfg, prep.dt))
+        M = 2 * int(cfg["gps"]["max_onset_moves"]) + 1
         if grid.size > M:
             grid = np.unique(np.round(np.linspace(first, grid[-1], M)).astype(int))
         if grid.size <= 1:
@@ -329,10 +331,7 @@ class SharedTimingIdentifier:
         (onset (D,), the hand's N = 1 result, moves kept)."""
         from .parameterisation import SINGLE, CentralInputs, cost_batch
 
-        g = cfg["gps"]
         pad = int(cfg["pad_frames"])
-        M = int(g["max_onset_moves"])
-        step = max(1, int(round(float(g["onset_step_s"]) / prep.dt)))
         latest = int(np.min(latest_onsets(prep, cfg)))
         lmc = cfg["lm"]
         weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
@@ -343,8 +342,8 @@ class SharedTimingIdentifier:
         dlo, dhi = digit_bounds(SINGLE, cfg, J)
         aux1 = (np.zeros(P), W, np.ones(D), np.tile(dlo, D), np.tile(dhi, D))
         on, res, moves = int(onset[0]), res1, 0
-        for _ in range(M):
-            cands = [int(c) for c in np.unique(np.clip(on + step * np.r_[-M:0, 1:M + 1], 0, latest)) if c != on]
+        for _ in range(int(cfg["gps"]["max_onset_moves"])):
+            cands = onset_candidates(on, cfg, prep.dt, latest)
             if not cands:
                 break
             # one batch of the candidates, padded to the longest: a screening only picks where to restart
