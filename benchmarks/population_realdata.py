@@ -165,7 +165,8 @@ def main(argv=None):
     # the strokes maps start from the full fits with null strokes (K of them: the map learns them itself)
     xs = {K: np.concatenate([full_log.reshape(R, D, 6 * J),
                              np.broadcast_to(RelativeStrokeActuator(K).null_strokes(J), (R, D, (2 + J) * K)),
-                             np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2).reshape(R, -1) for K in (1, 2)}
+                             np.asarray(bd.theta0), np.asarray(bd.theta_end)], axis=2).reshape(R, -1)
+          for K in sorted({extra_strokes(h) for h in STROKES})}
     print(f"{R} hands of {len(set(subj))} subjects, {n} frames padded ({time.perf_counter() - t_start:.0f} s)",
           flush=True)
     ks = [int(k) for k in a.ks.split(",")]
