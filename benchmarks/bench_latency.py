@@ -8,6 +8,9 @@ handdyn's anthropometry, written out beforehand), runs ``InverseDynamicsTool`` o
 angles (a .mot written beforehand) and writes the result.  Ratios to it are the targets of issue 22 (warm
 machine): ``--help`` 1.7x, ``inverse`` 3.5x, ``forces`` 7x, ``fit`` 10x, ``report`` 7x.
 
+The commands run with Python's bytecode cache on (``PYTHONDONTWRITEBYTECODE`` removed from their
+environment), as a user's interpreter has it.
+
 ``--cold`` also times the first run of each command with an empty JAX compilation cache (a new user after
 install; one run each, the warm-up then fills the cache).
 
@@ -117,6 +120,12 @@ def main(argv=None) -> int:
         "report": exe + ["-q", "report", str(fit_dir), "-o", str(work / "report.html"), "--force"],
     }
     env = dict(os.environ)
+    # Python's own cache counts among the warm caches: a user's interpreter writes the bytecode of the
+    # modules it imports (pip compiles an installed package's at install), and with an editable install the
+    # first run writes handdyn's.  A machine that sets PYTHONDONTWRITEBYTECODE (this project's sandbox does)
+    # would compile every handdyn module from source in every run: 0.1-0.3 s of each command (measured
+    # alternated, stop 44), a cost no user's Python pays and OpenSim's installed modules never pay either.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     results = {}
     if a.cold:
         cold_env = dict(env, HANDDYN_JAX_CACHE=str(work / "empty-cache"))

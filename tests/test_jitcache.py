@@ -417,3 +417,55 @@ def test_a_stored_module_without_custom_calls_skips_the_lapack_registration(tmp_
     np.testing.assert_array_equal([float.fromhex(v) for v in two["y"]],
                                   np.asarray(jax.jit(lambda x: jnp.sin(x) @ x)(a)).ravel())
     assert jc._uses_custom_calls(b"..stablehlo.custom_call..") and not jc._uses_custom_calls(b"stablehlo.add")
+
+
+def _count_compiles(monkeypatch):
+    """Counter of XLA compilations (each a compile or a persistent-cache read) in this process, by module."""
+    from jax._src import compiler
+    seen: list[str] = []
+    orig = compiler.compile_or_get_cached
+
+    def counting(backend, computation, *a, **k):
+        seen.append(str(computation.operation.attributes["sym_name"]))
+        return orig(backend, computation, *a, **k)
+    monkeypatch.setattr(compiler, "compile_or_get_cached", counting)
+    return seen
+
+
+def test_preload_compiles_without_running_and_the_call_uses_it(cache, monkeypatch):
+    seen = _count_compiles(monkeypatch)
+    plain = jax.jit(kernel, static_argnames=("mode", "cell"))(*_args(2), mode="b", cell=False)
+    f = jc.cached_jit(kernel, static_argnames=("mode", "cell"))
+    n0 = len(TRACES)
+    before = len(seen)
+    f.preload(*_args(), mode="b", cell=False)            # values unused: only the signature counts
+    assert len(TRACES) == n0 + 1 and len(seen) == before + 1
+    _same(f(*_args(2), mode="b", cell=False), plain)     # the preloaded kernel, no second compile
+    assert len(seen) == before + 1 and len(TRACES) == n0 + 1
+    f.preload("not an array", mode="b", cell=False)      # never raises: the call would say what is wrong
+
+
+def test_a_preload_and_calls_of_a_new_kernel_at_once_compile_it_once(cache, monkeypatch):
+    import threading
+    seen = _count_compiles(monkeypatch)
+    f = jc.cached_jit(kernel, static_argnames=("mode", "cell"))
+    args = (Inp(np.ones((6, 4)), np.ones((4, 2))), 0.5, np.int32(3))
+    out: list = []
+    start = threading.Barrier(4)
+
+    def call():
+        start.wait()
+        out.append(f(*args, mode="a", cell=True))
+
+    def preload():
+        start.wait()
+        f.preload(*args, mode="a", cell=True)
+    before = len(seen)
+    threads = [threading.Thread(target=preload)] + [threading.Thread(target=call) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(out) == 3 and len(seen) == before + 1
+    for o in out[1:]:
+        _same(o, out[0])

@@ -128,3 +128,42 @@ def test_hand_fit_layout(model, synthetic, chain):
     on = idf.onset_index_[0]
     np.testing.assert_allclose(hf.tau_[on:, 0], hf.tau_flex_[on:, 0] + hf.tau_ext_[on:, 0], rtol=1e-10, atol=1e-18)
     assert set(idf.result_.digits) == {"index", "ring"}
+
+
+def test_the_preloaded_kernels_are_the_ones_the_fit_calls(model, synthetic, chain, monkeypatch):
+    """The least-squares fit preloads its LM kernel and its final simulation beside the screening of its
+    starts (``parameterisation.preload_starts``, ``identify._final_metrics(preload=True)``); each preload
+    must build the call the fit then makes (the same static arguments, argument structure, shapes, dtypes
+    and array kinds), or it would load a kernel nobody calls, silently."""
+    import jax
+    from handdyn.stage1 import identify, parameterisation
+
+    def signature(args, kwargs):
+        statics = tuple(sorted((k, repr(v)) for k, v in kwargs.items()))
+        leaves, tree = jax.tree_util.tree_flatten([a for a in args if not hasattr(a, "minimize")
+                                                   and not hasattr(a, "residual")])
+        objs = tuple(type(a).__name__ for a in args if hasattr(a, "minimize") or hasattr(a, "residual"))
+        return (statics, objs, str(tree), tuple((type(x).__module__.split(".")[0], np.shape(x),
+                                                 np.asarray(x).dtype.str) for x in leaves))
+
+    class Recorder:
+        def __init__(self, fn):
+            self.fn, self.called, self.preloaded = fn, set(), set()
+
+        def __call__(self, *a, **k):
+            self.called.add(signature(a, k))
+            return self.fn(*a, **k)
+
+        def preload(self, *a, **k):
+            self.preloaded.add(signature(a, k))
+            return self.fn.preload(*a, **k)
+    lm = Recorder(parameterisation.solve_batch)
+    sim = Recorder(identify.simulate_digits)
+    monkeypatch.setattr(parameterisation, "solve_batch", lm)
+    monkeypatch.setattr(identify, "simulate_digits", sim)
+    # the preloads inline, so that the test does not depend on the machine's cores
+    monkeypatch.setattr(identify, "in_background", lambda *tasks: [t() for t in tasks] and [])
+    kin = synthetic_kinematics(synthetic[1], model)
+    ActuatorIdentifier("lm", model=model, iterations=2).fit(kin, chain, digits=[0, 2])
+    assert len(lm.preloaded) == 1 and lm.preloaded <= lm.called
+    assert len(sim.preloaded) >= 1 and sim.preloaded <= sim.called

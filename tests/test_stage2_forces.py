@@ -333,3 +333,38 @@ def test_a_small_solve_pads_every_call_to_one_size(params, monkeypatch):
     res = solve_tendon_forces(th, tau, params, passive=False)
     assert res.success and len(sizes) > 5
     assert min(sizes) == 256 and len(set(sizes)) <= 2, sorted(set(sizes))
+
+
+def test_the_preloaded_kernels_are_the_ones_a_small_solve_calls(params, monkeypatch):
+    """``batch.preload`` (started by every solve, beside its first pass) builds its calls as ``run`` does:
+    the same layouts, backends, argument structure, shapes, dtypes and array kinds, so that a fresh
+    process's kernels load beside each other instead of one after another at their first calls (a
+    preload of another signature would load a kernel nobody calls, silently)."""
+    import jax
+    from handdyn.stage2 import batch
+
+    def signature(args, layout, backend):
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        return (id(layout), type(backend).__name__, str(tree),
+                tuple((type(x).__module__.split(".")[0], np.shape(x), np.asarray(x).dtype.str) for x in leaves))
+    called, preloaded = set(), set()
+    orig_eval, orig_pre = batch.evaluate_packed, batch.preload_packed
+
+    def evaluate(*a, layout, backend, kappa):
+        called.add(signature(a, layout, backend))
+        return orig_eval(*a, layout=layout, backend=backend, kappa=kappa)
+
+    def preload(*a, layout, backend):
+        preloaded.add(signature(a, layout, backend))
+        return orig_pre(*a, layout=layout, backend=backend)
+    monkeypatch.setattr(batch, "evaluate_packed", evaluate)
+    monkeypatch.setattr(batch, "preload_packed", preload)
+    # run the preloads inline, so that the test does not depend on the machine's cores
+    monkeypatch.setattr(batch, "in_background", lambda *tasks: [t() for t in tasks] and [])
+    th, tau = random_frames(60, seed=21)                     # 240 digit-frames: calls of 256 problems
+    res = solve_tendon_forces(th, tau, params, passive=False)
+    assert res.success
+    # every preload is used, and every call of the solve's size (256) was preloaded; the search's calls with
+    # several points per frame may be larger (test_a_small_solve_pads_every_call_to_one_size) and load then
+    at_floor = {c for c in called if c[3][0][1][0] == 256}
+    assert len(preloaded) == 3 and at_floor == preloaded, (at_floor - preloaded, preloaded - at_floor)

@@ -256,14 +256,24 @@ class _Entry:
         self.out_tree = out_tree
         self.lapack_free = not _uses_custom_calls(exp.mlir_module_serialized)
 
-    def __call__(self, leaves):
+    def _guarded(self, fn):
         if not self.lapack_free:
-            return self.out_tree.unflatten(self.jitted(*leaves))
+            return fn()
         _no_custom_calls.on = True
         try:
-            return self.out_tree.unflatten(self.jitted(*leaves))
+            return fn()
         finally:
             _no_custom_calls.on = False
+
+    def compile(self, leaves) -> None:
+        """Compile the kernel (in practice: load it from the persistent cache) without running it.  The
+        executable lands in JAX's own caches, which the later call uses; a call made while another thread
+        still compiles the same kernel waits for it instead of compiling it again (JAX's own rule, relied on
+        by :meth:`CachedJit.preload` and tested)."""
+        self._guarded(lambda: self.jitted.lower(*leaves).compile())
+
+    def __call__(self, leaves):
+        return self.out_tree.unflatten(self._guarded(lambda: self.jitted(*leaves)))
 
 
 def _encode_tree(td) -> dict:
@@ -440,9 +450,36 @@ class CachedJit:
         return getattr(self._jit, name)
 
     def __call__(self, *args, **kwargs):
+        entry, leaves, mem_key = self._resolve(args, kwargs)
+        if entry is None:
+            return self._jit(*args, **kwargs)
+        try:
+            return entry(leaves)
+        except Exception:
+            # a stored module the runtime does not accept: forget it for this process, use plain jit
+            self._entries[mem_key] = None
+            stats["fallback"] += 1
+            return self._jit(*args, **kwargs)
+
+    def preload(self, *args, **kwargs) -> None:
+        """Compile the call signature of ``args`` / ``kwargs`` (values ignored; shapes, dtypes and static
+        arguments as the later call's) without running it, e.g. on a host thread while the caller does other
+        work: a fresh process then loads several kernels from the persistent cache at once.  Never raises
+        because of the cache; a signature that is not stored is compiled by plain ``jax.jit``."""
+        entry, leaves, _ = self._resolve(args, kwargs)
+        try:
+            if entry is None:
+                self._jit.lower(*args, **kwargs).compile()
+            else:
+                entry.compile(leaves)
+        except Exception:   # the call itself will say what is wrong
+            pass
+
+    def _resolve(self, args, kwargs):
+        """(entry, dynamic leaves, memory key) of a call; entry None: the call goes to plain ``jax.jit``."""
         folder = cache_dir()
         if folder is None or self._has_varargs or jax.config.jax_disable_jit:
-            return self._jit(*args, **kwargs)
+            return None, None, None
         try:
             statics, dyn_args, dyn_kwargs = [], [], {}
             for i, a in enumerate(args):
@@ -457,14 +494,14 @@ class CachedJit:
                     dyn_kwargs[k] = v
             leaves, tree = jax.tree_util.tree_flatten((tuple(dyn_args), dyn_kwargs))
             if _tracing(leaves):
-                return self._jit(*args, **kwargs)
+                return None, None, None
             avals = tuple(_aval(x) for x in leaves)
             mem_key = (tuple(statics), tree, tuple((a.shape, a.dtype, a.weak_type) for a in avals),
                        _trace_context())
             hash(mem_key)
         except Exception:
             stats["fallback"] += 1
-            return self._jit(*args, **kwargs)
+            return None, None, None
         entry = self._entries.get(mem_key, _MISSING)
         if entry is _MISSING:
             with self._lock:
@@ -474,14 +511,7 @@ class CachedJit:
                     self._entries[mem_key] = entry
         if entry is None:
             stats["fallback"] += 1
-            return self._jit(*args, **kwargs)
-        try:
-            return entry(leaves)
-        except Exception:
-            # a stored module the runtime does not accept: forget it for this process, use plain jit
-            self._entries[mem_key] = None
-            stats["fallback"] += 1
-            return self._jit(*args, **kwargs)
+        return entry, leaves, mem_key
 
     def _key(self, statics, tree, avals, context=()) -> str | None:
         reprs = []

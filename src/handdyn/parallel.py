@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
@@ -28,6 +29,28 @@ def host_threads() -> int:
     """Host threads a compiled batch may be split over (Stage I's units: ``stage1.parameterisation``): the
     machine's cores, or 1 inside a worker process of :func:`map_tasks` (one task per core already)."""
     return 1 if _IN_WORKER else (os.cpu_count() or 1)
+
+
+def in_background(*tasks: Callable[[], Any]) -> list[threading.Thread]:
+    """Start each of ``tasks`` (no arguments, result ignored) on its own host thread and return at once (the
+    started threads).  For work the caller needs later and XLA does outside the GIL, such as loading compiled
+    kernels from the persistent cache (``CachedJit.preload``): it then overlaps the caller's own work.
+    Nothing starts where :func:`host_threads` is 1 (one core, or a worker process of :func:`map_tasks`): there
+    a second thread would only compete with the work.  A task that raises ends its thread quietly (a preload
+    that fails leaves the later call to compile, and to report what is wrong)."""
+    if host_threads() <= 1 or not tasks:
+        return []
+
+    def guarded(task):
+        try:
+            task()
+        except Exception:   # noqa: BLE001 - see the docstring
+            log.debug("background task failed", exc_info=True)
+
+    threads = [threading.Thread(target=guarded, args=(t,), name="handdyn-background") for t in tasks]
+    for t in threads:
+        t.start()
+    return threads
 
 
 @dataclass

@@ -58,11 +58,12 @@ from ..core.dynamics import (Chain, array_namespace, inverse_dynamics, mass_matr
 from ..core.layout import SEED_LAYOUT
 from ..core.parameters import ModelParameters
 from ..errors import InputError
+from ..parallel import in_background
 from .actuator import (PARAM_NAMES, bounds_array, get_family, joint_labels, n_params, params_table,
                        regressors)
 from .onset import Onset, motion_limit, movement_onset, pre_onset_motion
 from .problem import FitData, FitProblem
-from .parameterisation import SINGLE, cost_batch, run_starts, simulate_actuator
+from .parameterisation import SINGLE, cost_batch, preload_starts, run_starts, simulate_actuator
 from .simulate import simulate_one
 from .solvers import BoundedTrustRegion, LevenbergMarquardt
 from .config import METHODS, Stage1Config, stage1_config  # noqa: F401  (METHODS, stage1_config re-exported)
@@ -105,12 +106,14 @@ def evaluate_batch(params, data: FitData, dt, *, n: int, family: str, n_sub: int
     return jax.vmap(one_digit)(params, data)
 
 
-def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int):
+def simulate_fit(params, data: FitData, dt, *, n: int, family: str, n_sub: int, n_grade: int,
+                 preload: bool = False):
     """Simulate one parameter set per digit (D, 6, J), single stroke; returns the SimResult (D, n, J)
-    fields (:func:`simulate_digits` without sub-movements)."""
+    fields (:func:`simulate_digits` without sub-movements).  ``preload``: only compile (load) the kernel of
+    this call, without running it (``params``' values unused; returns None)."""
     D, J = params.shape[0], params.shape[-1]
-    return simulate_digits(params, jnp.zeros((D, 0, 2 + J)), data, dt, n=n, family=family, n_sub=n_sub,
-                           n_grade=n_grade)
+    return (simulate_digits.preload if preload else simulate_digits)(
+        params, jnp.zeros((D, 0, 2 + J)), data, dt, n=n, family=family, n_sub=n_sub, n_grade=n_grade)
 
 
 @cached_jit(static_argnames=("n", "family", "n_sub", "n_grade"))
@@ -722,9 +725,14 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     npar = n_params(J)
     lo, hi = bounds_array(cfg, J)
     weights = (np.radians(float(lmc["angle_scale_deg"])), float(lmc["torque_weight"]))
-    z0, K = screened_starts(data, dt, cfg, S, n=n, **fit_kw)
-    D = z0.shape[0]
+    D = int(data.theta.shape[0])
     zlo, zhi = (np.broadcast_to(np.log(b).ravel(), (D, npar)) for b in (lo, hi))
+    # the least-squares kernel and the final simulation's load from the persistent cache beside the
+    # equation-error grid and the screening (0.1-0.2 s of CPU each in a fresh process; docs/latency.md)
+    in_background(lambda: (preload_starts(solver, SINGLE, np.zeros((D, S, npar)), data, zlo, zhi, None, dt,
+                                          *weights, n=n, **fit_kw),
+                           _final_metrics(P, onset, np.zeros((D, 6, J)), cfg, sim_kw, preload=True)))
+    z0, K = screened_starts(data, dt, cfg, S, n=n, **fit_kw)
     sol = run_starts(solver, SINGLE, z0, data, zlo, zhi, None, dt, *weights, n=n, **fit_kw)
     best = sol.best()
     ar = np.arange(D)
@@ -762,13 +770,15 @@ def _fit_least_squares(ident, P, cfg, onset, sim_kw):
     return params, rmse, nmse, cv, onset, nsim, njac, nit, status, msg, codes
 
 
-def _final_metrics(P, onset, params, cfg, sim_kw):
+def _final_metrics(P, onset, params, cfg, sim_kw, *, preload: bool = False):
     """Whole-window RMSE (deg) and torque NMSE (D, J) of ``params`` (D, 6, J) simulated on the digits of
-    ``P`` from ``onset`` (D,), batched by padded window length (see :meth:`FitProblem.by_padded_length`)."""
+    ``P`` from ``onset`` (D,), batched by padded window length (see :meth:`FitProblem.by_padded_length`).
+    ``preload``: only compile (load) the simulation kernels (nothing returned)."""
     def run(Ps, on, idx):
         data = Ps.data(on, int(cfg["pad_frames"]))
-        sim = simulate_fit(jnp.asarray(params[idx]), data, Ps.dt, n=int(data.theta.shape[1]), **sim_kw)
-        return host_fit_metrics(sim.theta, sim.tau, data)
+        sim = simulate_fit(jnp.asarray(params[idx]), data, Ps.dt, n=int(data.theta.shape[1]), **sim_kw,
+                           preload=preload)
+        return () if preload else host_fit_metrics(sim.theta, sim.tau, data)
     return P.by_padded_length(onset, int(cfg["pad_frames"]), run)
 
 

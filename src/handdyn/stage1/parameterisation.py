@@ -285,6 +285,37 @@ def unit_groups(n_units: int, threads: int) -> list[np.ndarray]:
     return out
 
 
+def _unit_batches(z0, data: FitData, lo, hi, aux, threads: int | None):
+    """The host-thread groups of units (:func:`unit_groups`) and ``batch(k)``: group k's (z0, data, lo, hi,
+    aux) as :func:`solve_batch` takes them (one group: the whole batch as given; several: sliced on the host,
+    numpy gathers, since eager JAX indexing compiles per shape)."""
+    z0 = np.asarray(z0, float)
+    U = z0.shape[0]
+    lo, hi = (np.broadcast_to(np.asarray(b, float), (U,) + np.shape(b)[-1:]) for b in (lo, hi))
+    groups = unit_groups(U, host_threads() if threads is None else threads)
+    if len(groups) == 1:
+        return groups, lambda k: (jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux)
+    host = jax.tree_util.tree_map(np.asarray, (data, aux))
+
+    def batch(k):
+        idx = groups[k]
+        d, a = jax.tree_util.tree_map(lambda x: x[idx], host)
+        return z0[idx], d, lo[idx], hi[idx], a
+    return groups, batch
+
+
+def preload_starts(solver: DeviceSolver | HostSolver, param: Parameterisation, z0, data: FitData, lo, hi, aux,
+                   dt, angle_scale, torque_w, *, n: int, family: str, n_sub: int, n_grade: int) -> None:
+    """Compile (load from the persistent cache) the kernel :func:`run_starts` will call with these arguments,
+    without running it (``z0``'s values are not used): e.g. beside the screening of the starts
+    (:func:`handdyn.parallel.in_background`).  A host solver's kernels are left to their calls."""
+    if not hasattr(solver, "minimize"):
+        return
+    groups, batch = _unit_batches(z0, data, lo, hi, aux, None)
+    solve_batch.preload(param, solver, *batch(0), dt, angle_scale, torque_w, n=n, family=family, n_sub=n_sub,
+                        n_grade=n_grade)
+
+
 def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData, lo, hi, aux, dt, angle_scale,
                 torque_w, *, n: int, family: str, n_sub: int, n_grade: int, threads: int | None = None):
     """:func:`solve_batch` on host arrays, its units split over ``threads`` host threads (default
@@ -295,24 +326,17 @@ def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData
     deadlocked: the LM step solves by ``core.chain.solve_spd_rolled``; tested)."""
     release_kernels_if_crowded()
     kw = dict(n=n, family=family, n_sub=n_sub, n_grade=n_grade)
-    z0 = np.asarray(z0, float)
-    U = z0.shape[0]
-    lo, hi = (np.broadcast_to(np.asarray(b, float), (U,) + np.shape(b)[-1:]) for b in (lo, hi))
-    groups = unit_groups(U, host_threads() if threads is None else threads)
+    U = np.shape(z0)[0]
+    groups, batch = _unit_batches(z0, data, lo, hi, aux, threads)
     if len(groups) == 1:
-        sol = solve_batch(param, solver, jnp.asarray(z0), data, jnp.asarray(lo), jnp.asarray(hi), aux, dt,
-                          angle_scale, torque_w, **kw)
+        sol = solve_batch(param, solver, *batch(0), dt, angle_scale, torque_w, **kw)
         return tuple(np.asarray(a) for a in sol)
-    # the per-unit data sliced on the host (numpy gathers; eager JAX indexing compiles per shape)
-    host = jax.tree_util.tree_map(np.asarray, (data, aux))
     results: list = [None] * len(groups)
     errors: list = []
 
     def work(k):
         try:
-            idx = groups[k]
-            d, a = jax.tree_util.tree_map(lambda x: x[idx], host)
-            sol = solve_batch(param, solver, z0[idx], d, lo[idx], hi[idx], a, dt, angle_scale, torque_w, **kw)
+            sol = solve_batch(param, solver, *batch(k), dt, angle_scale, torque_w, **kw)
             results[k] = [np.asarray(x) for x in sol]
         except BaseException as e:     # re-raised in the caller's thread below
             errors.append(e)

@@ -173,5 +173,11 @@ def evaluate_packed(frp, lo, hi, warm, max_iter, *, layout: QPLayout, backend: Q
     return _evaluate_packed_jit(frp, lo, hi, warm, max_iter, np.float64(kappa), layout=layout, backend=backend)
 
 
+def preload_packed(frp, lo, hi, warm, max_iter, *, layout: QPLayout, backend: QPBackend) -> None:
+    """Compile (load) the kernel :func:`evaluate_packed` would call with these arguments, without running it
+    (:meth:`handdyn._jitcache.CachedJit.preload`; either form: kappa is traced)."""
+    _evaluate_packed_jit.preload(frp, lo, hi, warm, max_iter, np.float64(0), layout=layout, backend=backend)
+
+
 __all__ = ["BackendSolution", "QPBackend", "InteriorPoint", "DualNewton", "Eval", "eval_rows", "split",
-           "pack_eval", "unpack_eval", "pack_frames", "unpack_frames", "evaluate", "evaluate_packed"]
+           "pack_eval", "unpack_eval", "pack_frames", "unpack_frames", "evaluate", "evaluate_packed", "preload_packed"]

@@ -19,7 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .backends import DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, unpack_eval
+from ..parallel import in_background
+from .backends import (DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, preload_packed,
+                       unpack_eval)
 from .qp_layout import Frames, QPLayout
 
 # Host threads running the chunks of a solve: one more than the cores, so that a core keeps doing compiled
@@ -78,6 +80,44 @@ def frame_blocks(n: int, row: int = 1, block: int = FRAME_BLOCK) -> list[tuple[i
     block, however long).  One block when ``n <= block``."""
     per = max(1, block // max(1, row)) * max(1, row)
     return [(a, min(n, a + per)) for a in range(0, n, per)] or [(0, 0)]
+
+
+def _cold_args(sub, lo, hi, iters: int) -> tuple:
+    # the dynamic arguments of a cold backend's call, as run and preload both pass them (the same types,
+    # so that a preloaded kernel is the one the call finds)
+    return sub, lo, hi, None, jnp.int32(iters)
+
+
+def _warm_args(sub, lo, lam, x, iters: int) -> tuple:
+    return sub, lo, lo, (np.ascontiguousarray(lam), np.ascontiguousarray(x)), np.int32(iters)
+
+
+def preload(problem: Problem, size: int, *, point: bool = True) -> list[threading.Thread]:
+    """Start loading the compiled kernels of a solve whose calls have ``size`` problems, beside the caller
+    (:func:`handdyn.parallel.in_background`): the cold backend on the cell layout, and with ``point`` the cold
+    and warm backends on the point layout (the printed form's search).  Returns at once (the started
+    threads).  A fresh process spends 0.1-0.3 s of CPU loading each kernel from the persistent cache, one
+    after another at its first call; loaded beside each other and beside the first pass they cost less wall
+    time on two cores.  A call waits for a kernel still loading instead of loading it again (JAX's rule;
+    ``_jitcache``); a preload never changes what is computed.  Kernels already in memory cost a lookup (2-4
+    ms for the three)."""
+    todo = [("cell", "cold")] + ([("point", "cold"), ("point", "warm")] if point else [])
+
+    def load(kinds):
+        for lay_name, which in kinds:
+            layout = problem.cell if lay_name == "cell" else problem.point
+            sub = np.zeros((size, sum(layout.frame_cols)))
+            lo = np.zeros(size)
+            if which == "cold":
+                args = _cold_args(sub, lo, lo, 0)
+            else:
+                args = _warm_args(sub, lo, np.zeros((layout.m, size)), np.zeros((layout.n, size)), 0)
+            preload_packed(*args, layout=layout, backend=problem.cold if which == "cold" else problem.warm)
+
+    # the first kernel a solve calls and the warm one (needed last) share a thread; the point layout's cold
+    # kernel loads beside them
+    groups = [[k for k in todo if k != ("point", "cold")], [k for k in todo if k == ("point", "cold")]]
+    return in_background(*[lambda g=g: load(g) for g in groups if g])
 
 
 class FrameView(NamedTuple):
@@ -145,7 +185,7 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         pad = padded(idx)
         # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
         sub = frp[rows[pad]]
-        return to_host(evaluate_packed(sub, lo[pad], hi[pad], None, jnp.int32(iters), layout=layout,
+        return to_host(evaluate_packed(*_cold_args(sub, lo[pad], hi[pad], iters), layout=layout,
                                        backend=problem.cold, kappa=kappa), idx.size)
 
     def cold_eval(idx):
@@ -167,9 +207,8 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         sub = frp[rows[pad]]
         pw = np.concatenate([np.arange(idx.size), np.zeros(pad.size - idx.size, int)])
         # the warm start in the point layout's own sizes (an evaluation carries the cell layout's)
-        w0 = (np.ascontiguousarray(wl[:layout.m, pw]), np.ascontiguousarray(wx[:layout.n, pw]))
-        return to_host(evaluate_packed(sub, lo[pad], lo[pad], w0, np.int32(iters), layout=layout,
-                                       backend=problem.warm, kappa=kappa), idx.size)
+        return to_host(evaluate_packed(*_warm_args(sub, lo[pad], wl[:layout.m, pw], wx[:layout.n, pw], iters),
+                                       layout=layout, backend=problem.warm, kappa=kappa), idx.size)
 
     def warm_eval(idx):
         # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
@@ -232,5 +271,5 @@ def take_eval(ev: Eval, idx) -> Eval:
     return Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "size_floor", "frame_blocks", "take", "view", "run",
+__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "size_floor", "frame_blocks", "take", "view", "run", "preload",
            "warm_of", "take_eval"]

@@ -46,7 +46,7 @@ import numpy as np
 
 from .._jitcache import cached_jit, release_kernels_if_crowded
 from .backends import DualNewton, InteriorPoint, QPBackend
-from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, run, size_floor, take, view
+from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, preload, run, size_floor, take, view
 from .qp_layout import Frames, make_layout
 from .network import TendonNetwork, finger_network
 from .search import search_printed
@@ -279,6 +279,8 @@ def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", g
     fr = fr._replace(tau_net=np.where(finite_in[:, None], fr.tau_net, 0.0),
                      M=np.where(finite_in[:, None, None], fr.M, 0.0 if B == 0 else fr.M[0:1] * 0 + 1e-3))
     kw = dict(chunk=chunk, threads=threads, floor=size_floor(min(B, block), chunk))
+    # the kernels of this solve load beside each other and beside its first pass (batch.preload)
+    preload(problem, kw["floor"] or chunk, point=form == "printed" and lay.searched is not None)
     # the solver works on a view of the packed frames (see batch.FrameView); ``fr`` stays for the checks
     frv = view(fr, problem)
     kappa = 1 if form == "variant" else 0
