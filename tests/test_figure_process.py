@@ -72,7 +72,9 @@ def test_figures_go_to_whichever_drawing_process_is_idle(tmp_path):
     """A slow figure holds up only its own process: the next two are drawn by the other meanwhile."""
     r = run("""
         import time
-        fp.start(2, spare_core=False)     # two processes whatever the cores: the dispatcher is under test
+        import handdyn.parallel
+        handdyn.parallel.host_threads = lambda: 2    # two processes whatever the cores: the dispatcher is under test
+        fp.start(2)
         with OutputDir(out / "res") as od:
             od.figure("slow.png", slow, t, 3.0)
             time.sleep(0.2)
@@ -88,6 +90,30 @@ def test_figures_go_to_whichever_drawing_process_is_idle(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "fast drawn True slow drawn False" in r.stdout
     assert "all ['fast1.png', 'fast2.png', 'slow.png']" in r.stdout
+
+
+def test_figures_sent_together_are_drawn_side_by_side(tmp_path):
+    """Two figures sent one after the other go to the two drawing processes at once (the dispatcher is
+    woken by the second; it used to wait for the first figure's result), and the second process was forked
+    from the first after its matplotlib import.  Each figure sleeps 1.5 s: side by side they take 1.5 s,
+    one after the other 3 s."""
+    r = run("""
+        import time
+        import handdyn.parallel
+        handdyn.parallel.host_threads = lambda: 2
+        fp.start(2)
+        time.sleep(3.0)                   # both processes ready (the import, then the fork)
+        t0 = time.perf_counter()
+        with OutputDir(out / "res") as od:
+            od.figure("a.png", slow, t, 1.5)
+            od.figure("b.png", slow, t, 1.5)
+        print("wall %.2f" % (time.perf_counter() - t0))
+        print("all", sorted(p.name for p in (out / "res").iterdir()))
+    """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "all ['a.png', 'b.png']" in r.stdout
+    wall = float(r.stdout.split("wall ")[1].split()[0])
+    assert wall < 2.6, r.stdout
 
 
 def test_a_failed_drawing_is_an_error_and_no_folder(tmp_path):
@@ -113,7 +139,7 @@ def test_what_a_dead_drawing_process_leaves_is_drawn_by_the_command(tmp_path):
     queued are drawn by the command itself, with a warning, the same files."""
     r = run("""
         pool = fp.start(1)
-        pid = pool._children[0][0]
+        pid = pool._pid
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
         with OutputDir(out / "res") as od:

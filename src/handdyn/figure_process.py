@@ -3,8 +3,9 @@
 A command that writes figures spends a third to a half of its time in matplotlib: importing it (0.2-0.3 s)
 and drawing (0.1-0.5 s a figure).  Neither needs the command's computation to start, and neither can use
 the second core from the parent (matplotlib holds the GIL).  So a command that will draw calls
-:func:`start` first thing, before JAX is imported: it forks ``n`` children that import matplotlib at once
-(beside the parent importing JAX), then wait for jobs.  :meth:`handdyn.core.results.OutputDir.figure`
+:func:`start` first thing, before JAX is imported: it forks a child that imports matplotlib at once
+(beside the parent importing JAX), draws one small figure and forks the other ``n - 1`` drawing processes
+from itself, so that they start with matplotlib imported and warm; all then wait for jobs.  :meth:`handdyn.core.results.OutputDir.figure`
 sends each figure to them (a module-level drawing function and its arguments, pickled), and the folder is
 put in place only when every child has written its file into it.
 
@@ -87,20 +88,72 @@ def _draw(job) -> tuple[str | None, str | None]:
         return "error", traceback.format_exc()
 
 
-def _child(jobs: int, results: int) -> None:
-    """The child's loop: import matplotlib now, then draw every job until the parent closes the pipe."""
+def _serve(jobs: int, results: int) -> None:
+    """A drawing process's loop: draw every job until the parent closes the pipe."""
+    while True:
+        job = _receive(jobs)
+        if job is None:
+            return
+        _send(results, (job[0], *_draw(job)))
+
+
+def _warm_up() -> None:
+    """Draw and save a small figure (into memory) before the other drawing processes are forked: what
+    matplotlib builds at its first figure (fonts, text layout, the PNG writer) is then theirs too, instead of
+    every process building its own at its first figure."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 1.5))
+    ax.plot([0, 1], [0, 1], label="a")
+    ax.set_xlabel("time (s)")
+    ax.set_title("warm-up")
+    ax.legend()
+    fig.savefig(io.BytesIO(), format="png", dpi=60)
+    plt.close(fig)
+
+
+def _child(ends: list[tuple[int, int]]) -> None:
+    """The first drawing process: import matplotlib now, then fork the others from itself (they start with
+    matplotlib imported: one import of 0.5 s of CPU for any number of drawing processes, instead of one
+    each competing with the command), then serve its own pipes.  ``ends``: (job fd, result fd) per process."""
     code = 0
+    kids = []
     try:
         from . import plots  # noqa: F401  (matplotlib, Agg backend)
 
-        while True:
-            job = _receive(jobs)
-            if job is None:
-                break
-            _send(results, (job[0], *_draw(job)))
+        if len(ends) > 1:
+            _warm_up()
+            # the objects built so far are shared with the processes forked next: keep the collector from
+            # walking (and so copying) their pages in every process
+            import gc
+            gc.freeze()
+        for k in range(1, len(ends)):
+            pid = os.fork()
+            if pid == 0:            # a further drawing process: only its own pipes
+                kcode = 0
+                try:
+                    for j, (a, b) in enumerate(ends):
+                        if j != k:
+                            os.close(a); os.close(b)
+                    _serve(*ends[k])
+                except BaseException:
+                    kcode = 1
+                finally:
+                    os._exit(kcode)
+            kids.append(pid)
+        for a, b in ends[1:]:
+            os.close(a); os.close(b)
+        _serve(*ends[0])
     except BaseException:       # KeyboardInterrupt, a broken pipe: the parent reports a missing figure
         code = 1
     finally:
+        for pid in kids:        # reaped here: the command only knows the first process
+            try:
+                os.waitpid(pid, 0)
+            except (ChildProcessError, OSError):
+                pass
         os._exit(code)
 
 
@@ -109,21 +162,27 @@ class FigurePool:
 
     Each figure goes to whichever child is idle (figures differ in cost: the 12-axes torque figure of
     ``fit`` takes about twice the others), through a dispatcher thread of the parent that writes the jobs
-    and reads the results, so the command's own thread never waits on a pipe until :meth:`wait`."""
+    and reads the results, so the command's own thread never waits on a pipe until :meth:`wait`.  The
+    command forks one process, which imports matplotlib and forks the others (:func:`_child`); they form
+    one process group, which :meth:`close` ends."""
 
     def __init__(self, n: int):
-        self._children: list[tuple[int, int, int]] = []    # (pid, job fd, result fd)
-        for _ in range(n):
-            jr, jw = os.pipe()
-            rr, rw = os.pipe()
-            pid = os.fork()
-            if pid == 0:        # the child: only its ends of the pipes
+        pipes = [(os.pipe(), os.pipe()) for _ in range(n)]     # ((job r, job w), (result r, result w))
+        pid = os.fork()
+        if pid == 0:        # the child: only the drawing processes' ends of the pipes
+            os.setpgid(0, 0)
+            for (_, jw), (rr, _) in pipes:
                 os.close(jw); os.close(rr)
-                for _, a, b in self._children:
-                    os.close(a); os.close(b)
-                _child(jr, rw)
+            _child([(jr, rw) for (jr, _), (_, rw) in pipes])
+        try:
+            os.setpgid(pid, pid)    # also here: whichever of the two runs first makes the group
+        except OSError:             # the child made it already (or has exited)
+            pass
+        self._pid = pid
+        self._children: list[tuple[int, int]] = []         # (job fd, result fd) per drawing process
+        for (jr, jw), (rr, rw) in pipes:
             os.close(jr); os.close(rw)
-            self._children.append((pid, jw, rr))
+            self._children.append((jw, rr))
         self._cond = threading.Condition()
         self._queue: list[tuple[int, str, bytes]] = []     # (key, file name, message) not yet sent
         self._idle = list(range(n))
@@ -134,6 +193,11 @@ class FigurePool:
         self._open = 0                                      # submitted, not yet done
         self._next = 0
         self._dispatcher: threading.Thread | None = None
+        # wakes the dispatcher from its wait on the children's results when a figure is queued: otherwise a
+        # figure sent while every busy child draws would wait for one of them to finish, although another
+        # child is idle (the two figures of ``forces`` were drawn one after the other)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
 
     def submit(self, path: Path, draw: Callable, args: tuple, kwargs: dict) -> None:
         """Queue one figure: ``draw(*args, **kwargs)`` is drawn by a child and saved at ``path``."""
@@ -151,6 +215,10 @@ class FigurePool:
                 self._dispatcher = threading.Thread(target=self._dispatch, name="handdyn-figures", daemon=True)
                 self._dispatcher.start()
             self._cond.notify_all()
+        try:
+            os.write(self._wake_w, b"\0")
+        except (BlockingIOError, OSError):   # already pending (pipe full), or closed
+            pass
 
     def _dispatch(self) -> None:
         """The dispatcher thread: send queued jobs to idle children, collect their results."""
@@ -164,7 +232,7 @@ class FigurePool:
                     self._busy[child] = (key, name, message)
                     try:
                         # an idle child is blocked reading its pipe: this write returns as it reads
-                        _write_all(self._children[child][1], message)
+                        _write_all(self._children[child][0], message)
                     except OSError:
                         pass            # a dead child: its result pipe ends below
                 if not self._children:          # closed
@@ -172,12 +240,19 @@ class FigurePool:
                 if not self._busy:
                     self._cond.wait(0.5)
                     continue
-                fds = {self._children[c][2]: c for c in self._busy}
+                fds = {self._children[c][1]: c for c in self._busy}
             try:
-                ready, _, _ = select.select(list(fds), [], [], 0.5)
+                ready, _, _ = select.select(list(fds) + [self._wake_r], [], [], 0.5)
             except (OSError, ValueError):       # the pool was closed meanwhile
                 return
+            if self._wake_r in ready:
+                try:
+                    os.read(self._wake_r, 4096)
+                except OSError:
+                    return
             for fd in ready:
+                if fd == self._wake_r:
+                    continue
                 child = fds[fd]
                 try:
                     got = _receive(fd)
@@ -235,21 +310,41 @@ class FigurePool:
         with self._cond:
             children, self._children = self._children, []
             self._cond.notify_all()
-        for pid, jw, rr in children:
+        for fd in (self._wake_w, self._wake_r):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if not children:
+            return
+        for jw, rr in children:
             for fd in (jw, rr):
                 try:
                     os.close(fd)
                 except OSError:
                     pass
+        # idle drawing processes end at the end of their pipes, and the first reaps the others: a moment for
+        # that, then the group is terminated (one still drawing a figure nobody waits for, or still importing)
+        import time
+        deadline = time.monotonic() + 0.02
+        while time.monotonic() < deadline:
             try:
-                os.kill(pid, signal.SIGTERM)
+                if os.waitpid(self._pid, os.WNOHANG)[0]:
+                    return
+            except ChildProcessError:
+                return
+            time.sleep(0.002)
+        try:
+            os.killpg(self._pid, signal.SIGTERM)     # every drawing process (one group)
+        except (ProcessLookupError, PermissionError):
+            try:
+                os.kill(self._pid, signal.SIGTERM)
             except ProcessLookupError:
                 pass
-        for pid, _, _ in children:
-            try:
-                os.waitpid(pid, 0)
-            except ChildProcessError:
-                pass
+        try:
+            os.waitpid(self._pid, 0)
+        except ChildProcessError:
+            pass
 
 
 def can_fork() -> bool:
@@ -260,20 +355,20 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and "jax" not in sys.modules and host_threads() > 1
 
 
-def start(n: int = 2, *, spare_core: bool = True) -> "FigurePool | None":
-    """Fork ``n`` drawing processes for this command, with ``spare_core`` at most one fewer than the cores
-    (the command keeps one; at most ``HANDDYN_FIGURE_PROCESSES`` when set; 0 turns them off), when
-    :func:`can_fork`; else None (figures are then drawn in the calling process).  Idempotent within a
-    process.
+def start(n: int = 2) -> "FigurePool | None":
+    """Fork ``n`` drawing processes for this command, at most one per core (at most
+    ``HANDDYN_FIGURE_PROCESSES`` when set; 0 turns them off), when :func:`can_fork`; else None (figures are
+    then drawn in the calling process).  Idempotent within a process.
 
-    Why one fewer than the cores: every drawing process imports matplotlib (0.5 s of CPU here) before it
-    draws, and on 2 cores a second one competes with the command itself.  Measured on the bundled example,
-    alternating 5 rounds (stop 43): ``forces`` 2.76 s with two drawing processes, 2.49 s with one; ``fit``
-    (three figures) 3.52 and 3.48 s."""
+    Only the first imports matplotlib (0.5 s of CPU here, beside the command importing JAX); the others are
+    forked from it afterwards and cost nothing until they draw.  Measured on the bundled example (stop 43):
+    a second process that imported matplotlib itself competed with the command on 2 cores (``forces`` 2.76 s
+    with two such processes, 2.49 s with one); forked from the first, two draw the figures a command sends at
+    its end side by side."""
     from .parallel import host_threads
 
     global _POOL
-    n = min(int(n), max(1, host_threads() - 1)) if spare_core else int(n)
+    n = min(int(n), max(1, host_threads()))
     cap = os.environ.get("HANDDYN_FIGURE_PROCESSES", "").strip()
     if cap.isdigit():
         n = min(n, int(cap))
