@@ -4,8 +4,8 @@ A command that writes figures spends a third to a half of its time in matplotlib
 and drawing (0.1-0.5 s a figure).  Neither needs the command's computation to start, and neither can use
 the second core from the parent (matplotlib holds the GIL).  So a command that will draw calls
 :func:`start` first thing, before JAX is imported: it forks a child that imports matplotlib at once
-(beside the parent importing JAX), draws one small figure and forks the other ``n - 1`` drawing processes
-from itself, so that they start with matplotlib imported and warm; all then wait for jobs.  :meth:`handdyn.core.results.OutputDir.figure`
+(beside the parent importing JAX) and forks the other ``n - 1`` drawing processes from itself, so that they
+start with matplotlib imported; all then wait for jobs.  :meth:`handdyn.core.results.OutputDir.figure`
 sends each figure to them (a module-level drawing function and its arguments, pickled), and the folder is
 put in place only when every child has written its file into it.
 
@@ -97,23 +97,6 @@ def _serve(jobs: int, results: int) -> None:
         _send(results, (job[0], *_draw(job)))
 
 
-def _warm_up() -> None:
-    """Draw and save a small figure (into memory) before the other drawing processes are forked: what
-    matplotlib builds at its first figure (fonts, text layout, the PNG writer) is then theirs too, instead of
-    every process building its own at its first figure."""
-    import io
-
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(2, 1.5))
-    ax.plot([0, 1], [0, 1], label="a")
-    ax.set_xlabel("time (s)")
-    ax.set_title("warm-up")
-    ax.legend()
-    fig.savefig(io.BytesIO(), format="png", dpi=60)
-    plt.close(fig)
-
-
 def _child(ends: list[tuple[int, int]]) -> None:
     """The first drawing process: import matplotlib now, then fork the others from itself (they start with
     matplotlib imported: one import of 0.5 s of CPU for any number of drawing processes, instead of one
@@ -123,12 +106,6 @@ def _child(ends: list[tuple[int, int]]) -> None:
     try:
         from . import plots  # noqa: F401  (matplotlib, Agg backend)
 
-        if len(ends) > 1:
-            _warm_up()
-            # the objects built so far are shared with the processes forked next: keep the collector from
-            # walking (and so copying) their pages in every process
-            import gc
-            gc.freeze()
         for k in range(1, len(ends)):
             pid = os.fork()
             if pid == 0:            # a further drawing process: only its own pipes
