@@ -101,22 +101,20 @@ def preload(problem: Problem, size: int, *, point: bool = True) -> list[threadin
     time on two cores.  A call waits for a kernel still loading instead of loading it again (JAX's rule;
     ``_jitcache``); a preload never changes what is computed.  Kernels already in memory cost a lookup (2-4
     ms for the three)."""
-    todo = [("cell", "cold")] + ([("point", "cold"), ("point", "warm")] if point else [])
-
-    def load(kinds):
-        for lay_name, which in kinds:
-            layout = problem.cell if lay_name == "cell" else problem.point
+    def load(calls):
+        for layout, warm in calls:
             sub = np.zeros((size, sum(layout.frame_cols)))
             lo = np.zeros(size)
-            if which == "cold":
-                args = _cold_args(sub, lo, lo, 0)
-            else:
+            if warm:
                 args = _warm_args(sub, lo, np.zeros((layout.m, size)), np.zeros((layout.n, size)), 0)
-            preload_packed(*args, layout=layout, backend=problem.cold if which == "cold" else problem.warm)
+            else:
+                args = _cold_args(sub, lo, lo, 0)
+            preload_packed(*args, layout=layout, backend=problem.warm if warm else problem.cold)
 
-    # the first kernel a solve calls and the warm one (needed last) share a thread; the point layout's cold
-    # kernel loads beside them
-    groups = [[k for k in todo if k != ("point", "cold")], [k for k in todo if k == ("point", "cold")]]
+    # (layout, warm backend?): the first kernel a solve calls and the warm one (needed last) share a thread;
+    # the point layout's cold kernel loads beside them
+    groups = [[(problem.cell, False)] + ([(problem.point, True)] if point else []),
+              [(problem.point, False)] if point else []]
     return in_background(*[lambda g=g: load(g) for g in groups if g])
 
 
