@@ -888,10 +888,11 @@ def _run_central_file(trial, trial_path, out, hand, cut, lowpass, central, force
     boundary = controller in BOUNDARY_CONTROLLERS
     J = len(lay.joints[0])
     if controller in STROKE_CONTROLLERS and n_str is None and len(cmap.layout_) == 2:
-        # the strokes a stored map generates: the N whose vector has the map's numbers per chain (none: the
-        # layout check below names the mismatch)
-        n_str = next((N for N in range(2, 10) if controller_digit(controller, N).size(J) == int(cmap.layout_[1])),
-                     None)
+        # the strokes a stored map generates: the N whose vector has the map's numbers per chain, from the
+        # parameterisation's sizes at two and three strokes (none: the layout check below names the mismatch)
+        two = controller_digit(controller, 2).size(J)
+        extra, rest = divmod(int(cmap.layout_[1]) - two, controller_digit(controller, 3).size(J) - two)
+        n_str = 2 + extra if extra >= 0 and rest == 0 else None
     digit = controller_digit(controller, n_str or 2)
     p = digit.size(J)
     want = _map_layout(digit, lay.n_chains, J)
