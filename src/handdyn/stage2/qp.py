@@ -146,6 +146,20 @@ def _chol_solve(L: dict, m: int, r):
     return jnp.stack(x)
 
 
+def _computed_once(v, true):
+    """``v`` itself, computed once.  XLA's CPU fusion copies a cheap producer into every fusion that reads it,
+    so a value read by many (the Schur complement's largest diagonal entry, which regularises every pivot of
+    the dual Newton step) was recomputed in each: ten copies of the whole diagonal, a quarter of the step's
+    instructions.  The operand of a conditional is materialised instead (``optimization_barrier`` is removed
+    by XLA's CPU pipeline before fusion).  ``true`` is a traced predicate that is always true; the other branch
+    differs only so that XLA cannot merge the two, and is never taken.  The arithmetic is unchanged, but XLA
+    then fuses the rest of the step differently, so results move at the rounding level (the bundled example's
+    ``handdyn.forces``: one frame of 960 by +1.4e-9 in its objective, the a_LE search's stopping tolerance).
+    Measured on 6 x 1,024 warm problems of the Monte-Carlo workload, one core: the whole compiled evaluation
+    (4 dual steps) 3.4-3.8 -> 2.3-2.5 us per problem."""
+    return jax.lax.cond(true, lambda u: u, lambda u: u * 0.0, v)
+
+
 # ------------------------------------------------------------------------------------------------
 PRIMAL_REG = 1e-8
 DUAL_REG = 1e-12
@@ -370,7 +384,7 @@ def solve_batch_dual(st: QPStructure, qp: QPBatch, warm: DualState | None = None
         first = (it == 0) & cold
         dinv = jnp.where((x > 0) | first, 1.0 / ht, 0.0)
         S = _schur(st, a, dinv, 0.0)
-        diag_max = jnp.max(jnp.stack([S[(i, i)] for i in range(st.m)]), axis=0)
+        diag_max = _computed_once(jnp.max(jnp.stack([S[(i, i)] for i in range(st.m)]), axis=0), jnp.min(it) >= 0)
         for i in range(st.m):
             S[(i, i)] = S[(i, i)] + 1e-13 * diag_max + 1e-300
         L = _cholesky(S, st.m)
