@@ -29,6 +29,7 @@ import pickle
 import struct
 import sys
 import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -302,7 +303,6 @@ class FigurePool:
                     pass
         # idle drawing processes end at the end of their pipes, and the first reaps the others: a moment for
         # that, then the group is terminated (one still drawing a figure nobody waits for, or still importing)
-        import time
         deadline = time.monotonic() + 0.02
         while time.monotonic() < deadline:
             try:

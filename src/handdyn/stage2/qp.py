@@ -156,7 +156,7 @@ def _computed_once(v, true):
     then fuses the rest of the step differently, so results move at the rounding level (the bundled example's
     ``handdyn.forces``: one frame of 960 by +1.4e-9 in its objective, the a_LE search's stopping tolerance).
     Measured on 6 x 1,024 warm problems of the Monte-Carlo workload, one core: the whole compiled evaluation
-    (4 dual steps) 3.4-3.8 -> 2.3-2.5 us per problem."""
+    (4 dual steps) 3.4-3.9 -> 2.3-3.0 us per problem (minima of 15 alternated rounds)."""
     return jax.lax.cond(true, lambda u: u, lambda u: u * 0.0, v)
 
 
