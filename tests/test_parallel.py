@@ -84,3 +84,61 @@ def test_montecarlo_on_dask_equals_in_process():
     np.testing.assert_array_equal(a.tau, b.tau)
     np.testing.assert_array_equal(a.status["with_passive"], b.status["with_passive"])
     np.testing.assert_array_equal(a.forces["with_passive"], b.forces["with_passive"])
+
+
+def test_run_indexed_runs_every_item_once_and_reports_the_first_error():
+    """The pooled host threads of Stage II's batches: every index exactly once, on several threads; an item's
+    exception reaches the caller after every runner has stopped; a call from a pool thread runs inline."""
+    import threading
+
+    from handdyn.parallel import run_indexed
+
+    seen, names, lock = [], set(), threading.Lock()
+
+    def item(i):
+        with lock:
+            seen.append(i)
+            names.add(threading.current_thread().name)
+
+    run_indexed(item, 50, 3)
+    assert sorted(seen) == list(range(50))
+    seen.clear()
+    run_indexed(item, 5, 1)
+    assert seen == list(range(5))            # one thread: the caller's, in order
+
+    def bad(i):
+        if i == 7:
+            raise ValueError("item 7")
+
+    with pytest.raises(ValueError, match="item 7"):
+        run_indexed(bad, 20, 3)
+
+    inner = []
+
+    def outer(i):
+        run_indexed(lambda j: inner.append((i, j)), 4, 3)     # nested: inline, no deadlock
+
+    run_indexed(outer, 6, 3)
+    assert sorted(inner) == [(i, j) for i in range(6) for j in range(4)]
+
+
+def test_chunk_ranges_cover_the_batch_and_split_only_where_padding_shrinks():
+    """Stage II's calls: consecutive ranges covering every problem once; a one-chunk batch is split over two
+    cores only when each part pads to a smaller size and no floor applies."""
+    from handdyn.stage2 import batch
+
+    def check(B, chunk, floor, threads):
+        r = batch.chunk_ranges(B, chunk, floor, threads)
+        assert r[0][0] == 0 and r[-1][1] == B and all(a[1] == b[0] for a, b in zip(r, r[1:]))
+        return r
+
+    with_cores = batch.host_threads() >= 2
+    assert check(3000, 1024, 0, 3) == [(0, 1024), (1024, 2048), (2048, 3000)]
+    assert check(756, 1024, 1024, 3) == [(0, 756)]               # a floor pads the parts back: no split
+    assert check(756, 1024, 0, 1) == [(0, 756)]                  # one thread: no split
+    assert check(200, 1024, 0, 3) == [(0, 200)]                  # parts below SPLIT_MIN
+    assert check(600, 1024, 0, 3) == ([(0, 300), (300, 600)] if with_cores else [(0, 600)])
+    assert check(1000, 1024, 0, 3) == ([(0, 500), (500, 1000)] if with_cores else [(0, 1000)])
+    assert check(520, 1024, 0, 3) == ([(0, 260), (260, 520)] if with_cores else [(0, 520)])
+    assert check(1024, 1024, 0, 3) == ([(0, 512), (512, 1024)] if with_cores else [(0, 1024)])
+    assert check(0, 1024, 0, 3) == [(0, 0)]

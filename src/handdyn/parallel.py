@@ -53,6 +53,54 @@ def in_background(*tasks: Callable[[], Any]) -> list[threading.Thread]:
     return threads
 
 
+# The host threads of :func:`run_indexed`, started once per process (a Stage II search makes hundreds of
+# compiled calls; starting and joining fresh threads for each cost 0.35 ms of the caller's time a call).
+_POOL_LOCK = threading.Lock()
+_POOL: list = []
+_POOL_LOCAL = threading.local()
+
+
+def _pool(n: int):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with _POOL_LOCK:
+        if not _POOL or _POOL[0][1] < n:
+            def mark():
+                _POOL_LOCAL.inside = True
+
+            # a pool too small is replaced, not shut down: a caller may still wait on its work
+            _POOL[:] = [(ThreadPoolExecutor(max_workers=n, thread_name_prefix="handdyn-pool", initializer=mark), n)]
+        return _POOL[0][0]
+
+
+def run_indexed(fn: Callable[[int], Any], n: int, threads: int) -> None:
+    """Call ``fn(i)`` for every i in range(n), on up to ``threads`` pooled host threads that take the next
+    index as they finish one (so unequal items balance), and return when all are done; the first exception
+    raised by an item is raised here.  For items whose work XLA or numpy does outside the GIL (compiled
+    calls).  Runs in the caller's thread, in order, with ``threads`` <= 1, a single item, or when called from
+    a pool thread itself (a nested wait there could leave no thread to run the inner items)."""
+    if threads <= 1 or n <= 1 or getattr(_POOL_LOCAL, "inside", False):
+        for i in range(n):
+            fn(i)
+        return
+    k = min(int(threads), n)
+    it = iter(range(n))
+    lock = threading.Lock()
+
+    def runner():
+        while True:
+            with lock:
+                i = next(it, None)
+            if i is None:
+                return
+            fn(i)
+
+    futs = [_pool(k).submit(runner) for _ in range(k)]
+    errors = [e for e in (f.exception() for f in futs) if e is not None]     # waits for every runner
+    if errors:
+        raise errors[0]
+
+
 @dataclass
 class TaskFailure:
     """A task that failed after its retries: ``key`` names it (e.g. the trial), ``error`` says why."""

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..parallel import in_background
+from ..parallel import host_threads, in_background, run_indexed
 from .backends import (DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, preload_packed,
                        unpack_eval)
 from .qp_layout import Frames, QPLayout
@@ -36,6 +36,10 @@ DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
 # frames 7.5 s and 1.1 GB, the objectives equal to 4e-11 relative (padding of the last chunk differs);
 # with this value, 32,768 (a whole number of 1,024-problem chunks), 8.45 s and 1.1 GB.
 FRAME_BLOCK = 32768
+
+# Smallest part of a batch split over the cores (chunk_ranges): below it a call's fixed cost (~0.3 ms)
+# outweighs the halved work.
+SPLIT_MIN = 128
 
 # Extra interior-point iterations of the first pass in batches of <= 256 problems (see run.cold_eval;
 # 150 frames: 31.0 instead of 32.2 ms median, measured side by side).
@@ -72,6 +76,21 @@ def size_floor(n_frames: int, chunk: int) -> int:
     call: the bundled example's ``forces`` loaded 13 kernels, 2.0 s of its 5.5 s.  Larger solves keep every
     size (0): there compute, not loading, dominates."""
     return bucket(n_frames, chunk) if n_frames <= chunk else 0
+
+
+def chunk_ranges(B: int, chunk: int, floor: int = 0, threads: int = DEFAULT_THREADS) -> list[tuple[int, int]]:
+    """[start, stop) ranges of the compiled calls of a batch of ``B`` problems: consecutive chunks of
+    ``chunk``.  A batch of one chunk is split over the cores when that shrinks each call's padded size
+    (:func:`bucket`) and no ``floor`` pads it back: the later rounds of a large search (a few hundred
+    frames still active) otherwise ran on one core while the other waited.  Each problem is solved alone
+    whatever its batch (only the last bits can differ with the padded size, see :func:`run`)."""
+    cores = min(int(threads), host_threads())
+    if floor == 0 and cores > 1 and SPLIT_MIN * cores <= B <= chunk:
+        k = cores
+        size = -(-B // k)
+        if bucket(size, chunk) < bucket(B, chunk):
+            return [(a, min(B, a + size)) for a in range(0, B, size)]
+    return [(a, min(B, a + chunk)) for a in range(0, B, chunk)] or [(0, 0)]
 
 
 def frame_blocks(n: int, row: int = 1, block: int = FRAME_BLOCK) -> list[tuple[int, int]]:
@@ -163,8 +182,8 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
     B = rows.size
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
     hi = np.broadcast_to(np.asarray(hi, float), (B,))
-    starts = list(range(0, B, chunk)) or [0]
-    results: list = [None] * len(starts)
+    parts = chunk_ranges(B, chunk, floor, threads)
+    results: list = [None] * len(parts)
 
     def padded(idx):
         size = bucket(idx.size, chunk, floor)
@@ -219,7 +238,7 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         return ev
 
     def work(ci):
-        idx = np.arange(starts[ci], min(B, starts[ci] + chunk))
+        idx = np.arange(*parts[ci])
         if warm is None or cell or not warm[2][idx].any():
             ev = cold_eval(idx)
         else:
@@ -234,26 +253,7 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
 
     if B == 0:
         return None
-    if threads > 1 and len(starts) > 1:
-        lock_idx = iter(range(len(starts)))
-        lock = threading.Lock()
-
-        def runner():
-            while True:
-                with lock:
-                    ci = next(lock_idx, None)
-                if ci is None:
-                    return
-                work(ci)
-
-        pool = [threading.Thread(target=runner) for _ in range(min(threads, len(starts)))]
-        for t in pool:
-            t.start()
-        for t in pool:
-            t.join()
-    else:
-        for ci in range(len(starts)):
-            work(ci)
+    run_indexed(work, len(parts), threads)
     return Eval(**{k: np.concatenate([getattr(r, k) for r in results], axis=-1) for k in Eval._fields})
 
 
@@ -269,5 +269,6 @@ def take_eval(ev: Eval, idx) -> Eval:
     return Eval(*[np.asarray(a)[..., idx] for a in ev])
 
 
-__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "size_floor", "frame_blocks", "take", "view", "run", "preload",
+__all__ = ["DEFAULT_THREADS", "SMALL_EXTRA_ITER", "SPLIT_MIN", "FRAME_BLOCK", "Problem", "FrameView", "bucket", "size_floor",
+           "chunk_ranges", "frame_blocks", "take", "view", "run", "preload",
            "warm_of", "take_eval"]

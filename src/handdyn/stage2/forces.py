@@ -46,7 +46,7 @@ import numpy as np
 
 from .._jitcache import cached_jit, release_kernels_if_crowded
 from .backends import DualNewton, InteriorPoint, QPBackend
-from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, preload, run, size_floor, take, view
+from .batch import DEFAULT_THREADS, FRAME_BLOCK, Problem, frame_blocks, preload, run, size_floor, view
 from .qp_layout import Frames, make_layout
 from .network import TendonNetwork, finger_network
 from .search import search_printed
@@ -275,16 +275,18 @@ def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", g
     nt = lay.n_tendons
     B = fr.M.shape[0]
     finite_in = np.all(np.isfinite(fr.tau_net), axis=1) & np.all(np.isfinite(fr.M.reshape(B, -1)), axis=1)
-    # non-finite inputs: solve a dummy (zero) frame and mark it afterwards
-    fr = fr._replace(tau_net=np.where(finite_in[:, None], fr.tau_net, 0.0),
-                     M=np.where(finite_in[:, None, None], fr.M, 0.0 if B == 0 else fr.M[0:1] * 0 + 1e-3))
+    if not finite_in.all():
+        # non-finite inputs: solve a dummy (zero) frame and mark it afterwards (only then a copy: 300,000
+        # frames' moment arms are 105 MB, whose first touch cost 0.3 s of a Monte-Carlo solve)
+        fr = fr._replace(tau_net=np.where(finite_in[:, None], fr.tau_net, 0.0),
+                         M=np.where(finite_in[:, None, None], fr.M, 0.0 if B == 0 else fr.M[0:1] * 0 + 1e-3))
     kw = dict(chunk=chunk, threads=threads, floor=size_floor(min(B, block), chunk))
     # the kernels of this solve load beside each other and beside its first pass (batch.preload)
     preload(problem, kw["floor"] or chunk, point=form == "printed" and lay.searched is not None)
     # the solver works on a view of the packed frames (see batch.FrameView); ``fr`` stays for the checks
-    frv = view(fr, problem)
     kappa = 1 if form == "variant" else 0
     if form == "variant" or lay.searched is None:
+        frv = view(fr, problem)
         zeros, ones = np.zeros(B), np.ones(B)
         ev = run(frv, zeros, ones, kappa, **kw)
         n_qp = B
@@ -300,7 +302,10 @@ def solve_frames(fr: Frames, lead, problem: Problem, *, form: str = "printed", g
         T = lead[-1] if len(lead) else 1
         parts = []
         for a, b in frame_blocks(B, T, block):
-            sub = frv if (a, b) == (0, B) else take(frv, np.arange(a, b))
+            # each block packed on its own (batch.view): one block's packed copy at a time, its memory
+            # reused by the next, instead of all frames' at once (300,000 frames: 175 MB, whose first touch
+            # cost 0.5 s)
+            sub = view(fr if (a, b) == (0, B) else Frames(*[f[a:b] for f in fr]), problem)
             parts.append(search_printed(sub, b - a, lead, grid=grid, refine_iter=refine_iter, certify=certify,
                                         search=search, anchors=anchors, step=step, kw=kw))
         best_x, best_obj, best_ok, alpha_s, lb, scale, relax_res = (
