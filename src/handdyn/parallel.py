@@ -24,11 +24,15 @@ log = logging.getLogger("handdyn.parallel")
 # set in a worker process of map_tasks (see _guarded): the work there is already one task per core
 _IN_WORKER = False
 
+# the machine's cores, asked once (os.cpu_count reads /proc or sysfs: ~60 us a call, and Stage II's batches ask
+# at every compiled call)
+_CORES = os.cpu_count() or 1
+
 
 def host_threads() -> int:
     """Host threads a compiled batch may be split over (Stage I's units: ``stage1.parameterisation``): the
     machine's cores, or 1 inside a worker process of :func:`map_tasks` (one task per core already)."""
-    return 1 if _IN_WORKER else (os.cpu_count() or 1)
+    return 1 if _IN_WORKER else _CORES
 
 
 def in_background(*tasks: Callable[[], Any]) -> list[threading.Thread]:
@@ -69,7 +73,9 @@ def _pool(n: int):
                 _POOL_LOCAL.inside = True
 
             # a pool too small is replaced, not shut down: a caller may still wait on its work
-            _POOL[:] = [(ThreadPoolExecutor(max_workers=n, thread_name_prefix="handdyn-pool", initializer=mark), n)]
+            size = max(n, 4)
+            _POOL[:] = [(ThreadPoolExecutor(max_workers=size, thread_name_prefix="handdyn-pool", initializer=mark),
+                         size)]
         return _POOL[0][0]
 
 

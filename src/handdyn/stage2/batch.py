@@ -254,6 +254,8 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
     if B == 0:
         return None
     run_indexed(work, len(parts), threads)
+    if len(parts) == 1:
+        return results[0]
     return Eval(**{k: np.concatenate([getattr(r, k) for r in results], axis=-1) for k in Eval._fields})
 
 
