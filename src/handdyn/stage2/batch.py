@@ -161,8 +161,9 @@ def view(fr: Frames, problem: Problem) -> FrameView:
 def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 1024, max_iter: int = 80,
          first_pass_iter: int = 12, threads: int = DEFAULT_THREADS, warm=None, dual_iter: int = 12,
          dual_first: int = 4, fallback: bool = True, floor: int = 0) -> Eval | None:
-    """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), chunked and padded to
-    a few fixed sizes (one compilation each), chunks run on ``threads`` threads (XLA releases the GIL).
+    """Evaluate the QP for every frame in ``fr`` (host arrays in, host arrays out), pass by pass (first
+    passes, stragglers, fall-backs), each pass's problems chunked (:func:`chunk_ranges`) and padded to a few
+    fixed sizes (one compilation each), the chunks run on ``threads`` threads (XLA releases the GIL).
 
     ``cell``: a in [lo, hi] (the problem's cell layout), else a = lo (its point layout); ``kappa``: 1 for the
     variant form.  ``warm`` = (lam (m_cell, B), x (n_cell, B), valid (B,)) for point problems: frames with a
@@ -182,8 +183,6 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
     B = rows.size
     lo = np.broadcast_to(np.asarray(lo, float), (B,))
     hi = np.broadcast_to(np.asarray(hi, float), (B,))
-    parts = chunk_ranges(B, chunk, floor, threads)
-    results: list = [None] * len(parts)
 
     def padded(idx):
         size = bucket(idx.size, chunk, floor)
@@ -198,6 +197,23 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         for name in Eval._fields:
             getattr(ev, name)[..., where] = getattr(part, name)
 
+    def each_call(n, one):
+        # one pass over n problems: one(a, b) evaluates problems [a, b) of the pass in one compiled call;
+        # the calls (chunk_ranges) run on the host threads and their results are joined in order.  A pass
+        # takes every problem of the batch that is at that stage (all first passes, then all stragglers
+        # together, then all fall-backs), so the few stragglers of many chunks share one call instead of
+        # one small call each (~1 ms apiece, a quarter of a large search's dual Newton time).
+        rs = chunk_ranges(n, chunk, floor, threads)
+        out: list = [None] * len(rs)
+
+        def call(i):
+            out[i] = one(*rs[i])
+
+        run_indexed(call, len(rs), threads)
+        if len(out) == 1:
+            return out[0]
+        return Eval(**{k: np.concatenate([getattr(r, k) for r in out], axis=-1) for k in Eval._fields})
+
     def cold_pass(idx, iters):
         pad = padded(idx)
         # numpy arguments go to the compiled call as they are (no per-array jnp conversion on the host)
@@ -211,12 +227,14 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         # In a small batch the pass's iterations are cheap against a second call (~0.5 ms fixed cost, and
         # the stragglers restart from scratch): there the first pass may run a few iterations longer
         # (150 frames: 99 % of the relaxations need <= 12 iterations, all <= 14).
-        ev = cold_pass(idx, first_pass_iter + (SMALL_EXTRA_ITER if idx.size <= 256 else 0))
+        ev = each_call(idx.size, lambda a, b: cold_pass(
+            idx[a:b], first_pass_iter + (SMALL_EXTRA_ITER if b - a <= 256 else 0)))
         # Stragglers that are provably infeasible (a Farkas certificate from the multipliers, which grow
         # without bound there) are not worth the long pass: scans over a_LE meet many of them.
         late = np.where(~ev.ok & (ev.iterations >= first_pass_iter) & ~ev.infeasible)[0]
         if late.size:
-            put(ev, late, cold_pass(idx[late], max_iter))
+            gl = idx[late]
+            put(ev, late, each_call(gl.size, lambda a, b: cold_pass(gl[a:b], max_iter)))
         return ev
 
     def warm_pass(idx, wl, wx, iters):
@@ -231,32 +249,30 @@ def run(fr: FrameView, lo, hi, kappa: int, *, cell: bool = True, chunk: int = 10
         # a short first pass (most warm starts settle in 2-3 Newton steps, and a batch runs as long as
         # its slowest problem), then the stragglers alone, continued from where they stopped
         wl, wx, _ = warm
-        ev = warm_pass(idx, wl[:, idx], wx[:, idx], dual_first)
+        ev = each_call(idx.size, lambda a, b: warm_pass(idx[a:b], wl[:, idx[a:b]], wx[:, idx[a:b]], dual_first))
         late = np.where(~(ev.ok | ev.infeasible) & (ev.iterations >= dual_first))[0]
         if late.size and dual_iter > dual_first:
-            put(ev, late, warm_pass(idx[late], ev.lam[:, late], ev.x[:, late], dual_iter - dual_first))
+            gl, L, X = idx[late], ev.lam[:, late], ev.x[:, late]
+            put(ev, late, each_call(gl.size, lambda a, b: warm_pass(gl[a:b], L[:, a:b], X[:, a:b],
+                                                                     dual_iter - dual_first)))
         return ev
-
-    def work(ci):
-        idx = np.arange(*parts[ci])
-        if warm is None or cell or not warm[2][idx].any():
-            ev = cold_eval(idx)
-        else:
-            valid = warm[2][idx]
-            ev_d = warm_eval(idx[valid])
-            ev = Eval(*[np.zeros(a.shape[:-1] + (idx.size,), a.dtype) for a in ev_d])
-            put(ev, valid, ev_d)
-            redo = ~valid | ~(ev.ok | ev.infeasible)
-            if redo.any() and fallback:
-                put(ev, redo, cold_eval(idx[redo]))
-        results[ci] = ev
 
     if B == 0:
         return None
-    run_indexed(work, len(parts), threads)
-    if len(parts) == 1:
-        return results[0]
-    return Eval(**{k: np.concatenate([getattr(r, k) for r in results], axis=-1) for k in Eval._fields})
+    every = np.arange(B)
+    if warm is None or cell or not warm[2].any():
+        return cold_eval(every)
+    valid = np.asarray(warm[2], bool)
+    ev_d = warm_eval(every[valid])
+    if valid.all():
+        ev = ev_d
+    else:
+        ev = Eval(*[np.zeros(a.shape[:-1] + (B,), a.dtype) for a in ev_d])
+        put(ev, valid, ev_d)
+    redo = ~valid | ~(ev.ok | ev.infeasible)
+    if redo.any() and fallback:
+        put(ev, redo, cold_eval(every[redo]))
+    return ev
 
 
 def warm_of(ev: Eval, valid=None):
