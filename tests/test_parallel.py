@@ -142,3 +142,35 @@ def test_chunk_ranges_cover_the_batch_and_split_only_where_padding_shrinks():
     assert check(520, 1024, 0, 3) == ([(0, 260), (260, 520)] if with_cores else [(0, 520)])
     assert check(1024, 1024, 0, 3) == ([(0, 512), (512, 1024)] if with_cores else [(0, 1024)])
     assert check(0, 1024, 0, 3) == [(0, 0)]
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no os.fork on this platform")
+def test_run_indexed_works_in_a_forked_child():
+    """A forked child inherits the pool object but not its threads; it must start its own (not wait forever
+    on threads that do not exist there)."""
+    import os
+    import time
+    import warnings
+
+    from handdyn.parallel import run_indexed
+
+    run_indexed(lambda i: time.sleep(0.05), 8, 4)   # the parent's pool exists, four threads idle in it
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")         # JAX warns that forking a multithreaded process may deadlock
+        pid = os.fork()
+    if pid == 0:                                # the child: exit 0 only if every item ran
+        done = []
+        try:
+            run_indexed(done.append, 6, 2)      # fewer runners than idle (inherited, dead) threads
+        finally:
+            os._exit(0 if sorted(done) == list(range(6)) else 1)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        got, status = os.waitpid(pid, os.WNOHANG)
+        if got:
+            assert os.waitstatus_to_exitcode(status) == 0
+            return
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+    pytest.fail("run_indexed in a forked child did not finish within 30 s")

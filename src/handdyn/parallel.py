@@ -68,14 +68,15 @@ def _pool(n: int):
     from concurrent.futures import ThreadPoolExecutor
 
     with _POOL_LOCK:
-        if not _POOL or _POOL[0][1] < n:
+        # a forked child inherits the pool object but not its threads: it makes its own
+        if not _POOL or _POOL[0][1] < n or _POOL[0][2] != os.getpid():
             def mark():
                 _POOL_LOCAL.inside = True
 
             # a pool too small is replaced, not shut down: a caller may still wait on its work
             size = max(n, 4)
             _POOL[:] = [(ThreadPoolExecutor(max_workers=size, thread_name_prefix="handdyn-pool", initializer=mark),
-                         size)]
+                         size, os.getpid())]
         return _POOL[0][0]
 
 
