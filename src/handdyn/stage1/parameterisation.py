@@ -25,7 +25,6 @@ by ``vmap`` (the one batching rule of Stage I's solvers).
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
@@ -34,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._jitcache import cached_jit, release_kernels_if_crowded
-from ..parallel import host_threads
+from ..parallel import host_threads, run_indexed
 from .actuator import n_params
 from .problem import FitData
 from .simulate import simulate_one
@@ -332,23 +331,13 @@ def solve_units(param: Parameterisation, solver: DeviceSolver, z0, data: FitData
         sol = solve_batch(param, solver, *batch(0), dt, angle_scale, torque_w, **kw)
         return tuple(np.asarray(a) for a in sol)
     results: list = [None] * len(groups)
-    errors: list = []
 
     def work(k):
-        try:
-            sol = solve_batch(param, solver, *batch(k), dt, angle_scale, torque_w, **kw)
-            results[k] = [np.asarray(x) for x in sol]
-        except BaseException as e:     # re-raised in the caller's thread below
-            errors.append(e)
+        sol = solve_batch(param, solver, *batch(k), dt, angle_scale, torque_w, **kw)
+        results[k] = [np.asarray(x) for x in sol]
 
-    pool = [threading.Thread(target=work, args=(k,), daemon=True) for k in range(1, len(groups))]
-    for t in pool:
-        t.start()
-    work(0)
-    for t in pool:
-        t.join()
-    if errors:
-        raise errors[0]
+    # the groups side by side on the pooled host threads (an error in one is raised here)
+    run_indexed(work, len(groups), len(groups))
     # the groups in order, less the padding repeats at the end of the last
     return tuple(np.concatenate([r[i] for r in results], axis=0)[:U] for i in range(4))
 
