@@ -102,9 +102,11 @@ def test_run_indexed_runs_every_item_once_and_reports_the_first_error():
 
     run_indexed(item, 50, 3)
     assert sorted(seen) == list(range(50))
+    assert names and all(n.startswith("handdyn-pool") for n in names)     # the pool's threads, not the caller's
     seen.clear()
+    names.clear()
     run_indexed(item, 5, 1)
-    assert seen == list(range(5))            # one thread: the caller's, in order
+    assert seen == list(range(5)) and names == {threading.current_thread().name}   # one thread: the caller's
 
     def bad(i):
         if i == 7:
