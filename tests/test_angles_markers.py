@@ -323,6 +323,72 @@ def test_calibration_trial_recovers_misplaced_markers(setup):
     assert rmse(cal.markers) < 0.5 * rmse(wrong)
 
 
+def test_calibration_in_a_known_posture_other_than_the_neutral_one(setup, tmp_path, cli):
+    """A static trial held in a curled posture (every flexion 15-50 deg, ab/adduction 5 deg: a calibration
+    jig, a cylinder held still), the map 2 mm off: told the posture (``--calibration-pose``, TOML in trial
+    columns and degrees, the model's signs) the estimates land within 1 mm of the true positions, as in the
+    neutral posture; taken as the neutral posture instead they land centimetres off.  The report gives the
+    posture; a pose without a static trial, an unknown joint and a non-number are one-line errors."""
+    from handdyn.core.markers import read_pose
+    from handdyn.model.kinematics import calibrate_markers, markers_from_angles
+
+    hand, mmap, data, true = setup
+    rng = np.random.default_rng(21)
+    C, J = hand.layout.shape
+    curl = np.full((C, J), np.nan)
+    lines = ["[pose]"]
+    for i, c in enumerate(hand.chains):
+        for k, j in enumerate(c.joints):
+            deg = 5.0 if j.name.endswith("_aa") else float(np.round(rng.uniform(15.0, 50.0), 1))
+            curl[i, k] = np.radians(deg)
+            lines.append(f"{j.column} = {deg * j.sign!r}")       # a trial column holds sign x model angle
+    (tmp_path / "pose.toml").write_text("\n".join(lines) + "\n")
+    pose = read_pose(tmp_path / "pose.toml", hand)
+    assert all(np.allclose(pose[c.name], curl[i, :c.n_joints]) for i, c in enumerate(hand.chains))
+    n = 60
+    st = markers_from_angles(hand, mmap, np.repeat(curl[None], n, 0), np.arange(n) / 120.0, HL)
+    static = MarkerData(st.time, st.names, st.xyz + rng.normal(0.0, 1e-3, st.xyz.shape), 120.0)
+    off = mmap.position.copy()
+    rows = [k for k, s in enumerate(mmap.segment) if s != "palm"]
+    d = rng.normal(size=(len(rows), 3))
+    off[rows] += 2e-3 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    wrong = MarkerMap(mmap.names, mmap.segment, off)
+    told = np.linalg.norm(calibrate_markers(hand, static, wrong, HL, pose=pose).markers.position - mmap.position,
+                          axis=1)
+    neutral = np.linalg.norm(calibrate_markers(hand, static, wrong, HL).markers.position - mmap.position, axis=1)
+    assert told.max() < 1e-3, told.max()
+    assert np.median(neutral[rows]) > 5e-3, np.median(neutral[rows])
+    # the command
+    trc = write_trc(tmp_path / "grasp.trc", data)
+    write_trc(tmp_path / "static.trc", static)
+    ml = ["[marker_map]", 'units = "m"', "[markers]"]
+    ml += [f'{nm} = {{segment = "{sg}", position = [{", ".join(repr(float(v)) for v in r)}]}}'
+           for nm, sg, r in zip(mmap.names, mmap.segment, off)]
+    (tmp_path / "map.toml").write_text("\n".join(ml) + "\n")
+    base = ("angles", trc, "--marker-map", tmp_path / "map.toml", "--model", "whole-hand", "--hand-length", "185",
+            "-o", tmp_path / "grasp.csv", "--force", "--no-smooth")
+    r = cli(*base, "--calibration", tmp_path / "static.trc", "--calibration-pose", tmp_path / "pose.toml")
+    assert r.code == 0, r
+    cal = json.loads((tmp_path / "grasp.markers.json").read_text())["calibration"]
+    assert cal["pose"]["file"] == str(tmp_path / "pose.toml")
+    j0 = hand.chains[1].joints[1]
+    assert cal["pose"]["deg"][j0.column] == pytest.approx(np.degrees(curl[1, 1]) * j0.sign)
+    est = np.array([cal["positions_m"][nm] for nm in mmap.names])
+    assert np.linalg.norm(est - mmap.position, axis=1).max() < 1e-3
+    r = cli(*base, "--calibration-pose", tmp_path / "pose.toml")
+    assert r.code == 2 and "give --calibration STATIC too" in r.err and "Traceback" not in r.err
+    (tmp_path / "bad.toml").write_text("[pose]\nindex_knuckle = 10.0\n")
+    r = cli(*base, "--calibration", tmp_path / "static.trc", "--calibration-pose", tmp_path / "bad.toml")
+    assert r.code == 2 and "pose.index_knuckle: not a joint column of the model" in r.err
+    assert "bad.toml" in r.err and "Traceback" not in r.err
+    (tmp_path / "bad.toml").write_text(f'[pose]\n{j0.column} = "ten"\n')
+    r = cli(*base, "--calibration", tmp_path / "static.trc", "--calibration-pose", tmp_path / "bad.toml")
+    assert r.code == 2 and f"pose.{j0.column}: a finite number (deg) is needed" in r.err
+    (tmp_path / "bad.toml").write_text('[pose]\nunits = "grad"\n')
+    r = cli(*base, "--calibration", tmp_path / "static.trc", "--calibration-pose", tmp_path / "bad.toml")
+    assert r.code == 2 and "pose.units: 'grad' is not one of deg, rad" in r.err
+
+
 def test_marker_positions_from_the_movement_when_no_static_trial_exists():
     """Every non-palm marker 3 mm off in the map, no static trial, 1 mm noise: estimated from the movement
     (alternating least squares, the map as prior) the markers' residual falls to the noise's level, the

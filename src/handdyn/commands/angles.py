@@ -13,12 +13,13 @@ from . import _options as O
 def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, hand_length=None,
                hand_breadth=None, max_gap_s: float = 0.1, fit_scale: bool = False, calibration=None,
                estimate_markers: bool = False, smooth: bool = True, palm_motion=None, lab_up=None,
-               force: bool = False, robust_mm: float | None = None) -> Path:
+               force: bool = False, robust_mm: float | None = None, calibration_pose=None) -> Path:
     """Library entry point of ``handdyn angles``: write the trial ``out`` (CSV, deg, the model's columns as
     recorded; empty cells where a chain could not be solved), its JSON sidecar, and ``<out stem>.markers.json``
     (what was done: residual per marker, gaps bridged, frames left empty, fitted scale).  ``calibration``: a
-    static ``.trc`` or ``.c3d`` in the neutral posture (every joint at 0) from which the markers' positions on their
-    segments are estimated first (:func:`handdyn.model.kinematics.calibrate_markers`); without one,
+    static ``.trc`` or ``.c3d`` held still in the neutral posture (every joint at 0), or in the posture that the
+    TOML ``calibration_pose`` gives (:func:`handdyn.core.markers.read_pose`), from which the markers' positions
+    on their segments are estimated first (:func:`handdyn.model.kinematics.calibrate_markers`); without one,
     ``estimate_markers`` estimates them from the movement itself, the map's positions as the prior
     (:func:`handdyn.model.kinematics.calibrate_markers_from_movement`).  ``smooth``: the
     per-frame angles are pooled over the movement (:mod:`handdyn.core.smoother`); False keeps the per-frame
@@ -33,7 +34,7 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
 
     from .. import __version__
     from ..core.io import build_trial, hand_size_m, write_trial_csv
-    from ..core.markers import read_marker_map, read_markers
+    from ..core.markers import read_marker_map, read_markers, read_pose
     from ..core.results import jsonable, write_file
     from ..errors import InputError, OutputError
     from ..model.kinematics import angles_from_markers, calibrate_markers, calibrate_markers_from_movement
@@ -57,10 +58,13 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
     mmap = read_marker_map(marker_map, hand)
     if calibration is not None and estimate_markers:
         raise InputError("--calibration and --estimate-markers both estimate the markers' positions: give one")
+    if calibration_pose is not None and calibration is None:
+        raise InputError("--calibration-pose gives the posture of a static trial: give --calibration STATIC too")
+    pose = None if calibration_pose is None else read_pose(calibration_pose, hand)
     cal = moving = None
     hl_given, scale_fitted = hl, fit_scale
     if calibration is not None:
-        cal = calibrate_markers(hand, read_markers(calibration), mmap, hl, hb)
+        cal = calibrate_markers(hand, read_markers(calibration), mmap, hl, hb, pose=pose)
         mmap = cal.markers
     if estimate_markers:
         moving, hl, history = calibrate_markers_from_movement(hand, data, mmap, hl, hb, fit_scale=fit_scale)
@@ -103,7 +107,11 @@ def run_angles(markers: Path, out: Path, *, marker_map: Path, model_path=None, h
                "gaps_bridged": res.bridged, "max_gap_s": max_gap_s,
                "frames_left_empty": res.unsolved_frames, "markers_ignored": list(res.ignored),
                "calibration": None if cal is None else {
-                   "file": str(calibration), "frames": cal.frames, "pose": "neutral (every joint at 0)",
+                   "file": str(calibration), "frames": cal.frames,
+                   "pose": "neutral (every joint at 0)" if pose is None else {
+                       "file": str(calibration_pose),
+                       "deg": {j.column: float(np.degrees(pose[c.name][k]) * j.sign)
+                               for c in hand.chains for k, j in enumerate(c.joints)}},
                    "scatter_rms_mm": cal.residual_mm, "moved_from_map_mm": cal.moved_mm,
                    "positions_m": {n: p.tolist() for n, p in zip(cal.markers.names, cal.markers.position)}},
                "markers_from_movement": None if moving is None else {
@@ -140,8 +148,13 @@ def register(app: typer.Typer) -> None:
                max_gap: float = typer.Option(0.1, "--max-gap", help="Bridge occlusions up to this long (s)."),
                fit_scale: bool = typer.Option(False, "--fit-scale", help="Fit the hand length to the markers too."),
                calibration: Optional[Path] = typer.Option(None, "--calibration",
-                                                          help="Static .trc or .c3d in the neutral posture: estimate the "
-                                                               "markers' positions on their segments from it first."),
+                                                          help="Static .trc or .c3d in the neutral posture (or "
+                                                               "--calibration-pose): estimate the markers' positions "
+                                                               "on their segments from it first."),
+               calibration_pose: Optional[Path] = typer.Option(None, "--calibration-pose",
+                                                               help="TOML [pose]: the joint angles (trial columns, "
+                                                                    "deg) the --calibration trial was held in; "
+                                                                    "others at 0."),
                estimate_markers: bool = typer.Option(False, "--estimate-markers",
                                                      help="No static trial: estimate the markers' positions on "
                                                           "their segments from the movement (the map's as prior)."),
@@ -167,6 +180,7 @@ def register(app: typer.Typer) -> None:
         path = run_angles(markers, out, marker_map=marker_map, model_path=model, hand_length=hand_length,
                           hand_breadth=hand_breadth, max_gap_s=max_gap, fit_scale=fit_scale,
                           calibration=calibration, estimate_markers=estimate_markers, smooth=smooth,
-                          palm_motion=palm_motion, lab_up=lab_up, force=force, robust_mm=robust)
+                          palm_motion=palm_motion, lab_up=lab_up, force=force, robust_mm=robust,
+                          calibration_pose=calibration_pose)
         if not quiet:
             typer.echo(str(path))

@@ -18,6 +18,16 @@ A marker map (TOML) says which marker sits on which segment of the model and whe
 along the segment; for the whole-hand and seed models y dorsal in the chain frame, see the model file).
 Markers of the data that the map does not name are ignored (and listed); a mapped marker missing from the
 data is an error.
+
+A calibration posture (TOML, :func:`read_pose`) gives the joint angles a static calibration trial was held
+in, when that is not the model's neutral posture (every joint at 0)::
+
+    [pose]
+    units = "deg"                # "deg" (default) or "rad"
+    index_mcp = 30.0             # trial column names, as in the trial files (the model's sign convention)
+    index_pip = 45.0
+
+Joints the table does not name are at 0.
 """
 
 from __future__ import annotations
@@ -196,3 +206,39 @@ def read_marker_map(path: str | Path, model=None) -> MarkerMap:
             raise InputError(f"{where}.position: three finite numbers ({units}) are needed, got {x!r}", file=p)
         names.append(str(name)); segs.append(seg); pos.append([float(v) * UNITS_TO_M[units] for v in x])
     return MarkerMap(tuple(names), tuple(segs), np.asarray(pos, float), str(p))
+
+
+#: angle units of a calibration posture file
+ANGLE_UNITS_TO_RAD = {"deg": math.pi / 180.0, "rad": 1.0}
+
+
+def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
+    """Read a calibration posture (see the module docstring) for ``model`` (a :class:`handdyn.model.Model`):
+    {chain name: model angles (J,) rad}, every chain of the model, 0 where the file names no angle.  Keys are
+    the trial columns of the model's joints, values in the file's ``units``, read as a trial column is (model
+    angle = the joint's sign x column angle)."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read: {e}", file=p) from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"not valid TOML: {e}", file=p) from None
+    table = raw.get("pose")
+    if not isinstance(table, dict):
+        raise InputError("no [pose] table", file=p)
+    table = dict(table)
+    units = table.pop("units", "deg")
+    if units not in ANGLE_UNITS_TO_RAD:
+        raise InputError(f"pose.units: {units!r} is not one of {', '.join(ANGLE_UNITS_TO_RAD)}", file=p)
+    where = {j.column: (c.name, k, j.sign) for c in model.chains for k, j in enumerate(c.joints)}
+    pose = {c.name: np.zeros(c.n_joints) for c in model.chains}
+    for key, v in table.items():
+        if key not in where:
+            raise InputError(f"pose.{key}: not a joint column of the model", file=p,
+                             hint="known: " + ", ".join(where))
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise InputError(f"pose.{key}: a finite number ({units}) is needed, got {v!r}", file=p)
+        chain, k, sign = where[key]
+        pose[chain][k] = sign * float(v) * ANGLE_UNITS_TO_RAD[units]
+    return pose
