@@ -24,15 +24,15 @@ log = logging.getLogger("handdyn.parallel")
 # set in a worker process of map_tasks (see _guarded): the work there is already one task per core
 _IN_WORKER = False
 
-# the machine's cores, asked once (os.cpu_count reads /proc or sysfs: ~60 us a call, and Stage II's batches ask
-# at every compiled call)
-_CORES = os.cpu_count() or 1
+#: the machine's cores, asked once for every caller (os.cpu_count reads /proc or sysfs: ~60 us a call, and
+#: Stage II's batches ask at every compiled call)
+CORES = os.cpu_count() or 1
 
 
 def host_threads() -> int:
     """Host threads a compiled batch may be split over (Stage I's units: ``stage1.parameterisation``): the
     machine's cores, or 1 inside a worker process of :func:`map_tasks` (one task per core already)."""
-    return 1 if _IN_WORKER else _CORES
+    return 1 if _IN_WORKER else CORES
 
 
 def in_background(*tasks: Callable[[], Any]) -> list[threading.Thread]:

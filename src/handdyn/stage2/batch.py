@@ -10,7 +10,6 @@ by the cold one.  The problem (its layouts and backends) travels with the frames
 
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -19,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..parallel import host_threads, in_background, run_indexed
+from ..parallel import CORES, host_threads, in_background, run_indexed
 from .backends import (DualNewton, Eval, InteriorPoint, QPBackend, evaluate_packed, pack_frames, preload_packed,
                        unpack_eval)
 from .qp_layout import Frames, QPLayout
@@ -27,7 +26,7 @@ from .qp_layout import Frames, QPLayout
 # Host threads running the chunks of a solve: one more than the cores, so that a core keeps doing compiled
 # work while a thread runs its Python between the small compiled calls (on this project's 2-core machine,
 # 30,000 Monte-Carlo frames: 3 threads 3.7 s wall against 4.0 s with 2 and 6.4 s with 1; same results).
-DEFAULT_THREADS = min(4, (os.cpu_count() or 1) + 1)
+DEFAULT_THREADS = min(4, CORES + 1)
 
 # Frames a solve searches at a time (``frame_blocks``): larger batches are cut into blocks of whole
 # movements.  The search's host arrays scale with the frames searched together; beyond glibc's largest
