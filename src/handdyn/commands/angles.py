@@ -152,7 +152,7 @@ def register(app: typer.Typer) -> None:
                                                                "--calibration-pose): estimate the markers' positions "
                                                                "on their segments from it first."),
                calibration_pose: Optional[Path] = typer.Option(None, "--calibration-pose",
-                                                               help="TOML [pose]: the joint angles (trial columns, "
+                                                               help="TOML \\[pose]: the joint angles (trial columns, "
                                                                     "deg) the --calibration trial was held in; "
                                                                     "others at 0."),
                estimate_markers: bool = typer.Option(False, "--estimate-markers",
