@@ -172,16 +172,22 @@ class MarkerMap:
         return [k for k, s in enumerate(self.segment) if s == segment]
 
 
-def read_marker_map(path: str | Path, model=None) -> MarkerMap:
-    """Read a marker map (see the module docstring); with ``model`` (a :class:`handdyn.model.Model`) every
-    segment name is checked against its chains and segments."""
-    p = Path(path)
+def _read_toml(p: Path) -> dict:
+    """The TOML file ``p`` (a marker map, a calibration posture) as a dict; an unreadable or invalid file is an
+    :class:`~handdyn.errors.InputError` that names it."""
     try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"cannot read: {e}", file=p) from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"not valid TOML: {e}", file=p) from None
+
+
+def read_marker_map(path: str | Path, model=None) -> MarkerMap:
+    """Read a marker map (see the module docstring); with ``model`` (a :class:`handdyn.model.Model`) every
+    segment name is checked against its chains and segments."""
+    p = Path(path)
+    raw = _read_toml(p)
     units = raw.get("marker_map", {}).get("units", "mm")
     if units not in UNITS_TO_M:
         raise InputError(f"marker_map.units: {units!r} is not one of {', '.join(UNITS_TO_M)}", file=p)
@@ -218,12 +224,7 @@ def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
     the trial columns of the model's joints, values in the file's ``units``, read as a trial column is (model
     angle = the joint's sign x column angle)."""
     p = Path(path)
-    try:
-        raw = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read: {e}", file=p) from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"not valid TOML: {e}", file=p) from None
+    raw = _read_toml(p)
     table = raw.get("pose")
     if not isinstance(table, dict):
         raise InputError("no [pose] table", file=p)
