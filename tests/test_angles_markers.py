@@ -323,6 +323,28 @@ def test_calibration_trial_recovers_misplaced_markers(setup):
     assert rmse(cal.markers) < 0.5 * rmse(wrong)
 
 
+def test_pose_file_reads_trial_columns_with_the_joints_signs(tmp_path):
+    """A calibration posture is read as a trial column is: the model angle is the joint's sign x the value
+    (here the index DIP declared with sign -1), in the file's units; joints not named are at 0."""
+    from handdyn.core.markers import read_pose
+
+    hand = load_hand_model(overrides={"chains": {"index": {"sign": [1, 1, -1]}}})
+    p = tmp_path / "pose.toml"
+    p.write_text("[pose]\nindex_pip = 30.0\nindex_dip = 20.0\n")
+    pose = read_pose(p, hand)
+    assert sorted(pose) == sorted(c.name for c in hand.chains)
+    assert pose["index"] == pytest.approx(np.radians([0.0, 30.0, -20.0]))
+    assert all(not np.any(v) for k, v in pose.items() if k != "index")
+    p.write_text('[pose]\nunits = "rad"\nindex_dip = 0.5\n')
+    assert read_pose(p, hand)["index"] == pytest.approx([0.0, 0.0, -0.5])
+    p.write_text("[pose\n")
+    with pytest.raises(InputError, match="not valid TOML"):
+        read_pose(p, hand)
+    p.write_text("[posture]\nindex_dip = 1.0\n")
+    with pytest.raises(InputError, match=r"no \[pose\] table"):
+        read_pose(p, hand)
+
+
 def test_calibration_in_a_known_posture_other_than_the_neutral_one(setup, tmp_path, cli):
     """A static trial held in a curled posture (every flexion 15-50 deg, ab/adduction 5 deg: a calibration
     jig, a cylinder held still), the map 2 mm off: told the posture (``--calibration-pose``, TOML in trial
