@@ -16,7 +16,7 @@ lab.  Gaussian noise per coordinate.  Cases:
 Per case the RMSE (deg) of every joint against the generating angles, over the whole trial and over the
 movement alone (the 1 s between the holds), the worst joint over ``--seeds`` random hands.
 
-    python benchmarks/markers_accuracy.py [--seeds 5] [--noise-mm 1.0]
+    python benchmarks/markers_accuracy.py [--seeds 5] [--noise-mm 1.0] [--rate 120]
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ HL = 0.185
 RATE = 120.0
 
 
-def trial(hand, mmap, seed: int, noise_m: float, hold_s=0.25, move_s=1.0):
+def trial(hand, mmap, seed: int, noise_m: float, hold_s=0.25, move_s=1.0, rate: float = RATE):
     rng = np.random.default_rng(seed)
-    n = int(round((2 * hold_s + move_s) * RATE)) + 1
-    t = np.arange(n) / RATE
+    n = int(round((2 * hold_s + move_s) * rate)) + 1
+    t = np.arange(n) / rate
     u = np.clip((t - hold_s) / move_s, 0.0, 1.0)
     s = 10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5                       # minimum jerk, 0 -> 1
     C, J = hand.layout.shape
@@ -52,16 +52,16 @@ def trial(hand, mmap, seed: int, noise_m: float, hold_s=0.25, move_s=1.0):
     p = np.stack([0.3 + 0 * a, 0.1 * t, 0.9 + 0 * a], -1)
     data = markers_from_angles(hand, mmap, true, t, HL, palm_rotation=R, palm_position=p)
     xyz = data.xyz + rng.normal(0.0, noise_m, data.xyz.shape)
-    return MarkerData(t, data.names, xyz, RATE), true, (u > 0) & (u < 1)
+    return MarkerData(t, data.names, xyz, rate), true, (u > 0) & (u < 1)
 
 
-def static(hand, mmap, seconds: float, noise_m: float, seed: int):
-    n = int(round(seconds * RATE))
+def static(hand, mmap, seconds: float, noise_m: float, seed: int, rate: float = RATE):
+    n = int(round(seconds * rate))
     C, J = hand.layout.shape
     zero = np.where(hand.layout.exists, 0.0, np.nan)[None].repeat(n, 0)
-    d = markers_from_angles(hand, mmap, zero, np.arange(n) / RATE, HL)
+    d = markers_from_angles(hand, mmap, zero, np.arange(n) / rate, HL)
     rng = np.random.default_rng(seed)
-    return MarkerData(d.time, d.names, d.xyz + rng.normal(0.0, noise_m, d.xyz.shape), RATE)
+    return MarkerData(d.time, d.names, d.xyz + rng.normal(0.0, noise_m, d.xyz.shape), rate)
 
 
 def rmse(hand, est, true, rows):
@@ -73,6 +73,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--noise-mm", type=float, default=1.0)
+    ap.add_argument("--rate", type=float, default=RATE, help="frame rate of the markers, Hz (default 120)")
     a = ap.parse_args()
     hand = load_hand_model("whole-hand")
     mmap = cluster_marker_map(hand, HL)
@@ -81,7 +82,7 @@ def main() -> None:
     cases = {}
     t0 = time.perf_counter()
     for seed in range(a.seeds):
-        data, true, moving = trial(hand, mmap, seed, noise)
+        data, true, moving = trial(hand, mmap, seed, noise, rate=a.rate)
         allf = np.ones(true.shape[0], bool)
         per = angles_from_markers(hand, data, mmap, HL, iterations=12, smooth=False).angles
         sm = angles_from_markers(hand, data, mmap, HL, iterations=12)
@@ -95,14 +96,14 @@ def main() -> None:
         off[rows] += 2e-3 * d / np.linalg.norm(d, axis=1, keepdims=True)
         wrong = MarkerMap(mmap.names, mmap.segment, off)
         for secs in (0.5, 2.0):
-            cal = calibrate_markers(hand, static(hand, mmap, secs, 1e-3, 200 + seed), wrong, HL)
+            cal = calibrate_markers(hand, static(hand, mmap, secs, 1e-3, 200 + seed, a.rate), wrong, HL)
             est = angles_from_markers(hand, data, cal.markers, HL, iterations=12).angles
             cases.setdefault(f"2 mm off, calibrated ({secs:g} s static), smoothed", []).append(
                 (rmse(hand, est, true, allf), rmse(hand, est, true, moving)))
         est = angles_from_markers(hand, data, wrong, HL, iterations=12).angles
         cases.setdefault("2 mm off, not calibrated, smoothed", []).append(
             (rmse(hand, est, true, allf), rmse(hand, est, true, moving)))
-    print(f"{a.seeds} hands, {a.noise_mm:g} mm noise, {time.perf_counter() - t0:.0f} s")
+    print(f"{a.seeds} hands, {a.noise_mm:g} mm noise, {a.rate:g} Hz, {time.perf_counter() - t0:.0f} s")
     print("worst joint RMSE over the hands, deg (whole trial / movement only); per joint group the worst:")
     groups = {"CMC (thumb)": ("cmc_fe", "cmc_aa"), "MCP ab/ad": ("mcp_aa",), "MCP flex": ("mcp",),
               "PIP / thumb IP": ("pip", "ip"), "DIP": ("dip",)}
