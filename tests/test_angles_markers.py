@@ -325,7 +325,8 @@ def test_calibration_trial_recovers_misplaced_markers(setup):
 
 def test_pose_file_reads_trial_columns_with_the_joints_signs(tmp_path):
     """A calibration posture is read as a trial column is: the model angle is the joint's sign x the value
-    (here the index DIP declared with sign -1), in the file's units; joints not named are at 0."""
+    (here the index DIP declared with sign -1), in the file's units, within the joint's range; joints not
+    named are at 0."""
     from handdyn.core.markers import read_pose
 
     hand = load_hand_model(overrides={"chains": {"index": {"sign": [1, 1, -1]}}})
@@ -337,6 +338,9 @@ def test_pose_file_reads_trial_columns_with_the_joints_signs(tmp_path):
     assert all(not np.any(v) for k, v in pose.items() if k != "index")
     p.write_text('[pose]\nunits = "rad"\nindex_dip = 0.5\n')
     assert read_pose(p, hand)["index"] == pytest.approx([0.0, 0.0, -0.5])
+    p.write_text("[pose]\nindex_pip = 500.0\n")        # a wrong unit or a typo: beyond the joint's range
+    with pytest.raises(InputError, match=r"pose\.index_pip: 500\.0 deg is outside the joint's range"):
+        read_pose(p, hand)
     p.write_text("[pose\n")
     with pytest.raises(InputError, match="not valid TOML"):
         read_pose(p, hand)

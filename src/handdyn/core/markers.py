@@ -222,7 +222,9 @@ def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
     """Read a calibration posture (see the module docstring) for ``model`` (a :class:`handdyn.model.Model`):
     {chain name: model angles (J,) rad}, every chain of the model, 0 where the file names no angle.  Keys are
     the trial columns of the model's joints, values in the file's ``units``, read as a trial column is (model
-    angle = the joint's sign x column angle)."""
+    angle = the joint's sign x column angle) and checked against the joint's range as a trial column is."""
+    from .io import layout_angle_ranges
+
     p = Path(path)
     raw = _read_toml(p)
     table = raw.get("pose")
@@ -240,6 +242,13 @@ def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
                              hint="known: " + ", ".join(where))
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             raise InputError(f"pose.{key}: a finite number ({units}) is needed, got {v!r}", file=p)
+        # the same plausibility range a trial's column is checked against (as recorded, deg)
+        rng = layout_angle_ranges(model.layout, [key])
+        rng = rng[key] if isinstance(rng, dict) else rng
+        deg = math.degrees(float(v) * ANGLE_UNITS_TO_RAD[units])
+        if not rng[0] <= deg <= rng[1]:
+            raise InputError(f"pose.{key}: {v!r} {units} is outside the joint's range {rng[0]:g}..{rng[1]:g} deg "
+                             "(as recorded)", file=p)
         chain, k, sign = where[key]
         pose[chain][k] = sign * float(v) * ANGLE_UNITS_TO_RAD[units]
     return pose
