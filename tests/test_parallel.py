@@ -124,9 +124,10 @@ def test_run_indexed_runs_every_item_once_and_reports_the_first_error():
     assert sorted(inner) == [(i, j) for i in range(6) for j in range(4)]
 
 
-def test_chunk_ranges_cover_the_batch_and_split_only_where_padding_shrinks():
-    """Stage II's calls: consecutive ranges covering every problem once; a one-chunk batch is split over two
-    cores only when each part pads to a smaller size and no floor applies."""
+def test_chunk_ranges_cover_the_batch_and_split_only_where_padding_shrinks(monkeypatch):
+    """Stage II's calls: consecutive ranges covering every problem once; a one-chunk batch is split over the
+    cores (at most ``threads``) only when each part pads to a smaller size and no floor applies.  The
+    machine's core count is pinned (2, 1, then 4), so the expectations hold on any machine."""
     from handdyn.stage2 import batch
 
     def check(B, chunk, floor, threads):
@@ -134,16 +135,22 @@ def test_chunk_ranges_cover_the_batch_and_split_only_where_padding_shrinks():
         assert r[0][0] == 0 and r[-1][1] == B and all(a[1] == b[0] for a, b in zip(r, r[1:]))
         return r
 
-    with_cores = batch.host_threads() >= 2
+    monkeypatch.setattr(batch, "host_threads", lambda: 2)
     assert check(3000, 1024, 0, 3) == [(0, 1024), (1024, 2048), (2048, 3000)]
     assert check(756, 1024, 1024, 3) == [(0, 756)]               # a floor pads the parts back: no split
     assert check(756, 1024, 0, 1) == [(0, 756)]                  # one thread: no split
     assert check(200, 1024, 0, 3) == [(0, 200)]                  # parts below SPLIT_MIN
-    assert check(600, 1024, 0, 3) == ([(0, 300), (300, 600)] if with_cores else [(0, 600)])
-    assert check(1000, 1024, 0, 3) == ([(0, 500), (500, 1000)] if with_cores else [(0, 1000)])
-    assert check(520, 1024, 0, 3) == ([(0, 260), (260, 520)] if with_cores else [(0, 520)])
-    assert check(1024, 1024, 0, 3) == ([(0, 512), (512, 1024)] if with_cores else [(0, 1024)])
+    assert check(600, 1024, 0, 3) == [(0, 300), (300, 600)]
+    assert check(1000, 1024, 0, 3) == [(0, 500), (500, 1000)]
+    assert check(520, 1024, 0, 3) == [(0, 260), (260, 520)]
+    assert check(1024, 1024, 0, 3) == [(0, 512), (512, 1024)]
     assert check(0, 1024, 0, 3) == [(0, 0)]
+    monkeypatch.setattr(batch, "host_threads", lambda: 1)         # one core (or a worker process): no split
+    for B in (600, 1000, 1024):
+        assert check(B, 1024, 0, 3) == [(0, B)]
+    monkeypatch.setattr(batch, "host_threads", lambda: 4)         # more cores than threads: threads parts
+    assert check(1000, 1024, 0, 3) == [(0, 334), (334, 668), (668, 1000)]
+    assert check(600, 1024, 0, 3) == [(0, 200), (200, 400), (400, 600)]
 
 
 @pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="no os.fork on this platform")
