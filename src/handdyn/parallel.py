@@ -102,7 +102,8 @@ def run_indexed(fn: Callable[[int], Any], n: int, threads: int) -> None:
                 return
             fn(i)
 
-    futs = [_pool(k).submit(runner) for _ in range(k)]
+    pool = _pool(k)
+    futs = [pool.submit(runner) for _ in range(k)]
     errors = [e for e in (f.exception() for f in futs) if e is not None]     # waits for every runner
     if errors:
         raise errors[0]

@@ -235,6 +235,8 @@ def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
     if units not in ANGLE_UNITS_TO_RAD:
         raise InputError(f"pose.units: {units!r} is not one of {', '.join(ANGLE_UNITS_TO_RAD)}", file=p)
     where = {j.column: (c.name, k, j.sign) for c in model.chains for k, j in enumerate(c.joints)}
+    # the same plausibility ranges a trial's columns are checked against (as recorded, deg)
+    ranges = layout_angle_ranges(model.layout, list(where))
     pose = {c.name: np.zeros(c.n_joints) for c in model.chains}
     for key, v in table.items():
         if key not in where:
@@ -242,13 +244,11 @@ def read_pose(path: str | Path, model) -> dict[str, np.ndarray]:
                              hint="known: " + ", ".join(where))
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             raise InputError(f"pose.{key}: a finite number ({units}) is needed, got {v!r}", file=p)
-        # the same plausibility range a trial's column is checked against (as recorded, deg)
-        rng = layout_angle_ranges(model.layout, [key])
-        rng = rng[key] if isinstance(rng, dict) else rng
-        deg = math.degrees(float(v) * ANGLE_UNITS_TO_RAD[units])
-        if not rng[0] <= deg <= rng[1]:
+        rng = ranges[key] if isinstance(ranges, dict) else ranges
+        rad = float(v) * ANGLE_UNITS_TO_RAD[units]
+        if not rng[0] <= math.degrees(rad) <= rng[1]:
             raise InputError(f"pose.{key}: {v!r} {units} is outside the joint's range {rng[0]:g}..{rng[1]:g} deg "
                              "(as recorded)", file=p)
         chain, k, sign = where[key]
-        pose[chain][k] = sign * float(v) * ANGLE_UNITS_TO_RAD[units]
+        pose[chain][k] = sign * rad
     return pose
